@@ -1,0 +1,35 @@
+"""swabsim: simulate and optimise nasopharyngeal swab insertion through the nasal cavity.
+
+Public API (everything else is private to its subpackage)::
+
+    swabsim.simulate(start, end, f_a, anatomy="phantom")     # one insertion (Algorithm 1)
+    swabsim.simulate_batch(starts, ends, forces, anatomy=...) # many insertions in lockstep
+    swabsim.get_anatomy(name), swabsim.list_anatomies()
+    swabsim.SwabParams, swabsim.ContactParams                 # model parameters (SI units)
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "simulate",
+    "simulate_batch",
+    "SwabParams",
+    "ContactParams",
+    "get_anatomy",
+    "list_anatomies",
+]
+
+
+def __getattr__(name):  # lazy: keep `import swabsim` light
+    if name in ("simulate", "simulate_batch", "SwabParams", "ContactParams"):
+        from . import physics
+
+        return getattr(physics, name)
+    if name in ("get_anatomy", "list_anatomies"):
+        from . import anatomy
+
+        return getattr(anatomy, name)
+    raise AttributeError(name)

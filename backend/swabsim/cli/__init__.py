@@ -1,0 +1,60 @@
+"""The ``swabsim`` command. Each command group lives in its own module with a ``register(sub)``.
+
+Conventions: ``--json`` prints one JSON document on stdout; bad input exits 2 with one line on
+stderr that names the field and the limit; progress bars (tqdm) go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from ._common import CLIError, format_validation_error
+
+__all__ = ["main"]
+
+# command-group modules, in help order; each defines register(subparsers)
+_GROUPS = ["physics", "anatomy", "studies", "service", "bench", "config"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swabsim", description=__doc__.splitlines()[0])
+    parser.add_argument("--log-level", default="WARNING", help="logging level (default WARNING)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in _GROUPS:
+        try:
+            module = importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"{__name__}.{name}":
+                continue  # group not present in this build
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    try:
+        rc = args.func(args)
+    except CLIError as exc:
+        print(f"swabsim {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # pydantic ValidationError and friends
+        from pydantic import ValidationError
+
+        if isinstance(exc, ValidationError):
+            print(f"swabsim {args.command}: {format_validation_error(exc)}", file=sys.stderr)
+            return 2
+        if isinstance(exc, (ValueError, KeyError)) and getattr(args, "_user_error_ok", True):
+            print(f"swabsim {args.command}: {exc}", file=sys.stderr)
+            return 2
+        raise
+    return int(rc or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,217 @@
+"""Collision fields and arrival targets: the two things the engine asks of an anatomy.
+
+A :class:`CollisionField` answers, for a batch of points, the signed distance to the tissue surface
+(positive in air, negative inside tissue) and the outward unit normal (the gradient of that distance,
+pointing from tissue into air). The engine turns it into a penetration depth ``r - distance`` for a
+swab sphere of radius ``r``. Far from any tissue a field may return a large positive distance.
+
+Frame: whatever frame the anatomy uses (metres). The analytic fields here are for tests, benchmarks
+and ``--anatomy halfspace|bent_tube|narrow_tube``; mesh-based fields live in :mod:`swabsim.anatomy`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "CollisionField",
+    "Target",
+    "HalfSpaceField",
+    "BentTubeField",
+    "NarrowTubeField",
+    "EllipseTarget",
+    "PlaneTarget",
+]
+
+FAR = 1.0  # metres: "no tissue anywhere near" for analytic fields
+
+
+@runtime_checkable
+class CollisionField(Protocol):
+    """Signed distance to tissue and outward normal, for a batch of points."""
+
+    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """points (P, 3) m -> (distance (P,) m, positive in air; normal (P, 3) unit, tissue -> air)."""
+        ...
+
+
+@runtime_checkable
+class Target(Protocol):
+    """Decides when the swab tip has arrived."""
+
+    def reached(self, tips: np.ndarray) -> np.ndarray:
+        """tips (B, 3) m -> (B,) bool."""
+        ...
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v)
+    if not np.isfinite(n) or n == 0:
+        raise ValueError("direction must be a finite non-zero vector")
+    return v / n
+
+
+@dataclass(frozen=True)
+class HalfSpaceField:
+    """Tissue fills ``{x : (x - point) . normal < 0}``; ``normal`` points into air."""
+
+    point: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    normal: tuple[float, float, float] = (-1.0, 0.0, 0.0)
+
+    def query(self, points):
+        n = _unit(self.normal)
+        d = (np.asarray(points) - np.asarray(self.point)) @ n
+        return d, np.broadcast_to(n, (len(d), 3)).copy()
+
+
+def _dist_to_segment(points, a, b):
+    ab = b - a
+    t = np.clip(((points - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    return closest
+
+
+@dataclass(frozen=True)
+class BentTubeField:
+    """Air inside a circular tube of ``radius`` around a centreline; tissue outside, for ``x >= 0``.
+
+    Centreline (in the x-z plane): straight along +x from the entrance (origin) for ``straight``
+    metres, then a circular arc of ``bend_radius`` turning by ``bend_angle`` rad towards +z, then
+    straight for ``exit_length``. For ``x < 0`` (outside the "head") there is no tissue.
+    """
+
+    radius: float = 4e-3
+    straight: float = 0.03
+    bend_radius: float = 0.04
+    bend_angle: float = np.deg2rad(30.0)
+    exit_length: float = 0.05
+
+    @property
+    def _pieces(self):
+        a0 = np.zeros(3)
+        a1 = np.array([self.straight, 0.0, 0.0])
+        centre = a1 + np.array([0.0, 0.0, self.bend_radius])
+        end_dir = np.array([np.cos(self.bend_angle), 0.0, np.sin(self.bend_angle)])
+        a2 = centre + self.bend_radius * np.array([np.sin(self.bend_angle), 0.0, -np.cos(self.bend_angle)])
+        a3 = a2 + self.exit_length * end_dir
+        return a0, a1, centre, a2, a3
+
+    def centreline_end(self) -> np.ndarray:
+        return self._pieces[4]
+
+    def exit_direction(self) -> np.ndarray:
+        return np.array([np.cos(self.bend_angle), 0.0, np.sin(self.bend_angle)])
+
+    def closest_centreline(self, points: np.ndarray) -> np.ndarray:
+        a0, a1, centre, a2, a3 = self._pieces
+        p = np.asarray(points, dtype=float)
+        cands = [_dist_to_segment(p, a0, a1), _dist_to_segment(p, a2, a3)]
+        # arc: angle measured in the x-z plane around `centre`, from the -z direction towards +x
+        rel = p - centre
+        ang = np.arctan2(rel[:, 0], -rel[:, 2])
+        ang = np.clip(ang, 0.0, self.bend_angle)
+        arc = centre + self.bend_radius * np.stack([np.sin(ang), np.zeros_like(ang), -np.cos(ang)], axis=1)
+        # the arc lies in y = 0; the closest arc point for off-plane points keeps y = 0 (exact)
+        cands.append(arc)
+        cands = np.stack(cands)  # (3, P, 3)
+        d2 = ((cands - p[None]) ** 2).sum(-1)
+        return cands[np.argmin(d2, axis=0), np.arange(len(p))]
+
+    def query(self, points):
+        p = np.asarray(points, dtype=float)
+        c = self.closest_centreline(p)
+        rel = p - c
+        rho = np.linalg.norm(rel, axis=1)
+        safe = np.where(rho > 1e-12, rho, 1.0)
+        normal = -rel / safe[:, None]  # towards the centreline = from tissue into air
+        normal[rho <= 1e-12] = (0.0, 0.0, 1.0)
+        dist = self.radius - rho
+        outside = p[:, 0] < 0.0
+        dist = np.where(outside, FAR, dist)
+        return dist, normal
+
+
+@dataclass(frozen=True)
+class NarrowTubeField:
+    """Straight tube along +x whose radius narrows from ``radius`` to ``throat`` over
+    ``[narrow_start, narrow_start + narrow_length]`` (a cosine profile) and widens back after.
+    No tissue for ``x < 0``. Distances are the radial gap (accurate for gentle tapers)."""
+
+    radius: float = 4e-3
+    throat: float = 1.6e-3
+    narrow_start: float = 0.03
+    narrow_length: float = 0.02
+    axis_offset: tuple[float, float] = (0.0, 0.0)
+
+    def radius_at(self, x):
+        x = np.asarray(x, dtype=float)
+        u = np.clip((x - self.narrow_start) / self.narrow_length, 0.0, 1.0)
+        shape = 0.5 * (1.0 - np.cos(2.0 * np.pi * u))  # 0 -> 1 -> 0
+        return self.radius - (self.radius - self.throat) * shape
+
+    def _dradius(self, x):
+        x = np.asarray(x, dtype=float)
+        u = (x - self.narrow_start) / self.narrow_length
+        inside = (u > 0.0) & (u < 1.0)
+        return np.where(
+            inside, -(self.radius - self.throat) * np.pi * np.sin(2.0 * np.pi * u) / self.narrow_length, 0.0
+        )
+
+    def query(self, points):
+        p = np.asarray(points, dtype=float)
+        y = p[:, 1] - self.axis_offset[0]
+        z = p[:, 2] - self.axis_offset[1]
+        rho = np.hypot(y, z)
+        dist = self.radius_at(p[:, 0]) - rho
+        safe = np.where(rho > 1e-12, rho, 1.0)
+        grad = np.stack([self._dradius(p[:, 0]), -y / safe, -z / safe], axis=1)
+        grad[rho <= 1e-12, 1:] = (0.0, 1.0)
+        grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+        dist = np.where(p[:, 0] < 0.0, FAR, dist)
+        return dist, grad
+
+
+@dataclass(frozen=True)
+class PlaneTarget:
+    """Reached when the tip has passed the plane ``(x - point) . normal >= 0``."""
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+
+    def reached(self, tips):
+        return (np.atleast_2d(tips) - np.asarray(self.point)) @ _unit(self.normal) >= 0.0
+
+
+@dataclass(frozen=True)
+class EllipseTarget:
+    """Reached when the tip comes within ``tolerance`` of the elliptical patch
+    ``{center + a*axes[0] + b*axes[1] : (a/semi_axes[0])^2 + (b/semi_axes[1])^2 <= 1}``.
+
+    The in-plane distance outside the ellipse uses radial clamping in normalised coordinates (exact
+    for circles, within a few per cent for the patch shapes used here)."""
+
+    center: tuple[float, float, float]
+    axes: tuple[tuple[float, float, float], tuple[float, float, float]]
+    semi_axes: tuple[float, float]
+    tolerance: float = 2e-3
+    _basis: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        a0, a1 = (_unit(a) for a in self.axes)
+        object.__setattr__(self, "_basis", np.stack([a0, a1, np.cross(a0, a1)]))
+
+    def distance(self, tips) -> np.ndarray:
+        rel = np.atleast_2d(tips) - np.asarray(self.center)
+        loc = rel @ self._basis.T  # (B, 3): in-plane a, b and normal offset
+        sa, sb = self.semi_axes
+        q = np.hypot(loc[:, 0] / sa, loc[:, 1] / sb)
+        scale = np.where(q > 1.0, 1.0 / np.maximum(q, 1e-300), 1.0)
+        inplane = np.hypot(loc[:, 0] * (1 - scale), loc[:, 1] * (1 - scale))
+        return np.hypot(inplane, loc[:, 2])
+
+    def reached(self, tips):
+        return self.distance(tips) <= self.tolerance
