@@ -63,7 +63,7 @@ def _bent_tube() -> Anatomy:
         "bent_tube",
         _disc([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], (2.5e-3, 2.5e-3)),
         _disc(end - 0.01 * f.exit_direction(), -f.exit_direction(), (2.5e-3, 2.5e-3)),
-        "analytic: 4 mm tube, 30 deg bend of radius 40 mm after 30 mm",
+        "analytic: 4 mm radius tube, 15 deg bend of radius 80 mm after 30 mm, 40 mm exit",
     )
     return Anatomy("bent_tube", meta, {"analytic": lambda: f}, default_field="analytic")
 

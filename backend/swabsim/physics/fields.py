@@ -86,9 +86,9 @@ class BentTubeField:
 
     radius: float = 4e-3
     straight: float = 0.03
-    bend_radius: float = 0.04
-    bend_angle: float = np.deg2rad(30.0)
-    exit_length: float = 0.05
+    bend_radius: float = 0.08
+    bend_angle: float = np.deg2rad(15.0)
+    exit_length: float = 0.04
 
     @property
     def _pieces(self):

@@ -1,0 +1,422 @@
+"""Algorithm 1: push the swab along a line with a constant force until the tip reaches the target.
+
+One engine (:class:`Engine`) advances B insertions in lockstep: the state matrix Z (B, 2 n_q) is
+propagated as one product Z Phi^T, the contact queries and forces are vectorised over the batch.
+:func:`simulate` is the same engine with B = 1, so single and batched results are the same physics.
+
+Kinematics. For an insertion from ``start`` towards ``end`` the axis is i = (end - start)/|end - start|;
+j = normalize(z_hat x i) (z_hat the frame's +z, or +y when i is vertical) and k = i x j form a fixed
+right-handed frame. A point at undeformed arc length x is at
+    b0 + (x0 + x + u(x)) i + v(x) j + w(x) k,   b0 = start - L i,   u = s - h
+so that the tip starts at ``start`` and the grasp L behind it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .beam import BeamModel, SwabParams
+from .contact import ContactParams, solve_contact
+from .fields import CollisionField, Target
+from .integrator import propagator
+
+__all__ = ["Engine", "simulate", "simulate_batch", "SimResult", "BatchResult", "Trace", "insertion_frame"]
+
+PENALTY = 1000.0  #: objective of an insertion that does not reach the target (paper, Algorithm 1)
+DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stores ~1e-4 J normally)
+
+
+def insertion_frame(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """(B, 3) starts and ends -> (B, 3, 3) frames whose rows are (i, j, k)."""
+    start = np.atleast_2d(np.asarray(start, dtype=float))
+    end = np.atleast_2d(np.asarray(end, dtype=float))
+    axis = end - start
+    norm = np.linalg.norm(axis, axis=1)
+    if np.any(~np.isfinite(norm)) or np.any(norm < 1e-9):
+        raise ValueError("end: must differ from start (the insertion axis is end - start)")
+    i = axis / norm[:, None]
+    up = np.where((np.abs(i[:, 2]) > 0.99)[:, None], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+    j = np.cross(up, i)
+    j /= np.linalg.norm(j, axis=1, keepdims=True)
+    k = np.cross(i, j)
+    return np.stack([i, j, k], axis=1)
+
+
+@dataclass
+class Trace:
+    """Playback of one insertion, sampled every ``trace_every`` s (F frames), world frame.
+
+    t (F,) s; nodes (F, N, 3) m; contact (F, P) bool per sample point; forces (F, P, 3) N;
+    energy (F,) J; contact_force (F,) N (sum of point force magnitudes); sample_x (P,) m."""
+
+    t: np.ndarray
+    nodes: np.ndarray
+    contact: np.ndarray
+    forces: np.ndarray
+    energy: np.ndarray
+    contact_force: np.ndarray
+    sample_x: np.ndarray
+    node_sample_index: np.ndarray
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {f"trace_{k}": v for k, v in asdict(self).items()}
+
+    def to_json(self) -> dict:
+        return {
+            "t": self.t.tolist(),
+            "nodes": self.nodes.tolist(),
+            "contact_nodes": self.contact[:, self.node_sample_index].tolist(),
+            "contact": self.contact.tolist(),
+            "forces": self.forces.tolist(),
+            "energy": self.energy.tolist(),
+            "contact_force": self.contact_force.tolist(),
+            "sample_x": self.sample_x.tolist(),
+            "node_sample_index": self.node_sample_index.tolist(),
+        }
+
+
+@dataclass
+class SimResult:
+    """Outcome of one insertion (SI units). ``to_json`` gives the CLI/API keys."""
+
+    reached: bool
+    time_to_reach_s: float | None
+    mean_strain_energy_J: float
+    objective: float
+    max_contact_force_N: float
+    mean_contact_force_N: float
+    contact_count: int
+    contact_steps: int
+    steps: int
+    wall_time_s: float
+    diverged: bool
+    start: list
+    end: list
+    force_N: float
+    final_tip: list
+    trace: Trace | None = field(default=None, repr=False)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d.pop("trace")
+        return d
+
+
+@dataclass
+class BatchResult:
+    """Outcome of B insertions: arrays of shape (B,)."""
+
+    reached: np.ndarray
+    time_to_reach_s: np.ndarray  # nan where not reached
+    mean_strain_energy_J: np.ndarray
+    objective: np.ndarray
+    max_contact_force_N: np.ndarray
+    mean_contact_force_N: np.ndarray
+    contact_count: np.ndarray
+    contact_steps: np.ndarray
+    steps: np.ndarray
+    diverged: np.ndarray
+    final_tip: np.ndarray  # (B, 3)
+    wall_time_s: float
+    traces: list[Trace] | None = None
+
+    def __len__(self) -> int:
+        return len(self.reached)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in asdict(self).items() if k not in ("traces", "wall_time_s")}
+
+    def row(self, b: int) -> dict:
+        t = float(self.time_to_reach_s[b])
+        return {
+            "reached": bool(self.reached[b]),
+            "time_to_reach_s": None if math.isnan(t) else t,
+            "mean_strain_energy_J": float(self.mean_strain_energy_J[b]),
+            "objective": float(self.objective[b]),
+            "max_contact_force_N": float(self.max_contact_force_N[b]),
+            "mean_contact_force_N": float(self.mean_contact_force_N[b]),
+            "contact_count": int(self.contact_count[b]),
+            "contact_steps": int(self.contact_steps[b]),
+            "steps": int(self.steps[b]),
+            "diverged": bool(self.diverged[b]),
+            "final_tip": self.final_tip[b].tolist(),
+        }
+
+
+class Engine:
+    """Assembled swab + propagators + contact law for one (swab, contact, dt). Reusable, immutable.
+
+    All per-step work is written for a batch; B = 1 is the single insertion."""
+
+    def __init__(self, swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3):
+        self.swab = swab or SwabParams()
+        self.contact = contact or ContactParams()
+        self.dt = float(dt)
+        self.model = BeamModel(self.swab, subdiv=self.contact.subdiv)
+        prop = propagator(self.swab, self.dt)
+        m = self.model
+        nq = m.nq
+        self.nq = nq
+        self.PhiT = np.ascontiguousarray(prop.Phi.T)
+        self.beta = prop.beta
+        Gf = m.G.reshape(-1, nq)  # (3P, nq)
+        self.Gf = Gf
+        self.GfT = np.ascontiguousarray(Gf.T)
+        self.P = m.G.shape[0]
+        self.beta0 = prop.beta[:, 0].copy()  # state response to a unit base force
+        self.betaGT = np.ascontiguousarray((prop.beta @ Gf.T).T)  # (3P, 2nq)
+        W = Gf @ prop.beta[:nq] @ Gf.T
+        V = Gf @ prop.beta[nq:] @ Gf.T
+        self.W4 = W.reshape(self.P, 3, self.P, 3)
+        self.V4 = V.reshape(self.P, 3, self.P, 3)
+        self.lam = self.contact.spring(self.swab.area)
+        self.radius = self.swab.radius
+        self.X0 = np.zeros((self.P, 3))
+        self.X0[:, 0] = m.sample_x
+        Sv, Sw, Wq = m.slope_maps
+        self._SvT, self._SwT, self._WqT = Sv.T.copy(), Sw.T.copy(), Wq.T.copy()
+        self._KkT = np.ascontiguousarray(m.K_kappa)
+
+    # -- kinematics --------------------------------------------------------------------------------
+    def local_positions(self, q: np.ndarray) -> np.ndarray:
+        """q (B, nq) -> sample-point positions (B, P, 3) in the local frame, relative to b0."""
+        disp = (q @ self.GfT).reshape(len(q), self.P, 3)
+        sv = q @ self._SvT
+        sw = q @ self._SwT
+        disp[:, :, 0] -= (sv * sv + sw * sw) @ self._WqT
+        return disp + self.X0
+
+    def strain_energy(self, q: np.ndarray) -> np.ndarray:
+        k = q[:, 1:]
+        return 0.5 * np.einsum("bi,bi->b", k @ self._KkT, k)
+
+    # -- Algorithm 1, batched ----------------------------------------------------------------------
+    def run(
+        self,
+        starts: np.ndarray,
+        ends: np.ndarray,
+        forces: np.ndarray,
+        field: CollisionField | None,
+        target: Target | None,
+        time_limit: float = 7.0,
+        record_trace: bool = False,
+        trace_every: float = 0.01,
+        progress: Callable[[float], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        penalty: float = PENALTY,
+    ) -> BatchResult:
+        t_wall = time.perf_counter()
+        starts = np.atleast_2d(np.asarray(starts, dtype=float))
+        ends = np.atleast_2d(np.asarray(ends, dtype=float))
+        forces = np.atleast_1d(np.asarray(forces, dtype=float))
+        B = len(starts)
+        if ends.shape != (B, 3) or starts.shape != (B, 3) or forces.shape != (B,):
+            raise ValueError("start/end/force: shapes must be (B, 3), (B, 3), (B,)")
+        if not (np.isfinite(starts).all() and np.isfinite(ends).all() and np.isfinite(forces).all()):
+            raise ValueError("start/end/force: must be finite")
+        if not (np.isfinite(time_limit) and time_limit > 0):
+            raise ValueError(f"time_limit: must be finite and > 0, got {time_limit}")
+        R = insertion_frame(starts, ends)  # (B, 3, 3) rows i, j, k
+        b0 = starts - self.swab.length * R[:, 0]
+        nq, P, dt, lam, mu = self.nq, self.P, self.dt, self.lam, self.contact.friction
+        scheme = self.contact.scheme
+        max_steps = int(math.ceil(time_limit / dt - 1e-9))
+        stride = max(1, int(round(trace_every / dt)))
+
+        Z = np.zeros((B, 2 * nq))
+        act = np.arange(B)  # rows still running
+        energy = np.zeros(B)
+        reached = np.zeros(B, bool)
+        diverged = np.zeros(B, bool)
+        t_reach = np.full(B, np.nan)
+        steps = np.zeros(B, int)
+        fsum = np.zeros(B)
+        fmax = np.zeros(B)
+        n_contact_steps = np.zeros(B, int)
+        n_onsets = np.zeros(B, int)
+        in_contact_prev = np.zeros((B, P), bool)
+        final_tip = starts.copy()
+        frames: list[tuple] = []
+        fa_beta = forces[:, None] * self.beta0[None, :]
+
+        for step in range(max_steps + 1):
+            if len(act) == 0:
+                break
+            Za = Z[act]
+            q = Za[:, :nq]
+            loc = self.local_positions(q)
+            Ra = R[act]
+            world = b0[act, None, :] + np.einsum("bpc,bcd->bpd", loc, Ra)
+            tip = world[:, -1, :]
+            final_tip[act] = tip
+            if step > 0 and target is not None:
+                done = target.reached(tip)
+                if done.any():
+                    rows = act[done]
+                    reached[rows] = True
+                    t_reach[rows] = step * dt
+                    keep = ~done
+                    act, Za, q, loc, Ra, world = act[keep], Za[keep], q[keep], loc[keep], Ra[keep], world[keep]
+                    if len(act) == 0:
+                        break
+            if step == max_steps:
+                break
+            U = self.strain_energy(q)
+            bad = ~np.isfinite(U) | (U > DIVERGED_ENERGY)
+            if bad.any():
+                diverged[act[bad]] = True
+                keep = ~bad
+                act, Za, q, loc, Ra, world, U = act[keep], Za[keep], q[keep], loc[keep], Ra[keep], world[keep], U[keep]
+                if len(act) == 0:
+                    break
+            energy[act] += dt * U
+            steps[act] += 1
+
+            Zfree = Za @ self.PhiT + fa_beta[act]
+            point_force = None
+            in_contact = np.zeros((len(act), P), bool)
+            if field is not None:
+                dist, nrm = field.query(world.reshape(-1, 3))
+                depth = self.radius - dist.reshape(len(act), P)
+                near = depth > -2e-3  # only points within 2 mm of tissue can touch in one step
+                rows_c = np.nonzero(near.any(axis=1))[0]
+                if len(rows_c):
+                    nloc = np.einsum("bpd,bcd->bpc", nrm.reshape(len(act), P, 3)[rows_c], Ra[rows_c])
+                    dZ = Zfree[rows_c] - Za[rows_c]
+                    dpos = (dZ[:, :nq] @ self.GfT).reshape(len(rows_c), P, 3)
+                    d_rows = depth[rows_c]
+                    if scheme == "implicit":
+                        cand = (d_rows - (dpos * nloc).sum(-1)) > 0.0
+                        cand |= d_rows > 0.0
+                    else:
+                        cand = d_rows > 0.0
+                    has = cand.any(axis=1)
+                    if has.any():
+                        rc = rows_c[has]
+                        vnow = (Za[rc, nq:] @ self.GfT).reshape(len(rc), P, 3)
+                        vfree = (Zfree[rc, nq:] @ self.GfT).reshape(len(rc), P, 3)
+                        cs = solve_contact(
+                            scheme, lam, mu, d_rows[has], nloc[has], dpos[has], vnow, vfree,
+                            self.W4, self.V4, rc, cand[has],
+                        )
+                        point_force = np.zeros((len(act), P, 3))
+                        pf = np.zeros((len(rc), P, 3))
+                        for col in range(cs.idx.shape[1]):  # m is small (contacts per row)
+                            sel = cs.valid[:, col]
+                            pf[sel, cs.idx[sel, col]] += cs.force[sel, col]
+                        point_force[rc] = pf
+                        Zfree[rc] += pf.reshape(len(rc), -1) @ self.betaGT
+                        in_contact[rc] = np.linalg.norm(pf, axis=-1) > 0.0
+            Z[act] = Zfree
+
+            if point_force is not None:
+                ftot = np.linalg.norm(point_force, axis=-1).sum(axis=1)
+                fsum[act] += ftot * dt
+                fmax[act] = np.maximum(fmax[act], ftot)
+                n_contact_steps[act] += in_contact.any(axis=1)
+                n_onsets[act] += (in_contact & ~in_contact_prev[act]).sum(axis=1)
+                in_contact_prev[act] = in_contact
+            else:
+                ftot = np.zeros(len(act))
+                in_contact_prev[act] = False
+
+            if record_trace and step % stride == 0:
+                pw = (np.einsum("bpc,bcd->bpd", point_force, Ra) if point_force is not None
+                      else np.zeros((len(act), P, 3)))
+                frames.append((step * dt, act.copy(), world[:, self.model.node_sample_index].copy(),
+                               in_contact.copy(), pw, U.copy(), ftot.copy()))
+            if progress is not None and step % 250 == 0:
+                progress(step / max_steps)
+            if should_stop is not None and step % 250 == 0 and should_stop():
+                raise InterruptedError("simulation stopped by request")
+
+        T = np.where(reached, t_reach, np.maximum(steps, 1) * dt)
+        mean_energy = energy / T
+        objective = np.where(reached, mean_energy, penalty)
+        traces = self._traces(frames, B) if record_trace else None
+        if progress is not None:
+            progress(1.0)
+        return BatchResult(
+            reached=reached, time_to_reach_s=t_reach, mean_strain_energy_J=mean_energy, objective=objective,
+            max_contact_force_N=fmax, mean_contact_force_N=fsum / T, contact_count=n_onsets,
+            contact_steps=n_contact_steps, steps=steps, diverged=diverged, final_tip=final_tip,
+            wall_time_s=time.perf_counter() - t_wall, traces=traces,
+        )
+
+    def _traces(self, frames, B) -> list[Trace]:
+        out = []
+        N = self.model.n_nodes
+        for b in range(B):
+            ts, nodes, cont, fr, en, cf = [], [], [], [], [], []
+            for t, act, w, c, pw, U, ft in frames:
+                hit = np.nonzero(act == b)[0]
+                if len(hit) == 0:
+                    continue
+                r = hit[0]
+                ts.append(t), nodes.append(w[r]), cont.append(c[r]), fr.append(pw[r]), en.append(U[r]), cf.append(ft[r])
+            out.append(Trace(
+                t=np.asarray(ts), nodes=np.asarray(nodes).reshape(-1, N, 3), contact=np.asarray(cont).reshape(-1, self.P),
+                forces=np.asarray(fr).reshape(-1, self.P, 3), energy=np.asarray(en), contact_force=np.asarray(cf),
+                sample_x=self.model.sample_x.copy(), node_sample_index=self.model.node_sample_index.copy(),
+            ))
+        return out
+
+
+_ENGINES: dict = {}
+
+
+def engine(swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3) -> Engine:
+    """Cached :class:`Engine` per (swab, contact, dt)."""
+    key = (swab or SwabParams(), contact or ContactParams(), float(dt))
+    if key not in _ENGINES:
+        if len(_ENGINES) > 16:
+            _ENGINES.clear()
+        _ENGINES[key] = Engine(*key)
+    return _ENGINES[key]
+
+
+def simulate_batch(
+    starts, ends, forces, *, field: CollisionField | None, target: Target | None,
+    swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3,
+    time_limit: float = 7.0, record_trace: bool = False, trace_every: float = 0.01,
+    progress: Callable[[float], None] | None = None, should_stop: Callable[[], bool] | None = None,
+    penalty: float = PENALTY,
+) -> BatchResult:
+    """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N."""
+    return engine(swab, contact, dt).run(
+        starts, ends, forces, field, target, time_limit=time_limit, record_trace=record_trace,
+        trace_every=trace_every, progress=progress, should_stop=should_stop, penalty=penalty,
+    )
+
+
+def simulate(
+    start, end, f_a: float, *, field: CollisionField | None, target: Target | None,
+    swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3,
+    time_limit: float = 7.0, record_trace: bool = True, trace_every: float = 0.01,
+    progress: Callable[[float], None] | None = None, should_stop: Callable[[], bool] | None = None,
+    penalty: float = PENALTY,
+) -> SimResult:
+    """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)."""
+    start = np.asarray(start, dtype=float).reshape(3)
+    end = np.asarray(end, dtype=float).reshape(3)
+    if not (np.isfinite(f_a) and f_a > 0):
+        raise ValueError(f"force: must be finite and > 0, got {f_a}")
+    res = simulate_batch(
+        start[None], end[None], np.array([f_a]), field=field, target=target, swab=swab, contact=contact,
+        dt=dt, time_limit=time_limit, record_trace=record_trace, trace_every=trace_every, progress=progress,
+        should_stop=should_stop, penalty=penalty,
+    )
+    row = res.row(0)
+    return SimResult(
+        reached=row["reached"], time_to_reach_s=row["time_to_reach_s"],
+        mean_strain_energy_J=row["mean_strain_energy_J"], objective=row["objective"],
+        max_contact_force_N=row["max_contact_force_N"], mean_contact_force_N=row["mean_contact_force_N"],
+        contact_count=row["contact_count"], contact_steps=row["contact_steps"], steps=row["steps"],
+        wall_time_s=res.wall_time_s, diverged=row["diverged"], start=start.tolist(), end=end.tolist(),
+        force_N=float(f_a), final_tip=row["final_tip"], trace=res.traces[0] if res.traces else None,
+    )

@@ -1,0 +1,1 @@
+"""Service configuration, logging and security helpers (private to :mod:`swabsim.service`)."""
