@@ -1,0 +1,1 @@
+"""One router per resource: jobs, results, anatomies, paths, system (health, ready, metrics)."""

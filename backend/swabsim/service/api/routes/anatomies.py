@@ -1,0 +1,168 @@
+"""``/api/v1/anatomies``: list, metadata, mesh (STL or GLB), ray picking on the nostril/target
+ellipses, rigid-line clearance, and upload-and-import (which runs the import pipeline as a job)."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from ....studies.params import Vec3
+from ...validation import load_anatomy
+from ..deps import ConfigDep
+from ..errors import FieldError, error_responses
+
+router = APIRouter(prefix="/anatomies", tags=["anatomies"])
+log = logging.getLogger(__name__)
+
+AnatomyName = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class AnatomySummary(BaseModel):
+    name: str
+    kind: str | None = Field(None, description="analytic, phantom, built, imported, ...")
+    provenance: str | None = None
+    has_mesh: bool
+
+
+class PickRequest(_Body):
+    origin: Vec3 = Field(description="Ray origin, m (anatomy frame).")
+    direction: Vec3 = Field(description="Ray direction (any length > 0).")
+    ellipse: Literal["nostril", "target"] = Field(description="Which ellipse's plane the ray is cast on.")
+
+
+class PickResponse(BaseModel):
+    ellipse: Literal["nostril", "target"]
+    point: list[float] = Field(description="The picked point, inside the ellipse, m (3,).")
+    uv: list[float] = Field(description="Its in-disk coordinates (2,), |uv| <= 1.")
+    hit: list[float] = Field(description="Where the ray meets the plane, before projection, m (3,).")
+    inside: bool = Field(description="Whether the ray's hit was already inside the ellipse.")
+    distance: float = Field(description="Ray parameter of the hit, in units of |direction|.")
+
+
+class ClearanceRequest(_Body):
+    start: Vec3 = Field(description="Line start, m.")
+    end: Vec3 = Field(description="Line end, m.")
+
+
+def _anatomy_or_404(name: str):
+    try:
+        return load_anatomy(name, loc=("path", "name"))
+    except FieldError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=exc.message) from None
+
+
+@router.get("", summary="List the anatomies")
+def list_anatomies() -> list[AnatomySummary]:
+    from ....anatomy import get_anatomy, list_anatomies as names
+
+    out = []
+    for n in names():
+        try:
+            a = get_anatomy(n)
+        except Exception as exc:  # one broken stored anatomy must not hide the others
+            log.warning("anatomy %s unreadable: %s", n, exc)
+            continue
+        out.append(AnatomySummary(name=n, kind=a.metadata.get("kind"), provenance=a.metadata.get("provenance"),
+                                  has_mesh=a.mesh_path is not None))
+    return out
+
+
+@router.get("/{name}", summary="Anatomy metadata", responses=error_responses(404))
+def get_anatomy_metadata(name: AnatomyName) -> dict[str, Any]:
+    """Metadata as ``swabsim anatomy show --json``: units, provenance, nostril and target ellipses
+    (center, normal, axes, semi_axes in m), palate and septum planes, landmarks, the reached rule."""
+    a = _anatomy_or_404(name)
+    return {**a.metadata, "fields": a.field_kinds, "default_field": a.default_field, "has_mesh": a.mesh_path is not None}
+
+
+def _glb_bytes(config, mesh_path: str) -> bytes:
+    import trimesh
+
+    from ...results import _atomic_write
+
+    src = open(mesh_path, "rb").read()
+    key = hashlib.sha256(src).hexdigest()[:32]
+    cached = config.cache_dir / "glb" / f"{key}.glb"
+    if cached.exists():
+        return cached.read_bytes()
+    mesh = trimesh.load(mesh_path, file_type="stl", force="mesh")
+    data = trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh))
+    _atomic_write(cached, data)
+    return data
+
+
+@router.get("/{name}/mesh", summary="Anatomy surface mesh (STL or GLB)", response_class=Response,
+            responses=error_responses(404))
+def get_mesh(name: AnatomyName, config: ConfigDep,
+             format: Annotated[Literal["stl", "glb"], Query(description="stl (binary) or glb")] = "stl") -> Response:
+    """The tissue surface in the anatomy's frame, metres. Analytic anatomies have no mesh (404)."""
+    a = _anatomy_or_404(name)
+    if a.mesh_path is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND,
+                            detail=f"anatomy {name!r} is {a.metadata.get('kind', 'analytic')} and has no mesh")
+    if format == "stl":
+        return Response(open(a.mesh_path, "rb").read(), media_type="model/stl")
+    return Response(_glb_bytes(config, a.mesh_path), media_type="model/gltf-binary")
+
+
+@router.post("/{name}/pick", summary="Pick a point on the nostril or target ellipse with a ray",
+             responses=error_responses(401, 404))
+def pick(name: AnatomyName, body: PickRequest) -> PickResponse:
+    """The point where the ray ``origin + t * direction`` (t >= 0) meets the plane of the chosen
+    ellipse, projected radially into the ellipse, and its in-disk coordinates."""
+    a = _anatomy_or_404(name)
+    e = a.nostril if body.ellipse == "nostril" else a.target_ellipse
+    o, d = np.asarray(body.origin, float), np.asarray(body.direction, float)
+    if not np.linalg.norm(d) > 1e-12:
+        raise FieldError(("body", "direction"), "direction: must be a non-zero vector")
+    n, c = np.asarray(e.normal, float), np.asarray(e.center, float)
+    denom = float(d @ n)
+    if abs(denom) < 1e-9 * np.linalg.norm(d):
+        raise FieldError(("body", "direction"), f"direction: the ray is parallel to the {body.ellipse} ellipse's plane")
+    t = float(((c - o) @ n) / denom)
+    if t < 0:
+        raise FieldError(("body", "direction"), f"direction: the ray points away from the {body.ellipse} ellipse's plane")
+    hit = o + t * d
+    uv = e.coords(hit)
+    r = float(np.hypot(*uv))
+    inside = r <= 1.0
+    if not inside:
+        uv = uv / r
+    return PickResponse(ellipse=body.ellipse, point=e.point(uv).tolist(), uv=[float(uv[0]), float(uv[1])],
+                        hit=hit.tolist(), inside=inside, distance=t)
+
+
+def _clearance_function():
+    try:
+        from .... import anatomy as pkg
+    except ImportError:  # pragma: no cover
+        return None
+    return getattr(pkg, "clearance", None) or getattr(pkg, "line_clearance", None)
+
+
+@router.post("/{name}/clearance", summary="Clearance of the rigid line start-end",
+             responses=error_responses(401, 404, 501))
+def clearance(name: AnatomyName, body: ClearanceRequest) -> dict[str, Any]:
+    """The rigid straight line's clearance from the tissue (the anatomy package's clearance query)."""
+    a = _anatomy_or_404(name)
+    fn = _clearance_function()
+    if fn is None:
+        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED,
+                            detail="clearance: this build's swabsim.anatomy has no clearance function")
+    if np.linalg.norm(np.subtract(body.end, body.start)) < 1e-9:
+        raise FieldError(("body", "end"), "end: must differ from start")
+    from ...results import jsonable
+
+    out = fn(a, np.asarray(body.start, float), np.asarray(body.end, float))
+    if not isinstance(out, dict):
+        out = {"clearance_m": out}
+    return jsonable(out)

@@ -1,0 +1,127 @@
+"""``/api/v1/jobs``: create a job of each kind, list, get, cancel, and the live event stream."""
+
+# no `from __future__ import annotations`: the per-kind routes are built with runtime annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterable
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Body, Depends, HTTPException, Path, Query, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel
+
+from ... import crud
+from ...core.logging import job_context
+from ...models import TERMINAL_STATES, JobPublic, JobsPublic, JobState
+from ...validation import validate_job
+from ..deps import EngineDep, StateDep
+from ..errors import FieldError, error_responses
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+JobId = Annotated[str, Path(min_length=1, max_length=64, description="Job id (32 hex digits).")]
+EVENT_POLL_S = 0.2
+EVENT_MAX_S = 6 * 3600.0
+
+
+def job_kinds() -> dict[str, type[BaseModel]]:
+    from ....studies.params import JOB_MODELS
+
+    return dict(JOB_MODELS)
+
+
+def _get_or_404(engine, job_id: str) -> dict:
+    row = crud.get_job(engine, job_id)
+    if row is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no job {job_id!r}")
+    return row
+
+
+def _make_create(kind: str, model: type[BaseModel]):
+    def create_job(params: Annotated[model, Body()], state: StateDep, response: Response) -> JobPublic:
+        validate_job(kind, params)
+        row = crud.create_job(state.engine, kind, params.model_dump(mode="json"))
+        with job_context(row["id"]):
+            state.executor.submit(row["id"])
+        response.headers["Location"] = f"/api/v1/jobs/{row['id']}"
+        return JobPublic.from_row(row)
+
+    create_job.__name__ = f"create_{kind}_job"
+    create_job.__doc__ = (f"Queue a `{kind}` job. The body is the `{model.__name__}` model (SI units); answers 202 "
+                          "with the job record. Poll `GET /jobs/{id}` or stream `/jobs/{id}/events`.")
+    return create_job
+
+
+for _kind, _model in job_kinds().items():
+    router.add_api_route(
+        f"/{_kind}", _make_create(_kind, _model), methods=["POST"], status_code=status.HTTP_202_ACCEPTED,
+        response_model=JobPublic, summary=f"Create a {_kind} job", name=f"create_{_kind}_job",
+        responses=error_responses(401, 413),
+    )
+
+
+@router.post("/{kind}", include_in_schema=False, status_code=422)
+def unknown_kind(kind: str) -> None:
+    raise FieldError(("path", "kind"), f"kind: unknown job kind {kind!r}; known: {', '.join(job_kinds())}")
+
+
+@router.get("", summary="List jobs (newest first)")
+def list_jobs(
+    engine: EngineDep,
+    state: Annotated[JobState | None, Query(description="Only jobs in this state.")] = None,
+    kind: Annotated[Literal["simulate", "optimize", "sweep", "perturb", "spans", "import"] | None,
+                    Query(description="Only jobs of this kind.")] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+) -> JobsPublic:
+    rows, total = crud.list_jobs(engine, state=state.value if state else None, kind=kind, limit=limit, offset=offset)
+    now = time.time()
+    return JobsPublic(items=[JobPublic.from_row(r, now) for r in rows], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{job_id}", summary="One job: state, progress, messages, timings, error",
+            responses=error_responses(404))
+def get_job(job_id: JobId, engine: EngineDep) -> JobPublic:
+    return JobPublic.from_row(_get_or_404(engine, job_id))
+
+
+@router.post("/{job_id}/cancel", status_code=status.HTTP_202_ACCEPTED, summary="Cancel a job",
+             responses=error_responses(401, 404))
+def cancel_job(job_id: JobId, state: StateDep) -> JobPublic:
+    """A queued job is cancelled at once; a running one stops within about a second (its worker
+    polls the flag). Cancelling a finished job changes nothing."""
+    with job_context(job_id):
+        row = crud.request_cancel(state.engine, job_id)
+        if row is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no job {job_id!r}")
+        state.executor.cancel(job_id)  # the task stops either way; the worker records `cancelled`
+    return JobPublic.from_row(row)
+
+
+def _existing_job(job_id: JobId, engine: EngineDep) -> str:
+    _get_or_404(engine, job_id)
+    return job_id
+
+
+@router.get("/{job_id}/events", response_class=EventSourceResponse, responses=error_responses(404),
+            summary="Live progress (server-sent events)")
+async def job_events(job_id: Annotated[str, Depends(_existing_job)], engine: EngineDep) -> AsyncIterable[ServerSentEvent]:
+    """Server-sent events: ``job`` (the job record without params, whenever it changes; the event id is
+    its revision) and a final ``end`` once the job is terminal."""
+    last = None
+    t_end = time.monotonic() + EVENT_MAX_S
+    while time.monotonic() < t_end:
+        row = await run_in_threadpool(crud.get_job, engine, job_id)
+        if row is None:
+            yield ServerSentEvent(event="end", data={"id": job_id, "state": None, "detail": "job deleted"})
+            return
+        if row["revision"] != last:
+            last = row["revision"]
+            pub = JobPublic.from_row(row).model_dump(mode="json", exclude={"params"})
+            yield ServerSentEvent(event="job", id=str(last), data=pub)
+        if row["state"] in TERMINAL_STATES:
+            yield ServerSentEvent(event="end", data={"id": job_id, "state": row["state"]})
+            return
+        await asyncio.sleep(EVENT_POLL_S)

@@ -1,0 +1,228 @@
+"""Every read and write of the job store. The API and the workers both call these; each write is one
+conditional UPDATE (compare-and-set on ``state`` and ``run_id``), so concurrent writers never
+overwrite each other and a superseded run can no longer change a job.
+
+Ownership: a run *claims* a job by writing a fresh ``run_id``; from then on only that run may write
+progress or the outcome. A resubmission (API restart, worker crash) claims again with a new id and so
+supersedes the old run, which notices (its writes match no row) and stops.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from typing import Any
+
+from sqlalchemy import Engine, case, func, insert, select, update
+
+from .models import ACTIVE_STATES, MAX_MESSAGES, TERMINAL_STATES, JobState, jobs
+
+__all__ = [
+    "new_job_id",
+    "create_job",
+    "get_job",
+    "list_jobs",
+    "claim_job",
+    "heartbeat",
+    "read_control",
+    "finish_job",
+    "request_cancel",
+    "fail_job",
+    "cancel_if_active",
+    "active_jobs",
+    "counts_by_state",
+    "durations",
+]
+
+
+def new_job_id() -> str:
+    return uuid.uuid4().hex
+
+
+def _row(r) -> dict[str, Any] | None:
+    return None if r is None else dict(r._mapping)
+
+
+def create_job(engine: Engine, kind: str, params: dict, job_id: str | None = None) -> dict:
+    now = time.time()
+    values = dict(
+        id=job_id or new_job_id(), kind=kind, state=JobState.queued.value, params=params, progress=0.0,
+        message="queued", messages=[{"t": now, "p": 0.0, "m": "queued"}], created_at=now, updated_at=now,
+        attempts=0, cancel_requested=False, revision=1,
+    )
+    with engine.begin() as conn:
+        conn.execute(insert(jobs).values(**values))
+    return values | {"error": None, "started_at": None, "finished_at": None, "heartbeat_at": None,
+                     "run_id": None, "worker": None, "summary": None, "artifacts": None}
+
+
+def get_job(engine: Engine, job_id: str) -> dict | None:
+    with engine.connect() as conn:
+        return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
+
+
+def list_jobs(engine: Engine, *, state: str | None = None, kind: str | None = None, limit: int = 50,
+              offset: int = 0) -> tuple[list[dict], int]:
+    """Newest first."""
+    cond = []
+    if state:
+        cond.append(jobs.c.state == state)
+    if kind:
+        cond.append(jobs.c.kind == kind)
+    with engine.connect() as conn:
+        total = conn.execute(select(func.count()).select_from(jobs).where(*cond)).scalar_one()
+        rows = conn.execute(
+            select(jobs).where(*cond).order_by(jobs.c.created_at.desc(), jobs.c.id).limit(limit).offset(offset)
+        ).all()
+    return [_row(r) for r in rows], int(total)
+
+
+def claim_job(engine: Engine, job_id: str, run_id: str, worker: str) -> dict | None:
+    """Take ownership of a queued or running job for a new run. None if the job is terminal, unknown
+    or cancel was requested (then it is marked cancelled here)."""
+    now = time.time()
+    with engine.begin() as conn:
+        res = conn.execute(
+            update(jobs)
+            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(False))
+            .values(state=JobState.running.value, run_id=run_id, worker=worker, started_at=now, heartbeat_at=now,
+                    updated_at=now, attempts=jobs.c.attempts + 1, revision=jobs.c.revision + 1, progress=0.0,
+                    message="running", error=None)
+        )
+        if res.rowcount != 1:
+            conn.execute(
+                update(jobs)
+                .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True))
+                .values(state=JobState.cancelled.value, finished_at=now, updated_at=now,
+                        revision=jobs.c.revision + 1, message="cancelled")
+            )
+            return None
+        return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
+
+
+def heartbeat(engine: Engine, job_id: str, run_id: str, *, progress: float | None = None,
+              message: str | None = None, messages: list | None = None) -> bool:
+    """Record liveness (and progress) of the owning run. False: this run no longer owns the job."""
+    now = time.time()
+    values: dict[str, Any] = {"heartbeat_at": now}
+    if progress is not None:
+        values.update(progress=float(progress), updated_at=now, revision=jobs.c.revision + 1)
+    if message is not None:
+        values["message"] = message
+    if messages is not None:
+        values["messages"] = messages[-MAX_MESSAGES:]
+    with engine.begin() as conn:
+        res = conn.execute(
+            update(jobs)
+            .where(jobs.c.id == job_id, jobs.c.run_id == run_id, jobs.c.state == JobState.running.value)
+            .values(**values)
+        )
+    return res.rowcount == 1
+
+
+def read_control(engine: Engine, job_id: str) -> tuple[str | None, str | None, bool]:
+    """(state, run_id, cancel_requested) of a job; (None, None, False) if it vanished."""
+    with engine.connect() as conn:
+        r = conn.execute(
+            select(jobs.c.state, jobs.c.run_id, jobs.c.cancel_requested).where(jobs.c.id == job_id)
+        ).first()
+    return (None, None, False) if r is None else (r.state, r.run_id, bool(r.cancel_requested))
+
+
+def finish_job(engine: Engine, job_id: str, run_id: str, state: str, *, summary: dict | None = None,
+               artifacts: dict | None = None, error: str | None = None, message: str | None = None,
+               messages: list | None = None, progress: float | None = None) -> bool:
+    """The owning run writes the outcome. Idempotent: False (and nothing written) when the job is no
+    longer running under ``run_id`` (already finished, cancelled or superseded)."""
+    assert state in TERMINAL_STATES
+    now = time.time()
+    values: dict[str, Any] = dict(state=state, finished_at=now, updated_at=now, heartbeat_at=now,
+                                  revision=jobs.c.revision + 1, message=message or state)
+    if summary is not None:
+        values["summary"] = summary
+    if artifacts is not None:
+        values["artifacts"] = artifacts
+    if error is not None:
+        values["error"] = error
+    if messages is not None:
+        values["messages"] = messages[-MAX_MESSAGES:]
+    if progress is not None:
+        values["progress"] = progress
+    with engine.begin() as conn:
+        res = conn.execute(
+            update(jobs)
+            .where(jobs.c.id == job_id, jobs.c.run_id == run_id, jobs.c.state == JobState.running.value)
+            .values(**values)
+        )
+    return res.rowcount == 1
+
+
+def request_cancel(engine: Engine, job_id: str) -> dict | None:
+    """Flag a job for cancellation; a queued one becomes cancelled at once, a running one when its
+    worker notices (within a second). Terminal jobs are left as they are. None if unknown."""
+    now = time.time()
+    with engine.begin() as conn:
+        conn.execute(
+            update(jobs)
+            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(False))
+            .values(
+                cancel_requested=True, updated_at=now, revision=jobs.c.revision + 1,
+                state=case((jobs.c.state == JobState.queued.value, JobState.cancelled.value), else_=jobs.c.state),
+                finished_at=case((jobs.c.state == JobState.queued.value, now), else_=jobs.c.finished_at),
+                message=case((jobs.c.state == JobState.queued.value, "cancelled"), else_="cancel requested"),
+            )
+        )
+        return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
+
+
+def fail_job(engine: Engine, job_id: str, reason: str) -> bool:
+    """Mark an active job failed (from the API: the worker pool gave up on it)."""
+    now = time.time()
+    with engine.begin() as conn:
+        res = conn.execute(
+            update(jobs)
+            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES))
+            .values(state=JobState.failed.value, error=reason, finished_at=now, updated_at=now,
+                    revision=jobs.c.revision + 1, message="failed")
+        )
+    return res.rowcount == 1
+
+
+def cancel_if_active(engine: Engine, job_id: str) -> bool:
+    """Mark an active, cancel-requested job cancelled (its worker is gone)."""
+    now = time.time()
+    with engine.begin() as conn:
+        res = conn.execute(
+            update(jobs)
+            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True))
+            .values(state=JobState.cancelled.value, finished_at=now, updated_at=now,
+                    revision=jobs.c.revision + 1, message="cancelled")
+        )
+    return res.rowcount == 1
+
+
+def active_jobs(engine: Engine) -> list[dict]:
+    """Queued and running jobs, oldest first (id, state, kind, cancel_requested, heartbeat_at)."""
+    with engine.connect() as conn:
+        rows = conn.execute(
+            select(jobs.c.id, jobs.c.state, jobs.c.kind, jobs.c.cancel_requested, jobs.c.heartbeat_at)
+            .where(jobs.c.state.in_(ACTIVE_STATES)).order_by(jobs.c.created_at)
+        ).all()
+    return [_row(r) for r in rows]
+
+
+def counts_by_state(engine: Engine) -> list[tuple[str, str, int]]:
+    with engine.connect() as conn:
+        rows = conn.execute(select(jobs.c.kind, jobs.c.state, func.count()).group_by(jobs.c.kind, jobs.c.state))
+        return [(k, s, int(n)) for k, s, n in rows]
+
+
+def durations(engine: Engine) -> list[tuple[str, str, float]]:
+    """(kind, state, run seconds) of finished jobs that ran."""
+    with engine.connect() as conn:
+        rows = conn.execute(
+            select(jobs.c.kind, jobs.c.state, jobs.c.finished_at - jobs.c.started_at)
+            .where(jobs.c.state.in_(TERMINAL_STATES), jobs.c.started_at.is_not(None),
+                   jobs.c.finished_at.is_not(None))
+        )
+        return [(k, s, float(d)) for k, s, d in rows]

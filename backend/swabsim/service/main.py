@@ -1,0 +1,90 @@
+"""The FastAPI application: :func:`create_app` wires the config, the job store (migrated on start),
+the executor on the Dask pool, the routers, CORS, body limits and the error handlers."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+
+
+from fastapi import APIRouter, Depends, FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
+
+from .. import __version__
+from . import db
+from .api.deps import ServiceState, check_token
+from .api.errors import install_error_handlers
+from .api.routes import anatomies, jobs, paths, results, system
+from .core.config import ServiceConfig, load_config
+from .executor import Executor
+from .metrics import make_registry
+
+__all__ = ["create_app", "API_PREFIX"]
+
+log = logging.getLogger(__name__)
+
+API_PREFIX = "/api/v1"
+JSON_BODY_LIMIT = 1024 * 1024  # bytes, every route but the upload
+
+
+def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers: int | None = None) -> FastAPI:
+    """The app. ``scheduler``: a Dask scheduler address or cluster object; default the config's
+    (``SWABSIM_DASK_SCHEDULER``) or else a LocalCluster of ``n_workers`` processes started with
+    the app. The job store is migrated and unfinished jobs are resubmitted on start."""
+    config = config or load_config()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        from fastapi.concurrency import run_in_threadpool
+
+        await run_in_threadpool(db.migrate, config.database_url)
+        executor = Executor(config, scheduler=scheduler, n_workers=n_workers)
+        engine = db.get_engine(config.database_url)
+        state = ServiceState(config=config, engine=engine, executor=executor)
+        state.metrics_registry = make_registry(engine, executor)
+        app.state.swabsim = state
+        executor.start()
+        log.info("swabsim API up", extra={"database": engine.url.get_backend_name(), "data_dir": str(config.data_dir)})
+        try:
+            yield
+        finally:
+            await run_in_threadpool(executor.close)
+            log.info("swabsim API stopped")
+
+    app = FastAPI(
+        title="swabsim",
+        version=__version__,
+        description=(
+            "Simulate and optimise nasopharyngeal swab insertion paths. Jobs run on a Dask worker pool; "
+            "records live in SQL (SQLite by default, PostgreSQL at scale). SI units throughout. When "
+            "SWABSIM_API_TOKEN is set, every request that is not GET/HEAD/OPTIONS needs "
+            "`Authorization: Bearer <token>`."
+        ),
+        lifespan=lifespan,
+        dependencies=[Depends(check_token)],
+        max_body_size=JSON_BODY_LIMIT,
+    )
+    install_error_handlers(app)
+    if config.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(config.cors_origins), allow_methods=["*"],
+                           allow_headers=["Authorization", "Content-Type"], allow_credentials=False)
+
+    @app.middleware("http")
+    async def _request_log(request: Request, call_next):
+        t0 = time.perf_counter()
+        response = await call_next(request)
+        dt = time.perf_counter() - t0
+        if dt > 1.0 or response.status_code >= 500:
+            log.warning("slow or failed request", extra={"method": request.method, "path": request.url.path,
+                                                        "status": response.status_code, "seconds": round(dt, 3)})
+        return response
+
+    api = APIRouter(prefix=API_PREFIX)
+    for module in (jobs, results, anatomies, paths):
+        api.include_router(module.router)
+    app.include_router(api)
+    app.include_router(system.router)
+    return app
+
+
