@@ -18,6 +18,10 @@ complementarity problem (active set, f >= 0). Friction uses the predicted end-of
 velocity and is capped at |v_t| / c_kk (c_kk = t . V_kk t, the velocity response per unit force), so
 it can remove, but never reverse, a tangential velocity within a step. The normal forces are then
 re-solved with the friction force included in the prediction.
+
+The per-row solve is compiled (:mod:`._kernels`); queries of the field are skipped for points whose
+distance lower bound (last queried distance minus displacement since, the field being 1-Lipschitz)
+keeps them clear of tissue, which does not change the result.
 """
 
 from __future__ import annotations
@@ -27,7 +31,12 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["ContactParams", "ContactStep", "solve_contact"]
+__all__ = ["ContactParams", "QUERY_BUFFER"]
+
+#: a point whose distance lower bound exceeds r + this cannot touch tissue within one step
+#: (it would have to move faster than 1 m/s; the terminal speed at the largest allowed force is 1.25 m/s
+#: only with f_a = 1 N, so the engine also adds the largest displacement of the last step)
+QUERY_BUFFER = 1e-3
 
 
 @dataclass(frozen=True)
@@ -60,106 +69,3 @@ class ContactParams:
         if self.stiffness is not None:
             return float(self.stiffness)
         return self.tissue_modulus * swab_area / self.base_length
-
-
-@dataclass
-class ContactStep:
-    """Forces of one step for the rows that have candidate contacts.
-
-    rows (Bc,) indices into the batch; idx (Bc, m) sample-point indices (padded); valid (Bc, m);
-    force (Bc, m, 3) total point force in the local (i, j, k) frame; normal_force (Bc, m) >= 0."""
-
-    rows: np.ndarray
-    idx: np.ndarray
-    valid: np.ndarray
-    force: np.ndarray
-    normal_force: np.ndarray
-
-
-def _gather_blocks(W4: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """W4 (P, 3, P, 3), idx (Bc, m) -> (Bc, m, m, 3, 3) blocks W[idx_k, :, idx_l, :]."""
-    return W4[idx[:, :, None], :, idx[:, None, :], :]
-
-
-def _solve_normal(C: np.ndarray, rhs: np.ndarray, valid: np.ndarray, lam: float) -> np.ndarray:
-    """min-norm active-set solution of (I + lam C) f = lam rhs, f >= 0, on the valid entries."""
-    Bc, m = rhs.shape
-    active = valid & (rhs > 0)
-    eye = np.eye(m)
-    f = np.zeros((Bc, m))
-    for _ in range(m + 1):
-        A = np.where(active[:, :, None] & active[:, None, :], lam * C, 0.0) + eye
-        b = np.where(active, lam * rhs, 0.0)
-        f = np.linalg.solve(A, b[..., None])[..., 0]
-        neg = active & (f < 0.0)
-        if not neg.any():
-            break
-        active &= ~neg
-    return np.where(active, np.maximum(f, 0.0), 0.0)
-
-
-def solve_contact(
-    scheme: str,
-    lam: float,
-    mu: float,
-    depth: np.ndarray,
-    normal: np.ndarray,
-    dpos_free: np.ndarray | None,
-    vel_now: np.ndarray,
-    vel_free: np.ndarray | None,
-    W4: np.ndarray,
-    V4: np.ndarray,
-    rows: np.ndarray,
-    cand: np.ndarray,
-) -> ContactStep:
-    """Contact forces for the rows with candidate points.
-
-    depth (Bc, P): current penetration r - distance; normal (Bc, P, 3) local outward normals;
-    dpos_free (Bc, P, 3): free (no-contact) displacement of the points over the step (implicit only);
-    vel_now / vel_free (Bc, P, 3): point velocities now / at the end of a free step (local frame);
-    W4, V4 (P, 3, P, 3): displacement / velocity response per unit point force held over dt;
-    cand (Bc, P) bool: candidate points (at least one per row)."""
-    Bc, P = depth.shape
-    m = int(cand.sum(axis=1).max())
-    # padded index lists: candidates first (stable order), padding repeats index 0 and is masked
-    order = np.argsort(~cand, axis=1, kind="stable")[:, :m]
-    valid = np.take_along_axis(cand, order, axis=1)
-    idx = np.where(valid, order, 0)
-    take = lambda a: np.take_along_axis(a, idx[..., None], axis=1) if a.ndim == 3 else np.take_along_axis(a, idx, axis=1)  # noqa: E731
-    n = take(normal) * valid[..., None]
-    d = np.where(valid, take(depth), 0.0)
-
-    if scheme == "explicit":
-        fn = np.where(valid, lam * np.maximum(d, 0.0), 0.0)
-        v = take(vel_now)
-        vt = v - (v * n).sum(-1, keepdims=True) * n
-        speed = np.linalg.norm(vt, axis=-1)
-        tdir = np.where(speed[..., None] > 1e-12, vt / np.maximum(speed, 1e-300)[..., None], 0.0)
-        force = fn[..., None] * n - (mu * fn)[..., None] * tdir
-        return ContactStep(rows, idx, valid, force * valid[..., None], fn)
-
-    Wb = _gather_blocks(W4, idx)  # (Bc, m, m, 3, 3)
-    C = np.einsum("bkc,bklcd,bld->bkl", n, Wb, n)
-    d_pred = d - (take(dpos_free) * n).sum(-1)
-    fn = _solve_normal(C, d_pred, valid, lam)
-    ff = np.zeros_like(n)
-    if mu > 0 and (fn > 0).any():
-        Vb = _gather_blocks(V4, idx)
-        v_end = take(vel_free) + np.einsum("bklcd,bl,bld->bkc", Vb, fn, n)
-        vt = v_end - (v_end * n).sum(-1, keepdims=True) * n
-        speed = np.linalg.norm(vt, axis=-1)
-        moving = (speed > 1e-12) & (fn > 0)
-        tdir = np.where(moving[..., None], vt / np.maximum(speed, 1e-300)[..., None], 0.0)
-        diag = Vb[:, np.arange(m), np.arange(m)]  # (Bc, m, 3, 3)
-        ckk = np.einsum("bkc,bkcd,bkd->bk", tdir, diag, tdir)
-        cap = np.where(ckk > 0, speed / np.maximum(ckk, 1e-300), np.inf)
-        fmag = np.where(moving, np.minimum(mu * fn, cap), 0.0)
-        ff = -fmag[..., None] * tdir
-        # re-solve the normal forces with friction's displacement included in the prediction
-        d_pred2 = d_pred - np.einsum("bkc,bklcd,bld->bk", n, Wb, ff)
-        fn = _solve_normal(C, d_pred2, valid, lam)
-        fmag2 = np.linalg.norm(ff, axis=-1)
-        scale = np.where(fmag2 > mu * fn, mu * fn / np.maximum(fmag2, 1e-300), 1.0)
-        ff = ff * scale[..., None]
-    force = fn[..., None] * n + ff
-    return ContactStep(rows, idx, valid, force * valid[..., None], fn)

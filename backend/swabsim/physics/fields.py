@@ -12,6 +12,7 @@ and ``--anatomy halfspace|bent_tube|narrow_tube``; mesh-based fields live in :mo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -90,7 +91,7 @@ class BentTubeField:
     bend_angle: float = np.deg2rad(15.0)
     exit_length: float = 0.04
 
-    @property
+    @cached_property
     def _pieces(self):
         a0 = np.zeros(3)
         a1 = np.array([self.straight, 0.0, 0.0])
@@ -122,16 +123,14 @@ class BentTubeField:
         return cands[np.argmin(d2, axis=0), np.arange(len(p))]
 
     def query(self, points):
-        p = np.asarray(points, dtype=float)
-        c = self.closest_centreline(p)
-        rel = p - c
-        rho = np.linalg.norm(rel, axis=1)
-        safe = np.where(rho > 1e-12, rho, 1.0)
-        normal = -rel / safe[:, None]  # towards the centreline = from tissue into air
-        normal[rho <= 1e-12] = (0.0, 0.0, 1.0)
-        dist = self.radius - rho
-        outside = p[:, 0] < 0.0
-        dist = np.where(outside, FAR, dist)
+        from ._kernels import bent_tube_query  # compiled; same geometry as closest_centreline
+
+        p = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+        dist = np.empty(len(p))
+        normal = np.empty((len(p), 3))
+        a0, a1, centre, a2, a3 = self._pieces
+        bent_tube_query(p, a0, a1, centre, a2, a3, self.bend_radius, self.bend_angle, self.radius, FAR,
+                        dist, normal)
         return dist, normal
 
 
@@ -215,3 +214,7 @@ class EllipseTarget:
 
     def reached(self, tips):
         return self.distance(tips) <= self.tolerance
+
+    def bound(self) -> tuple[np.ndarray, float]:
+        """A sphere (center, radius) outside which the target is never reached (a cheap pre-test)."""
+        return np.asarray(self.center, float), float(max(self.semi_axes) + self.tolerance) * 1.01

@@ -21,8 +21,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .beam import BeamModel, SwabParams
-from .contact import ContactParams, solve_contact
-from .fields import CollisionField, Target
+from ._kernels import step_post, step_pre
+from .contact import QUERY_BUFFER, ContactParams
+from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
 
 __all__ = ["Engine", "simulate", "simulate_batch", "SimResult", "BatchResult", "Trace", "insertion_frame"]
@@ -172,15 +173,34 @@ class Engine:
         self.betaGT = np.ascontiguousarray((prop.beta @ Gf.T).T)  # (3P, 2nq)
         W = Gf @ prop.beta[:nq] @ Gf.T
         V = Gf @ prop.beta[nq:] @ Gf.T
-        self.W4 = W.reshape(self.P, 3, self.P, 3)
-        self.V4 = V.reshape(self.P, 3, self.P, 3)
+        self.W = np.ascontiguousarray(W)
+        self.V = np.ascontiguousarray(V)
+        # bound of a sample point's displacement per unit of the largest |dq| (for query skipping)
+        self._move_gain = float(np.abs(Gf).sum(axis=1).max()) + 1.0
         self.lam = self.contact.spring(self.swab.area)
         self.radius = self.swab.radius
         self.X0 = np.zeros((self.P, 3))
         self.X0[:, 0] = m.sample_x
         Sv, Sw, Wq = m.slope_maps
-        self._SvT, self._SwT, self._WqT = Sv.T.copy(), Sw.T.copy(), Wq.T.copy()
+        self._SvT, self._SwT, self._WqT = (np.ascontiguousarray(a.T) for a in (Sv, Sw, Wq))
         self._KkT = np.ascontiguousarray(m.K_kappa)
+        self._csr = {name: _csr(mat) for name, mat in (("G", Gf), ("Sv", Sv), ("Sw", Sw), ("Wq", Wq),
+                                                        ("Kk", m.K_kappa))}
+
+    @staticmethod
+    def _target_spec(target) -> tuple[int, np.ndarray, bool]:
+        """Compiled form of the target: (mode, parameters, needs the Python-side check)."""
+        if target is None:
+            return 0, np.zeros(1), False
+        if isinstance(target, EllipseTarget):
+            basis = target._basis
+            par = np.concatenate([np.asarray(target.center, float), basis.ravel(),
+                                  np.asarray(target.semi_axes, float), [float(target.tolerance)]])
+            return 1, par, False
+        if isinstance(target, PlaneTarget):
+            n = np.asarray(target.normal, float)
+            return 2, np.concatenate([np.asarray(target.point, float), n / np.linalg.norm(n)]), False
+        return 0, np.zeros(1), True
 
     # -- kinematics --------------------------------------------------------------------------------
     def local_positions(self, q: np.ndarray) -> np.ndarray:
@@ -221,119 +241,75 @@ class Engine:
             raise ValueError("start/end/force: must be finite")
         if not (np.isfinite(time_limit) and time_limit > 0):
             raise ValueError(f"time_limit: must be finite and > 0, got {time_limit}")
-        R = insertion_frame(starts, ends)  # (B, 3, 3) rows i, j, k
-        b0 = starts - self.swab.length * R[:, 0]
-        nq, P, dt, lam, mu = self.nq, self.P, self.dt, self.lam, self.contact.friction
-        scheme = self.contact.scheme
+        R = np.ascontiguousarray(insertion_frame(starts, ends))  # (B, 3, 3) rows i, j, k
+        b0 = np.ascontiguousarray(starts - self.swab.length * R[:, 0])
+        nq, P, dt = self.nq, self.P, self.dt
+        implicit = self.contact.scheme == "implicit"
         max_steps = int(math.ceil(time_limit / dt - 1e-9))
         stride = max(1, int(round(trace_every / dt)))
+        t_mode, t_par, generic_target = self._target_spec(target)
 
         Z = np.zeros((B, 2 * nq))
-        act = np.arange(B)  # rows still running
-        energy = np.zeros(B)
+        Zfree = np.zeros((B, 2 * nq))
+        faB = np.ascontiguousarray(forces[:, None] * self.beta0[None, :])
+        alive = np.ones(B, bool)
         reached = np.zeros(B, bool)
         diverged = np.zeros(B, bool)
         t_reach = np.full(B, np.nan)
-        steps = np.zeros(B, int)
-        fsum = np.zeros(B)
-        fmax = np.zeros(B)
-        n_contact_steps = np.zeros(B, int)
-        n_onsets = np.zeros(B, int)
-        in_contact_prev = np.zeros((B, P), bool)
-        final_tip = starts.copy()
+        final_tip = np.zeros((B, 3))
+        energy, steps = np.zeros(B), np.zeros(B, np.int64)
+        fsum, fmax = np.zeros(B), np.zeros(B)
+        csteps, onsets = np.zeros(B, np.int64), np.zeros(B, np.int64)
+        icprev = np.zeros((B, P), bool)
+        qpos = np.zeros((B, P, 3))
+        qdist = np.full((B, P), -np.inf if field is not None else np.inf)
+        move = np.zeros(B)
+        world = np.zeros((B, P, 3))
+        need = np.zeros(B, bool)
+        force_local = np.zeros((B, P, 3))
+        in_contact = np.zeros((B, P), bool)
+        ftot = np.zeros(B)
+        U_now = np.zeros(B)
+        no_dist, no_nrm = np.zeros((0, P)), np.zeros((0, P, 3))
         frames: list[tuple] = []
-        fa_beta = forces[:, None] * self.beta0[None, :]
-
+        nodes_idx = self.model.node_sample_index
+        k = self._csr
         for step in range(max_steps + 1):
-            if len(act) == 0:
+            nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
+                             alive, step, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move, self.radius,
+                             QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now)
+            if generic_target and step > 0:
+                hit = alive & np.asarray(target.reached(final_tip), bool)
+                if hit.any():  # step_pre already counted this step's energy: take it back
+                    energy[hit] -= dt * U_now[hit]
+                    steps[hit] -= 1
+                    reached[hit] = True
+                    t_reach[hit] = step * dt
+                    alive[hit] = False
+                    nneed = int((need & alive).sum())
+                    need &= alive
+            if step == max_steps or not alive.any():
                 break
-            Za = Z[act]
-            q = Za[:, :nq]
-            loc = self.local_positions(q)
-            Ra = R[act]
-            world = b0[act, None, :] + np.einsum("bpc,bcd->bpd", loc, Ra)
-            tip = world[:, -1, :]
-            final_tip[act] = tip
-            if step > 0 and target is not None:
-                done = target.reached(tip)
-                if done.any():
-                    rows = act[done]
-                    reached[rows] = True
-                    t_reach[rows] = step * dt
-                    keep = ~done
-                    act, Za, q, loc, Ra, world = act[keep], Za[keep], q[keep], loc[keep], Ra[keep], world[keep]
-                    if len(act) == 0:
-                        break
-            if step == max_steps:
-                break
-            U = self.strain_energy(q)
-            bad = ~np.isfinite(U) | (U > DIVERGED_ENERGY)
-            if bad.any():
-                diverged[act[bad]] = True
-                keep = ~bad
-                act, Za, q, loc, Ra, world, U = act[keep], Za[keep], q[keep], loc[keep], Ra[keep], world[keep], U[keep]
-                if len(act) == 0:
-                    break
-            energy[act] += dt * U
-            steps[act] += 1
-
-            Zfree = Za @ self.PhiT + fa_beta[act]
-            point_force = None
-            in_contact = np.zeros((len(act), P), bool)
-            if field is not None:
-                dist, nrm = field.query(world.reshape(-1, 3))
-                depth = self.radius - dist.reshape(len(act), P)
-                near = depth > -2e-3  # only points within 2 mm of tissue can touch in one step
-                rows_c = np.nonzero(near.any(axis=1))[0]
-                if len(rows_c):
-                    nloc = np.einsum("bpd,bcd->bpc", nrm.reshape(len(act), P, 3)[rows_c], Ra[rows_c])
-                    dZ = Zfree[rows_c] - Za[rows_c]
-                    dpos = (dZ[:, :nq] @ self.GfT).reshape(len(rows_c), P, 3)
-                    d_rows = depth[rows_c]
-                    if scheme == "implicit":
-                        cand = (d_rows - (dpos * nloc).sum(-1)) > 0.0
-                        cand |= d_rows > 0.0
-                    else:
-                        cand = d_rows > 0.0
-                    has = cand.any(axis=1)
-                    if has.any():
-                        rc = rows_c[has]
-                        vnow = (Za[rc, nq:] @ self.GfT).reshape(len(rc), P, 3)
-                        vfree = (Zfree[rc, nq:] @ self.GfT).reshape(len(rc), P, 3)
-                        cs = solve_contact(
-                            scheme, lam, mu, d_rows[has], nloc[has], dpos[has], vnow, vfree,
-                            self.W4, self.V4, rc, cand[has],
-                        )
-                        point_force = np.zeros((len(act), P, 3))
-                        pf = np.zeros((len(rc), P, 3))
-                        for col in range(cs.idx.shape[1]):  # m is small (contacts per row)
-                            sel = cs.valid[:, col]
-                            pf[sel, cs.idx[sel, col]] += cs.force[sel, col]
-                        point_force[rc] = pf
-                        Zfree[rc] += pf.reshape(len(rc), -1) @ self.betaGT
-                        in_contact[rc] = np.linalg.norm(pf, axis=-1) > 0.0
-            Z[act] = Zfree
-
-            if point_force is not None:
-                ftot = np.linalg.norm(point_force, axis=-1).sum(axis=1)
-                fsum[act] += ftot * dt
-                fmax[act] = np.maximum(fmax[act], ftot)
-                n_contact_steps[act] += in_contact.any(axis=1)
-                n_onsets[act] += (in_contact & ~in_contact_prev[act]).sum(axis=1)
-                in_contact_prev[act] = in_contact
+            if nneed:
+                pts = world[need].reshape(-1, 3)
+                dist, nrm = field.query(pts)
+                dist = np.ascontiguousarray(dist, dtype=float).reshape(nneed, P)
+                nrm = np.ascontiguousarray(nrm, dtype=float).reshape(nneed, P, 3)
             else:
-                ftot = np.zeros(len(act))
-                in_contact_prev[act] = False
-
+                dist, nrm = no_dist, no_nrm
+            step_post(implicit, self.lam, self.contact.friction, self.radius, QUERY_BUFFER, Z, Zfree, k["G"], R,
+                      self.W, self.V, self.betaGT, alive, need, world, dist, nrm, qpos, qdist, move,
+                      self._move_gain, fsum, fmax, csteps, onsets, icprev, dt, force_local, in_contact, ftot)
             if record_trace and step % stride == 0:
-                pw = (np.einsum("bpc,bcd->bpd", point_force, Ra) if point_force is not None
-                      else np.zeros((len(act), P, 3)))
-                frames.append((step * dt, act.copy(), world[:, self.model.node_sample_index].copy(),
-                               in_contact.copy(), pw, U.copy(), ftot.copy()))
+                rows = np.nonzero(alive)[0]
+                frames.append((step * dt, rows, world[rows][:, nodes_idx], in_contact[rows].copy(),
+                               np.einsum("bpc,bcd->bpd", force_local[rows], R[rows]),
+                               U_now[rows].copy(), ftot[rows].copy()))
             if progress is not None and step % 250 == 0:
                 progress(step / max_steps)
             if should_stop is not None and step % 250 == 0 and should_stop():
                 raise InterruptedError("simulation stopped by request")
+        n_contact_steps, n_onsets = csteps, onsets
 
         T = np.where(reached, t_reach, np.maximum(steps, 1) * dt)
         mean_energy = energy / T
@@ -365,6 +341,13 @@ class Engine:
                 sample_x=self.model.sample_x.copy(), node_sample_index=self.model.node_sample_index.copy(),
             ))
         return out
+
+
+def _csr(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    import scipy.sparse
+
+    c = scipy.sparse.csr_matrix(np.where(np.abs(mat) > 0, mat, 0.0))
+    return (c.indptr.astype(np.int64), c.indices.astype(np.int64), c.data.astype(float))
 
 
 _ENGINES: dict = {}

@@ -1,0 +1,396 @@
+"""Compiled (numba) inner loops of the contact solve. Pure functions on arrays; see contact.py for
+the law they implement. Compiled once per machine (cache=True)."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["contact_forces"]
+
+
+@numba.njit(cache=True)
+def _solve_active(C, rhs, lam, m):
+    """Active-set solution of (I + lam C) f = lam rhs with f >= 0 (m x m, m small)."""
+    active = np.zeros(m, np.bool_)
+    for k in range(m):
+        active[k] = rhs[k] > 0.0
+    f = np.zeros(m)
+    for _it in range(m + 1):
+        idx = np.nonzero(active)[0]
+        na = idx.size
+        f[:] = 0.0
+        if na == 0:
+            return f
+        A = np.empty((na, na))
+        b = np.empty(na)
+        for a in range(na):
+            b[a] = lam * rhs[idx[a]]
+            for c in range(na):
+                A[a, c] = lam * C[idx[a], idx[c]]
+            A[a, a] += 1.0
+        x = np.linalg.solve(A, b)
+        neg = False
+        for a in range(na):
+            if x[a] < 0.0:
+                active[idx[a]] = False
+                neg = True
+        if not neg:
+            for a in range(na):
+                f[idx[a]] = x[a]
+            return f
+    return f
+
+
+@numba.njit(cache=True)
+def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out):
+    """Point forces (local frame) for rows of a batch.
+
+    depth (B, P) current penetration; nrm (B, P, 3) local outward normals; dpos (B, P, 3) free-step
+    displacement; vnow, vfree (B, P, 3) point velocities now / after a free step; W, V (3P, 3P)
+    displacement / velocity response per unit point force held over the step; cand (B, P) bool.
+    Writes out (B, P, 3) and returns the number of active contacts per row."""
+    B, P = depth.shape
+    nact = np.zeros(B, np.int64)
+    for b in range(B):
+        for p in range(P):
+            out[b, p, 0] = 0.0
+            out[b, p, 1] = 0.0
+            out[b, p, 2] = 0.0
+        ids = np.nonzero(cand[b])[0]
+        m = ids.size
+        if m == 0:
+            continue
+        n = np.empty((m, 3))
+        for k in range(m):
+            n[k] = nrm[b, ids[k]]
+        if not implicit:
+            for k in range(m):
+                p = ids[k]
+                fn = lam * max(depth[b, p], 0.0)
+                if fn <= 0.0:
+                    continue
+                vn = vnow[b, p, 0] * n[k, 0] + vnow[b, p, 1] * n[k, 1] + vnow[b, p, 2] * n[k, 2]
+                vt = vnow[b, p] - vn * n[k]
+                sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
+                for c in range(3):
+                    out[b, p, c] = fn * n[k, c] - (mu * fn * vt[c] / sp if sp > 1e-12 else 0.0)
+                nact[b] += 1
+            continue
+        # implicit: compliance C_kl = n_k . W_kl n_l and predicted end-of-step depth
+        C = np.empty((m, m))
+        for k in range(m):
+            pk = 3 * ids[k]
+            for l in range(m):
+                pl = 3 * ids[l]
+                s = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        s += n[k, c] * W[pk + c, pl + d] * n[l, d]
+                C[k, l] = s
+        dpred = np.empty(m)
+        for k in range(m):
+            p = ids[k]
+            dpred[k] = depth[b, p] - (dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2])
+        fn = _solve_active(C, dpred, lam, m)
+        ff = np.zeros((m, 3))
+        anyf = False
+        for k in range(m):
+            if fn[k] > 0.0:
+                anyf = True
+        if mu > 0.0 and anyf:
+            for k in range(m):
+                if fn[k] <= 0.0:
+                    continue
+                pk = 3 * ids[k]
+                v = vfree[b, ids[k]].copy()
+                for l in range(m):
+                    if fn[l] <= 0.0:
+                        continue
+                    pl = 3 * ids[l]
+                    for c in range(3):
+                        for d in range(3):
+                            v[c] += V[pk + c, pl + d] * fn[l] * n[l, d]
+                vn = v[0] * n[k, 0] + v[1] * n[k, 1] + v[2] * n[k, 2]
+                vt = v - vn * n[k]
+                sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
+                if sp <= 1e-12:
+                    continue
+                t = vt / sp
+                ckk = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        ckk += t[c] * V[pk + c, pk + d] * t[d]
+                fmag = mu * fn[k]
+                if ckk > 0.0:
+                    fmag = min(fmag, sp / ckk)
+                ff[k] = -fmag * t
+            # re-solve the normal forces with friction's displacement in the prediction
+            for k in range(m):
+                pk = 3 * ids[k]
+                s = 0.0
+                for l in range(m):
+                    pl = 3 * ids[l]
+                    for c in range(3):
+                        for d in range(3):
+                            s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
+                dpred[k] -= s
+            fn = _solve_active(C, dpred, lam, m)
+            for k in range(m):
+                fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
+                lim = mu * fn[k]
+                if fm > lim:
+                    scale = lim / fm if fm > 0 else 0.0
+                    for c in range(3):
+                        ff[k, c] *= scale
+        for k in range(m):
+            if fn[k] <= 0.0 and ff[k, 0] == 0.0 and ff[k, 1] == 0.0 and ff[k, 2] == 0.0:
+                continue
+            p = ids[k]
+            for c in range(3):
+                out[b, p, c] = fn[k] * n[k, c] + ff[k, c]
+            nact[b] += 1
+    return nact
+
+
+@numba.njit(cache=True)
+def _csr_dot(indptr, indices, data, x, out):
+    """out = A x for a CSR matrix A."""
+    for r in range(out.shape[0]):
+        acc = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            acc += data[j] * x[indices[j]]
+        out[r] = acc
+
+
+@numba.njit(cache=True)
+def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, dt, t_mode, t_par, diverge_energy,
+             qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
+             world, Zfree, need, U_out):
+    """First half of a step for every alive row: positions, arrival and divergence checks, energy
+    accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
+    points may be within reach of tissue (field query needed). Returns the number of rows to query.
+
+    G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data). t_mode: 0 none, 1 ellipse patch,
+    2 plane; t_par its parameters (see Engine._target_spec)."""
+    B = Z.shape[0]
+    nq = Z.shape[1] // 2
+    P = X0.shape[0]
+    nQ = Sv[0].shape[0] - 1
+    disp = np.empty(3 * P)
+    sv = np.empty(nQ)
+    sw = np.empty(nQ)
+    s2 = np.empty(nQ)
+    h = np.empty(P)
+    kq = np.empty(nq - 1)
+    nneed = 0
+    for b in range(B):
+        need[b] = False
+        if not alive[b]:
+            continue
+        q = Z[b, :nq]
+        _csr_dot(G[0], G[1], G[2], q, disp)
+        _csr_dot(Sv[0], Sv[1], Sv[2], q, sv)
+        _csr_dot(Sw[0], Sw[1], Sw[2], q, sw)
+        for r in range(nQ):
+            s2[r] = sv[r] * sv[r] + sw[r] * sw[r]
+        _csr_dot(Wq[0], Wq[1], Wq[2], s2, h)
+        for p in range(P):
+            lx = X0[p, 0] + disp[3 * p] - h[p]
+            ly = X0[p, 1] + disp[3 * p + 1]
+            lz = X0[p, 2] + disp[3 * p + 2]
+            for c in range(3):
+                world[b, p, c] = b0[b, c] + lx * R[b, 0, c] + ly * R[b, 1, c] + lz * R[b, 2, c]
+        tx, ty, tz = world[b, P - 1, 0], world[b, P - 1, 1], world[b, P - 1, 2]
+        tip_out[b, 0], tip_out[b, 1], tip_out[b, 2] = tx, ty, tz
+        if step > 0 and t_mode != 0:
+            rx, ry, rz = tx - t_par[0], ty - t_par[1], tz - t_par[2]
+            if t_mode == 1:  # ellipse patch: basis rows a0, a1, normal in t_par[3:12]; sa, sb, tol
+                la = rx * t_par[3] + ry * t_par[4] + rz * t_par[5]
+                lb = rx * t_par[6] + ry * t_par[7] + rz * t_par[8]
+                ln = rx * t_par[9] + ry * t_par[10] + rz * t_par[11]
+                qn = np.sqrt((la / t_par[12]) ** 2 + (lb / t_par[13]) ** 2)
+                sc = 1.0 / qn if qn > 1.0 else 1.0
+                d = np.sqrt((la * (1 - sc)) ** 2 + (lb * (1 - sc)) ** 2 + ln * ln)
+                hit = d <= t_par[14]
+            else:  # plane: normal in t_par[3:6]
+                hit = rx * t_par[3] + ry * t_par[4] + rz * t_par[5] >= 0.0
+            if hit:
+                reached[b] = True
+                t_reach[b] = step * dt
+                alive[b] = False
+                continue
+        _csr_dot(Kk[0], Kk[1], Kk[2], Z[b, 1:nq], kq)
+        u = 0.0
+        for j in range(nq - 1):
+            u += Z[b, 1 + j] * kq[j]
+        u *= 0.5
+        U_out[b] = u
+        if not (u <= diverge_energy):  # also catches NaN
+            diverged[b] = True
+            alive[b] = False
+            continue
+        energy[b] += dt * u
+        steps[b] += 1
+        # field query needed? (distance lower bound: last distance - displacement since)
+        margin = buffer + 2.0 * move[b]
+        for p in range(P):
+            dx = world[b, p, 0] - qpos[b, p, 0]
+            dy = world[b, p, 1] - qpos[b, p, 1]
+            dz = world[b, p, 2] - qpos[b, p, 2]
+            if qdist[b, p] - np.sqrt(dx * dx + dy * dy + dz * dz) - radius < margin:
+                need[b] = True
+                nneed += 1
+                break
+    # free step for the alive rows (one matrix product when all rows are alive)
+    n_alive = 0
+    for b in range(B):
+        if alive[b]:
+            n_alive += 1
+    if n_alive == B:
+        Zfree[:, :] = np.dot(Z, PhiT)
+    elif n_alive > 0:
+        idx = np.nonzero(alive)[0]
+        sub = np.empty((n_alive, Z.shape[1]))
+        for a in range(n_alive):
+            sub[a] = Z[idx[a]]
+        res = np.dot(sub, PhiT)
+        for a in range(n_alive):
+            Zfree[idx[a]] = res[a]
+    for b in range(B):
+        if alive[b]:
+            for j in range(Z.shape[1]):
+                Zfree[b, j] += faB[b, j]
+    return nneed
+
+
+@numba.njit(cache=True)
+def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, world,
+              dist, nrm_world, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
+              force_local, in_contact, ftot):
+    """Second half of a step: contact forces for the queried rows (dist (nneed, P), nrm_world
+    (nneed, P, 3) in the order of ``need``), added to Zfree; statistics; Z <- Zfree for alive rows."""
+    B = Z.shape[0]
+    P = world.shape[1]
+    nq = Z.shape[1] // 2
+    dposf = np.empty(3 * P)
+    vnowf = np.empty(3 * P)
+    vfreef = np.empty(3 * P)
+    dq = np.empty(nq)
+    depth = np.empty((1, P))
+    nl = np.empty((1, P, 3))
+    dpos = np.empty((1, P, 3))
+    vnow = np.empty((1, P, 3))
+    vfree = np.empty((1, P, 3))
+    cand = np.zeros((1, P), np.bool_)
+    out = np.zeros((1, P, 3))
+    k = 0
+    for b in range(B):
+        ftot[b] = 0.0
+        for p in range(P):
+            in_contact[b, p] = False
+            force_local[b, p, 0] = 0.0
+            force_local[b, p, 1] = 0.0
+            force_local[b, p, 2] = 0.0
+        if not alive[b]:
+            continue
+        if need[b]:
+            row = k
+            k += 1
+            margin = buffer + 2.0 * move[b]
+            near = False
+            for p in range(P):
+                qdist[b, p] = dist[row, p]
+                for c in range(3):
+                    qpos[b, p, c] = world[b, p, c]
+                if radius - dist[row, p] > -margin:
+                    near = True
+            if near:
+                for j in range(nq):
+                    dq[j] = Zfree[b, j] - Z[b, j]
+                _csr_dot(G[0], G[1], G[2], dq, dposf)
+                _csr_dot(G[0], G[1], G[2], Z[b, nq:], vnowf)
+                _csr_dot(G[0], G[1], G[2], Zfree[b, nq:], vfreef)
+                anyc = False
+                for p in range(P):
+                    depth[0, p] = radius - dist[row, p]
+                    for c in range(3):
+                        nl[0, p, c] = (nrm_world[row, p, 0] * R[b, c, 0] + nrm_world[row, p, 1] * R[b, c, 1]
+                                       + nrm_world[row, p, 2] * R[b, c, 2])
+                        dpos[0, p, c] = dposf[3 * p + c]
+                        vnow[0, p, c] = vnowf[3 * p + c]
+                        vfree[0, p, c] = vfreef[3 * p + c]
+                    pred = depth[0, p] - (dpos[0, p, 0] * nl[0, p, 0] + dpos[0, p, 1] * nl[0, p, 1]
+                                          + dpos[0, p, 2] * nl[0, p, 2])
+                    cand[0, p] = depth[0, p] > 0.0 or (implicit and pred > 0.0)
+                    anyc = anyc or cand[0, p]
+                if anyc:
+                    contact_forces(implicit, lam, mu, depth, nl, dpos, vnow, vfree, W, V, cand, out)
+                    for p in range(P):
+                        fx, fy, fz = out[0, p, 0], out[0, p, 1], out[0, p, 2]
+                        if fx == 0.0 and fy == 0.0 and fz == 0.0:
+                            continue
+                        in_contact[b, p] = True
+                        ftot[b] += np.sqrt(fx * fx + fy * fy + fz * fz)
+                        force_local[b, p, 0] = fx
+                        force_local[b, p, 1] = fy
+                        force_local[b, p, 2] = fz
+                        for j in range(Zfree.shape[1]):
+                            Zfree[b, j] += (betaGT[3 * p, j] * fx + betaGT[3 * p + 1, j] * fy
+                                            + betaGT[3 * p + 2, j] * fz)
+        # statistics and state update
+        anyc_row = False
+        for p in range(P):
+            if in_contact[b, p]:
+                anyc_row = True
+                if not icprev[b, p]:
+                    onsets[b] += 1
+            icprev[b, p] = in_contact[b, p]
+        if anyc_row:
+            csteps[b] += 1
+            fsum[b] += ftot[b] * dt
+            if ftot[b] > fmax[b]:
+                fmax[b] = ftot[b]
+        mv = 0.0
+        for j in range(nq):
+            d = abs(Zfree[b, j] - Z[b, j])
+            if d > mv:
+                mv = d
+            Z[b, j] = Zfree[b, j]
+        for j in range(nq, 2 * nq):
+            Z[b, j] = Zfree[b, j]
+        move[b] = mv * move_gain
+
+
+@numba.njit(cache=True)
+def bent_tube_query(points, a0, a1, centre, a2, a3, bend_radius, bend_angle, radius, far, dist, normal):
+    """Distance field of the bent tube (see fields.BentTubeField); writes dist (P,), normal (P, 3)."""
+    for i in range(points.shape[0]):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        bx, by, bz = 0.0, 0.0, 0.0
+        bd = np.inf
+        for seg in range(2):
+            a = a0 if seg == 0 else a2
+            b = a1 if seg == 0 else a3
+            abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+            t = ((px - a[0]) * abx + (py - a[1]) * aby + (pz - a[2]) * abz) / (abx * abx + aby * aby + abz * abz)
+            t = min(max(t, 0.0), 1.0)
+            cx, cy, cz = a[0] + t * abx, a[1] + t * aby, a[2] + t * abz
+            d2 = (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
+            if d2 < bd:
+                bd, bx, by, bz = d2, cx, cy, cz
+        ang = np.arctan2(px - centre[0], -(pz - centre[2]))
+        ang = min(max(ang, 0.0), bend_angle)
+        cx = centre[0] + bend_radius * np.sin(ang)
+        cy = centre[1]
+        cz = centre[2] - bend_radius * np.cos(ang)
+        d2 = (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
+        if d2 < bd:
+            bx, by, bz = cx, cy, cz
+        rx, ry, rz = px - bx, py - by, pz - bz
+        rho = np.sqrt(rx * rx + ry * ry + rz * rz)
+        if rho > 1e-12:
+            normal[i, 0], normal[i, 1], normal[i, 2] = -rx / rho, -ry / rho, -rz / rho
+        else:
+            normal[i, 0], normal[i, 1], normal[i, 2] = 0.0, 0.0, 1.0
+        dist[i] = far if px < 0.0 else radius - rho
