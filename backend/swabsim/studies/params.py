@@ -104,6 +104,10 @@ class OptimizeParams(EngineOptions):
     initial: PathSpec | None = Field(None, description="Optional first start (else the ellipse centres).")
     forces: list[Annotated[float, Field(gt=0.0, le=LIMITS.max_force_N)]] | None = Field(
         None, max_length=32, description="Optimise once per force and tabulate (overrides force).")
+    tol: float = Field(1e-3, gt=0.0, le=0.5,
+                       description="Final COBYLA trust-region radius (stopping accuracy), in-disk units.")
+    log_objective: bool = Field(
+        True, description="COBYLA minimises log10(objective) (same minimiser, tames the 1000 penalty).")
 
 
 class SweepParams(EngineOptions):
@@ -139,6 +143,16 @@ class SpansParams(EngineOptions):
     optimized: list[PathSpec] = Field(default_factory=list, max_length=64,
                                       description="Optimised paths whose hull is drawn too.")
     seed: int = Field(0, ge=0, le=2**32 - 1)
+    force_min: float = Field(0.001, gt=0.0, le=LIMITS.max_force_N, description="Lowest sampled force, N.")
+    force_max: float | None = Field(None, gt=0.0, le=LIMITS.max_force_N,
+                                    description="Highest sampled force, N (default: the largest threshold).")
+
+    @model_validator(mode="after")
+    def _force_range(self):
+        top = self.force_max if self.force_max is not None else max(self.thresholds)
+        if top <= self.force_min:
+            raise ValueError("force_max: must be greater than force_min (default: the largest threshold)")
+        return self
 
 
 JOB_MODELS: dict[str, type[_Model]] = {

@@ -1,0 +1,175 @@
+"""Spans of successful insertion lines (paper Fig. 6).
+
+``samples`` lines are drawn as in the sweep (s uniform in S, e uniform in E, f_a uniform in
+[force_min, force_max], force_max defaulting to the largest threshold; same seed, same sample). For
+each threshold t the span is the convex hull of the endpoints {s_i} and {e_i} of the lines that reached
+the target with f_a <= t: the smallest convex solid containing every such segment. The optimised
+paths (``optimized``) get a hull of their own. A hull of fewer than four affinely independent points
+(e.g. one optimised line) is the hull of the points dilated by ``DEGENERATE_PAD_M`` (a thin solid),
+and says so (``dilated: true``).
+
+Meshes: one binary STL per hull (``span_le_<t>N.stl``, ``span_optimized.stl``) and one GLB scene with
+all of them (``spans.glb``, one named, coloured node per hull), in the anatomy's frame, metres.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .params import SpansParams
+from .parallel import engine_options, run_lines, setup
+from .paths import resolve_path
+from .runner import JobOutput, kind
+from .sweep import sample_lines
+
+__all__ = ["spans", "hull_mesh", "SpansResult", "Span", "run_spans", "DEGENERATE_PAD_M", "SPAN_COLORS"]
+
+DEGENERATE_PAD_M = 0.25e-3
+SPAN_COLORS = ["#1f5fbf", "#e0b000", "#2a9d3a", "#8e44ad", "#17becf", "#7f7f7f", "#bcbd22", "#8c564b"]
+OPTIMIZED_COLOR = "#d62728"
+
+
+def hull_mesh(points, pad: float = DEGENERATE_PAD_M):
+    """Convex hull of points (n, 3) as a watertight ``trimesh.Trimesh`` with outward normals, and
+    whether it had to be dilated; (None, False) without points."""
+    import trimesh
+
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) == 0:
+        return None, False
+    centred = pts - pts.mean(axis=0)
+    rank = np.linalg.matrix_rank(centred, tol=1e-9) if len(pts) >= 4 else 0
+    dilated = rank < 3
+    if dilated:
+        ball = trimesh.creation.icosphere(subdivisions=1, radius=pad).vertices
+        pts = (pts[:, None, :] + ball[None, :, :]).reshape(-1, 3)
+    mesh = trimesh.convex.convex_hull(pts)
+    return mesh, dilated
+
+
+@dataclass(frozen=True)
+class Span:
+    """One hull: its name, the force bound (None for the optimised paths), the lines in it."""
+
+    name: str
+    force_max_N: float | None
+    lines: int
+    mesh: object = field(repr=False)
+    dilated: bool = False
+    color: str = "#000000"
+
+    def to_json(self) -> dict:
+        m = self.mesh
+        return {
+            "name": self.name, "force_max_N": self.force_max_N, "lines": self.lines, "dilated": self.dilated,
+            "volume_m3": float(m.volume) if m is not None else None,
+            "vertices": int(len(m.vertices)) if m is not None else 0,
+            "faces": int(len(m.faces)) if m is not None else 0,
+            "bounds_m": m.bounds.tolist() if m is not None else None,
+            "file": f"{self.name}.stl" if m is not None else None,
+            "color": self.color,
+        }
+
+
+@dataclass(frozen=True)
+class SpansResult:
+    params: SpansParams
+    spans: tuple[Span, ...]
+    lines: dict = field(repr=False)
+    optimized_starts: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+    optimized_ends: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+    wall_time_s: float = 0.0
+
+    def to_json(self) -> dict:
+        return {
+            "samples": int(len(self.lines["forces"])),
+            "force_range_N": [float(self.lines["forces"].min()), float(self.lines["forces"].max())],
+            "reached": int(np.sum(self.lines["reached"])),
+            "spans": [s.to_json() for s in self.spans],
+            "glb": "spans.glb",
+            "wall_time_s": self.wall_time_s,
+            "engine_time_s": float(self.lines["wall_time_s"]),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(v) for k, v in self.lines.items() if np.ndim(v) > 0}
+        out["optimized_starts"] = self.optimized_starts
+        out["optimized_ends"] = self.optimized_ends
+        for s in self.spans:
+            if s.mesh is not None:
+                out[f"{s.name}_vertices"] = np.asarray(s.mesh.vertices)
+                out[f"{s.name}_faces"] = np.asarray(s.mesh.faces)
+        return out
+
+    def files(self) -> dict[str, bytes]:
+        import trimesh
+
+        out = {}
+        scene = trimesh.Scene()
+        for s in self.spans:
+            if s.mesh is None:
+                continue
+            out[f"{s.name}.stl"] = s.mesh.export(file_type="stl")
+            m = s.mesh.copy()
+            rgba = [int(s.color[i:i + 2], 16) for i in (1, 3, 5)] + [110]
+            m.visual.face_colors = np.tile(rgba, (len(m.faces), 1))
+            scene.add_geometry(m, node_name=s.name, geom_name=s.name)
+        if scene.geometry:
+            out["spans.glb"] = scene.export(file_type="glb")
+        return out
+
+
+def _threshold_name(t: float) -> str:
+    return f"span_le_{t:g}N"
+
+
+def spans(params: SpansParams | dict | None = None, /, *, client=None, cancelled: Callable[[], bool] | None = None,
+          progress: Callable[[float], None] | None = None, chunk: int = 128, **fields) -> SpansResult:
+    """Hulls of successful lines per force bound, and of the optimised paths (see the module docstring)."""
+    if params is None:
+        params = SpansParams(**fields)
+    elif isinstance(params, dict):
+        params = SpansParams.model_validate({**params, **fields})
+    elif fields:
+        params = SpansParams.model_validate({**params.model_dump(), **fields})
+    p = params
+    t0 = time.perf_counter()
+    opts = engine_options(p)
+    anatomy = setup(opts)[0]
+    opt_lines = [resolve_path(anatomy, spec) for spec in p.optimized]  # fail before simulating
+    top = p.force_max if p.force_max is not None else max(p.thresholds)
+    starts, ends, forces = sample_lines(anatomy, p.samples, p.force_min, top, p.seed)
+    lines = run_lines(opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled)
+    lines.update(starts=starts, ends=ends, forces=forces)
+    ok = lines["reached"].astype(bool)
+    out = []
+    for i, t in enumerate(sorted(set(p.thresholds))):
+        m = ok & (forces <= t)
+        mesh, dil = hull_mesh(np.concatenate([starts[m], ends[m]]))
+        out.append(Span(name=_threshold_name(t), force_max_N=float(t), lines=int(m.sum()), mesh=mesh, dilated=dil,
+                        color=SPAN_COLORS[i % len(SPAN_COLORS)]))
+    os_ = np.array([s for s, _ in opt_lines]).reshape(-1, 3)
+    oe_ = np.array([e for _, e in opt_lines]).reshape(-1, 3)
+    if len(opt_lines):
+        mesh, dil = hull_mesh(np.concatenate([os_, oe_]))
+        out.append(Span(name="span_optimized", force_max_N=None, lines=len(opt_lines), mesh=mesh, dilated=dil,
+                        color=OPTIMIZED_COLOR))
+    return SpansResult(params=p, spans=tuple(out), lines=lines, optimized_starts=os_, optimized_ends=oe_,
+                       wall_time_s=time.perf_counter() - t0)
+
+
+@kind("spans")
+def run_spans(p: SpansParams, *, progress, cancelled, client=None) -> JobOutput:
+    from . import figures
+    from .output import provenance
+
+    anatomy = setup(engine_options(p))[0]
+    res = spans(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "spans"))
+    summary = res.to_json()
+    summary["provenance"] = provenance("spans", p, anatomy)
+    figs = {"span_top": figures.span_view(res, anatomy, "top"), "span_side": figures.span_view(res, anatomy, "side")}
+    return JobOutput(summary=summary, arrays=res.arrays(), figures=figs, files=res.files())
