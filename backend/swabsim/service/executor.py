@@ -68,7 +68,7 @@ class Executor:
                                         dashboard_address=None, host="127.0.0.1")
             self._own_cluster = True
             sched = self.cluster
-        client = Client(sched, timeout="10s", set_as_default=False)
+        client = Client(sched, timeout="5s", set_as_default=False)
         self.client = client
         self.last_error = None
         log.info("connected to the Dask scheduler", extra={"scheduler": client.scheduler.address})
@@ -99,8 +99,8 @@ class Executor:
 
     def close(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=10)
+        if self._thread is not None:  # a daemon: do not wait long for a connect that hangs
+            self._thread.join(timeout=10 if self.client is not None else 1)
         if self.client is not None:
             try:
                 self.client.close(timeout=5)

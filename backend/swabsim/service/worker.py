@@ -109,6 +109,30 @@ class _Monitor(threading.Thread):
             self.join(timeout=5.0)
 
 
+_logging_ready = False
+
+
+def _ensure_logging() -> None:
+    """Once per worker process: swabsim's records as JSON lines (with the job id) on stderr."""
+    global _logging_ready
+    if _logging_ready:
+        return
+    _logging_ready = True
+    from ..settings import get_settings
+    from .core.logging import JsonFormatter, RedactFilter
+
+    s = get_settings()
+    lg = logging.getLogger("swabsim")
+    if not any(h.get_name() == "swabsim-worker" for h in lg.handlers):
+        h = logging.StreamHandler()
+        h.set_name("swabsim-worker")
+        h.setFormatter(JsonFormatter() if s.log_json else logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        h.addFilter(RedactFilter([s.api_token] if s.api_token else []))
+        lg.addHandler(h)
+        lg.propagate = False
+    lg.setLevel(s.log_level.upper())
+
+
 def _worker_name() -> str:
     try:
         from distributed import get_worker
@@ -145,6 +169,7 @@ def execute_job(job_id: str, database_url: str, results_dir: str) -> str:
     at the end) propagate, so that Dask's retries apply."""
     from ..studies.runner import JobCancelled
 
+    _ensure_logging()
     engine = get_engine(database_url)
     run_id = uuid.uuid4().hex
     with job_context(job_id):

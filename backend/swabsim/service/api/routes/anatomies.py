@@ -19,6 +19,8 @@ from ..errors import FieldError, error_responses
 router = APIRouter(prefix="/anatomies", tags=["anatomies"])
 log = logging.getLogger(__name__)
 
+_Comp = Annotated[float, Field(ge=-1e3, le=1e3)]
+Direction = tuple[_Comp, _Comp, _Comp]
 AnatomyName = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 
 
@@ -35,7 +37,7 @@ class AnatomySummary(BaseModel):
 
 class PickRequest(_Body):
     origin: Vec3 = Field(description="Ray origin, m (anatomy frame).")
-    direction: Vec3 = Field(description="Ray direction (any length > 0).")
+    direction: Direction = Field(description="Ray direction (any non-zero length).")
     ellipse: Literal["nostril", "target"] = Field(description="Which ellipse's plane the ray is cast on.")
 
 

@@ -3,6 +3,7 @@
 # no `from __future__ import annotations`: the per-kind routes are built with runtime annotations
 
 import asyncio
+import logging
 import time
 from collections.abc import AsyncIterable
 from typing import Annotated, Literal
@@ -20,6 +21,7 @@ from ..deps import EngineDep, StateDep
 from ..errors import FieldError, error_responses
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
+log = logging.getLogger(__name__)
 
 JobId = Annotated[str, Path(min_length=1, max_length=64, description="Job id (32 hex digits).")]
 EVENT_POLL_S = 0.2
@@ -44,6 +46,7 @@ def _make_create(kind: str, model: type[BaseModel]):
         validate_job(kind, params)
         row = crud.create_job(state.engine, kind, params.model_dump(mode="json"))
         with job_context(row["id"]):
+            log.info("job queued", extra={"kind": kind})
             state.executor.submit(row["id"])
         response.headers["Location"] = f"/api/v1/jobs/{row['id']}"
         return JobPublic.from_row(row)

@@ -1,0 +1,204 @@
+"""A Python client of the swabsim REST API (httpx).
+
+    from swabsim.client import Client
+    c = Client("http://127.0.0.1:8000", token=None)
+    job = c.submit("simulate", anatomy="bent_tube", start=(0, 0, 0), end=(0.08, 0, 0.0105), force=0.05)
+    c.wait(job, progress=tqdm(total=1.0))        # or progress=lambda fraction, message: ...
+    summary = c.result(job); arrays = c.arrays(job); trace = c.trace(job)
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+
+__all__ = ["Client", "ApiError", "JobFailed", "TERMINAL"]
+
+TERMINAL = ("succeeded", "failed", "cancelled")
+
+
+class ApiError(RuntimeError):
+    """A non-2xx answer; ``status`` is the HTTP code and ``message`` the server's explanation."""
+
+    def __init__(self, status: int, message: str, body: Any = None):
+        super().__init__(f"HTTP {status}: {message}")
+        self.status, self.message, self.body = status, message, body
+
+
+class JobFailed(RuntimeError):
+    """:meth:`Client.wait` with ``raise_on_failure``: the job failed or was cancelled."""
+
+    def __init__(self, job: dict):
+        super().__init__(f"job {job['id']} {job['state']}: {job.get('error') or job.get('message')}")
+        self.job = job
+
+
+def _vec(v):
+    return None if v is None else [float(x) for x in v]
+
+
+class Client:
+    """``url``: the server's base URL (``SWABSIM_API_URL``); ``token``: ``SWABSIM_API_TOKEN`` if the
+    server requires one. Methods raise :class:`ApiError` on a non-2xx answer."""
+
+    def __init__(self, url: str = "http://127.0.0.1:8000", token: str | None = None, timeout: float = 30.0,
+                 transport: httpx.BaseTransport | None = None):
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self.url = url.rstrip("/")
+        self._http = httpx.Client(base_url=self.url + "/api/v1", headers=headers, timeout=timeout,
+                                  transport=transport)
+        self._root = httpx.Client(base_url=self.url, timeout=timeout, transport=transport)
+
+    def __repr__(self) -> str:  # never show the token
+        return f"Client({self.url!r})"
+
+    def close(self) -> None:
+        self._http.close()
+        self._root.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- plumbing ---
+    @staticmethod
+    def _check(r: httpx.Response) -> httpx.Response:
+        if r.is_success:
+            return r
+        try:
+            body = r.json()
+            msg = body.get("message") or body.get("detail") or r.text
+        except ValueError:
+            body, msg = None, r.text
+        raise ApiError(r.status_code, msg if isinstance(msg, str) else str(msg), body)
+
+    def _get(self, path: str, **params) -> httpx.Response:
+        return self._check(self._http.get(path, params={k: v for k, v in params.items() if v is not None}))
+
+    def _post(self, path: str, body: Any = None) -> httpx.Response:
+        return self._check(self._http.post(path, json=body))
+
+    # --- system ---
+    def health(self) -> dict:
+        return self._check(self._root.get("/health")).json()
+
+    def ready(self) -> dict:
+        """The readiness report (raises ApiError 503 when not ready)."""
+        return self._check(self._root.get("/ready")).json()
+
+    # --- jobs ---
+    def submit(self, kind: str, **params) -> str:
+        """Queue a job; ``params`` are the kind's fields (``anatomy``, ``start``, ``end``, ``force``,
+        ``time_limit``, ``samples``, ``seed``, ...). Returns the job id."""
+        return self._post(f"/jobs/{kind}", params).json()["id"]
+
+    def get(self, job_id: str) -> dict:
+        return self._get(f"/jobs/{job_id}").json()
+
+    def jobs(self, state: str | None = None, kind: str | None = None, limit: int = 50, offset: int = 0) -> dict:
+        """``{"items": [...], "total", "limit", "offset"}``, newest first."""
+        return self._get("/jobs", state=state, kind=kind, limit=limit, offset=offset).json()
+
+    def cancel(self, job_id: str) -> dict:
+        return self._post(f"/jobs/{job_id}/cancel").json()
+
+    def wait(self, job_id: str, progress: Callable[[float, str], Any] | Any = None, timeout: float | None = None,
+             poll: float = 0.25, raise_on_failure: bool = False) -> dict:
+        """Poll until the job is terminal and return its record. ``progress``: a callable
+        ``(fraction, message)`` or a tqdm bar (its ``n`` is set to the fraction, ``total`` 1)."""
+        t0 = time.monotonic()
+        delay = 0.01
+        last = None
+        while True:
+            job = self.get(job_id)
+            key = (job["progress"], job.get("message"))
+            if progress is not None and key != last:
+                last = key
+                self._report(progress, job)
+            if job["state"] in TERMINAL:
+                if raise_on_failure and job["state"] != "succeeded":
+                    raise JobFailed(job)
+                return job
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"job {job_id} still {job['state']} after {timeout} s")
+            time.sleep(delay)
+            delay = min(poll, delay * 1.5)
+
+    @staticmethod
+    def _report(progress, job: dict) -> None:
+        if hasattr(progress, "update") and hasattr(progress, "n"):  # tqdm
+            if getattr(progress, "total", None) != 1.0:
+                progress.total = 1.0
+            progress.n = float(job["progress"])
+            if job.get("message"):
+                progress.set_description_str(job["message"], refresh=False)
+            progress.refresh()
+        else:
+            progress(float(job["progress"]), job.get("message") or "")
+
+    # --- results ---
+    def result(self, job_id: str) -> dict:
+        """The JSON summary (for simulate: the keys of ``swabsim simulate --json``)."""
+        return self._get(f"/jobs/{job_id}/result").json()
+
+    def arrays(self, job_id: str) -> dict:
+        """The result arrays as ``{name: numpy array}``."""
+        import numpy as np
+
+        data = self._get(f"/jobs/{job_id}/result/arrays").content
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    def figure(self, job_id: str, name: str) -> bytes:
+        """A figure's PNG bytes."""
+        return self._get(f"/jobs/{job_id}/result/figures/{name}").content
+
+    def file(self, job_id: str, name: str) -> bytes:
+        return self._get(f"/jobs/{job_id}/result/files/{name}").content
+
+    def trace(self, job_id: str) -> dict:
+        """The playback trace of a simulation (t, nodes, contact, forces, energy, ...)."""
+        return self._get(f"/jobs/{job_id}/result/trace").json()
+
+    # --- anatomies and paths ---
+    def anatomies(self) -> list[dict]:
+        return self._get("/anatomies").json()
+
+    def anatomy(self, name: str) -> dict:
+        return self._get(f"/anatomies/{name}").json()
+
+    def mesh(self, name: str, format: str = "stl") -> bytes:
+        return self._get(f"/anatomies/{name}/mesh", format=format).content
+
+    def pick(self, anatomy: str, origin, direction, ellipse: str = "nostril") -> dict:
+        """Cast a ray on the nostril/target ellipse: ``{"point", "uv", "hit", "inside", "distance"}``."""
+        return self._post(f"/anatomies/{anatomy}/pick",
+                          {"origin": _vec(origin), "direction": _vec(direction), "ellipse": ellipse}).json()
+
+    def clearance(self, anatomy: str, start, end) -> dict:
+        return self._post(f"/anatomies/{anatomy}/clearance", {"start": _vec(start), "end": _vec(end)}).json()
+
+    def resolve_path(self, anatomy: str, start, end=None, pitch_deg: float | None = None,
+                     yaw_deg: float | None = None, check: bool = True) -> dict:
+        body = {"anatomy": anatomy, "start": _vec(start), "end": _vec(end), "pitch_deg": pitch_deg, "yaw_deg": yaw_deg}
+        r = self._http.post("/paths/resolve", json={k: v for k, v in body.items() if v is not None},
+                            params={"check": str(check).lower()})
+        return self._check(r).json()
+
+    def upload_anatomy(self, path_or_bytes, filename: str | None = None, **fields) -> str:
+        """Upload a mesh or image for import; returns the id of the ``import`` job."""
+        if isinstance(path_or_bytes, (bytes, bytearray)):
+            data, name = bytes(path_or_bytes), filename or "upload.stl"
+        else:
+            with open(path_or_bytes, "rb") as fh:
+                data = fh.read()
+            name = filename or str(path_or_bytes).rsplit("/", 1)[-1]
+        r = self._http.post("/anatomies", files={"file": (name, data)},
+                            data={k: str(v) for k, v in fields.items() if v is not None})
+        return self._check(r).json()["id"]

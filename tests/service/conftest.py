@@ -1,0 +1,112 @@
+"""Fixtures of the service tests: one small Dask LocalCluster for the session (1 worker process),
+a job store on SQLite and on the real PostgreSQL server (a database made for the test and dropped
+after), and the app on that store."""
+
+from __future__ import annotations
+
+import os
+import uuid
+
+import pytest
+
+from swabsim.service.core.config import load_config
+from swabsim.settings import Settings
+
+PG_ADMIN_URL = os.environ.get("SWABSIM_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/test")
+
+
+@pytest.fixture(scope="session")
+def service_env(tmp_path_factory):
+    """A data folder for the whole session (caches), set before any worker process starts."""
+    old = {k: os.environ.get(k) for k in ("SWABSIM_DATA_DIR", "SWABSIM_API_TOKEN", "SWABSIM_DASK_SCHEDULER")}
+    os.environ["SWABSIM_DATA_DIR"] = str(tmp_path_factory.mktemp("swabsim-data"))
+    os.environ.pop("SWABSIM_API_TOKEN", None)
+    os.environ.pop("SWABSIM_DASK_SCHEDULER", None)
+    yield os.environ["SWABSIM_DATA_DIR"]
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture(scope="session")
+def cluster(service_env):
+    from distributed import LocalCluster
+
+    c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1")
+    yield c
+    c.close()
+
+
+def _pg_create() -> tuple[str, str]:
+    import psycopg
+
+    name = f"swabsim_test_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    return name, PG_ADMIN_URL.rsplit("/", 1)[0] + f"/{name}"
+
+
+def _pg_drop(name: str) -> None:
+    import psycopg
+
+    from swabsim.service.db import dispose_engines
+
+    dispose_engines()
+    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture
+def pg_url():
+    name, url = _pg_create()
+    yield url
+    _pg_drop(name)
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def database_url(request, tmp_path):
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'jobs.db'}"
+    else:
+        yield request.getfixturevalue("pg_url")
+
+
+def make_config(tmp_path, database_url: str | None = None, **kw):
+    data = tmp_path / "data"
+    return load_config(Settings(data_dir=data), database_url=database_url or f"sqlite:///{data / 'swabsim.db'}",
+                       dask_scheduler=None, **kw)
+
+
+def app_client(config, scheduler):
+    """A TestClient context on an app using ``scheduler``; waits for the worker pool."""
+    from fastapi.testclient import TestClient
+
+    from swabsim.service.main import create_app
+
+    app = create_app(config, scheduler=scheduler)
+
+    class _Ctx:
+        def __enter__(self):
+            self.tc = TestClient(app).__enter__()
+            assert app.state.swabsim.executor.wait_connected(60), "no Dask worker"
+            return self.tc
+
+        def __exit__(self, *exc):
+            return self.tc.__exit__(*exc)
+
+    return _Ctx()
+
+
+@pytest.fixture
+def api(cluster, database_url, tmp_path):
+    """A TestClient on a fresh store (SQLite and PostgreSQL) and the session cluster."""
+    with app_client(make_config(tmp_path, database_url), cluster.scheduler_address) as c:
+        yield c
+
+
+@pytest.fixture
+def api_sqlite(cluster, tmp_path):
+    with app_client(make_config(tmp_path), cluster.scheduler_address) as c:
+        yield c

@@ -1,0 +1,67 @@
+"""/health, /ready, /metrics, the OpenAPI schema and the migrations."""
+
+from __future__ import annotations
+
+from prometheus_client.parser import text_string_to_metric_families
+
+from swabsim.service import db
+
+from .conftest import app_client, make_config
+from .utils.factories import simulate_body, wait_job
+
+
+def test_health_ready_metrics(api):
+    assert api.get("/health").json() == {"status": "ok"}
+    ready = api.get("/ready")
+    assert ready.status_code == 200 and ready.json()["workers"] == 1 and ready.json()["database"] == "ok"
+    jid = api.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.1)).json()["id"]
+    wait_job(lambda j: api.get(f"/api/v1/jobs/{j}").json(), jid, timeout=60)
+    r = api.get("/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    fams = {f.name: f for f in text_string_to_metric_families(r.text)}
+    jobs = {(s.labels["kind"], s.labels["state"]): s.value for s in fams["swabsim_jobs"].samples}
+    assert jobs[("simulate", "succeeded")] == 1
+    counts = [s for s in fams["swabsim_job_duration_seconds"].samples if s.name.endswith("_count")]
+    assert counts and counts[0].value == 1
+    assert [s.value for s in fams["swabsim_workers"].samples] == [1]
+    assert fams["swabsim_simulation_steps_per_second"].samples[0].value > 0
+
+
+def test_not_ready_without_workers(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from swabsim.service.main import create_app
+
+    app = create_app(make_config(tmp_path), scheduler="tcp://127.0.0.1:9")  # nothing listens there
+    with TestClient(app) as c:
+        r = c.get("/ready")
+        assert r.status_code == 503 and r.json()["workers"] == 0 and r.json()["database"] == "ok"
+        # jobs are still accepted and stay queued until a scheduler is reachable
+        r = c.post("/api/v1/jobs/simulate", json=simulate_body())
+        assert r.status_code == 202 and c.get(f"/api/v1/jobs/{r.json()['id']}").json()["state"] == "queued"
+
+
+def test_openapi(api_sqlite):
+    spec = api_sqlite.get("/openapi.json").json()
+    for kind in ("simulate", "optimize", "sweep", "perturb", "spans"):
+        assert f"/api/v1/jobs/{kind}" in spec["paths"]
+    body = spec["paths"]["/api/v1/jobs/simulate"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    assert body["$ref"].endswith("SimulateParams")
+    assert "/api/v1/jobs/{job_id}/events" in spec["paths"] and "/metrics" in spec["paths"]
+    assert api_sqlite.get("/docs").status_code == 200
+
+
+def test_migrations_match_the_models(tmp_path, pg_url):
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    from swabsim.service.core.config import normalise_database_url
+    from swabsim.service.models import metadata
+
+    for url in (f"sqlite:///{tmp_path / 'm.db'}", pg_url):
+        url = normalise_database_url(url)
+        db.migrate(url)
+        db.migrate(url)  # idempotent
+        with db.get_engine(url).connect() as conn:
+            diff = compare_metadata(MigrationContext.configure(conn), metadata)
+            assert diff == [], diff
