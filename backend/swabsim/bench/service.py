@@ -1,0 +1,135 @@
+"""Service benchmark rows: the API's overhead on one simulation, and GET /jobs/{id} latency while
+the worker pool is busy. Both start ``swabsim serve --no-viewer --workers 1`` on a free loopback
+port with a fresh data folder (sharing this process's cache folder, so both sides run warm)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+from . import row
+
+__all__ = ["api_overhead_ratio", "get_job_p95_ms"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _server(workers: int = 1):
+    import httpx
+
+    from ..settings import get_settings
+
+    data = tempfile.mkdtemp(prefix="swabsim-bench-")
+    port = _free_port()
+    env = {**os.environ, "SWABSIM_DATA_DIR": data, "SWABSIM_CACHE_DIR": str(get_settings().resolved_cache_dir),
+           "SWABSIM_LOG_LEVEL": "WARNING"}
+    for k in ("SWABSIM_DATABASE_URL", "SWABSIM_DASK_SCHEDULER", "SWABSIM_API_TOKEN"):
+        env.pop(k, None)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from swabsim.cli import main; sys.exit(main())", "serve", "--no-viewer",
+         "--workers", str(workers), "--port", str(port)],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        t_end = time.monotonic() + 120
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"swabsim serve exited with {proc.returncode}")
+            try:
+                if httpx.get(url + "/ready", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > t_end:
+                raise RuntimeError("swabsim serve did not become ready in 120 s")
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # stray worker processes, if any
+
+
+def _simulate_params(quick: bool) -> dict:
+    from ..anatomy import get_anatomy
+
+    end = [float(x) for x in get_anatomy("bent_tube").target_ellipse.center]
+    return {"anatomy": "bent_tube", "start": [0.0, 0.0, 0.0], "end": end, "force": 0.05,
+            "time_limit": 2.0 if quick else 7.0}
+
+
+@row("api_overhead_ratio", unit="x", goal=1.5)
+def api_overhead_ratio(quick: bool) -> dict:
+    """Wall time of submit + wait through the API over ``run_job("simulate", ...)`` in-process, same
+    parameters, both warm; medians of 2 (quick) or 5 runs each."""
+    from ..service.client import Client
+    from ..studies.runner import run_job
+
+    params = _simulate_params(quick)
+    reps = 2 if quick else 5
+    with _server() as url, Client(url) as c:
+        c.wait(c.submit("simulate", **params), timeout=300)  # warm the worker (imports, propagators)
+        run_job("simulate", params)  # warm this process
+        api_s, direct_s = [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            job = c.wait(c.submit("simulate", **params), timeout=300, poll=0.05)
+            c.result(job["id"])
+            api_s.append(time.perf_counter() - t0)
+            assert job["state"] == "succeeded", job
+            t0 = time.perf_counter()
+            run_job("simulate", params)
+            direct_s.append(time.perf_counter() - t0)
+    api, direct = statistics.median(api_s), statistics.median(direct_s)
+    return {"value": api / direct, "api_s": round(api, 4), "direct_s": round(direct, 4), "repeats": reps,
+            "time_limit_s": params["time_limit"]}
+
+
+@row("get_job_p95_ms", unit="ms", goal=100.0)
+def get_job_p95_ms(quick: bool) -> dict:
+    """GET /api/v1/jobs/{id} latency from one client while the only worker runs simulations (and
+    writes progress); p95, with p50 reported too."""
+    import httpx
+
+    from ..service.client import Client
+
+    n = 200 if quick else 1000
+    busy = {**_simulate_params(quick), "anatomy": "halfspace", "end": [0.06, 0.0, 0.0], "time_limit": 60.0,
+            "nodes": 61}
+    with _server() as url, Client(url) as c:
+        ids = [c.submit("simulate", **busy) for _ in range(3)]
+        t_end = time.monotonic() + 120
+        while c.get(ids[0])["state"] != "running":
+            if time.monotonic() > t_end:
+                raise RuntimeError("the busy job did not start")
+            time.sleep(0.05)
+        lat = []
+        with httpx.Client(base_url=url) as h:
+            for i in range(n):
+                t0 = time.perf_counter()
+                r = h.get(f"/api/v1/jobs/{ids[i % len(ids)]}")
+                lat.append((time.perf_counter() - t0) * 1e3)
+                r.raise_for_status()
+        busy_at_end = c.get(ids[0])["state"] == "running"
+        for j in ids:
+            c.cancel(j)
+    lat.sort()
+    p95 = lat[min(len(lat) - 1, int(round(0.95 * (len(lat) - 1))))]
+    return {"value": p95, "p50_ms": round(statistics.median(lat), 3), "requests": n,
+            "pool_busy_throughout": busy_at_end}
