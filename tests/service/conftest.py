@@ -75,8 +75,8 @@ def database_url(request, tmp_path):
 
 def make_config(tmp_path, database_url: str | None = None, **kw):
     data = tmp_path / "data"
-    return load_config(Settings(data_dir=data), database_url=database_url or f"sqlite:///{data / 'swabsim.db'}",
-                       dask_scheduler=None, **kw)
+    kw.setdefault("dask_scheduler", None)
+    return load_config(Settings(data_dir=data), database_url=database_url or f"sqlite:///{data / 'swabsim.db'}", **kw)
 
 
 def app_client(config, scheduler):
