@@ -430,7 +430,17 @@ def run_optimize(p: OptimizeParams, *, progress, cancelled, client=None) -> JobO
     from .output import provenance
 
     anatomy = setup(engine_options(p))[0]
-    res = optimize(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "optimizing"))
+    n_runs = (len(p.forces) if p.forces else 1) * p.starts
+    budget = n_runs * p.max_evaluations
+    seen = {"n": 0, "best": math.inf}
+
+    def feed(ev: Evaluation) -> None:  # the iter_callback feeds the job's progress
+        seen["n"] += 1
+        seen["best"] = min(seen["best"], ev.objective)
+        progress(min(seen["n"] / budget, 0.99), f"evaluation {seen['n']}, best objective {seen['best']:.3g}")
+
+    res = optimize(p, client=client, cancelled=cancelled, iter_callback=feed)
+    progress(1.0, f"{res.evaluations} evaluations, best objective {res.best.best.objective:.3g}")
     summary = res.to_json()
     summary["provenance"] = provenance("optimize", p, anatomy)
     figs = {"history": figures.optimize_history(res)}

@@ -7,9 +7,9 @@ than one by one). Results come back in the order of the inputs whatever the chun
 workers, so a seeded study gives the same numbers in-process and on a cluster (to the last few bits of
 floating point: batched BLAS products may round differently).
 
-Clients: ``client=None`` runs in-process. A ``distributed.Client`` runs the chunks on its workers;
-when the caller is itself a task on a Dask worker (a service job), :func:`dask_client` switches to
-``distributed.worker_client()`` so the task secedes from the worker's thread pool while it waits.
+Clients: ``client=None`` runs in-process. A ``distributed.Client`` runs the chunks on its workers.
+A job that runs as a task on a Dask worker (a service job) is given the client of
+``distributed.worker_client()``, so that it secedes from the worker's thread pool while it waits.
 """
 
 from __future__ import annotations
@@ -97,31 +97,11 @@ def n_workers(client) -> int:
         return 1
 
 
-def _inside_worker() -> bool:
-    try:
-        from distributed import get_worker
-    except ImportError:  # pragma: no cover - distributed is a dependency
-        return False
-    try:
-        get_worker()
-    except ValueError:
-        return False
-    return True
-
-
 @contextlib.contextmanager
 def dask_client(client) -> Iterator[Any]:
-    """The client to submit on: None stays None (in-process); inside a Dask worker task, the worker's
-    own client via ``worker_client()`` (secedes while waiting); otherwise ``client`` itself."""
-    if client is None:
-        yield None
-        return
-    if _inside_worker():
-        from distributed import worker_client
-
-        with worker_client() as c:
-            yield c
-        return
+    """The client to submit on (None: in-process). A job that itself runs as a task on a Dask worker
+    is handed the client of ``distributed.worker_client()`` (the service's worker does this, and the
+    task secedes from the worker's pool while it waits); it is used as given."""
     yield client
 
 
