@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 from prometheus_client.parser import text_string_to_metric_families
 
 from swabsim.service import db
@@ -39,6 +41,27 @@ def test_not_ready_without_workers(tmp_path):
         # jobs are still accepted and stay queued until a scheduler is reachable
         r = c.post("/api/v1/jobs/simulate", json=simulate_body())
         assert r.status_code == 202 and c.get(f"/api/v1/jobs/{r.json()['id']}").json()["state"] == "queued"
+        # long poll: nothing changes, so the answer comes after wait_s with the same revision
+        rev = r.json()["revision"]
+        t0 = time.monotonic()
+        same = c.get(f"/api/v1/jobs/{r.json()['id']}", params={"revision": rev, "wait_s": 0.5}).json()
+        assert 0.5 <= time.monotonic() - t0 < 3.0 and same["revision"] == rev
+        # ... and at once when the revision asked about is not the current one
+        t0 = time.monotonic()
+        c.get(f"/api/v1/jobs/{r.json()['id']}", params={"revision": rev + 7, "wait_s": 5})
+        assert time.monotonic() - t0 < 1.0
+        # a cancel is a change: a long poll in progress returns with the new state
+        import threading
+
+        got = {}
+        th = threading.Thread(target=lambda: got.update(c.get(f"/api/v1/jobs/{r.json()['id']}",
+                                                              params={"revision": rev, "wait_s": 10}).json()))
+        th.start()
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        c.post(f"/api/v1/jobs/{r.json()['id']}/cancel")
+        th.join(10)
+        assert got["state"] == "cancelled" and time.monotonic() - t0 < 2.0
 
 
 def test_openapi(api_sqlite):

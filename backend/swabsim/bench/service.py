@@ -89,7 +89,7 @@ def api_overhead_ratio(quick: bool) -> dict:
         api_s, direct_s = [], []
         for _ in range(reps):
             t0 = time.perf_counter()
-            job = c.wait(c.submit("simulate", **params), timeout=300, poll=0.05)
+            job = c.wait(c.submit("simulate", **params), timeout=300)
             c.result(job["id"])
             api_s.append(time.perf_counter() - t0)
             assert job["state"] == "succeeded", job

@@ -109,14 +109,15 @@ class Client:
         return self._post(f"/jobs/{job_id}/cancel").json()
 
     def wait(self, job_id: str, progress: Callable[[float, str], Any] | Any = None, timeout: float | None = None,
-             poll: float = 0.25, raise_on_failure: bool = False) -> dict:
-        """Poll until the job is terminal and return its record. ``progress``: a callable
-        ``(fraction, message)`` or a tqdm bar (its ``n`` is set to the fraction, ``total`` 1)."""
+             poll: float = 10.0, raise_on_failure: bool = False) -> dict:
+        """Wait until the job is terminal and return its record. Uses the server's long poll
+        (``GET /jobs/{id}?revision=R&wait_s=poll``), so every change arrives at once.
+        ``progress``: a callable ``(fraction, message)`` or a tqdm bar (its ``n`` is set to the
+        fraction, ``total`` to 1)."""
         t0 = time.monotonic()
-        delay = 0.01
+        job = self.get(job_id)
         last = None
         while True:
-            job = self.get(job_id)
             key = (job["progress"], job.get("message"))
             if progress is not None and key != last:
                 last = key
@@ -125,10 +126,13 @@ class Client:
                 if raise_on_failure and job["state"] != "succeeded":
                     raise JobFailed(job)
                 return job
-            if timeout is not None and time.monotonic() - t0 > timeout:
-                raise TimeoutError(f"job {job_id} still {job['state']} after {timeout} s")
-            time.sleep(delay)
-            delay = min(poll, delay * 1.5)
+            wait_s = poll
+            if timeout is not None:
+                left = timeout - (time.monotonic() - t0)
+                if left <= 0:
+                    raise TimeoutError(f"job {job_id} still {job['state']} after {timeout} s")
+                wait_s = min(poll, left)
+            job = self._get(f"/jobs/{job_id}", revision=job["revision"], wait_s=round(max(0.0, min(wait_s, 30.0)), 3)).json()
 
     @staticmethod
     def _report(progress, job: dict) -> None:

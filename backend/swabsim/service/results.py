@@ -94,7 +94,7 @@ def write_results(results_dir: Path, job_id: str, run_id: str, output) -> dict:
     if output.arrays:
         names = [_check_name(n) for n in output.arrays]
         buf = io.BytesIO()
-        np.savez_compressed(buf, **{n: np.asarray(a) for n, a in output.arrays.items()})
+        np.savez(buf, **{n: np.asarray(a) for n, a in output.arrays.items()})
         manifest["arrays"] = {"file": "arrays.npz", "names": names, **_atomic_write(run_dir / "arrays.npz", buf.getvalue())}
     for name, png in (output.figures or {}).items():
         key = _check_name(name[:-4] if name.endswith(".png") else name)

@@ -84,10 +84,29 @@ def list_jobs(
     return JobsPublic(items=[JobPublic.from_row(r, now) for r in rows], total=total, limit=limit, offset=offset)
 
 
+LONG_POLL_S = 0.02
+MAX_WAIT_S = 30.0
+
+
 @router.get("/{job_id}", summary="One job: state, progress, messages, timings, error",
             responses=error_responses(404))
-def get_job(job_id: JobId, engine: EngineDep) -> JobPublic:
-    return JobPublic.from_row(_get_or_404(engine, job_id))
+async def get_job(
+    job_id: JobId,
+    engine: EngineDep,
+    revision: Annotated[int | None, Query(ge=0, le=2**62, description=(
+        "Long poll: with wait_s, answer as soon as the job's revision differs from this one."))] = None,
+    wait_s: Annotated[float, Query(ge=0.0, le=MAX_WAIT_S, description="Long-poll timeout, s.")] = 0.0,
+) -> JobPublic:
+    """The job record. With ``revision`` and ``wait_s`` it is a long poll: the answer comes when the
+    record changes (or the job is terminal, or ``wait_s`` has passed), so a waiting client learns of
+    progress and completion at once instead of polling."""
+    row = await run_in_threadpool(_get_or_404, engine, job_id)
+    if revision is not None and wait_s > 0:
+        t_end = time.monotonic() + wait_s
+        while row["revision"] == revision and row["state"] not in TERMINAL_STATES and time.monotonic() < t_end:
+            await asyncio.sleep(LONG_POLL_S)
+            row = await run_in_threadpool(_get_or_404, engine, job_id)
+    return JobPublic.from_row(row)
 
 
 @router.post("/{job_id}/cancel", status_code=status.HTTP_202_ACCEPTED, summary="Cancel a job",
