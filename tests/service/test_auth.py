@@ -45,7 +45,7 @@ def test_every_mutating_route_needs_the_token(api_token, caplog):
     paths = {p for p, _ in mutating}
     # the routes this test must cover are really there (a refactor that drops them fails here)
     for expected in ("/api/v1/jobs/simulate", "/api/v1/jobs/sweep", "/api/v1/jobs/{job_id}/cancel",
-                     "/api/v1/anatomies/{name}/pick", "/api/v1/paths/resolve"):
+                     "/api/v1/anatomies/{name}/pick", "/api/v1/paths/resolve", "/api/v1/anatomies"):
         assert expected in paths
     caplog.set_level(logging.DEBUG)
     for path, method in mutating:

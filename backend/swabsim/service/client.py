@@ -195,14 +195,22 @@ class Client:
                             params={"check": str(check).lower()})
         return self._check(r).json()
 
-    def upload_anatomy(self, path_or_bytes, filename: str | None = None, **fields) -> str:
-        """Upload a mesh or image for import; returns the id of the ``import`` job."""
-        if isinstance(path_or_bytes, (bytes, bytearray)):
-            data, name = bytes(path_or_bytes), filename or "upload.stl"
+    def upload_anatomy(self, mesh, name: str, format: str | None = None, units: str = "mm", scale: float = 1.0,
+                       landmarks: dict | None = None) -> str:
+        """Upload a mesh (a path or bytes) to be imported as anatomy ``name``; returns the id of the
+        ``import`` job. ``format`` defaults to the file's extension (stl, obj, ply)."""
+        import json
+
+        if isinstance(mesh, (bytes, bytearray)):
+            data = bytes(mesh)
+            fmt = format or "stl"
         else:
-            with open(path_or_bytes, "rb") as fh:
+            with open(mesh, "rb") as fh:
                 data = fh.read()
-            name = filename or str(path_or_bytes).rsplit("/", 1)[-1]
-        r = self._http.post("/anatomies", files={"file": (name, data)},
-                            data={k: str(v) for k, v in fields.items() if v is not None})
+            fmt = format or str(mesh).rsplit(".", 1)[-1].lower()
+        params = {"name": name, "format": fmt, "units": units, "scale": scale}
+        if landmarks is not None:
+            params["landmarks"] = json.dumps(landmarks)
+        r = self._http.post("/anatomies", params=params, content=data,
+                            headers={"Content-Type": "application/octet-stream"})
         return self._check(r).json()["id"]

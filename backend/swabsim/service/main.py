@@ -63,7 +63,6 @@ def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers
         ),
         lifespan=lifespan,
         dependencies=[Depends(check_token)],
-        max_body_size=JSON_BODY_LIMIT,
     )
     install_error_handlers(app)
     if config.cors_origins:
@@ -82,9 +81,11 @@ def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers
 
     api = APIRouter(prefix=API_PREFIX)
     for module in (jobs, results, anatomies, paths):
-        api.include_router(module.router)
+        api.include_router(module.router, max_body_size=JSON_BODY_LIMIT)
+    # the upload streams its body and enforces SWABSIM_MAX_UPLOAD_BYTES itself (plus 413 from here)
+    api.include_router(anatomies.upload_router, max_body_size=config.max_upload_bytes + 1)
     app.include_router(api)
-    app.include_router(system.router)
+    app.include_router(system.router, max_body_size=JSON_BODY_LIMIT)
     return app
 
 

@@ -142,11 +142,11 @@ def _worker_name() -> str:
         return f"{socket.gethostname()}:pid{os.getpid()}"
 
 
-def _run(kind: str, params: dict, monitor: _Monitor):
+def _run(kind: str, params: dict, monitor: _Monitor, data_dir: Path):
     if kind == "import":
         from .importer import run_import
 
-        return run_import(params, progress=monitor.progress, cancelled=monitor.cancelled)
+        return run_import(params, data_dir=data_dir, progress=monitor.progress, cancelled=monitor.cancelled)
     from ..studies.runner import run_job
 
     if kind in FAN_OUT_KINDS:
@@ -182,7 +182,7 @@ def execute_job(job_id: str, database_url: str, results_dir: str) -> str:
         monitor.start()
         t0 = time.perf_counter()
         try:
-            output = _run(row["kind"], row["params"], monitor)
+            output = _run(row["kind"], row["params"], monitor, Path(results_dir).parent)
             if monitor.lost.is_set():
                 raise JobSuperseded()
         except (JobCancelled, JobSuperseded) as exc:

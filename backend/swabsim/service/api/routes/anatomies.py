@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi import APIRouter, HTTPException, Query, Request, Response, status
+from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from ....studies.params import Vec3
+from ...models import JobPublic
 from ...validation import load_anatomy
-from ..deps import ConfigDep
+from ..deps import ConfigDep, StateDep
 from ..errors import FieldError, error_responses
 
 router = APIRouter(prefix="/anatomies", tags=["anatomies"])
@@ -21,7 +24,7 @@ log = logging.getLogger(__name__)
 
 _Comp = Annotated[float, Field(ge=-1e3, le=1e3)]
 Direction = tuple[_Comp, _Comp, _Comp]
-AnatomyName = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+AnatomyName = Annotated[str, PathParam(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 
 
 class _Body(BaseModel):
@@ -168,3 +171,95 @@ def clearance(name: AnatomyName, body: ClearanceRequest) -> dict[str, Any]:
     if not isinstance(out, dict):
         out = {"clearance_m": out}
     return jsonable(out)
+
+
+# --- upload and import -------------------------------------------------------------------------
+
+upload_router = APIRouter(prefix="/anatomies", tags=["anatomies"])
+
+
+@upload_router.post(
+    "", status_code=status.HTTP_202_ACCEPTED, summary="Upload a mesh and import it (an `import` job)",
+    responses=error_responses(401, 413, 501),
+    openapi_extra={"requestBody": {"required": True, "content": {
+        "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}},
+)
+async def upload_anatomy(
+    request: Request,
+    config: ConfigDep,
+    state: StateDep,
+    name: Annotated[str, Query(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$", description="New anatomy's name.")],
+    format: Annotated[Literal["stl", "obj", "ply"], Query(description="File format.")] = "stl",
+    units: Annotated[Literal["mm", "cm", "m"], Query(description="Units of the coordinates.")] = "mm",
+    scale: Annotated[float, Query(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0,
+    landmarks: Annotated[str | None, Query(max_length=20_000, description="Landmark overrides, JSON.")] = None,
+) -> JobPublic:
+    """The request body is the mesh file itself (``curl --data-binary @airway.stl
+    '.../api/v1/anatomies?name=patient7&units=mm'``), at most ``SWABSIM_MAX_UPLOAD_BYTES``. Empty,
+    truncated or archived files, NaN vertices and meshes over the face limit are refused here (4xx);
+    the import pipeline then runs on a worker as a job of kind ``import``."""
+    import json
+    import os
+    import tempfile
+
+    from fastapi.concurrency import run_in_threadpool
+
+    from ... import crud
+    from ...importer import ImportParams, UploadRefused, check_stl_vertices, import_function, sniff_upload
+
+    from ....anatomy import list_anatomies as names
+
+    if name in await run_in_threadpool(names):
+        raise FieldError(("query", "name"), f"name: an anatomy called {name!r} already exists")
+    marks = None
+    if landmarks:
+        try:
+            marks = json.loads(landmarks)
+        except json.JSONDecodeError as exc:
+            raise FieldError(("query", "landmarks"), f"landmarks: not valid JSON ({exc.msg})") from None
+        if not isinstance(marks, dict):
+            raise FieldError(("query", "landmarks"), "landmarks: must be a JSON object")
+    job_id = crud.new_job_id()
+    folder = config.uploads_dir / job_id
+    folder.mkdir(parents=True, exist_ok=True)
+    dest = folder / f"source.{format}"
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".part")
+    size, head = 0, b""
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > config.max_upload_bytes:
+                    raise UploadRefused("file", f"the upload is over the limit of {config.max_upload_bytes:,} bytes "
+                                                "(SWABSIM_MAX_UPLOAD_BYTES)", status=413)
+                if len(head) < 4096:
+                    head += chunk[: 4096 - len(head)]
+                fh.write(chunk)
+        sniff_upload(head, size, format)
+        if format == "stl":
+            await run_in_threadpool(check_stl_vertices, Path(tmp))
+        os.replace(tmp, dest)
+    except UploadRefused as exc:
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+        if exc.status == 413:
+            raise HTTPException(413, detail=str(exc)) from None
+        raise FieldError(("body", exc.field), str(exc)) from None
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    if import_function() is None:
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED,
+                            detail="import: this build's swabsim.anatomy has no mesh import function")
+    params = ImportParams(name=name, format=format, units=units, scale=scale, landmarks=marks,
+                          upload=f"{job_id}/source.{format}")
+    row = crud.create_job(state.engine, "import", params.model_dump(mode="json"), job_id=job_id)
+    state.executor.submit(job_id)
+    log.info("import queued", extra={"job_id": job_id, "bytes": size})
+    return JobPublic.from_row(row)

@@ -1,0 +1,135 @@
+"""The ``import`` job kind: an uploaded mesh becomes a stored anatomy, by the anatomy package's import
+pipeline, on a worker. The upload itself (size limit, format sniffing, where it is stored) is
+handled by ``POST /api/v1/anatomies``; this module holds the job's parameters, the quick checks done
+before queueing, and the job body."""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["ImportParams", "import_function", "sniff_upload", "run_import", "UploadRefused", "MAX_FACES",
+           "UPLOAD_FORMATS"]
+
+MAX_FACES = 5_000_000
+UPLOAD_FORMATS = ("stl", "obj", "ply")
+_NAME = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
+
+
+class UploadRefused(ValueError):
+    """An upload that is not an acceptable mesh; ``field`` names what is wrong, ``status`` the code."""
+
+    def __init__(self, field: str, message: str, status: int = 422):
+        super().__init__(f"{field}: {message}")
+        self.field, self.status = field, status
+
+
+class ImportParams(BaseModel):
+    """What an ``import`` job runs on (set by the server from the upload request)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    name: str = Field(pattern=_NAME, description="Name of the new anatomy.")
+    format: Literal["stl", "obj", "ply"]
+    units: Literal["mm", "cm", "m"] = Field("mm", description="Units of the file's coordinates.")
+    scale: float = Field(1.0, gt=0.0, le=1000.0, description="Extra scale factor applied after the units.")
+    landmarks: dict[str, Any] | None = Field(None, description="Landmark overrides (see `swabsim anatomy import`).")
+    upload: str = Field(pattern=r"^[0-9a-f]{32}/source\.(stl|obj|ply)$", description="Server-side upload key.")
+
+
+def import_function():
+    """The anatomy package's import entry point, or None if this build has none."""
+    try:
+        from .. import anatomy as pkg
+    except ImportError:  # pragma: no cover
+        return None
+    fn = getattr(pkg, "import_mesh", None) or getattr(pkg, "import_anatomy", None)
+    if fn is None:
+        try:
+            from ..anatomy import importer as mod  # type: ignore[attr-defined]
+        except ImportError:
+            return None
+        fn = getattr(mod, "import_mesh", None) or getattr(mod, "import_anatomy", None)
+    return fn
+
+
+def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
+    """Cheap checks on the first bytes of an upload, before anything is queued: not empty, not an
+    archive, and for binary STL a consistent size, a face count under the limit and finite vertices.
+    Raises :class:`UploadRefused`."""
+    if size == 0:
+        raise UploadRefused("file", "the upload is empty")
+    for magic, what in ((b"PK\x03\x04", "a ZIP archive"), (b"\x1f\x8b", "a gzip file"), (b"7z\xbc\xaf", "a 7z archive"),
+                        (b"BZh", "a bzip2 file"), (b"\x28\xb5\x2f\xfd", "a zstd file")):
+        if head.startswith(magic):
+            raise UploadRefused("file", f"the upload is {what}, not a {fmt.upper()} mesh; upload the mesh itself")
+    if fmt == "stl":
+        ascii_like = head[:5].lower() == b"solid" and b"facet" in head[:4096].lower()
+        if ascii_like:
+            return
+        if size < 84:
+            raise UploadRefused("file", f"not an STL mesh: {size} bytes is shorter than a binary STL header (84)")
+        (n,) = struct.unpack("<I", head[80:84])
+        if n == 0:
+            raise UploadRefused("file", "the binary STL has no triangles")
+        consistent = size == 84 + 50 * n
+        if n > MAX_FACES:
+            more = "" if consistent else f", and the file's {size:,} bytes do not match that count"
+            raise UploadRefused("file", f"the binary STL header claims {n:,} triangles, over the limit of "
+                                        f"{MAX_FACES:,}{more}", status=413 if consistent else 422)
+        if not consistent:
+            raise UploadRefused("file", f"truncated or corrupt binary STL: the header says {n:,} triangles "
+                                        f"({84 + 50 * n:,} bytes) but the file has {size:,} bytes")
+    elif fmt == "obj":
+        text = head[:4096]
+        if b"\x00" in text or not re.search(rb"^\s*v\s", text, re.M):
+            raise UploadRefused("file", "not an OBJ mesh (no 'v x y z' vertex lines at the start)")
+    elif fmt == "ply":
+        if not head.startswith(b"ply"):
+            raise UploadRefused("file", "not a PLY mesh (it does not start with 'ply')")
+
+
+def check_stl_vertices(path: Path) -> None:
+    """Binary STL: every vertex finite (NaN or infinite coordinates are refused)."""
+    import numpy as np
+
+    with open(path, "rb") as fh:
+        head = fh.read(84)
+        if head[:5].lower() == b"solid" and b"facet" in fh.read(4096).lower():
+            return
+        dt = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+        recs = np.fromfile(fh, dtype=dt)
+    v = recs["v"]
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v).all(axis=(1, 2))).sum())
+        raise UploadRefused("file", f"{bad:,} triangles have NaN or infinite vertex coordinates")
+    if len(v) and not math.isfinite(float(np.abs(v).max())):  # pragma: no cover - covered above
+        raise UploadRefused("file", "vertex coordinates overflow")
+
+
+def run_import(params: dict, *, data_dir: Path, progress, cancelled):
+    """The job body (on a worker): the anatomy package's import of the upload stored under
+    ``data_dir/uploads``."""
+    from ..studies.runner import JobCancelled, JobOutput
+
+    p = ImportParams.model_validate(params)
+    fn = import_function()
+    if fn is None:
+        raise RuntimeError("import: this build's swabsim.anatomy has no mesh import function")
+    src = Path(data_dir) / "uploads" / p.upload
+    if cancelled():
+        raise JobCancelled("import cancelled")
+    progress(0.05, "importing")
+    result = fn(src, name=p.name, units=p.units, scale=p.scale, landmarks=p.landmarks)
+    progress(1.0, "imported")
+    from ..anatomy import registry
+
+    registry.clear_cache()
+    meta = getattr(result, "metadata", result) if not isinstance(result, dict) else result
+    summary = {"name": p.name, "metadata": meta if isinstance(meta, dict) else {"result": repr(meta)}}
+    return JobOutput(summary=summary)
