@@ -57,7 +57,11 @@ def test_every_mutating_route_needs_the_token(api_token, caplog):
             assert r.headers["www-authenticate"] == "Bearer"
         r = api_token.request(method, url, json={}, headers={"Authorization": f"Bearer {TOKEN}"})
         assert r.status_code != 401, (method, url)
-    assert TOKEN not in caplog.text
+    r = api_token.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.05),
+                       headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 202
+    assert "job queued" in caplog.text  # the capture works ...
+    assert TOKEN not in caplog.text  # ... and the token is in no record
 
 
 def test_reads_are_open_and_a_good_token_works(api_token):

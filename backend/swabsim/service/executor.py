@@ -131,10 +131,14 @@ class Executor:
         with self._lock:
             if job_id in self._futures:
                 return True
-            fut = client.submit(
-                execute_job, job_id, self.config.database_url, str(self.config.results_dir),
-                key=f"swabsim-job-{job_id}-{uuid.uuid4().hex[:8]}", pure=False, retries=TASK_RETRIES,
-            )
+            try:
+                fut = client.submit(
+                    execute_job, job_id, self.config.database_url, str(self.config.results_dir),
+                    key=f"swabsim-job-{job_id}-{uuid.uuid4().hex[:8]}", pure=False, retries=TASK_RETRIES,
+                )
+            except Exception as exc:  # scheduler connection down: the reconcile loop retries
+                log.warning("could not submit the job (%s); it stays queued", exc)
+                return False
             self._futures[job_id] = fut
         fut.add_done_callback(lambda f, j=job_id: self._done(j, f))
         return True

@@ -118,6 +118,12 @@ def _ensure_logging() -> None:
     if _logging_ready:
         return
     _logging_ready = True
+    try:
+        from distributed import get_worker
+
+        get_worker()
+    except Exception:  # called directly (tests, scripts): leave the host's logging alone
+        return
     from ..settings import get_settings
     from .core.logging import JsonFormatter, RedactFilter
 
