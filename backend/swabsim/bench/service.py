@@ -77,12 +77,12 @@ def _simulate_params(quick: bool) -> dict:
 @row("api_overhead_ratio", unit="x", goal=1.5)
 def api_overhead_ratio(quick: bool) -> dict:
     """Wall time of submit + wait through the API over ``run_job("simulate", ...)`` in-process, same
-    parameters, both warm; medians of 2 (quick) or 5 runs each."""
+    parameters, both warm; medians of 3 (quick) or 9 interleaved runs each."""
     from ..service.client import Client
     from ..studies.runner import run_job
 
     params = _simulate_params(quick)
-    reps = 2 if quick else 5
+    reps = 3 if quick else 9
     with _server() as url, Client(url) as c:
         c.wait(c.submit("simulate", **params), timeout=300)  # warm the worker (imports, propagators)
         run_job("simulate", params)  # warm this process

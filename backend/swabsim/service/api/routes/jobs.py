@@ -84,7 +84,7 @@ def list_jobs(
     return JobsPublic(items=[JobPublic.from_row(r, now) for r in rows], total=total, limit=limit, offset=offset)
 
 
-LONG_POLL_S = 0.02
+LONG_POLL_S = 0.01
 MAX_WAIT_S = 30.0
 
 
