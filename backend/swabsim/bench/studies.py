@@ -1,0 +1,216 @@
+"""Study benchmark rows: a 4000-sample force sweep, one COBYLA optimisation, one 80 x 80 contour and
+the peak memory of the three, measured side by side in one run.
+
+All rows run on the default phantom when it is installed (else the analytic bent tube; the row's
+``anatomy`` key says which) with the default engine options (31 nodes, dt 1e-3 s, 7 s time limit).
+The sweep and the contour run on a Dask LocalCluster of ``SWABSIM_WORKERS`` (default: the core count)
+single-threaded worker processes, started once for the rows and not timed; the optimisation (a
+sequential method) runs in-process. Each row reports, besides its wall time, ``single_simulation_s``
+(one ``simulate`` of the centre line at 0.08 N in this process, warm, median of 3) and
+``ratio_to_single_simulation`` = row time / that. ``--quick`` runs 64 samples, 10 evaluations and an
+8 x 8 contour.
+
+Peak memory is the largest total resident set size of this process and its children (the cluster's
+scheduler lives in this process; its workers are children), sampled every 0.1 s while the study rows
+run.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import statistics
+import threading
+import time
+
+from . import row
+
+__all__ = ["sweep_4000_s", "optimize_s", "contour_80x80_s", "study_peak_memory_GB"]
+
+
+class _State:
+    anatomy: str | None = None
+    single_s: dict = {}
+    cluster = None
+    client = None
+    cluster_start_s: float | None = None
+    sampler: _Sampler | None = None
+    optimum: tuple | None = None
+    ran: set = set()
+
+
+class _Sampler:
+    """Peak RSS (bytes) of this process plus all its descendants."""
+
+    def __init__(self, every: float = 0.1):
+        import psutil
+
+        self._proc = psutil.Process()
+        self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(every,), daemon=True, name="bench-rss")
+        self._thread.start()
+
+    def sample(self) -> int:
+        import psutil
+
+        total = 0
+        for p in [self._proc, *self._proc.children(recursive=True)]:
+            try:
+                total += p.memory_info().rss
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                pass
+        self.peak = max(self.peak, total)
+        return total
+
+    def _run(self, every):
+        while not self._stop.wait(every):
+            self.sample()
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+
+def _anatomy() -> str:
+    if _State.anatomy is None:
+        from ..anatomy import list_anatomies
+
+        _State.anatomy = "phantom" if "phantom" in list_anatomies() else "bent_tube"
+    return _State.anatomy
+
+
+def _start() -> None:
+    if _State.sampler is None:
+        _State.sampler = _Sampler()
+
+
+def _client():
+    if _State.client is None:
+        import logging
+
+        from distributed import Client, LocalCluster
+
+        from ..settings import get_settings
+
+        n = get_settings().workers or os.cpu_count() or 1
+        t0 = time.perf_counter()
+        for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
+            logging.getLogger(name).setLevel(logging.WARNING)
+        _State.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                      scheduler_kwargs={"dashboard": False}, silence_logs=logging.WARNING)
+        _State.client = Client(_State.cluster)
+        # warm every worker (imports, anatomy, field, propagator, compiled kernels) outside the timings
+        from ..studies.sweep import sweep
+
+        sweep(anatomy=_anatomy(), samples=2 * n, seed=99, client=_State.client, chunk=1)
+        _State.cluster_start_s = time.perf_counter() - t0
+        atexit.register(_close)
+    return _State.client
+
+
+def _close() -> None:
+    if _State.client is not None:
+        _State.client.close()
+        _State.cluster.close()
+        _State.client = _State.cluster = None
+
+
+def _single() -> float:
+    """Warm wall time of one simulate() on the centre line at 0.08 N (median of 3)."""
+    name = _anatomy()
+    if name not in _State.single_s:
+        from ..physics import simulate
+        from ..studies.parallel import engine_options, setup
+        from ..studies.params import EngineOptions
+
+        opts = engine_options(EngineOptions(anatomy=name))
+        anatomy, field, target, swab, contact = setup(opts)
+        s, e = anatomy.nostril.center, anatomy.target_ellipse.center
+        times = []
+        for _ in range(4):
+            t0 = time.perf_counter()
+            simulate(s, e, 0.08, field=field, target=target, swab=swab, contact=contact, record_trace=False)
+            times.append(time.perf_counter() - t0)
+        _State.single_s[name] = statistics.median(times[1:])
+    return _State.single_s[name]
+
+
+def _report(wall: float, n_sims: int, **extra) -> dict:
+    single = _single()
+    return {"value": wall, "anatomy": _anatomy(), "single_simulation_s": single,
+            "ratio_to_single_simulation": wall / single, "simulations": n_sims,
+            "per_simulation_s": wall / max(n_sims, 1), **extra}
+
+
+@row("sweep_4000_s", "s", goal=90.0)
+def sweep_4000_s(quick: bool) -> dict:
+    from ..studies.sweep import sweep
+
+    _start()
+    client = _client()
+    n = 64 if quick else 4000
+    t0 = time.perf_counter()
+    res = sweep(anatomy=_anatomy(), samples=n, seed=0, client=client)
+    wall = time.perf_counter() - t0
+    _State.ran.add("sweep")
+    js = res.to_json()
+    return _report(wall, n, workers=len(client.scheduler_info()["workers"]), success_rate=js["success_rate"],
+                   force_at_90pct_plateau_N=js["force_at_90pct_plateau_N"], engine_time_s=js["engine_time_s"],
+                   cluster_start_s=_State.cluster_start_s)
+
+
+@row("optimize_s", "s", goal=30.0)
+def optimize_s(quick: bool) -> dict:
+    from ..studies.optimize import optimize
+
+    _start()
+    _single()  # warm this process's engine outside the timing
+    t0 = time.perf_counter()
+    res = optimize(anatomy=_anatomy(), force=0.08, starts=1, seed=0, max_evaluations=10 if quick else 300)
+    wall = time.perf_counter() - t0
+    _State.ran.add("optimize")
+    best = res.best
+    _State.optimum = (best.best.start, best.best.end)
+    run = res.runs[0]
+    return _report(wall, res.evaluations, status=run.status.value, objective=best.best.objective,
+                   reached=best.best.reached, pitch_deg=best.clinical["pitch_deg"], yaw_deg=best.clinical["yaw_deg"],
+                   offset_mm=best.clinical["offset_mm"])
+
+
+@row("contour_80x80_s", "s", goal=120.0)
+def contour_80x80_s(quick: bool) -> dict:
+    from ..studies.perturb import perturb
+
+    _start()
+    client = _client()
+    if _State.optimum is not None:
+        center = {"start": tuple(_State.optimum[0]), "end": tuple(_State.optimum[1])}
+        center_from = "optimize_s"
+    else:
+        from ..anatomy import get_anatomy
+
+        a = get_anatomy(_anatomy())
+        center = {"start": tuple(a.nostril.center), "end": tuple(a.target_ellipse.center)}
+        center_from = "ellipse centres"
+    g = 8 if quick else 80
+    t0 = time.perf_counter()
+    res = perturb(anatomy=_anatomy(), force=0.08, grid=g, modes=["rotate_start"], center=center, client=client)
+    wall = time.perf_counter() - t0
+    _State.ran.add("contour")
+    m = res.to_json()["modes"]["rotate_start"]
+    return _report(wall, g * g + 1, center=center_from, reached_fraction=m["reached_fraction"],
+                   max_log10_rise_within_1deg=m["max_log10_rise_within_radius"],
+                   workers=len(client.scheduler_info()["workers"]))
+
+
+@row("study_peak_memory_GB", "GB", goal=2.0)
+def study_peak_memory_GB(quick: bool) -> dict:
+    _start()
+    measured = sorted(_State.ran)
+    if not _State.ran:  # run alone: measure a sweep of the row's size
+        sweep_4000_s(quick)
+        measured = ["sweep (run for this row)"]
+    _State.sampler.sample()
+    return {"value": _State.sampler.peak / 1e9, "anatomy": _anatomy(), "rows_measured": measured,
+            "processes": "this process + its children (cluster workers)"}
