@@ -68,14 +68,23 @@ def test_pick(api_sqlite):
 
 
 def test_clearance(api_sqlite):
-    from swabsim import anatomy as pkg
+    from swabsim.service.api.routes.anatomies import _clearance_function
 
+    fn = _clearance_function()
     target = get_anatomy("bent_tube").target_ellipse.center
     r = api_sqlite.post("/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": list(target)})
-    if getattr(pkg, "clearance", None) is None and getattr(pkg, "line_clearance", None) is None:
+    if fn is None:
         assert r.status_code == 501 and "clearance" in r.json()["detail"]
     else:
-        assert r.status_code == 200 and r.json()
+        assert r.status_code == 200, r.text
+        out = r.json()
+        assert out["clearance_m"] == pytest.approx(fn(get_anatomy("bent_tube"), [0, 0, 0], target)["clearance_m"])
+        r = api_sqlite.post("/api/v1/anatomies/bent_tube/clearance",
+                            json={"start": [0, 0, 0], "end": [1e-7, 0, 0]})
+        assert r.status_code == 422 and r.json()["message"].startswith("end:")
+        r = api_sqlite.post("/api/v1/anatomies/bent_tube/clearance",
+                            json={"start": [0, 0, 0], "end": list(target), "radius": 0.5})
+        assert r.status_code == 422 and r.json()["message"].startswith("radius:")
 
 
 def test_paths_resolve_both_forms(api_sqlite):

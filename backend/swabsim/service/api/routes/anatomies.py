@@ -4,6 +4,7 @@ ellipses, rigid-line clearance, and upload-and-import (which runs the import pip
 from __future__ import annotations
 
 import hashlib
+import inspect
 import logging
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -56,6 +57,7 @@ class PickResponse(BaseModel):
 class ClearanceRequest(_Body):
     start: Vec3 = Field(description="Line start, m.")
     end: Vec3 = Field(description="Line end, m.")
+    radius: float = Field(1e-3, gt=0.0, lt=0.01, description="Swab radius, m.")
 
 
 def _anatomy_or_404(name: str):
@@ -151,7 +153,10 @@ def _clearance_function():
         from .... import anatomy as pkg
     except ImportError:  # pragma: no cover
         return None
-    return getattr(pkg, "clearance", None) or getattr(pkg, "line_clearance", None)
+    fn = getattr(pkg, "clearance", None)
+    if inspect.ismodule(fn):  # the submodule swabsim.anatomy.clearance shadows the wrapper once imported
+        fn = getattr(fn, "clearance", None)
+    return fn if callable(fn) else None
 
 
 @router.post("/{name}/clearance", summary="Clearance of the rigid line start-end",
@@ -167,7 +172,11 @@ def clearance(name: AnatomyName, body: ClearanceRequest) -> dict[str, Any]:
         raise FieldError(("body", "end"), "end: must differ from start")
     from ...results import jsonable
 
-    out = fn(a, np.asarray(body.start, float), np.asarray(body.end, float))
+    try:
+        out = fn(a, np.asarray(body.start, float), np.asarray(body.end, float), radius=body.radius)
+    except ValueError as exc:
+        head = str(exc).partition(": ")[0]
+        raise FieldError(("body", head if head in ClearanceRequest.model_fields else "end"), str(exc)) from None
     if not isinstance(out, dict):
         out = {"clearance_m": out}
     return jsonable(out)
