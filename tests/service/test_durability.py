@@ -122,7 +122,7 @@ def _kill_worker(app_state):
 @pytest.mark.slow
 def test_worker_killed_mid_job_is_retried(kill_cluster, tmp_path):
     with app_client(make_config(tmp_path), kill_cluster.scheduler_address) as api:
-        jid = api.post("/api/v1/jobs/simulate", json=long_simulate_body(1.5)).json()["id"]
+        jid = api.post("/api/v1/jobs/simulate", json=long_simulate_body(2.0)).json()["id"]
         wait_job(_get(api), jid, states=("running",), cond=_running, timeout=60)
         _kill_worker(api.app.state.swabsim)
         job = wait_job(_get(api), jid, timeout=120)

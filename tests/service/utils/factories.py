@@ -24,7 +24,7 @@ def simulate_body(anatomy: str = "bent_tube", **kw) -> dict:
 
 def long_simulate_body(time_limit: float = 20.0) -> dict:
     """A simulation that runs for seconds: 101 nodes pushing against the half-space wall, which never
-    arrives, so it runs to ``time_limit`` (about 3 s of wall time per simulated second here)."""
+    arrives, so it runs to ``time_limit`` (about 2 s of wall time per simulated second on the 2-core machine)."""
     return simulate_body("halfspace", time_limit=time_limit, trace_every=0.1, nodes=101)
 
 
