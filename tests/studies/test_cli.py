@@ -95,3 +95,20 @@ def test_sweep_on_a_local_cluster(capsys):
     local = json.loads(out)
     rc, out, err = _run(capsys, "sweep", *FAST_ARGS, "--samples", "16", "--bins", "2", "--workers", "0", "--json")
     assert [b["successes"] for b in json.loads(out)["bins"]] == [b["successes"] for b in local["bins"]]
+
+
+def test_spans_from_a_sweep_folder_reuses_its_lines(capsys, tmp_path):
+    rc, out, err = _run(capsys, "sweep", *FAST_ARGS, "--samples", "20", "--bins", "2", "--seed", "3",
+                        "--workers", "0", "--out", str(tmp_path / "sw"))
+    assert rc == 0, err
+    arrays = np.load(tmp_path / "sw" / "arrays.npz")
+    rc, out, err = _run(capsys, "spans", "--from-sweep", str(tmp_path / "sw"), "--thresholds", "0.1,0.2",
+                        "--json", "--no-progress")
+    assert rc == 0, err
+    doc = json.loads(out)
+    f, ok = arrays["forces"], arrays["reached"]
+    assert [s["lines"] for s in doc["spans"]] == [int((ok & (f <= 0.1)).sum()), int((ok & (f <= 0.2)).sum())]
+    assert doc["provenance"]["from_sweep"]["provenance"]["seed"] == 3
+    assert doc["provenance"]["params"]["nodes"] == 11
+    rc, out, err = _run(capsys, "spans", "--from-sweep", str(tmp_path / "sw"), "--nodes", "21", "--no-progress")
+    assert rc == 2 and "nodes" in err

@@ -109,6 +109,9 @@ def register(sub) -> None:
     g.add_argument("--force-max", type=float, default=None, help="N (default: the largest threshold)")
     g.add_argument("--optimized", action="append", default=None, metavar="FILE",
                    help="optimize summary.json whose optimum lines (every force of its table) get a hull")
+    g.add_argument("--from-sweep", default=None, metavar="DIR",
+                   help="use the lines of a finished `swabsim sweep --out DIR` (no new simulations; its "
+                        "anatomy, engine options and seed)")
     p.set_defaults(func=_run, kind="spans")
 
 
@@ -264,6 +267,8 @@ def _run(args) -> int:
     from ..studies.params import JOB_MODELS
     from ..studies.runner import run_job
 
+    if args.kind == "spans" and args.from_sweep is not None:
+        return _spans_from_sweep(args)
     params = JOB_MODELS[args.kind].model_validate(_params(args))  # exit 2 on bad input, before any cluster
     bar = None
     if not args.no_progress:
@@ -288,4 +293,23 @@ def _run(args) -> int:
         written = write_output(out, args.out)
         print(f"swabsim {args.kind}: wrote {len(written)} files to {args.out}", file=sys.stderr)
     emit(out.summary, args.json, _text(args.kind, out.summary))
+    return 0
+
+
+def _spans_from_sweep(args) -> int:
+    from ..studies.output import write_output
+    from ..studies.spans import spans_from_sweep
+
+    given = [f for f in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed",
+                         "samples", "force_min", "force_max") if getattr(args, f) is not None]
+    if given:
+        raise CLIError(f"from-sweep: the sweep fixes {', '.join(given)}; drop those flags")
+    thresholds = _floats(args.thresholds, "thresholds") if args.thresholds is not None else None
+    optimized = [{"start": ln["start"], "end": ln["end"]}
+                 for f in (args.optimized or []) for ln in _load_optimum_lines(f, "optimized")]
+    out = spans_from_sweep(args.from_sweep, thresholds=thresholds, optimized=optimized)
+    if args.out:
+        written = write_output(out, args.out)
+        print(f"swabsim spans: wrote {len(written)} files to {args.out}", file=sys.stderr)
+    emit(out.summary, args.json, _text("spans", out.summary))
     return 0

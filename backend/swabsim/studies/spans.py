@@ -26,7 +26,7 @@ from .paths import resolve_path
 from .runner import JobOutput, kind
 from .sweep import sample_lines
 
-__all__ = ["spans", "hull_mesh", "SpansResult", "Span", "run_spans", "DEGENERATE_PAD_M", "SPAN_COLORS"]
+__all__ = ["spans", "build_spans", "spans_from_sweep", "spans_output", "hull_mesh", "SpansResult", "Span", "run_spans", "DEGENERATE_PAD_M", "SPAN_COLORS"]
 
 DEGENERATE_PAD_M = 0.25e-3
 SPAN_COLORS = ["#1f5fbf", "#e0b000", "#2a9d3a", "#8e44ad", "#17becf", "#7f7f7f", "#bcbd22", "#8c564b"]
@@ -127,25 +127,22 @@ def _threshold_name(t: float) -> str:
     return f"span_le_{t:g}N"
 
 
-def spans(params: SpansParams | dict | None = None, /, *, client=None, cancelled: Callable[[], bool] | None = None,
-          progress: Callable[[float], None] | None = None, chunk: int = 128, **fields) -> SpansResult:
-    """Hulls of successful lines per force bound, and of the optimised paths (see the module docstring)."""
+def _coerce(params, fields) -> SpansParams:
     if params is None:
-        params = SpansParams(**fields)
-    elif isinstance(params, dict):
-        params = SpansParams.model_validate({**params, **fields})
-    elif fields:
-        params = SpansParams.model_validate({**params.model_dump(), **fields})
-    p = params
-    t0 = time.perf_counter()
-    opts = engine_options(p)
-    anatomy = setup(opts)[0]
-    opt_lines = [resolve_path(anatomy, spec) for spec in p.optimized]  # fail before simulating
-    top = p.force_max if p.force_max is not None else max(p.thresholds)
-    starts, ends, forces = sample_lines(anatomy, p.samples, p.force_min, top, p.seed)
-    lines = run_lines(opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled)
-    lines.update(starts=starts, ends=ends, forces=forces)
-    ok = lines["reached"].astype(bool)
+        return SpansParams(**fields)
+    if isinstance(params, dict):
+        return SpansParams.model_validate({**params, **fields})
+    if fields:
+        return SpansParams.model_validate({**params.model_dump(), **fields})
+    return params
+
+
+def build_spans(p: SpansParams, anatomy, lines: dict, *, wall_time_s: float = 0.0) -> SpansResult:
+    """Hulls from already simulated lines: ``lines`` holds ``starts``, ``ends`` (n, 3), ``forces`` and
+    ``reached`` (n,) (e.g. a sweep's arrays; see :func:`spans`)."""
+    opt_lines = [resolve_path(anatomy, spec) for spec in p.optimized]
+    starts, ends = np.asarray(lines["starts"], float), np.asarray(lines["ends"], float)
+    forces, ok = np.asarray(lines["forces"], float), np.asarray(lines["reached"], bool)
     out = []
     for i, t in enumerate(sorted(set(p.thresholds))):
         m = ok & (forces <= t)
@@ -158,18 +155,75 @@ def spans(params: SpansParams | dict | None = None, /, *, client=None, cancelled
         mesh, dil = hull_mesh(np.concatenate([os_, oe_]))
         out.append(Span(name="span_optimized", force_max_N=None, lines=len(opt_lines), mesh=mesh, dilated=dil,
                         color=OPTIMIZED_COLOR))
-    return SpansResult(params=p, spans=tuple(out), lines=lines, optimized_starts=os_, optimized_ends=oe_,
-                       wall_time_s=time.perf_counter() - t0)
+    return SpansResult(params=p, spans=tuple(out), lines=dict(lines), optimized_starts=os_, optimized_ends=oe_,
+                       wall_time_s=wall_time_s)
+
+
+def spans(params: SpansParams | dict | None = None, /, *, client=None, cancelled: Callable[[], bool] | None = None,
+          progress: Callable[[float], None] | None = None, chunk: int = 128, **fields) -> SpansResult:
+    """Hulls of successful lines per force bound, and of the optimised paths (see the module docstring)."""
+    p = _coerce(params, fields)
+    t0 = time.perf_counter()
+    opts = engine_options(p)
+    anatomy = setup(opts)[0]
+    for spec in p.optimized:  # fail before simulating
+        resolve_path(anatomy, spec)
+    top = p.force_max if p.force_max is not None else max(p.thresholds)
+    starts, ends, forces = sample_lines(anatomy, p.samples, p.force_min, top, p.seed)
+    lines = run_lines(opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled)
+    lines.update(starts=starts, ends=ends, forces=forces)
+    return build_spans(p, anatomy, lines, wall_time_s=time.perf_counter() - t0)
+
+
+def spans_output(res: SpansResult, anatomy, p: SpansParams, **provenance_extra) -> JobOutput:
+    """The job output (summary with provenance, arrays, figures, meshes) of a spans result."""
+    from . import figures
+    from .output import provenance
+
+    summary = res.to_json()
+    summary["provenance"] = provenance("spans", p, anatomy, **provenance_extra)
+    figs = {"span_top": figures.span_view(res, anatomy, "top"), "span_side": figures.span_view(res, anatomy, "side")}
+    return JobOutput(summary=summary, arrays=res.arrays(), figures=figs, files=res.files())
+
+
+def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
+    """Spans from a finished sweep's output folder (``swabsim sweep --out DIR``) without simulating
+    again: its lines, outcomes, anatomy and engine options (from its provenance). The output's
+    provenance carries ``from_sweep`` (the folder and the sweep's provenance)."""
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+        arrays = np.load(folder / "arrays.npz")
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"from_sweep: cannot read a sweep output in {str(folder)!r} ({exc})") from None
+    prov = summary.get("provenance") or {}
+    if prov.get("kind") != "sweep":
+        raise ValueError(f"from_sweep: {str(folder)!r} is not a sweep output (kind {prov.get('kind')!r})")
+    sp = prov["params"]
+    fields = {k: sp[k] for k in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed")}
+    fields["samples"] = int(sp["samples"])
+    fields["force_min"], fields["force_max"] = float(sp["force_min"]), float(sp["force_max"])
+    if thresholds is not None:
+        fields["thresholds"] = list(thresholds)
+    fields["optimized"] = list(optimized)
+    p = SpansParams.model_validate(fields)
+    anatomy = setup(engine_options(p))[0]
+    from .output import anatomy_hash
+
+    if prov.get("anatomy_sha256") not in (None, anatomy_hash(anatomy)[0]):
+        raise ValueError(f"from_sweep: the sweep ran on a different {p.anatomy!r} (anatomy hash differs)")
+    lines = {k: arrays[k] for k in arrays.files if k in ("starts", "ends", "forces", "reached", "objective",
+                                                           "mean_strain_energy_J", "mean_contact_force_N")}
+    lines["wall_time_s"] = np.asarray(0.0)
+    res = build_spans(p, anatomy, lines)
+    return spans_output(res, anatomy, p, from_sweep={"folder": str(folder), "provenance": prov})
 
 
 @kind("spans")
 def run_spans(p: SpansParams, *, progress, cancelled, client=None) -> JobOutput:
-    from . import figures
-    from .output import provenance
-
     anatomy = setup(engine_options(p))[0]
     res = spans(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "spans"))
-    summary = res.to_json()
-    summary["provenance"] = provenance("spans", p, anatomy)
-    figs = {"span_top": figures.span_view(res, anatomy, "top"), "span_side": figures.span_view(res, anatomy, "side")}
-    return JobOutput(summary=summary, arrays=res.arrays(), figures=figs, files=res.files())
+    return spans_output(res, anatomy, p)
