@@ -34,7 +34,9 @@ def service_env(tmp_path_factory):
 def cluster(service_env):
     from distributed import LocalCluster
 
-    c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1")
+    c = LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+    )
     yield c
     c.close()
 
@@ -76,7 +78,9 @@ def database_url(request, tmp_path):
 def make_config(tmp_path, database_url: str | None = None, **kw):
     data = tmp_path / "data"
     kw.setdefault("dask_scheduler", None)
-    return load_config(Settings(data_dir=data), database_url=database_url or f"sqlite:///{data / 'swabsim.db'}", **kw)
+    return load_config(
+        Settings(data_dir=data), database_url=database_url or f"sqlite:///{data / 'swabsim.db'}", **kw
+    )
 
 
 def app_client(config, scheduler):

@@ -46,20 +46,28 @@ def test_pick(api_sqlite):
     e = get_anatomy("bent_tube").nostril
     url = "/api/v1/anatomies/bent_tube/pick"
     # nostril plane x = 0, normal +x; a ray from outside along +x
-    r = api_sqlite.post(url, json={"origin": [-0.01, 0.001, 0.0005], "direction": [2.0, 0.0, 0.0], "ellipse": "nostril"})
+    r = api_sqlite.post(
+        url, json={"origin": [-0.01, 0.001, 0.0005], "direction": [2.0, 0.0, 0.0], "ellipse": "nostril"}
+    )
     assert r.status_code == 200, r.text
     out = r.json()
     assert out["inside"] is True and out["distance"] == pytest.approx(0.005)
     np.testing.assert_allclose(out["point"], [0.0, 0.001, 0.0005], atol=1e-12)
     np.testing.assert_allclose(e.point(out["uv"]), out["point"], atol=1e-12)
     # a hit outside the ellipse is projected onto its rim
-    r = api_sqlite.post(url, json={"origin": [-0.01, 0.01, 0.0], "direction": [1.0, 0.0, 0.0], "ellipse": "nostril"})
+    r = api_sqlite.post(
+        url, json={"origin": [-0.01, 0.01, 0.0], "direction": [1.0, 0.0, 0.0], "ellipse": "nostril"}
+    )
     out = r.json()
     assert out["inside"] is False and np.hypot(*out["uv"]) == pytest.approx(1.0)
     np.testing.assert_allclose(out["hit"], [0.0, 0.01, 0.0], atol=1e-12)
     assert np.linalg.norm(out["point"]) == pytest.approx(2.5e-3)
-    for bad, field in (({"direction": [0.0, 1.0, 0.0]}, "direction"), ({"direction": [-1.0, 0.0, 0.0]}, "direction"),
-                       ({"direction": [0.0, 0.0, 0.0]}, "direction"), ({"ellipse": "ear"}, "ellipse")):
+    for bad, field in (
+        ({"direction": [0.0, 1.0, 0.0]}, "direction"),
+        ({"direction": [-1.0, 0.0, 0.0]}, "direction"),
+        ({"direction": [0.0, 0.0, 0.0]}, "direction"),
+        ({"ellipse": "ear"}, "ellipse"),
+    ):
         body = {"origin": [-0.01, 0.0, 0.0], "direction": [1.0, 0.0, 0.0], "ellipse": "nostril", **bad}
         r = api_sqlite.post(url, json=body)
         assert r.status_code == 422 and r.json()["message"].startswith(field), r.json()
@@ -72,35 +80,58 @@ def test_clearance(api_sqlite):
 
     fn = _clearance_function()
     target = get_anatomy("bent_tube").target_ellipse.center
-    r = api_sqlite.post("/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": list(target)})
+    r = api_sqlite.post(
+        "/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": list(target)}
+    )
     if fn is None:
         assert r.status_code == 501 and "clearance" in r.json()["detail"]
     else:
         assert r.status_code == 200, r.text
         out = r.json()
-        assert out["clearance_m"] == pytest.approx(fn(get_anatomy("bent_tube"), [0, 0, 0], target)["clearance_m"])
-        r = api_sqlite.post("/api/v1/anatomies/bent_tube/clearance",
-                            json={"start": [0, 0, 0], "end": [1e-7, 0, 0]})
+        assert out["clearance_m"] == pytest.approx(
+            fn(get_anatomy("bent_tube"), [0, 0, 0], target)["clearance_m"]
+        )
+        r = api_sqlite.post(
+            "/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": [1e-7, 0, 0]}
+        )
         assert r.status_code == 422 and r.json()["message"].startswith("end:")
-        r = api_sqlite.post("/api/v1/anatomies/bent_tube/clearance",
-                            json={"start": [0, 0, 0], "end": list(target), "radius": 0.5})
+        r = api_sqlite.post(
+            "/api/v1/anatomies/bent_tube/clearance",
+            json={"start": [0, 0, 0], "end": list(target), "radius": 0.5},
+        )
         assert r.status_code == 422 and r.json()["message"].startswith("radius:")
 
 
 def test_paths_resolve_both_forms(api_sqlite):
     target = list(get_anatomy("bent_tube").target_ellipse.center)
-    r = api_sqlite.post("/api/v1/paths/resolve", json={"anatomy": "bent_tube", "start": [0, 0, 0], "end": target})
+    r = api_sqlite.post(
+        "/api/v1/paths/resolve", json={"anatomy": "bent_tube", "start": [0, 0, 0], "end": target}
+    )
     assert r.status_code == 200, r.text
     two_points = r.json()
-    r = api_sqlite.post("/api/v1/paths/resolve", json={
-        "anatomy": "bent_tube", "start": [0, 0, 0], "pitch_deg": two_points["pitch_deg"], "yaw_deg": two_points["yaw_deg"]})
+    r = api_sqlite.post(
+        "/api/v1/paths/resolve",
+        json={
+            "anatomy": "bent_tube",
+            "start": [0, 0, 0],
+            "pitch_deg": two_points["pitch_deg"],
+            "yaw_deg": two_points["yaw_deg"],
+        },
+    )
     assert r.status_code == 200, r.text
     np.testing.assert_allclose(r.json()["end"], target, atol=1e-9)
-    r = api_sqlite.post("/api/v1/paths/resolve", json={"anatomy": "bent_tube", "start": [0, 0, 0], "pitch_deg": 40,
-                                                       "yaw_deg": 0})
+    r = api_sqlite.post(
+        "/api/v1/paths/resolve",
+        json={"anatomy": "bent_tube", "start": [0, 0, 0], "pitch_deg": 40, "yaw_deg": 0},
+    )
     assert r.status_code == 422 and r.json()["message"].startswith("pitch_deg:")
-    r = api_sqlite.post("/api/v1/paths/resolve", params={"check": "false"},
-                        json={"anatomy": "bent_tube", "start": [0, 0, 0], "pitch_deg": 40, "yaw_deg": 0})
+    r = api_sqlite.post(
+        "/api/v1/paths/resolve",
+        params={"check": "false"},
+        json={"anatomy": "bent_tube", "start": [0, 0, 0], "pitch_deg": 40, "yaw_deg": 0},
+    )
     assert r.status_code == 200
-    r = api_sqlite.post("/api/v1/paths/resolve", json={"anatomy": "nowhere", "start": [0, 0, 0], "end": target})
+    r = api_sqlite.post(
+        "/api/v1/paths/resolve", json={"anatomy": "nowhere", "start": [0, 0, 0], "end": target}
+    )
     assert r.status_code == 422 and r.json()["message"].startswith("anatomy:")

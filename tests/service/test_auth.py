@@ -35,8 +35,17 @@ def _routes(app):
 
 
 def _fill(path: str) -> str:
-    return re.sub(r"\{[^}]+\}", lambda m: "bent_tube" if m.group(0) == "{name}" else "simulate"
-                  if m.group(0) == "{kind}" else "0123456789abcdef0123456789abcdef", path)
+    return re.sub(
+        r"\{[^}]+\}",
+        lambda m: (
+            "bent_tube"
+            if m.group(0) == "{name}"
+            else "simulate"
+            if m.group(0) == "{kind}"
+            else "0123456789abcdef0123456789abcdef"
+        ),
+        path,
+    )
 
 
 def test_every_mutating_route_needs_the_token(api_token, caplog):
@@ -44,21 +53,34 @@ def test_every_mutating_route_needs_the_token(api_token, caplog):
     mutating = [(p, m) for p, ms in _routes(app) for m in ms & MUTATING]
     paths = {p for p, _ in mutating}
     # the routes this test must cover are really there (a refactor that drops them fails here)
-    for expected in ("/api/v1/jobs/simulate", "/api/v1/jobs/sweep", "/api/v1/jobs/{job_id}/cancel",
-                     "/api/v1/anatomies/{name}/pick", "/api/v1/paths/resolve", "/api/v1/anatomies"):
+    for expected in (
+        "/api/v1/jobs/simulate",
+        "/api/v1/jobs/sweep",
+        "/api/v1/jobs/{job_id}/cancel",
+        "/api/v1/anatomies/{name}/pick",
+        "/api/v1/paths/resolve",
+        "/api/v1/anatomies",
+    ):
         assert expected in paths
     caplog.set_level(logging.DEBUG)
     for path, method in mutating:
         url = _fill(path)
-        for headers in ({}, {"Authorization": "Bearer wrong-token-of-some-length"},
-                        {"Authorization": TOKEN}, {"Authorization": f"Basic {TOKEN}"}):
+        for headers in (
+            {},
+            {"Authorization": "Bearer wrong-token-of-some-length"},
+            {"Authorization": TOKEN},
+            {"Authorization": f"Basic {TOKEN}"},
+        ):
             r = api_token.request(method, url, json={}, headers=headers)
             assert r.status_code == 401, (method, url, headers, r.status_code, r.text)
             assert r.headers["www-authenticate"] == "Bearer"
         r = api_token.request(method, url, json={}, headers={"Authorization": f"Bearer {TOKEN}"})
         assert r.status_code != 401, (method, url)
-    r = api_token.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.05),
-                       headers={"Authorization": f"Bearer {TOKEN}"})
+    r = api_token.post(
+        "/api/v1/jobs/simulate",
+        json=simulate_body(time_limit=0.05),
+        headers={"Authorization": f"Bearer {TOKEN}"},
+    )
     assert r.status_code == 202
     assert "job queued" in caplog.text  # the capture works ...
     assert TOKEN not in caplog.text  # ... and the token is in no record
@@ -68,8 +90,11 @@ def test_reads_are_open_and_a_good_token_works(api_token):
     assert api_token.get("/api/v1/jobs").status_code == 200
     assert api_token.get("/api/v1/anatomies").status_code == 200
     assert api_token.get("/health").status_code == 200
-    r = api_token.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.05),
-                       headers={"Authorization": f"Bearer {TOKEN}"})
+    r = api_token.post(
+        "/api/v1/jobs/simulate",
+        json=simulate_body(time_limit=0.05),
+        headers={"Authorization": f"Bearer {TOKEN}"},
+    )
     assert r.status_code == 202
     assert TOKEN not in api_token.get(f"/api/v1/jobs/{r.json()['id']}").text
 

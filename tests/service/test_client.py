@@ -25,9 +25,13 @@ def live_server(cluster, tmp_path_factory):
 
     from swabsim.service.main import create_app
 
-    app = create_app(make_config(tmp_path_factory.mktemp("live"), api_token=TOKEN), scheduler=cluster.scheduler_address)
+    app = create_app(
+        make_config(tmp_path_factory.mktemp("live"), api_token=TOKEN), scheduler=cluster.scheduler_address
+    )
     port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_config=None, access_log=False))
+    server = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=port, log_config=None, access_log=False)
+    )
     th = threading.Thread(target=server.run, daemon=True)
     th.start()
     url = f"http://127.0.0.1:{port}"
@@ -56,13 +60,17 @@ def test_client_round_trip(live_server):
         arrays = c.arrays(jid)
         trace = c.trace(jid)
         np.testing.assert_allclose(arrays["trace_t"], trace["t"])
-        assert c.file(jid, "trace.json") == json.dumps(trace).encode() or json.loads(c.file(jid, "trace.json")) == trace
+        assert (
+            c.file(jid, "trace.json") == json.dumps(trace).encode()
+            or json.loads(c.file(jid, "trace.json")) == trace
+        )
         assert any(a["name"] == "bent_tube" for a in c.anatomies())
         assert c.anatomy("bent_tube")["name"] == "bent_tube"
         assert c.pick("bent_tube", (-0.01, 0, 0), (1, 0, 0), "nostril")["inside"] is True
         resolved = c.resolve_path("bent_tube", (0, 0, 0), end=simulate_body()["end"])
-        assert c.resolve_path("bent_tube", (0, 0, 0), pitch_deg=resolved["pitch_deg"],
-                              yaw_deg=resolved["yaw_deg"])["end"] == pytest.approx(simulate_body()["end"], abs=1e-9)
+        assert c.resolve_path(
+            "bent_tube", (0, 0, 0), pitch_deg=resolved["pitch_deg"], yaw_deg=resolved["yaw_deg"]
+        )["end"] == pytest.approx(simulate_body()["end"], abs=1e-9)
         assert jid in [j["id"] for j in c.jobs(state="succeeded")["items"]]
 
         with pytest.raises(ApiError) as err:
@@ -92,7 +100,10 @@ def test_client_without_token_is_refused(live_server):
 def test_wait_with_tqdm(live_server):
     from tqdm import tqdm
 
-    with Client(live_server, token=TOKEN) as c, tqdm(total=1.0, disable=False, file=open("/dev/null", "w")) as bar:
+    with (
+        Client(live_server, token=TOKEN) as c,
+        tqdm(total=1.0, disable=False, file=open("/dev/null", "w")) as bar,
+    ):
         jid = c.submit("simulate", **simulate_body(time_limit=0.2))
         assert c.wait(jid, progress=bar, timeout=60)["state"] == "succeeded"
         assert bar.n == 1.0
@@ -105,8 +116,27 @@ def test_cli_against_live_server(live_server, monkeypatch, capsys):
     monkeypatch.setenv("SWABSIM_API_TOKEN", TOKEN)
     body = simulate_body(time_limit=0.2)
     end = ",".join(str(x) for x in body["end"])
-    assert main(["submit", "simulate", "--json-body", json.dumps({"anatomy": "bent_tube"}), "--start", "0,0,0",
-                 "--end", end, "--force", "0.05", "--time-limit", "0.2", "--wait", "--json"]) == 0
+    assert (
+        main(
+            [
+                "submit",
+                "simulate",
+                "--json-body",
+                json.dumps({"anatomy": "bent_tube"}),
+                "--start",
+                "0,0,0",
+                "--end",
+                end,
+                "--force",
+                "0.05",
+                "--time-limit",
+                "0.2",
+                "--wait",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["steps"] > 0 and out["force_N"] == 0.05
     assert main(["submit", "simulate", "--json-body", json.dumps(body)]) == 0

@@ -26,8 +26,14 @@ def external_cluster(service_env, tmp_path):
     def start(args):
         log = open(tmp_path / f"dask-{len(procs)}.log", "wb")
         logs.append(log.name)
-        procs.append(subprocess.Popen([os.path.join(bin_dir, "dask"), *args], stdout=log, stderr=subprocess.STDOUT,
-                                      start_new_session=True))
+        procs.append(
+            subprocess.Popen(
+                [os.path.join(bin_dir, "dask"), *args],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        )
 
     start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"])
     time.sleep(1.0)
@@ -55,8 +61,10 @@ def test_sweep_fans_out_over_two_external_workers(external_cluster, tmp_path):
             time.sleep(0.2)
         assert api.get("/ready").json()["workers"] == 2
         with get_task_stream(client=ex.client) as ts:
-            r = api.post("/api/v1/jobs/sweep", json={"anatomy": "bent_tube", "samples": 300, "time_limit": 0.1,
-                                                     "bins": 2, "seed": 3})
+            r = api.post(
+                "/api/v1/jobs/sweep",
+                json={"anatomy": "bent_tube", "samples": 300, "time_limit": 0.1, "bins": 2, "seed": 3},
+            )
             assert r.status_code == 202, r.text
             job = wait_job(lambda j: api.get(f"/api/v1/jobs/{j}").json(), r.json()["id"], timeout=180)
         assert job["state"] == "succeeded", job

@@ -31,13 +31,28 @@ def _running(job):
 
 # --- API killed and restarted -------------------------------------------------------------------
 
+
 def _start_server(data_dir, port):
     env = {**os.environ, "SWABSIM_DATA_DIR": str(data_dir), "SWABSIM_LOG_LEVEL": "INFO"}
     env.pop("SWABSIM_DATABASE_URL", None)
     log = open(data_dir / f"serve-{time.time_ns()}.log", "wb")
     proc = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from swabsim.cli import main; sys.exit(main())", "serve", "--no-viewer", "--workers", "1", "--port", str(port)],
-        env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        [
+            sys.executable,
+            "-c",
+            "import sys; from swabsim.cli import main; sys.exit(main())",
+            "serve",
+            "--no-viewer",
+            "--workers",
+            "1",
+            "--port",
+            str(port),
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     url = f"http://127.0.0.1:{port}"
     t_end = time.monotonic() + 90
     while time.monotonic() < t_end:
@@ -104,11 +119,14 @@ def test_api_killed_mid_job_then_restarted_completes(tmp_path, service_env):
 
 # --- a worker killed ------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def kill_cluster(service_env):
     from distributed import LocalCluster
 
-    c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1")
+    c = LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+    )
     yield c
     c.close()
 
@@ -152,6 +170,7 @@ def test_worker_killed_beyond_retries_fails_with_reason(kill_cluster, tmp_path):
 
 # --- cancel -----------------------------------------------------------------------------------
 
+
 def test_cancel_running_job_stops_the_work(api_sqlite):
     api = api_sqlite
     jid = api.post("/api/v1/jobs/simulate", json=long_simulate_body(60.0)).json()["id"]
@@ -175,6 +194,7 @@ def test_cancel_running_job_stops_the_work(api_sqlite):
 
 
 # --- idempotent results, integrity ----------------------------------------------------------------
+
 
 def test_result_writing_is_idempotent_and_runs_cannot_overwrite(tmp_path, service_env):
     cfg = make_config(tmp_path)
@@ -234,7 +254,9 @@ def test_atomic_write_leaves_no_half_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(results.os, "replace", boom)
     with pytest.raises(OSError):
-        results.write_results(tmp_path, "job", "run", JobOutput(summary={}, files={"trace.json": b"{}" * 1000}))
+        results.write_results(
+            tmp_path, "job", "run", JobOutput(summary={}, files={"trace.json": b"{}" * 1000})
+        )
     assert not [p for p in tmp_path.rglob("*") if p.is_file()]
 
 
@@ -270,12 +292,14 @@ def test_sqlite_wal_and_concurrent_writers(tmp_path):
         except Exception as exc:
             errors.append(exc)
 
-    threads = [threading.Thread(target=writer, args=(i,)) for i in range(4)] + [threading.Thread(target=reader)]
+    threads = [threading.Thread(target=writer, args=(i,)) for i in range(4)] + [
+        threading.Thread(target=reader)
+    ]
     for t in threads:
         t.start()
     for t in threads:
         t.join(120)
     assert not errors, errors[:3]
-    for i, jid in enumerate(ids):
+    for jid in ids:
         row = crud.get_job(engine, jid)
         assert row["revision"] == 2 + n_updates and row["message"] == f"step {n_updates - 1}"

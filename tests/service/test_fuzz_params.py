@@ -15,12 +15,21 @@ from .conftest import make_config
 from .utils.factories import simulate_body
 
 scalars = st.one_of(
-    st.none(), st.booleans(), st.integers(min_value=-10**20, max_value=10**20),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=20),
-    st.sampled_from([0.0, 0.05, 1.0, -1.0, 1e-4, 60.0, 61.0, 100_000, 100_001, "bent_tube", "halfspace", "phantom"]),
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**20), max_value=10**20),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20),
+    st.sampled_from(
+        [0.0, 0.05, 1.0, -1.0, 1e-4, 60.0, 61.0, 100_000, 100_001, "bent_tube", "halfspace", "phantom"]
+    ),
 )
-values = st.one_of(scalars, st.lists(scalars, max_size=4), st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3),
-                   st.dictionaries(st.text(max_size=8), scalars, max_size=3))
+values = st.one_of(
+    scalars,
+    st.lists(scalars, max_size=4),
+    st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3),
+    st.dictionaries(st.text(max_size=8), scalars, max_size=3),
+)
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +52,11 @@ def test_any_body_is_queued_or_refused_with_422(offline_api, kind):
     @given(st.dictionaries(st.sampled_from(fields + ["bogus"]), values, max_size=4), st.booleans())
     def check(change, keep_base):
         body = {**base, **change} if keep_base else change
-        r = offline_api.post(f"/api/v1/jobs/{kind}", content=json.dumps(body, allow_nan=True),
-                             headers={"Content-Type": "application/json"})
+        r = offline_api.post(
+            f"/api/v1/jobs/{kind}",
+            content=json.dumps(body, allow_nan=True),
+            headers={"Content-Type": "application/json"},
+        )
         assert r.status_code in (202, 422), (body, r.status_code, r.text)
         out = r.json()
         if r.status_code == 422:

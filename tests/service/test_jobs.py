@@ -54,7 +54,9 @@ def test_simulate_lifecycle(api):
 
 
 def test_list_filter_and_paginate(api):
-    ids = [api.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.05)).json()["id"] for _ in range(3)]
+    ids = [
+        api.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.05)).json()["id"] for _ in range(3)
+    ]
     for jid in ids:
         wait_job(_get(api), jid, timeout=90)
     bad = api.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.05))
@@ -118,10 +120,22 @@ def test_event_stream(api):
 
 # small, valid parameters for each of the other kinds
 OTHER_KINDS = {
-    "optimize": {"anatomy": "bent_tube", "force": 0.05, "time_limit": 0.3, "max_evaluations": 10, "starts": 1},
+    "optimize": {
+        "anatomy": "bent_tube",
+        "force": 0.05,
+        "time_limit": 0.3,
+        "max_evaluations": 10,
+        "starts": 1,
+    },
     "sweep": {"anatomy": "bent_tube", "samples": 4, "time_limit": 0.2, "bins": 2, "seed": 1},
-    "perturb": {"anatomy": "bent_tube", "force": 0.05, "time_limit": 0.2, "grid": 2, "modes": ["translate"],
-                "center": {"start": [0.0, 0.0, 0.0], "end": None}},
+    "perturb": {
+        "anatomy": "bent_tube",
+        "force": 0.05,
+        "time_limit": 0.2,
+        "grid": 2,
+        "modes": ["translate"],
+        "center": {"start": [0.0, 0.0, 0.0], "end": None},
+    },
     "spans": {"anatomy": "bent_tube", "samples": 4, "time_limit": 0.2, "thresholds": [0.05], "seed": 1},
 }
 

@@ -8,7 +8,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from swabsim.service import db
 
-from .conftest import app_client, make_config
+from .conftest import make_config
 from .utils.factories import simulate_body, wait_job
 
 
@@ -54,8 +54,11 @@ def test_not_ready_without_workers(tmp_path):
         import threading
 
         got = {}
-        th = threading.Thread(target=lambda: got.update(c.get(f"/api/v1/jobs/{r.json()['id']}",
-                                                              params={"revision": rev, "wait_s": 10}).json()))
+        th = threading.Thread(
+            target=lambda: got.update(
+                c.get(f"/api/v1/jobs/{r.json()['id']}", params={"revision": rev, "wait_s": 10}).json()
+            )
+        )
         th.start()
         time.sleep(0.3)
         t0 = time.monotonic()
@@ -68,7 +71,9 @@ def test_openapi(api_sqlite):
     spec = api_sqlite.get("/openapi.json").json()
     for kind in ("simulate", "optimize", "sweep", "perturb", "spans"):
         assert f"/api/v1/jobs/{kind}" in spec["paths"]
-    body = spec["paths"]["/api/v1/jobs/simulate"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    body = spec["paths"]["/api/v1/jobs/simulate"]["post"]["requestBody"]["content"]["application/json"][
+        "schema"
+    ]
     assert body["$ref"].endswith("SimulateParams")
     assert "/api/v1/jobs/{job_id}/events" in spec["paths"] and "/metrics" in spec["paths"]
     assert api_sqlite.get("/docs").status_code == 200

@@ -69,8 +69,12 @@ def test_malformed_uploads_are_refused(api_sqlite):
     before = api_sqlite.get("/api/v1/anatomies").json()
     data_dir = api_sqlite.app.state.swabsim.config.data_dir
     for case, data, fmt, code, words in _corpus():
-        r = api_sqlite.post(URL, params={"name": "upload_test", "format": fmt}, content=data,
-                            headers={"Content-Type": "application/octet-stream"})
+        r = api_sqlite.post(
+            URL,
+            params={"name": "upload_test", "format": fmt},
+            content=data,
+            headers={"Content-Type": "application/octet-stream"},
+        )
         assert r.status_code == code, (case, r.status_code, r.text)
         body = r.json()
         text = body.get("message") or body.get("detail")
@@ -84,10 +88,15 @@ def test_malformed_uploads_are_refused(api_sqlite):
 
 def test_bad_upload_parameters(api_sqlite):
     good = _binary_stl(_cube())
-    for params, field in (({"name": "../x"}, "name"), ({"name": "bent_tube"}, "name"),
-                          ({"name": "ok", "units": "inch"}, "units"), ({"name": "ok", "scale": 0}, "scale"),
-                          ({"name": "ok", "landmarks": "{nope"}, "landmarks"), ({"name": "ok", "format": "exe"}, "format"),
-                          ({}, "name")):
+    for params, field in (
+        ({"name": "../x"}, "name"),
+        ({"name": "bent_tube"}, "name"),
+        ({"name": "ok", "units": "inch"}, "units"),
+        ({"name": "ok", "scale": 0}, "scale"),
+        ({"name": "ok", "landmarks": "{nope"}, "landmarks"),
+        ({"name": "ok", "format": "exe"}, "format"),
+        ({}, "name"),
+    ):
         r = api_sqlite.post(URL, params=params, content=good)
         assert r.status_code == 422 and r.json()["message"].startswith(field), (params, r.text)
 

@@ -12,8 +12,11 @@ from .utils.factories import simulate_body
 
 
 def _post(api, kind, body):
-    return api.post(f"/api/v1/jobs/{kind}", content=json.dumps(body, allow_nan=True),
-                    headers={"Content-Type": "application/json"})
+    return api.post(
+        f"/api/v1/jobs/{kind}",
+        content=json.dumps(body, allow_nan=True),
+        headers={"Content-Type": "application/json"},
+    )
 
 
 CASES = [
@@ -61,7 +64,9 @@ def test_bad_queries_and_kinds(api_sqlite):
     r = api_sqlite.get("/api/v1/jobs", params={"limit": 10_000})
     assert r.status_code == 422 and "limit" in r.json()["message"] and "le=500" in r.json()["message"]
     assert api_sqlite.get("/api/v1/jobs", params={"offset": -1}).status_code == 422
-    r = api_sqlite.post("/api/v1/jobs/simulate", content=b"{not json", headers={"Content-Type": "application/json"})
+    r = api_sqlite.post(
+        "/api/v1/jobs/simulate", content=b"{not json", headers={"Content-Type": "application/json"}
+    )
     assert r.status_code == 422
 
 

@@ -33,14 +33,31 @@ def _server(workers: int = 1):
 
     data = tempfile.mkdtemp(prefix="swabsim-bench-")
     port = _free_port()
-    env = {**os.environ, "SWABSIM_DATA_DIR": data, "SWABSIM_CACHE_DIR": str(get_settings().resolved_cache_dir),
-           "SWABSIM_LOG_LEVEL": "WARNING"}
+    env = {
+        **os.environ,
+        "SWABSIM_DATA_DIR": data,
+        "SWABSIM_CACHE_DIR": str(get_settings().resolved_cache_dir),
+        "SWABSIM_LOG_LEVEL": "WARNING",
+    }
     for k in ("SWABSIM_DATABASE_URL", "SWABSIM_DASK_SCHEDULER", "SWABSIM_API_TOKEN"):
         env.pop(k, None)
     proc = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from swabsim.cli import main; sys.exit(main())", "serve", "--no-viewer",
-         "--workers", str(workers), "--port", str(port)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        [
+            sys.executable,
+            "-c",
+            "import sys; from swabsim.cli import main; sys.exit(main())",
+            "serve",
+            "--no-viewer",
+            "--workers",
+            str(workers),
+            "--port",
+            str(port),
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         t_end = time.monotonic() + 120
@@ -70,8 +87,13 @@ def _simulate_params(quick: bool) -> dict:
     from ..anatomy import get_anatomy
 
     end = [float(x) for x in get_anatomy("bent_tube").target_ellipse.center]
-    return {"anatomy": "bent_tube", "start": [0.0, 0.0, 0.0], "end": end, "force": 0.05,
-            "time_limit": 2.0 if quick else 7.0}
+    return {
+        "anatomy": "bent_tube",
+        "start": [0.0, 0.0, 0.0],
+        "end": end,
+        "force": 0.05,
+        "time_limit": 2.0 if quick else 7.0,
+    }
 
 
 @row("api_overhead_ratio", unit="x", goal=1.5)
@@ -97,8 +119,13 @@ def api_overhead_ratio(quick: bool) -> dict:
             run_job("simulate", params)
             direct_s.append(time.perf_counter() - t0)
     api, direct = statistics.median(api_s), statistics.median(direct_s)
-    return {"value": api / direct, "api_s": round(api, 4), "direct_s": round(direct, 4), "repeats": reps,
-            "time_limit_s": params["time_limit"]}
+    return {
+        "value": api / direct,
+        "api_s": round(api, 4),
+        "direct_s": round(direct, 4),
+        "repeats": reps,
+        "time_limit_s": params["time_limit"],
+    }
 
 
 @row("get_job_p95_ms", unit="ms", goal=100.0)
@@ -110,8 +137,13 @@ def get_job_p95_ms(quick: bool) -> dict:
     from ..service.client import Client
 
     n = 200 if quick else 1000
-    busy = {**_simulate_params(quick), "anatomy": "halfspace", "end": [0.06, 0.0, 0.0], "time_limit": 60.0,
-            "nodes": 61}
+    busy = {
+        **_simulate_params(quick),
+        "anatomy": "halfspace",
+        "end": [0.06, 0.0, 0.0],
+        "time_limit": 60.0,
+        "nodes": 61,
+    }
     with _server() as url, Client(url) as c:
         ids = [c.submit("simulate", **busy) for _ in range(3)]
         t_end = time.monotonic() + 120
@@ -131,5 +163,9 @@ def get_job_p95_ms(quick: bool) -> dict:
             c.cancel(j)
     lat.sort()
     p95 = lat[min(len(lat) - 1, int(round(0.95 * (len(lat) - 1))))]
-    return {"value": p95, "p50_ms": round(statistics.median(lat), 3), "requests": n,
-            "pool_busy_throughout": busy_at_end}
+    return {
+        "value": p95,
+        "p50_ms": round(statistics.median(lat), 3),
+        "requests": n,
+        "pool_busy_throughout": busy_at_end,
+    }

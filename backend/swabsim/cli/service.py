@@ -17,15 +17,22 @@ def register(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="API port (default 8000)")
     p.add_argument("--viewer-port", type=int, default=8080, help="viewer port (default 8080)")
-    p.add_argument("--workers", type=int, default=None, metavar="K",
-                   help="LocalCluster worker processes (default: SWABSIM_WORKERS or the core count); "
-                        "ignored with SWABSIM_DASK_SCHEDULER")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="K",
+        help="LocalCluster worker processes (default: SWABSIM_WORKERS or the core count); "
+        "ignored with SWABSIM_DASK_SCHEDULER",
+    )
     p.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
     p.set_defaults(func=_serve)
 
     p = sub.add_parser("submit", help="submit a job to the API (see GET /docs for every field)")
     p.add_argument("kind", help="simulate, optimize, sweep, perturb or spans")
-    p.add_argument("--json-body", default=None, metavar="JSON", help="the request body as JSON (flags override it)")
+    p.add_argument(
+        "--json-body", default=None, metavar="JSON", help="the request body as JSON (flags override it)"
+    )
     p.add_argument("--anatomy", default=None)
     p.add_argument("--start", default=None, metavar="X,Y,Z", help="tip start, m")
     p.add_argument("--end", default=None, metavar="X,Y,Z", help="end point, m")
@@ -74,14 +81,21 @@ def _call(fn, *args, **kw):
             raise CLIError(exc.message) from None
         raise
     except httpx.TransportError as exc:
-        raise CLIError(f"cannot reach the API ({exc}); is `swabsim serve` running? (SWABSIM_API_URL)") from None
+        raise CLIError(
+            f"cannot reach the API ({exc}); is `swabsim serve` running? (SWABSIM_API_URL)"
+        ) from None
 
 
 def _serve(args) -> int:
     from ..service.serve import serve
 
-    return serve(host=args.host, port=args.port, viewer_port=args.viewer_port, workers=args.workers,
-                 viewer=not args.no_viewer)
+    return serve(
+        host=args.host,
+        port=args.port,
+        viewer_port=args.viewer_port,
+        workers=args.workers,
+        viewer=not args.no_viewer,
+    )
 
 
 def _body(args) -> dict:
@@ -93,8 +107,16 @@ def _body(args) -> dict:
             raise CLIError(f"--json-body: not valid JSON ({exc})") from None
         if not isinstance(body, dict):
             raise CLIError("--json-body: must be a JSON object")
-    flags = {"anatomy": args.anatomy, "force": args.force, "time_limit": args.time_limit, "samples": args.samples,
-             "seed": args.seed, "nodes": args.nodes, "pitch_deg": args.pitch, "yaw_deg": args.yaw}
+    flags = {
+        "anatomy": args.anatomy,
+        "force": args.force,
+        "time_limit": args.time_limit,
+        "samples": args.samples,
+        "seed": args.seed,
+        "nodes": args.nodes,
+        "pitch_deg": args.pitch,
+        "yaw_deg": args.yaw,
+    }
     body.update({k: v for k, v in flags.items() if v is not None})
     if args.start:
         body["start"] = list(parse_vec3(args.start, "start"))
@@ -123,7 +145,9 @@ def _jobs(args) -> int:
     page = _call(_client().jobs, state=args.state, kind=args.kind, limit=args.limit, offset=args.offset)
     lines = [f"{'id':32s}  {'kind':9s} {'state':10s} {'progress':>8s}  created"]
     for j in page["items"]:
-        lines.append(f"{j['id']:32s}  {j['kind']:9s} {j['state']:10s} {j['progress']:8.2f}  {j['created_at']}")
+        lines.append(
+            f"{j['id']:32s}  {j['kind']:9s} {j['state']:10s} {j['progress']:8.2f}  {j['created_at']}"
+        )
     lines.append(f"({len(page['items'])} of {page['total']})")
     emit(page, args.json, text="\n".join(lines))
     return 0
@@ -131,6 +155,8 @@ def _jobs(args) -> int:
 
 def _result(args) -> int:
     summary = _call(_client().result, args.id)
-    text = "\n".join(f"{k}: {json.dumps(v) if isinstance(v, (list, dict)) else v}" for k, v in summary.items())
+    text = "\n".join(
+        f"{k}: {json.dumps(v) if isinstance(v, (list, dict)) else v}" for k, v in summary.items()
+    )
     emit(summary, args.json, text=text)
     return 0

@@ -1,10 +1,10 @@
 """A Python client of the swabsim REST API (httpx).
 
-    from swabsim.client import Client
-    c = Client("http://127.0.0.1:8000", token=None)
-    job = c.submit("simulate", anatomy="bent_tube", start=(0, 0, 0), end=(0.08, 0, 0.0105), force=0.05)
-    c.wait(job, progress=tqdm(total=1.0))        # or progress=lambda fraction, message: ...
-    summary = c.result(job); arrays = c.arrays(job); trace = c.trace(job)
+from swabsim.client import Client
+c = Client("http://127.0.0.1:8000", token=None)
+job = c.submit("simulate", anatomy="bent_tube", start=(0, 0, 0), end=(0.08, 0, 0.0105), force=0.05)
+c.wait(job, progress=tqdm(total=1.0))        # or progress=lambda fraction, message: ...
+summary = c.result(job); arrays = c.arrays(job); trace = c.trace(job)
 """
 
 from __future__ import annotations
@@ -45,12 +45,18 @@ class Client:
     """``url``: the server's base URL (``SWABSIM_API_URL``); ``token``: ``SWABSIM_API_TOKEN`` if the
     server requires one. Methods raise :class:`ApiError` on a non-2xx answer."""
 
-    def __init__(self, url: str = "http://127.0.0.1:8000", token: str | None = None, timeout: float = 30.0,
-                 transport: httpx.BaseTransport | None = None):
+    def __init__(
+        self,
+        url: str = "http://127.0.0.1:8000",
+        token: str | None = None,
+        timeout: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ):
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.url = url.rstrip("/")
-        self._http = httpx.Client(base_url=self.url + "/api/v1", headers=headers, timeout=timeout,
-                                  transport=transport)
+        self._http = httpx.Client(
+            base_url=self.url + "/api/v1", headers=headers, timeout=timeout, transport=transport
+        )
         self._root = httpx.Client(base_url=self.url, timeout=timeout, transport=transport)
 
     def __repr__(self) -> str:  # never show the token
@@ -101,15 +107,23 @@ class Client:
     def get(self, job_id: str) -> dict:
         return self._get(f"/jobs/{job_id}").json()
 
-    def jobs(self, state: str | None = None, kind: str | None = None, limit: int = 50, offset: int = 0) -> dict:
+    def jobs(
+        self, state: str | None = None, kind: str | None = None, limit: int = 50, offset: int = 0
+    ) -> dict:
         """``{"items": [...], "total", "limit", "offset"}``, newest first."""
         return self._get("/jobs", state=state, kind=kind, limit=limit, offset=offset).json()
 
     def cancel(self, job_id: str) -> dict:
         return self._post(f"/jobs/{job_id}/cancel").json()
 
-    def wait(self, job_id: str, progress: Callable[[float, str], Any] | Any = None, timeout: float | None = None,
-             poll: float = 10.0, raise_on_failure: bool = False) -> dict:
+    def wait(
+        self,
+        job_id: str,
+        progress: Callable[[float, str], Any] | Any = None,
+        timeout: float | None = None,
+        poll: float = 10.0,
+        raise_on_failure: bool = False,
+    ) -> dict:
         """Wait until the job is terminal and return its record. Uses the server's long poll
         (``GET /jobs/{id}?revision=R&wait_s=poll``), so every change arrives at once.
         ``progress``: a callable ``(fraction, message)`` or a tqdm bar (its ``n`` is set to the
@@ -132,7 +146,9 @@ class Client:
                 if left <= 0:
                     raise TimeoutError(f"job {job_id} still {job['state']} after {timeout} s")
                 wait_s = min(poll, left)
-            job = self._get(f"/jobs/{job_id}", revision=job["revision"], wait_s=round(max(0.0, min(wait_s, 30.0)), 3)).json()
+            job = self._get(
+                f"/jobs/{job_id}", revision=job["revision"], wait_s=round(max(0.0, min(wait_s, 30.0)), 3)
+            ).json()
 
     @staticmethod
     def _report(progress, job: dict) -> None:
@@ -182,21 +198,46 @@ class Client:
 
     def pick(self, anatomy: str, origin, direction, ellipse: str = "nostril") -> dict:
         """Cast a ray on the nostril/target ellipse: ``{"point", "uv", "hit", "inside", "distance"}``."""
-        return self._post(f"/anatomies/{anatomy}/pick",
-                          {"origin": _vec(origin), "direction": _vec(direction), "ellipse": ellipse}).json()
+        return self._post(
+            f"/anatomies/{anatomy}/pick",
+            {"origin": _vec(origin), "direction": _vec(direction), "ellipse": ellipse},
+        ).json()
 
     def clearance(self, anatomy: str, start, end) -> dict:
         return self._post(f"/anatomies/{anatomy}/clearance", {"start": _vec(start), "end": _vec(end)}).json()
 
-    def resolve_path(self, anatomy: str, start, end=None, pitch_deg: float | None = None,
-                     yaw_deg: float | None = None, check: bool = True) -> dict:
-        body = {"anatomy": anatomy, "start": _vec(start), "end": _vec(end), "pitch_deg": pitch_deg, "yaw_deg": yaw_deg}
-        r = self._http.post("/paths/resolve", json={k: v for k, v in body.items() if v is not None},
-                            params={"check": str(check).lower()})
+    def resolve_path(
+        self,
+        anatomy: str,
+        start,
+        end=None,
+        pitch_deg: float | None = None,
+        yaw_deg: float | None = None,
+        check: bool = True,
+    ) -> dict:
+        body = {
+            "anatomy": anatomy,
+            "start": _vec(start),
+            "end": _vec(end),
+            "pitch_deg": pitch_deg,
+            "yaw_deg": yaw_deg,
+        }
+        r = self._http.post(
+            "/paths/resolve",
+            json={k: v for k, v in body.items() if v is not None},
+            params={"check": str(check).lower()},
+        )
         return self._check(r).json()
 
-    def upload_anatomy(self, mesh, name: str, format: str | None = None, units: str = "mm", scale: float = 1.0,
-                       landmarks: dict | None = None) -> str:
+    def upload_anatomy(
+        self,
+        mesh,
+        name: str,
+        format: str | None = None,
+        units: str = "mm",
+        scale: float = 1.0,
+        landmarks: dict | None = None,
+    ) -> str:
         """Upload a mesh (a path or bytes) to be imported as anatomy ``name``; returns the id of the
         ``import`` job. ``format`` defaults to the file's extension (stl, obj, ply)."""
         import json
@@ -211,6 +252,7 @@ class Client:
         params = {"name": name, "format": fmt, "units": units, "scale": scale}
         if landmarks is not None:
             params["landmarks"] = json.dumps(landmarks)
-        r = self._http.post("/anatomies", params=params, content=data,
-                            headers={"Content-Type": "application/octet-stream"})
+        r = self._http.post(
+            "/anatomies", params=params, content=data, headers={"Content-Type": "application/octet-stream"}
+        )
         return self._check(r).json()["id"]

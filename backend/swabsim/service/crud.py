@@ -46,14 +46,31 @@ def _row(r) -> dict[str, Any] | None:
 def create_job(engine: Engine, kind: str, params: dict, job_id: str | None = None) -> dict:
     now = time.time()
     values = dict(
-        id=job_id or new_job_id(), kind=kind, state=JobState.queued.value, params=params, progress=0.0,
-        message="queued", messages=[{"t": now, "p": 0.0, "m": "queued"}], created_at=now, updated_at=now,
-        attempts=0, cancel_requested=False, revision=1,
+        id=job_id or new_job_id(),
+        kind=kind,
+        state=JobState.queued.value,
+        params=params,
+        progress=0.0,
+        message="queued",
+        messages=[{"t": now, "p": 0.0, "m": "queued"}],
+        created_at=now,
+        updated_at=now,
+        attempts=0,
+        cancel_requested=False,
+        revision=1,
     )
     with engine.begin() as conn:
         conn.execute(insert(jobs).values(**values))
-    return values | {"error": None, "started_at": None, "finished_at": None, "heartbeat_at": None,
-                     "run_id": None, "worker": None, "summary": None, "artifacts": None}
+    return values | {
+        "error": None,
+        "started_at": None,
+        "finished_at": None,
+        "heartbeat_at": None,
+        "run_id": None,
+        "worker": None,
+        "summary": None,
+        "artifacts": None,
+    }
 
 
 def get_job(engine: Engine, job_id: str) -> dict | None:
@@ -61,8 +78,9 @@ def get_job(engine: Engine, job_id: str) -> dict | None:
         return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
 
 
-def list_jobs(engine: Engine, *, state: str | None = None, kind: str | None = None, limit: int = 50,
-              offset: int = 0) -> tuple[list[dict], int]:
+def list_jobs(
+    engine: Engine, *, state: str | None = None, kind: str | None = None, limit: int = 50, offset: int = 0
+) -> tuple[list[dict], int]:
     """Newest first."""
     cond = []
     if state:
@@ -72,7 +90,11 @@ def list_jobs(engine: Engine, *, state: str | None = None, kind: str | None = No
     with engine.connect() as conn:
         total = conn.execute(select(func.count()).select_from(jobs).where(*cond)).scalar_one()
         rows = conn.execute(
-            select(jobs).where(*cond).order_by(jobs.c.created_at.desc(), jobs.c.id).limit(limit).offset(offset)
+            select(jobs)
+            .where(*cond)
+            .order_by(jobs.c.created_at.desc(), jobs.c.id)
+            .limit(limit)
+            .offset(offset)
         ).all()
     return [_row(r) for r in rows], int(total)
 
@@ -85,23 +107,47 @@ def claim_job(engine: Engine, job_id: str, run_id: str, worker: str) -> dict | N
         res = conn.execute(
             update(jobs)
             .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(False))
-            .values(state=JobState.running.value, run_id=run_id, worker=worker, started_at=now, heartbeat_at=now,
-                    updated_at=now, attempts=jobs.c.attempts + 1, revision=jobs.c.revision + 1, progress=0.0,
-                    message="running", error=None)
+            .values(
+                state=JobState.running.value,
+                run_id=run_id,
+                worker=worker,
+                started_at=now,
+                heartbeat_at=now,
+                updated_at=now,
+                attempts=jobs.c.attempts + 1,
+                revision=jobs.c.revision + 1,
+                progress=0.0,
+                message="running",
+                error=None,
+            )
         )
         if res.rowcount != 1:
             conn.execute(
                 update(jobs)
-                .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True))
-                .values(state=JobState.cancelled.value, finished_at=now, updated_at=now,
-                        revision=jobs.c.revision + 1, message="cancelled")
+                .where(
+                    jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True)
+                )
+                .values(
+                    state=JobState.cancelled.value,
+                    finished_at=now,
+                    updated_at=now,
+                    revision=jobs.c.revision + 1,
+                    message="cancelled",
+                )
             )
             return None
         return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
 
 
-def heartbeat(engine: Engine, job_id: str, run_id: str, *, progress: float | None = None,
-              message: str | None = None, messages: list | None = None) -> bool:
+def heartbeat(
+    engine: Engine,
+    job_id: str,
+    run_id: str,
+    *,
+    progress: float | None = None,
+    message: str | None = None,
+    messages: list | None = None,
+) -> bool:
     """Record liveness (and progress) of the owning run. False: this run no longer owns the job."""
     now = time.time()
     values: dict[str, Any] = {"heartbeat_at": now}
@@ -129,15 +175,31 @@ def read_control(engine: Engine, job_id: str) -> tuple[str | None, str | None, b
     return (None, None, False) if r is None else (r.state, r.run_id, bool(r.cancel_requested))
 
 
-def finish_job(engine: Engine, job_id: str, run_id: str, state: str, *, summary: dict | None = None,
-               artifacts: dict | None = None, error: str | None = None, message: str | None = None,
-               messages: list | None = None, progress: float | None = None) -> bool:
+def finish_job(
+    engine: Engine,
+    job_id: str,
+    run_id: str,
+    state: str,
+    *,
+    summary: dict | None = None,
+    artifacts: dict | None = None,
+    error: str | None = None,
+    message: str | None = None,
+    messages: list | None = None,
+    progress: float | None = None,
+) -> bool:
     """The owning run writes the outcome. Idempotent: False (and nothing written) when the job is no
     longer running under ``run_id`` (already finished, cancelled or superseded)."""
     assert state in TERMINAL_STATES
     now = time.time()
-    values: dict[str, Any] = dict(state=state, finished_at=now, updated_at=now, heartbeat_at=now,
-                                  revision=jobs.c.revision + 1, message=message or state)
+    values: dict[str, Any] = dict(
+        state=state,
+        finished_at=now,
+        updated_at=now,
+        heartbeat_at=now,
+        revision=jobs.c.revision + 1,
+        message=message or state,
+    )
     if summary is not None:
         values["summary"] = summary
     if artifacts is not None:
@@ -166,8 +228,12 @@ def request_cancel(engine: Engine, job_id: str) -> dict | None:
             update(jobs)
             .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(False))
             .values(
-                cancel_requested=True, updated_at=now, revision=jobs.c.revision + 1,
-                state=case((jobs.c.state == JobState.queued.value, JobState.cancelled.value), else_=jobs.c.state),
+                cancel_requested=True,
+                updated_at=now,
+                revision=jobs.c.revision + 1,
+                state=case(
+                    (jobs.c.state == JobState.queued.value, JobState.cancelled.value), else_=jobs.c.state
+                ),
                 finished_at=case((jobs.c.state == JobState.queued.value, now), else_=jobs.c.finished_at),
                 message=case((jobs.c.state == JobState.queued.value, "cancelled"), else_="cancel requested"),
             )
@@ -182,8 +248,14 @@ def fail_job(engine: Engine, job_id: str, reason: str) -> bool:
         res = conn.execute(
             update(jobs)
             .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES))
-            .values(state=JobState.failed.value, error=reason, finished_at=now, updated_at=now,
-                    revision=jobs.c.revision + 1, message="failed")
+            .values(
+                state=JobState.failed.value,
+                error=reason,
+                finished_at=now,
+                updated_at=now,
+                revision=jobs.c.revision + 1,
+                message="failed",
+            )
         )
     return res.rowcount == 1
 
@@ -195,8 +267,13 @@ def cancel_if_active(engine: Engine, job_id: str) -> bool:
         res = conn.execute(
             update(jobs)
             .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True))
-            .values(state=JobState.cancelled.value, finished_at=now, updated_at=now,
-                    revision=jobs.c.revision + 1, message="cancelled")
+            .values(
+                state=JobState.cancelled.value,
+                finished_at=now,
+                updated_at=now,
+                revision=jobs.c.revision + 1,
+                message="cancelled",
+            )
         )
     return res.rowcount == 1
 
@@ -206,14 +283,17 @@ def active_jobs(engine: Engine) -> list[dict]:
     with engine.connect() as conn:
         rows = conn.execute(
             select(jobs.c.id, jobs.c.state, jobs.c.kind, jobs.c.cancel_requested, jobs.c.heartbeat_at)
-            .where(jobs.c.state.in_(ACTIVE_STATES)).order_by(jobs.c.created_at)
+            .where(jobs.c.state.in_(ACTIVE_STATES))
+            .order_by(jobs.c.created_at)
         ).all()
     return [_row(r) for r in rows]
 
 
 def counts_by_state(engine: Engine) -> list[tuple[str, str, int]]:
     with engine.connect() as conn:
-        rows = conn.execute(select(jobs.c.kind, jobs.c.state, func.count()).group_by(jobs.c.kind, jobs.c.state))
+        rows = conn.execute(
+            select(jobs.c.kind, jobs.c.state, func.count()).group_by(jobs.c.kind, jobs.c.state)
+        )
         return [(k, s, int(n)) for k, s, n in rows]
 
 
@@ -221,8 +301,10 @@ def durations(engine: Engine) -> list[tuple[str, str, float]]:
     """(kind, state, run seconds) of finished jobs that ran."""
     with engine.connect() as conn:
         rows = conn.execute(
-            select(jobs.c.kind, jobs.c.state, jobs.c.finished_at - jobs.c.started_at)
-            .where(jobs.c.state.in_(TERMINAL_STATES), jobs.c.started_at.is_not(None),
-                   jobs.c.finished_at.is_not(None))
+            select(jobs.c.kind, jobs.c.state, jobs.c.finished_at - jobs.c.started_at).where(
+                jobs.c.state.in_(TERMINAL_STATES),
+                jobs.c.started_at.is_not(None),
+                jobs.c.finished_at.is_not(None),
+            )
         )
         return [(k, s, float(d)) for k, s, d in rows]

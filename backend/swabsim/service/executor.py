@@ -64,8 +64,13 @@ class Executor:
 
         sched = self._scheduler
         if sched is None:
-            self.cluster = LocalCluster(n_workers=self._n_workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, host="127.0.0.1")
+            self.cluster = LocalCluster(
+                n_workers=self._n_workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                host="127.0.0.1",
+            )
             self._own_cluster = True
             sched = self.cluster
         client = Client(sched, timeout="5s", set_as_default=False)
@@ -133,8 +138,13 @@ class Executor:
                 return True
             try:
                 fut = client.submit(
-                    execute_job, job_id, self.config.database_url, str(self.config.results_dir),
-                    key=f"swabsim-job-{job_id}-{uuid.uuid4().hex[:8]}", pure=False, retries=TASK_RETRIES,
+                    execute_job,
+                    job_id,
+                    self.config.database_url,
+                    str(self.config.results_dir),
+                    key=f"swabsim-job-{job_id}-{uuid.uuid4().hex[:8]}",
+                    pure=False,
+                    retries=TASK_RETRIES,
                 )
             except Exception as exc:  # scheduler connection down: the reconcile loop retries
                 log.warning("could not submit the job (%s); it stays queued", exc)
@@ -165,8 +175,10 @@ class Executor:
                 exc = e
             name = type(exc).__name__
             if name == "KilledWorker":
-                reason = ("the worker process died while running this job, and Dask gave up after retrying "
-                          f"it on another worker (KilledWorker): {exc}")
+                reason = (
+                    "the worker process died while running this job, and Dask gave up after retrying "
+                    f"it on another worker (KilledWorker): {exc}"
+                )
             else:
                 reason = f"the job's task failed outside the job code ({name}: {exc})"
             try:

@@ -13,8 +13,15 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["ImportParams", "import_function", "sniff_upload", "run_import", "UploadRefused", "MAX_FACES",
-           "UPLOAD_FORMATS"]
+__all__ = [
+    "ImportParams",
+    "import_function",
+    "sniff_upload",
+    "run_import",
+    "UploadRefused",
+    "MAX_FACES",
+    "UPLOAD_FORMATS",
+]
 
 MAX_FACES = 5_000_000
 UPLOAD_FORMATS = ("stl", "obj", "ply")
@@ -38,8 +45,12 @@ class ImportParams(BaseModel):
     format: Literal["stl", "obj", "ply"]
     units: Literal["mm", "cm", "m"] = Field("mm", description="Units of the file's coordinates.")
     scale: float = Field(1.0, gt=0.0, le=1000.0, description="Extra scale factor applied after the units.")
-    landmarks: dict[str, Any] | None = Field(None, description="Landmark overrides (see `swabsim anatomy import`).")
-    upload: str = Field(pattern=r"^[0-9a-f]{32}/source\.(stl|obj|ply)$", description="Server-side upload key.")
+    landmarks: dict[str, Any] | None = Field(
+        None, description="Landmark overrides (see `swabsim anatomy import`)."
+    )
+    upload: str = Field(
+        pattern=r"^[0-9a-f]{32}/source\.(stl|obj|ply)$", description="Server-side upload key."
+    )
 
 
 def import_function():
@@ -64,27 +75,42 @@ def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
     Raises :class:`UploadRefused`."""
     if size == 0:
         raise UploadRefused("file", "the upload is empty")
-    for magic, what in ((b"PK\x03\x04", "a ZIP archive"), (b"\x1f\x8b", "a gzip file"), (b"7z\xbc\xaf", "a 7z archive"),
-                        (b"BZh", "a bzip2 file"), (b"\x28\xb5\x2f\xfd", "a zstd file")):
+    for magic, what in (
+        (b"PK\x03\x04", "a ZIP archive"),
+        (b"\x1f\x8b", "a gzip file"),
+        (b"7z\xbc\xaf", "a 7z archive"),
+        (b"BZh", "a bzip2 file"),
+        (b"\x28\xb5\x2f\xfd", "a zstd file"),
+    ):
         if head.startswith(magic):
-            raise UploadRefused("file", f"the upload is {what}, not a {fmt.upper()} mesh; upload the mesh itself")
+            raise UploadRefused(
+                "file", f"the upload is {what}, not a {fmt.upper()} mesh; upload the mesh itself"
+            )
     if fmt == "stl":
         ascii_like = head[:5].lower() == b"solid" and b"facet" in head[:4096].lower()
         if ascii_like:
             return
         if size < 84:
-            raise UploadRefused("file", f"not an STL mesh: {size} bytes is shorter than a binary STL header (84)")
+            raise UploadRefused(
+                "file", f"not an STL mesh: {size} bytes is shorter than a binary STL header (84)"
+            )
         (n,) = struct.unpack("<I", head[80:84])
         if n == 0:
             raise UploadRefused("file", "the binary STL has no triangles")
         consistent = size == 84 + 50 * n
         if n > MAX_FACES:
             more = "" if consistent else f", and the file's {size:,} bytes do not match that count"
-            raise UploadRefused("file", f"the binary STL header claims {n:,} triangles, over the limit of "
-                                        f"{MAX_FACES:,}{more}", status=413 if consistent else 422)
+            raise UploadRefused(
+                "file",
+                f"the binary STL header claims {n:,} triangles, over the limit of {MAX_FACES:,}{more}",
+                status=413 if consistent else 422,
+            )
         if not consistent:
-            raise UploadRefused("file", f"truncated or corrupt binary STL: the header says {n:,} triangles "
-                                        f"({84 + 50 * n:,} bytes) but the file has {size:,} bytes")
+            raise UploadRefused(
+                "file",
+                f"truncated or corrupt binary STL: the header says {n:,} triangles "
+                f"({84 + 50 * n:,} bytes) but the file has {size:,} bytes",
+            )
     elif fmt == "obj":
         text = head[:4096]
         if b"\x00" in text or not re.search(rb"^\s*v\s", text, re.M):

@@ -28,7 +28,9 @@ API_PREFIX = "/api/v1"
 JSON_BODY_LIMIT = 1024 * 1024  # bytes, every route but the upload
 
 
-def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers: int | None = None) -> FastAPI:
+def create_app(
+    config: ServiceConfig | None = None, *, scheduler=None, n_workers: int | None = None
+) -> FastAPI:
     """The app. ``scheduler``: a Dask scheduler address or cluster object; default the config's
     (``SWABSIM_DASK_SCHEDULER``) or else a LocalCluster of ``n_workers`` processes started with
     the app. The job store is migrated and unfinished jobs are resubmitted on start."""
@@ -45,7 +47,10 @@ def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers
         state.metrics_registry = make_registry(engine, executor)
         app.state.swabsim = state
         executor.start()
-        log.info("swabsim API up", extra={"database": engine.url.get_backend_name(), "data_dir": str(config.data_dir)})
+        log.info(
+            "swabsim API up",
+            extra={"database": engine.url.get_backend_name(), "data_dir": str(config.data_dir)},
+        )
         try:
             yield
         finally:
@@ -66,8 +71,13 @@ def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers
     )
     install_error_handlers(app)
     if config.cors_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=list(config.cors_origins), allow_methods=["*"],
-                           allow_headers=["Authorization", "Content-Type"], allow_credentials=False)
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(config.cors_origins),
+            allow_methods=["*"],
+            allow_headers=["Authorization", "Content-Type"],
+            allow_credentials=False,
+        )
 
     @app.middleware("http")
     async def _request_log(request: Request, call_next):
@@ -75,8 +85,15 @@ def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers
         response = await call_next(request)
         dt = time.perf_counter() - t0
         if dt > 1.0 or response.status_code >= 500:
-            log.warning("slow or failed request", extra={"method": request.method, "path": request.url.path,
-                                                        "status": response.status_code, "seconds": round(dt, 3)})
+            log.warning(
+                "slow or failed request",
+                extra={
+                    "method": request.method,
+                    "path": request.url.path,
+                    "status": response.status_code,
+                    "seconds": round(dt, 3),
+                },
+            )
         return response
 
     api = APIRouter(prefix=API_PREFIX)
@@ -87,5 +104,3 @@ def create_app(config: ServiceConfig | None = None, *, scheduler=None, n_workers
     app.include_router(api)
     app.include_router(system.router, max_body_size=JSON_BODY_LIMIT)
     return app
-
-

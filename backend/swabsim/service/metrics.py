@@ -29,7 +29,9 @@ class _StoreCollector:
         by_kind: dict[str, list[float]] = {}
         for kind, _state, d in crud.durations(self.engine):
             by_kind.setdefault(kind, []).append(max(0.0, d))
-        h = HistogramMetricFamily("swabsim_job_duration_seconds", "Run time of finished jobs", labels=["kind"])
+        h = HistogramMetricFamily(
+            "swabsim_job_duration_seconds", "Run time of finished jobs", labels=["kind"]
+        )
         for kind, ds in sorted(by_kind.items()):
             buckets = [(str(b), sum(1 for d in ds if d <= b)) for b in DURATION_BUCKETS] + [("+Inf", len(ds))]
             h.add_metric([kind], buckets, sum(ds))
@@ -37,15 +39,19 @@ class _StoreCollector:
 
         with self.engine.connect() as conn:
             rows = conn.execute(
-                select(jobs.c.summary).where(jobs.c.kind == "simulate", jobs.c.state == "succeeded")
-                .order_by(jobs.c.finished_at.desc()).limit(100)
+                select(jobs.c.summary)
+                .where(jobs.c.kind == "simulate", jobs.c.state == "succeeded")
+                .order_by(jobs.c.finished_at.desc())
+                .limit(100)
             ).all()
         rates = []
         for (s,) in rows:
             if s and s.get("steps") and s.get("wall_time_s"):
                 rates.append(float(s["steps"]) / max(float(s["wall_time_s"]), 1e-9))
-        sps = GaugeMetricFamily("swabsim_simulation_steps_per_second",
-                                "Mean integrator steps per second of the last 100 simulate jobs")
+        sps = GaugeMetricFamily(
+            "swabsim_simulation_steps_per_second",
+            "Mean integrator steps per second of the last 100 simulate jobs",
+        )
         sps.add_metric([], sum(rates) / len(rates) if rates else 0.0)
         yield sps
 

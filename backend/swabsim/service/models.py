@@ -139,7 +139,10 @@ class JobPublic(JobBase):
             state=row["state"],
             progress=min(1.0, max(0.0, float(row["progress"] or 0.0))),
             message=row.get("message"),
-            messages=[JobMessage(t=_iso(m["t"]), progress=m.get("p", 0.0), text=m["m"]) for m in row["messages"] or []],
+            messages=[
+                JobMessage(t=_iso(m["t"]), progress=m.get("p", 0.0), text=m["m"])
+                for m in row["messages"] or []
+            ],
             error=row.get("error"),
             attempts=int(row.get("attempts") or 0),
             cancel_requested=bool(row.get("cancel_requested")),

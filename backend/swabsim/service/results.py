@@ -24,7 +24,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["write_results", "read_artifact", "ArtifactIntegrityError", "jsonable", "prune_runs", "discard_run", "TRACE_FILES"]
+__all__ = [
+    "write_results",
+    "read_artifact",
+    "ArtifactIntegrityError",
+    "jsonable",
+    "prune_runs",
+    "discard_run",
+    "TRACE_FILES",
+]
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 TRACE_FILES = ("trace.json",)
@@ -95,7 +103,11 @@ def write_results(results_dir: Path, job_id: str, run_id: str, output) -> dict:
         names = [_check_name(n) for n in output.arrays]
         buf = io.BytesIO()
         np.savez(buf, **{n: np.asarray(a) for n, a in output.arrays.items()})
-        manifest["arrays"] = {"file": "arrays.npz", "names": names, **_atomic_write(run_dir / "arrays.npz", buf.getvalue())}
+        manifest["arrays"] = {
+            "file": "arrays.npz",
+            "names": names,
+            **_atomic_write(run_dir / "arrays.npz", buf.getvalue()),
+        }
     for name, png in (output.figures or {}).items():
         key = _check_name(name[:-4] if name.endswith(".png") else name)
         rel = f"figures/{key}.png"
@@ -119,7 +131,9 @@ def _entry(manifest: dict, section: str, name: str | None) -> dict | None:
     return (manifest.get(section) or {}).get(name)
 
 
-def read_artifact(results_dir: Path, job_id: str, manifest: dict, section: str, name: str | None = None) -> bytes | None:
+def read_artifact(
+    results_dir: Path, job_id: str, manifest: dict, section: str, name: str | None = None
+) -> bytes | None:
     """The bytes of one artifact after checking its SHA-256; None if the manifest has no such entry.
     Raises :class:`ArtifactIntegrityError` if the file is missing or altered."""
     entry = _entry(manifest, section, name)
@@ -129,12 +143,15 @@ def read_artifact(results_dir: Path, job_id: str, manifest: dict, section: str, 
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise ArtifactIntegrityError(f"result file {section}/{name or ''} of job {job_id} is missing ({exc.strerror})") from None
+        raise ArtifactIntegrityError(
+            f"result file {section}/{name or ''} of job {job_id} is missing ({exc.strerror})"
+        ) from None
     digest = hashlib.sha256(data).hexdigest()
     if digest != entry["sha256"]:
         raise ArtifactIntegrityError(
             f"result file {section}/{name or entry['file']} of job {job_id} failed its integrity check "
-            f"(sha256 {digest[:12]}... != recorded {entry['sha256'][:12]}...)")
+            f"(sha256 {digest[:12]}... != recorded {entry['sha256'][:12]}...)"
+        )
     return data
 
 

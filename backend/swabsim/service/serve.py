@@ -47,15 +47,22 @@ def _raise_exit(signum, _frame):
     raise SystemExit(128 + signum)
 
 
-def serve(host: str = "127.0.0.1", port: int = 8000, viewer_port: int = 8080, workers: int | None = None,
-          viewer: bool = True) -> int:
+def serve(
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    viewer_port: int = 8080,
+    workers: int | None = None,
+    viewer: bool = True,
+) -> int:
     """Run until interrupted. Returns the exit code."""
     import uvicorn
 
     from .main import create_app
 
     config = load_config()
-    configure_logging(config.log_level, config.log_json, secrets=[config.api_token] if config.api_token else [])
+    configure_logging(
+        config.log_level, config.log_json, secrets=[config.api_token] if config.api_token else []
+    )
     cluster = None
     scheduler = config.dask_scheduler
     viewer_proc = None
@@ -66,8 +73,9 @@ def serve(host: str = "127.0.0.1", port: int = 8000, viewer_port: int = 8080, wo
             from distributed import LocalCluster
 
             n = workers or config.workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   host="127.0.0.1")
+            cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+            )
             scheduler = cluster
             log.info("LocalCluster started", extra={"workers": n, "scheduler": cluster.scheduler_address})
         else:
@@ -76,8 +84,11 @@ def serve(host: str = "127.0.0.1", port: int = 8000, viewer_port: int = 8080, wo
         if viewer:
             api_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
             viewer_proc = _start_viewer(f"http://{api_host}:{port}", viewer_port)
-        server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_config=None, access_log=False,
-                                               timeout_graceful_shutdown=10))
+        server = uvicorn.Server(
+            uvicorn.Config(
+                app, host=host, port=port, log_config=None, access_log=False, timeout_graceful_shutdown=10
+            )
+        )
         server.run()
         return 0
     except (KeyboardInterrupt, SystemExit):

@@ -46,5 +46,8 @@ def validate_job(kind: str, params: BaseModel) -> None:
         for i, spec in enumerate(params.optimized):
             _check_path(anatomy, spec, ("optimized", i))
     if params.field is not None and params.field not in anatomy.field_kinds:
-        raise FieldError(("body", "field"), f"field: anatomy {anatomy.name!r} has no {params.field!r} field "
-                                            f"(has {', '.join(anatomy.field_kinds)})")
+        raise FieldError(
+            ("body", "field"),
+            f"field: anatomy {anatomy.name!r} has no {params.field!r} field "
+            f"(has {', '.join(anatomy.field_kinds)})",
+        )

@@ -82,8 +82,14 @@ class _Monitor(threading.Thread):
         if not dirty and now - self._last_beat < HEARTBEAT_S:
             return
         p, m, msgs = self.snapshot()
-        owned = crud.heartbeat(self.engine, self.job_id, self.run_id, progress=p if dirty else None,
-                               message=m if dirty else None, messages=msgs if dirty else None)
+        owned = crud.heartbeat(
+            self.engine,
+            self.job_id,
+            self.run_id,
+            progress=p if dirty else None,
+            message=m if dirty else None,
+            messages=msgs if dirty else None,
+        )
         self._last_beat = now
         if not owned:
             self._check()
@@ -132,7 +138,9 @@ def _ensure_logging() -> None:
     if not any(h.get_name() == "swabsim-worker" for h in lg.handlers):
         h = logging.StreamHandler()
         h.set_name("swabsim-worker")
-        h.setFormatter(JsonFormatter() if s.log_json else logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        h.setFormatter(
+            JsonFormatter() if s.log_json else logging.Formatter("%(levelname)s %(name)s: %(message)s")
+        )
         h.addFilter(RedactFilter([s.api_token] if s.api_token else []))
         lg.addHandler(h)
         lg.propagate = False
@@ -160,7 +168,9 @@ def _run(kind: str, params: dict, monitor: _Monitor, data_dir: Path):
             from distributed import worker_client
 
             with worker_client(separate_thread=True) as client:  # secede: chunks may use this slot
-                return run_job(kind, params, progress=monitor.progress, cancelled=monitor.cancelled, client=client)
+                return run_job(
+                    kind, params, progress=monitor.progress, cancelled=monitor.cancelled, client=client
+                )
         except ValueError as exc:  # not inside a Dask task (a direct call): run in-process
             if "No worker found" not in str(exc) and "not running" not in str(exc):
                 raise
@@ -197,7 +207,9 @@ def execute_job(job_id: str, database_url: str, results_dir: str) -> str:
                 log.info("run superseded; stopping")
                 return "superseded"
             _, _, msgs = monitor.snapshot()
-            crud.finish_job(engine, job_id, run_id, JobState.cancelled.value, messages=msgs, message="cancelled")
+            crud.finish_job(
+                engine, job_id, run_id, JobState.cancelled.value, messages=msgs, message="cancelled"
+            )
             log.info("job cancelled")
             return "cancelled"
         except Exception as exc:
@@ -217,8 +229,16 @@ def execute_job(job_id: str, database_url: str, results_dir: str) -> str:
         manifest = write_results(Path(results_dir), job_id, run_id, output)
         _, _, msgs = monitor.snapshot()
         msgs = (msgs + [{"t": time.time(), "p": 1.0, "m": "succeeded"}])[-MAX_MESSAGES:]
-        if crud.finish_job(engine, job_id, run_id, JobState.succeeded.value, summary=summary, artifacts=manifest,
-                           messages=msgs, progress=1.0):
+        if crud.finish_job(
+            engine,
+            job_id,
+            run_id,
+            JobState.succeeded.value,
+            summary=summary,
+            artifacts=manifest,
+            messages=msgs,
+            progress=1.0,
+        ):
             prune_runs(Path(results_dir), job_id, keep=run_id)
             log.info("job succeeded", extra={"run_s": round(time.perf_counter() - t0, 3)})
             return "succeeded"

@@ -16,15 +16,21 @@ def target_center(anatomy: str) -> list[float]:
 
 def simulate_body(anatomy: str = "bent_tube", **kw) -> dict:
     """A valid simulate request: from the nostril centre to the target centre."""
-    body = {"anatomy": anatomy, "start": [0.0, 0.0, 0.0], "end": target_center(anatomy), "force": 0.05,
-            "time_limit": 0.5}
+    body = {
+        "anatomy": anatomy,
+        "start": [0.0, 0.0, 0.0],
+        "end": target_center(anatomy),
+        "force": 0.05,
+        "time_limit": 0.5,
+    }
     body.update(kw)
     return body
 
 
 def long_simulate_body(time_limit: float = 20.0) -> dict:
     """A simulation that runs for seconds: 101 nodes pushing against the half-space wall, which never
-    arrives, so it runs to ``time_limit`` (about 2 s of wall time per simulated second on the 2-core machine)."""
+    arrives, so it runs to ``time_limit`` (about 2 s of wall time per simulated second on the 2-core
+    machine)."""
     return simulate_body("halfspace", time_limit=time_limit, trace_every=0.1, nodes=101)
 
 
@@ -38,7 +44,9 @@ def wait_job(get, job_id: str, states=TERMINAL, timeout: float = 60.0, cond=None
         if job["state"] in TERMINAL and job["state"] not in states:
             raise AssertionError(f"job {job_id} ended {job['state']} while waiting for {states}: {job}")
         if time.monotonic() > t_end:
-            raise AssertionError(f"job {job_id} still {job['state']} (progress {job['progress']}) after {timeout} s: {job}")
+            raise AssertionError(
+                f"job {job_id} still {job['state']} (progress {job['progress']}) after {timeout} s: {job}"
+            )
         time.sleep(0.05)
 
 

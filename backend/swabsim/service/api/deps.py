@@ -18,7 +18,9 @@ __all__ = ["ServiceState", "StateDep", "EngineDep", "ConfigDep", "check_token", 
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
-_bearer = HTTPBearer(auto_error=False, description="SWABSIM_API_TOKEN, required by every mutating request when set.")
+_bearer = HTTPBearer(
+    auto_error=False, description="SWABSIM_API_TOKEN, required by every mutating request when set."
+)
 
 
 @dataclass

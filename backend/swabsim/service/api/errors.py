@@ -31,11 +31,16 @@ class FieldError(Exception):
 
 
 def _clean(err: dict) -> dict:
-    out = {"loc": [p for p in err.get("loc", ()) if p != "__root__"], "msg": str(err.get("msg", "invalid")),
-           "type": str(err.get("type", "value_error"))}
+    out = {
+        "loc": [p for p in err.get("loc", ()) if p != "__root__"],
+        "msg": str(err.get("msg", "invalid")),
+        "type": str(err.get("type", "value_error")),
+    }
     ctx = err.get("ctx")
     if ctx:
-        out["ctx"] = {k: (v if isinstance(v, (int, float, str, bool)) or v is None else str(v)) for k, v in ctx.items()}
+        out["ctx"] = {
+            k: (v if isinstance(v, (int, float, str, bool)) or v is None else str(v)) for k, v in ctx.items()
+        }
     return out
 
 
@@ -51,7 +56,7 @@ def format_errors(errors: list[dict]) -> str:
     e = errors[0]
     msg = e["msg"]
     if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
     ctx = e.get("ctx") or {}
     limit = ", ".join(f"{k}={ctx[k]}" for k in _LIMIT_KEYS if k in ctx)
     field = _field(e["loc"])

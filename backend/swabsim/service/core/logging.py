@@ -59,7 +59,9 @@ class JsonFormatter(logging.Formatter):
 
     def format(self, record: logging.LogRecord) -> str:
         out = {
-            "ts": _dt.datetime.fromtimestamp(record.created, _dt.timezone.utc).isoformat(timespec="milliseconds"),
+            "ts": _dt.datetime.fromtimestamp(record.created, _dt.timezone.utc).isoformat(
+                timespec="milliseconds"
+            ),
             "level": record.levelname,
             "logger": record.name,
             "message": record.getMessage(),
@@ -81,8 +83,11 @@ class JsonFormatter(logging.Formatter):
 
 def _handler(json_lines: bool, secrets: list[str]) -> logging.Handler:
     h = logging.StreamHandler(sys.stderr)
-    h.setFormatter(JsonFormatter() if json_lines else logging.Formatter(
-        "%(asctime)s %(levelname)s %(name)s [%(job_id)s] %(message)s"))
+    h.setFormatter(
+        JsonFormatter()
+        if json_lines
+        else logging.Formatter("%(asctime)s %(levelname)s %(name)s [%(job_id)s] %(message)s")
+    )
     h.addFilter(RedactFilter(secrets))
     h.set_name("swabsim-service")
     return h

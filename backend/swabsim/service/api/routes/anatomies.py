@@ -78,8 +78,14 @@ def list_anatomies() -> list[AnatomySummary]:
         except Exception as exc:  # one broken stored anatomy must not hide the others
             log.warning("anatomy %s unreadable: %s", n, exc)
             continue
-        out.append(AnatomySummary(name=n, kind=a.metadata.get("kind"), provenance=a.metadata.get("provenance"),
-                                  has_mesh=a.mesh_path is not None))
+        out.append(
+            AnatomySummary(
+                name=n,
+                kind=a.metadata.get("kind"),
+                provenance=a.metadata.get("provenance"),
+                has_mesh=a.mesh_path is not None,
+            )
+        )
     return out
 
 
@@ -88,7 +94,12 @@ def get_anatomy_metadata(name: AnatomyName) -> dict[str, Any]:
     """Metadata as ``swabsim anatomy show --json``: units, provenance, nostril and target ellipses
     (center, normal, axes, semi_axes in m), palate and septum planes, landmarks, the reached rule."""
     a = _anatomy_or_404(name)
-    return {**a.metadata, "fields": a.field_kinds, "default_field": a.default_field, "has_mesh": a.mesh_path is not None}
+    return {
+        **a.metadata,
+        "fields": a.field_kinds,
+        "default_field": a.default_field,
+        "has_mesh": a.mesh_path is not None,
+    }
 
 
 def _glb_bytes(config, mesh_path: str) -> bytes:
@@ -107,22 +118,34 @@ def _glb_bytes(config, mesh_path: str) -> bytes:
     return data
 
 
-@router.get("/{name}/mesh", summary="Anatomy surface mesh (STL or GLB)", response_class=Response,
-            responses=error_responses(404))
-def get_mesh(name: AnatomyName, config: ConfigDep,
-             format: Annotated[Literal["stl", "glb"], Query(description="stl (binary) or glb")] = "stl") -> Response:
+@router.get(
+    "/{name}/mesh",
+    summary="Anatomy surface mesh (STL or GLB)",
+    response_class=Response,
+    responses=error_responses(404),
+)
+def get_mesh(
+    name: AnatomyName,
+    config: ConfigDep,
+    format: Annotated[Literal["stl", "glb"], Query(description="stl (binary) or glb")] = "stl",
+) -> Response:
     """The tissue surface in the anatomy's frame, metres. Analytic anatomies have no mesh (404)."""
     a = _anatomy_or_404(name)
     if a.mesh_path is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND,
-                            detail=f"anatomy {name!r} is {a.metadata.get('kind', 'analytic')} and has no mesh")
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            detail=f"anatomy {name!r} is {a.metadata.get('kind', 'analytic')} and has no mesh",
+        )
     if format == "stl":
         return Response(open(a.mesh_path, "rb").read(), media_type="model/stl")
     return Response(_glb_bytes(config, a.mesh_path), media_type="model/gltf-binary")
 
 
-@router.post("/{name}/pick", summary="Pick a point on the nostril or target ellipse with a ray",
-             responses=error_responses(401, 404))
+@router.post(
+    "/{name}/pick",
+    summary="Pick a point on the nostril or target ellipse with a ray",
+    responses=error_responses(401, 404),
+)
 def pick(name: AnatomyName, body: PickRequest) -> PickResponse:
     """The point where the ray ``origin + t * direction`` (t >= 0) meets the plane of the chosen
     ellipse, projected radially into the ellipse, and its in-disk coordinates."""
@@ -134,18 +157,28 @@ def pick(name: AnatomyName, body: PickRequest) -> PickResponse:
     n, c = np.asarray(e.normal, float), np.asarray(e.center, float)
     denom = float(d @ n)
     if abs(denom) < 1e-9 * np.linalg.norm(d):
-        raise FieldError(("body", "direction"), f"direction: the ray is parallel to the {body.ellipse} ellipse's plane")
+        raise FieldError(
+            ("body", "direction"), f"direction: the ray is parallel to the {body.ellipse} ellipse's plane"
+        )
     t = float(((c - o) @ n) / denom)
     if t < 0:
-        raise FieldError(("body", "direction"), f"direction: the ray points away from the {body.ellipse} ellipse's plane")
+        raise FieldError(
+            ("body", "direction"), f"direction: the ray points away from the {body.ellipse} ellipse's plane"
+        )
     hit = o + t * d
     uv = e.coords(hit)
     r = float(np.hypot(*uv))
     inside = r <= 1.0
     if not inside:
         uv = uv / r
-    return PickResponse(ellipse=body.ellipse, point=e.point(uv).tolist(), uv=[float(uv[0]), float(uv[1])],
-                        hit=hit.tolist(), inside=inside, distance=t)
+    return PickResponse(
+        ellipse=body.ellipse,
+        point=e.point(uv).tolist(),
+        uv=[float(uv[0]), float(uv[1])],
+        hit=hit.tolist(),
+        inside=inside,
+        distance=t,
+    )
 
 
 def _clearance_function():
@@ -159,15 +192,20 @@ def _clearance_function():
     return fn if callable(fn) else None
 
 
-@router.post("/{name}/clearance", summary="Clearance of the rigid line start-end",
-             responses=error_responses(401, 404, 501))
+@router.post(
+    "/{name}/clearance",
+    summary="Clearance of the rigid line start-end",
+    responses=error_responses(401, 404, 501),
+)
 def clearance(name: AnatomyName, body: ClearanceRequest) -> dict[str, Any]:
     """The rigid straight line's clearance from the tissue (the anatomy package's clearance query)."""
     a = _anatomy_or_404(name)
     fn = _clearance_function()
     if fn is None:
-        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED,
-                            detail="clearance: this build's swabsim.anatomy has no clearance function")
+        raise HTTPException(
+            status.HTTP_501_NOT_IMPLEMENTED,
+            detail="clearance: this build's swabsim.anatomy has no clearance function",
+        )
     if np.linalg.norm(np.subtract(body.end, body.start)) < 1e-9:
         raise FieldError(("body", "end"), "end: must differ from start")
     from ...results import jsonable
@@ -176,7 +214,9 @@ def clearance(name: AnatomyName, body: ClearanceRequest) -> dict[str, Any]:
         out = fn(a, np.asarray(body.start, float), np.asarray(body.end, float), radius=body.radius)
     except ValueError as exc:
         head = str(exc).partition(": ")[0]
-        raise FieldError(("body", head if head in ClearanceRequest.model_fields else "end"), str(exc)) from None
+        raise FieldError(
+            ("body", head if head in ClearanceRequest.model_fields else "end"), str(exc)
+        ) from None
     if not isinstance(out, dict):
         out = {"clearance_m": out}
     return jsonable(out)
@@ -188,10 +228,16 @@ upload_router = APIRouter(prefix="/anatomies", tags=["anatomies"])
 
 
 @upload_router.post(
-    "", status_code=status.HTTP_202_ACCEPTED, summary="Upload a mesh and import it (an `import` job)",
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Upload a mesh and import it (an `import` job)",
     responses=error_responses(401, 413, 501),
-    openapi_extra={"requestBody": {"required": True, "content": {
-        "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}},
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+        }
+    },
 )
 async def upload_anatomy(
     request: Request,
@@ -201,7 +247,9 @@ async def upload_anatomy(
     format: Annotated[Literal["stl", "obj", "ply"], Query(description="File format.")] = "stl",
     units: Annotated[Literal["mm", "cm", "m"], Query(description="Units of the coordinates.")] = "mm",
     scale: Annotated[float, Query(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0,
-    landmarks: Annotated[str | None, Query(max_length=20_000, description="Landmark overrides, JSON.")] = None,
+    landmarks: Annotated[
+        str | None, Query(max_length=20_000, description="Landmark overrides, JSON.")
+    ] = None,
 ) -> JobPublic:
     """The request body is the mesh file itself (``curl --data-binary @airway.stl
     '.../api/v1/anatomies?name=patient7&units=mm'``), at most ``SWABSIM_MAX_UPLOAD_BYTES``. Empty,
@@ -239,8 +287,12 @@ async def upload_anatomy(
             async for chunk in request.stream():
                 size += len(chunk)
                 if size > config.max_upload_bytes:
-                    raise UploadRefused("file", f"the upload is over the limit of {config.max_upload_bytes:,} bytes "
-                                                "(SWABSIM_MAX_UPLOAD_BYTES)", status=413)
+                    raise UploadRefused(
+                        "file",
+                        f"the upload is over the limit of {config.max_upload_bytes:,} bytes "
+                        "(SWABSIM_MAX_UPLOAD_BYTES)",
+                        status=413,
+                    )
                 if len(head) < 4096:
                     head += chunk[: 4096 - len(head)]
                 fh.write(chunk)
@@ -264,10 +316,18 @@ async def upload_anatomy(
         import shutil
 
         shutil.rmtree(folder, ignore_errors=True)
-        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED,
-                            detail="import: this build's swabsim.anatomy has no mesh import function")
-    params = ImportParams(name=name, format=format, units=units, scale=scale, landmarks=marks,
-                          upload=f"{job_id}/source.{format}")
+        raise HTTPException(
+            status.HTTP_501_NOT_IMPLEMENTED,
+            detail="import: this build's swabsim.anatomy has no mesh import function",
+        )
+    params = ImportParams(
+        name=name,
+        format=format,
+        units=units,
+        scale=scale,
+        landmarks=marks,
+        upload=f"{job_id}/source.{format}",
+    )
     row = crud.create_job(state.engine, "import", params.model_dump(mode="json"), job_id=job_id)
     state.executor.submit(job_id)
     log.info("import queued", extra={"job_id": job_id, "bytes": size})

@@ -52,15 +52,22 @@ def _make_create(kind: str, model: type[BaseModel]):
         return JobPublic.from_row(row)
 
     create_job.__name__ = f"create_{kind}_job"
-    create_job.__doc__ = (f"Queue a `{kind}` job. The body is the `{model.__name__}` model (SI units); answers 202 "
-                          "with the job record. Poll `GET /jobs/{id}` or stream `/jobs/{id}/events`.")
+    create_job.__doc__ = (
+        f"Queue a `{kind}` job. The body is the `{model.__name__}` model (SI units); answers 202 "
+        "with the job record. Poll `GET /jobs/{id}` or stream `/jobs/{id}/events`."
+    )
     return create_job
 
 
 for _kind, _model in job_kinds().items():
     router.add_api_route(
-        f"/{_kind}", _make_create(_kind, _model), methods=["POST"], status_code=status.HTTP_202_ACCEPTED,
-        response_model=JobPublic, summary=f"Create a {_kind} job", name=f"create_{_kind}_job",
+        f"/{_kind}",
+        _make_create(_kind, _model),
+        methods=["POST"],
+        status_code=status.HTTP_202_ACCEPTED,
+        response_model=JobPublic,
+        summary=f"Create a {_kind} job",
+        name=f"create_{_kind}_job",
         responses=error_responses(401, 413),
     )
 
@@ -74,27 +81,42 @@ def unknown_kind(kind: str) -> None:
 def list_jobs(
     engine: EngineDep,
     state: Annotated[JobState | None, Query(description="Only jobs in this state.")] = None,
-    kind: Annotated[Literal["simulate", "optimize", "sweep", "perturb", "spans", "import"] | None,
-                    Query(description="Only jobs of this kind.")] = None,
+    kind: Annotated[
+        Literal["simulate", "optimize", "sweep", "perturb", "spans", "import"] | None,
+        Query(description="Only jobs of this kind."),
+    ] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
 ) -> JobsPublic:
-    rows, total = crud.list_jobs(engine, state=state.value if state else None, kind=kind, limit=limit, offset=offset)
+    rows, total = crud.list_jobs(
+        engine, state=state.value if state else None, kind=kind, limit=limit, offset=offset
+    )
     now = time.time()
-    return JobsPublic(items=[JobPublic.from_row(r, now) for r in rows], total=total, limit=limit, offset=offset)
+    return JobsPublic(
+        items=[JobPublic.from_row(r, now) for r in rows], total=total, limit=limit, offset=offset
+    )
 
 
 LONG_POLL_S = 0.01
 MAX_WAIT_S = 30.0
 
 
-@router.get("/{job_id}", summary="One job: state, progress, messages, timings, error",
-            responses=error_responses(404))
+@router.get(
+    "/{job_id}", summary="One job: state, progress, messages, timings, error", responses=error_responses(404)
+)
 async def get_job(
     job_id: JobId,
     engine: EngineDep,
-    revision: Annotated[int | None, Query(ge=0, le=2**62, description=(
-        "Long poll: with wait_s, answer as soon as the job's revision differs from this one."))] = None,
+    revision: Annotated[
+        int | None,
+        Query(
+            ge=0,
+            le=2**62,
+            description=(
+                "Long poll: with wait_s, answer as soon as the job's revision differs from this one."
+            ),
+        ),
+    ] = None,
     wait_s: Annotated[float, Query(ge=0.0, le=MAX_WAIT_S, description="Long-poll timeout, s.")] = 0.0,
 ) -> JobPublic:
     """The job record. With ``revision`` and ``wait_s`` it is a long poll: the answer comes when the
@@ -103,14 +125,20 @@ async def get_job(
     row = await run_in_threadpool(_get_or_404, engine, job_id)
     if revision is not None and wait_s > 0:
         t_end = time.monotonic() + wait_s
-        while row["revision"] == revision and row["state"] not in TERMINAL_STATES and time.monotonic() < t_end:
+        while (
+            row["revision"] == revision and row["state"] not in TERMINAL_STATES and time.monotonic() < t_end
+        ):
             await asyncio.sleep(LONG_POLL_S)
             row = await run_in_threadpool(_get_or_404, engine, job_id)
     return JobPublic.from_row(row)
 
 
-@router.post("/{job_id}/cancel", status_code=status.HTTP_202_ACCEPTED, summary="Cancel a job",
-             responses=error_responses(401, 404))
+@router.post(
+    "/{job_id}/cancel",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Cancel a job",
+    responses=error_responses(401, 404),
+)
 def cancel_job(job_id: JobId, state: StateDep) -> JobPublic:
     """A queued job is cancelled at once; a running one stops within about a second (its worker
     polls the flag). Cancelling a finished job changes nothing."""
@@ -127,9 +155,15 @@ def _existing_job(job_id: JobId, engine: EngineDep) -> str:
     return job_id
 
 
-@router.get("/{job_id}/events", response_class=EventSourceResponse, responses=error_responses(404),
-            summary="Live progress (server-sent events)")
-async def job_events(job_id: Annotated[str, Depends(_existing_job)], engine: EngineDep) -> AsyncIterable[ServerSentEvent]:
+@router.get(
+    "/{job_id}/events",
+    response_class=EventSourceResponse,
+    responses=error_responses(404),
+    summary="Live progress (server-sent events)",
+)
+async def job_events(
+    job_id: Annotated[str, Depends(_existing_job)], engine: EngineDep
+) -> AsyncIterable[ServerSentEvent]:
     """Server-sent events: ``job`` (the job record without params, whenever it changes; the event id is
     its revision) and a final ``end`` once the job is terminal."""
     last = None

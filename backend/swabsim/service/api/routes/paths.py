@@ -30,11 +30,15 @@ class PathResolved(BaseModel):
     length_m: float
 
 
-@router.post("/resolve", summary="Resolve a path given as two points or start + pitch + yaw",
-             responses=error_responses(401))
-def resolve(body: PathResolveRequest,
-            check: Annotated[bool, Query(description="Require start/end on the ellipses (422 otherwise).")] = True
-            ) -> PathResolved:
+@router.post(
+    "/resolve",
+    summary="Resolve a path given as two points or start + pitch + yaw",
+    responses=error_responses(401),
+)
+def resolve(
+    body: PathResolveRequest,
+    check: Annotated[bool, Query(description="Require start/end on the ellipses (422 otherwise).")] = True,
+) -> PathResolved:
     from ....studies.paths import PathError, describe_path, resolve_path
 
     anatomy = load_anatomy(body.anatomy)

@@ -20,8 +20,11 @@ def health() -> dict[str, str]:
     return {"status": "ok"}
 
 
-@router.get("/ready", summary="Readiness: the database answers and at least one worker is up",
-            responses=error_responses(503))
+@router.get(
+    "/ready",
+    summary="Readiness: the database answers and at least one worker is up",
+    responses=error_responses(503),
+)
 async def ready(state: StateDep) -> JSONResponse:
     out: dict = {"database": "ok", "workers": 0, "scheduler": None}
     ok = True
