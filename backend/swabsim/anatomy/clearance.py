@@ -1,0 +1,129 @@
+"""Instant clearance of a rigid straight swab (the viewer's live feedback).
+
+The swab is a capsule of radius ``radius`` around the segment from ``start`` to the point where the
+tip counts as arrived: ``end`` moved back along the line by ``stop_short`` (default: the anatomy's
+``reached.tolerance_m``, since the target patch lies on the wall and a tip resting on it touches the
+tissue by construction). The clearance is
+
+    min over the segment of (signed distance to tissue) - radius
+
+positive: the swab passes with that much room; negative: its deepest penetration into tissue.
+
+Method, for mesh anatomies: the grid field sampled every ``step`` along the segment finds where the
+line comes closest; if it stays clear, one python-fcl capsule-to-BVH distance query gives the exact
+gap; if it touches, the exact field (fcl nearest points) is minimised around the closest samples.
+Analytic anatomies use their closed-form field.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+__all__ = ["clearance", "SWAB_RADIUS"]
+
+SWAB_RADIUS = 1e-3
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=float)
+    n = float(np.linalg.norm(v))
+    return v / n, n
+
+
+def _capsule_distance(exact, a: np.ndarray, b: np.ndarray, radius: float) -> float:
+    """fcl distance between the capsule (a, b, radius) and the tissue mesh (<= 0 when they touch)."""
+    import fcl
+
+    axis, length = _unit(b - a)
+    z = np.array([0.0, 0.0, 1.0])
+    c = np.cross(z, axis)
+    s, cth = np.linalg.norm(c), float(z @ axis)
+    if s < 1e-12:
+        rot = np.eye(3) if cth > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        k = c / s
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        rot = np.eye(3) + s * kx + (1 - cth) * kx @ kx
+    obj = fcl.CollisionObject(fcl.Capsule(radius, length), fcl.Transform(rot, 0.5 * (a + b)))
+    res = fcl.DistanceResult()
+    d = fcl.distance(exact._mesh, obj, fcl.DistanceRequest(), res)
+    return float(d)
+
+
+def clearance(anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: float | None = None,
+              step: float = 0.25e-3) -> dict:
+    """Clearance of the rigid swab from ``start`` toward ``end`` (m, the anatomy's frame); a dict with
+    clearance_m, feasible, the closest point and where along the line it is, and how it was found."""
+    t0 = time.perf_counter()
+    s = np.asarray(start, dtype=float).reshape(3)
+    e = np.asarray(end, dtype=float).reshape(3)
+    if not (np.isfinite(s).all() and np.isfinite(e).all()):
+        raise ValueError("start: coordinates must be finite")
+    if not (0 < radius < 0.01):
+        raise ValueError("radius: must be in (0, 10 mm)")
+    u, full = _unit(e - s)
+    if full < 1e-6:
+        raise ValueError("end: must differ from start by at least 1 um")
+    if stop_short is None:
+        stop_short = float(anatomy.metadata.get("reached", {}).get("tolerance_m", 2e-3))
+    if stop_short < 0:
+        raise ValueError("stop_short: must be >= 0")
+    length = max(full - stop_short, 0.0)
+    stop = s + length * u
+    n = max(int(np.ceil(length / step)) + 1, 2)
+    ts = np.linspace(0.0, length, n)
+    pts = s + ts[:, None] * u
+    kinds = anatomy.field_kinds
+    fast = anatomy.field("grid" if "grid" in kinds else anatomy.default_field)
+    d, _ = fast.query(pts)
+    i = int(np.argmin(d))
+    method = "sampled " + ("grid" if "grid" in kinds else anatomy.default_field)
+    best_t, best_d = float(ts[i]), float(d[i])
+    if "exact" in kinds:
+        exact = anatomy.field("exact")
+        coarse = best_d - radius
+        if coarse > 0.5e-3:  # clearly clear: the capsule query is exact
+            gap = _capsule_distance(exact, s, stop, radius)
+            if gap > 0:
+                best_d, method = gap + radius, "fcl capsule"
+        else:  # touching or penetrating: minimise the exact field around the closest samples
+            cands = np.flatnonzero(d <= d[i] + 0.2e-3)
+            groups = np.split(cands, np.flatnonzero(np.diff(cands) > 1) + 1)
+            groups.sort(key=lambda g: float(d[g].min()))
+            best_d = np.inf
+
+            def phi(t):
+                return float(exact.query((s + t * u)[None])[0][0])
+
+            for g in groups[:3]:
+                j = int(g[np.argmin(d[g])])
+                lo, hi = ts[max(j - 2, 0)], ts[min(j + 2, n - 1)]
+                r = minimize_scalar(phi, bounds=(lo, hi), method="bounded", options={"xatol": 2e-5})
+                if r.fun < best_d:
+                    best_t, best_d = float(r.x), float(r.fun)
+            method = "exact field, minimised"
+    c = best_d - radius
+    contact = d - radius < 0
+    intervals = []
+    if contact.any():
+        idx = np.flatnonzero(contact)
+        for g in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
+            intervals.append([float(ts[g[0]]), float(ts[g[-1]])])
+    return {
+        "anatomy": anatomy.name,
+        "clearance_m": float(c),
+        "feasible": bool(c >= 0),
+        "radius_m": float(radius),
+        "start": s.tolist(),
+        "end": e.tolist(),
+        "stop_short_m": float(stop_short),
+        "checked_length_m": float(length),
+        "closest_at_m": float(best_t),
+        "closest_point": (s + best_t * u).tolist(),
+        "contact_intervals_m": intervals,
+        "method": method,
+        "time_ms": (time.perf_counter() - t0) * 1e3,
+    }

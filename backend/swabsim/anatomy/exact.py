@@ -1,0 +1,76 @@
+"""The exact collision field: nearest point on the tissue surface by python-fcl (a BVH of the mesh).
+
+``query`` asks fcl, point by point, for the nearest triangle (a sphere of radius 0 against the
+BVH), recomputes the closest point on that triangle exactly, and signs the distance with the
+angle-weighted pseudonormal of the closest feature (face, edge or vertex), which is an exact
+inside/outside test for a closed mesh. The normal is the unit vector from the closest surface point
+to the query point, flipped inside tissue (so it always points from tissue into air).
+
+This is the reference ("the paper's nearest surface"). It loops over points in Python (fcl has no
+batch distance query) at about 10-30 us a point; the grid field is the fast one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import meshops
+
+__all__ = ["ExactField", "bvh_object"]
+
+
+def bvh_object(v: np.ndarray, f: np.ndarray):
+    """An fcl.CollisionObject holding a BVH of the mesh (identity transform)."""
+    import fcl
+
+    model = fcl.BVHModel()
+    model.beginModel(len(v), len(f))
+    model.addSubModel(np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int32))
+    model.endModel()
+    return fcl.CollisionObject(model, fcl.Transform())
+
+
+class ExactField:
+    """Signed distance to a closed, outward-oriented tissue surface; positive outside it (air)."""
+
+    def __init__(self, v: np.ndarray, f: np.ndarray):
+        import fcl
+
+        self.vertices = np.asarray(v, dtype=np.float64)
+        self.faces = np.asarray(f, dtype=np.int64)
+        self._mesh = bvh_object(self.vertices, self.faces)
+        self._probe = fcl.CollisionObject(fcl.Sphere(0.0), fcl.Transform())
+        self._request = fcl.DistanceRequest(enable_nearest_points=True)
+        self._pn = meshops.PseudoNormals(self.vertices, self.faces)
+        self._fcl = fcl
+
+    def nearest_faces(self, points: np.ndarray) -> np.ndarray:
+        """(P,) index of the triangle nearest to each point."""
+        fcl = self._fcl
+        out = np.empty(len(points), dtype=np.int64)
+        probe, mesh, req = self._probe, self._mesh, self._request
+        for i, p in enumerate(np.asarray(points, dtype=np.float64)):
+            probe.setTranslation(p)
+            res = fcl.DistanceResult()
+            fcl.distance(mesh, probe, req, res)
+            out[i] = res.b1
+        return out
+
+    def query(self, points):
+        """points (P, 3) -> (signed distance (P,), normal (P, 3))."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        if len(p) == 0:
+            return np.zeros(0), np.zeros((0, 3))
+        tri = self.nearest_faces(p)
+        v, f = self.vertices, self.faces
+        q, region = meshops.closest_on_triangles(p, v[f[tri, 0]], v[f[tri, 1]], v[f[tri, 2]])
+        rel = p - q
+        d = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        pn = self._pn.of(tri, region)
+        sign = np.where(np.einsum("ij,ij->i", rel, pn) >= 0, 1.0, -1.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = sign[:, None] * rel / d[:, None]
+        on_surface = d < 1e-12
+        if on_surface.any():
+            normal[on_surface] = pn[on_surface]
+        return sign * d, normal

@@ -1,0 +1,374 @@
+"""The fast collision field: a signed-distance grid of the tissue, trilinear value and gradient normal.
+
+Build (:func:`build_sdf`), for a closed outward-oriented tissue surface:
+
+1. a regular grid (spacing ``voxel``) covering the tissue's bounding box plus ``pad`` on every side,
+   so that **all tissue lies inside the grid**, with at least ``pad`` of air around it;
+2. the shell: for every node within one voxel of the surface, the exact closest point (a scan over
+   the triangles' bounding boxes, exact point-triangle distances) and the sign from the
+   angle-weighted pseudonormal of the closest feature (exact for a closed mesh);
+3. the sign elsewhere: the shell separates tissue from air (two neighbouring nodes on either side of
+   the surface are both within one voxel of it), so every connected region off the shell takes the
+   sign of the shell nodes that touch it;
+4. the distance elsewhere: closest points propagated from the shell (those of the nearest shell
+   node of the node and of its six neighbours, by the Euclidean distance transform), and, within
+   ``band`` of the surface, the exact distance to the best candidate's triangle. Propagated
+   distances are upper bounds of the true distance and exact for a flat wall.
+
+Query (:class:`GridField`): nodes store the distance and the unit normal (the gradient of the exact
+distance: the direction from the node's closest surface point, or the pseudonormal on the
+surface); a query interpolates all four trilinearly and normalises, so the normal is continuous
+and follows the exact one wherever that varies smoothly across a cell. It is pure
+vectorised numpy: no Python loop over points. Outside the grid box (necessarily air, at least
+``pad`` from tissue), the distance continues as ``d(clamp(p)) + |p - clamp(p)|`` with the normal of
+the clamped point: positive, continuous, and never a contact for a swab thinner than ``pad``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+from scipy import ndimage
+
+from . import meshops
+
+__all__ = ["SDF_VERSION", "GridSpec", "build_sdf", "GridField"]
+
+log = logging.getLogger(__name__)
+
+SWEEPS = 2
+SDF_VERSION = 1  # bump when the build algorithm changes (part of the cache key)
+
+
+class GridSpec(dict):
+    """Build parameters (a dict, so that it goes into the cache key as is). Lengths in m."""
+
+    def __init__(self, voxel: float = 0.5e-3, pad: float = 3e-3, band: float = 4e-3):
+        if not (0.1e-3 <= voxel <= 2e-3):
+            raise ValueError("voxel: must be in [0.1 mm, 2 mm]")
+        if pad < 1.5e-3:
+            raise ValueError("pad: must be >= 1.5 mm (more than the swab radius)")
+        super().__init__(voxel=float(voxel), pad=float(pad), band=float(band), version=SDF_VERSION)
+
+
+def _expand(counts):
+    """For boxes with ``counts`` cells: (owner index, local cell index) of every cell."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    local = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, local
+
+
+def _shell_candidates(tri, fn, ids, origin, shape, h, column):
+    """Candidate nodes (i, j, k) and triangle ids near triangles ``ids``.
+
+    column=False: every node of the bounding box grown by h (cheap for small triangles);
+    column=True: along the normal's dominant axis, only the nodes within h of the plane in each
+    column of the box (large triangles)."""
+    t = tri[ids]
+    lo = np.maximum(np.ceil((t.min(axis=1) - h - origin) / h).astype(np.int64), 0)
+    hi = np.minimum(np.floor((t.max(axis=1) + h - origin) / h).astype(np.int64), np.array(shape) - 1)
+    ext = np.maximum(hi - lo + 1, 0)
+    if not column:
+        owner, local = _expand(ext.prod(axis=1))
+        e, li = ext[owner], lo[owner]
+        ijk = np.stack([li[:, 0] + local // (e[:, 1] * e[:, 2]),
+                        li[:, 1] + (local // e[:, 2]) % e[:, 1],
+                        li[:, 2] + local % e[:, 2]], axis=1)
+        return ijk, ids[owner]
+    n = fn[ids]
+    dom = np.argmax(np.abs(n), axis=1)
+    ua = (dom + 1) % 3
+    wa = (dom + 2) % 3
+    r = np.arange(len(ids))
+    eu, ew = ext[r, ua], ext[r, wa]
+    owner, local = _expand(eu * ew)
+    iu = lo[r, ua][owner] + local // ew[owner]
+    iw = lo[r, wa][owner] + local % ew[owner]
+    d_ax, u_ax, w_ax = dom[owner], ua[owner], wa[owner]
+    nn = n[owner]
+    a0 = t[owner, 0]
+    pu = origin[u_ax] + h * iu
+    pw = origin[w_ax] + h * iw
+    rr = np.arange(len(owner))
+    nd = nn[rr, d_ax]
+    # plane: n . (p - a0) = 0 -> coordinate along the dominant axis
+    xd = a0[rr, d_ax] - (nn[rr, u_ax] * (pu - a0[rr, u_ax]) + nn[rr, w_ax] * (pw - a0[rr, w_ax])) / nd
+    half = h / np.abs(nd)
+    k0 = np.ceil((xd - half - origin[d_ax]) / h).astype(np.int64)
+    span = 5  # 2 h / |n_d| <= 2 sqrt(3) h: at most 4 nodes
+    kk = k0[:, None] + np.arange(span)[None, :]
+    ok = (kk * h + origin[d_ax][:, None] <= (xd + half)[:, None]) & (kk >= 0) & (kk < np.array(shape)[d_ax][:, None])
+    sel_row, sel_col = np.nonzero(ok)
+    ijk = np.empty((len(sel_row), 3), dtype=np.int64)
+    rows = np.arange(len(sel_row))
+    ijk[rows, d_ax[sel_row]] = kk[sel_row, sel_col]
+    ijk[rows, u_ax[sel_row]] = iu[sel_row]
+    ijk[rows, w_ax[sel_row]] = iw[sel_row]
+    return ijk, ids[owner][sel_row]
+
+
+def _shell(v, f, origin, shape, h, max_pairs=1_000_000):
+    """Exact closest points for every node within ``h`` of the surface. Returns flat node ids (S,),
+    distances (S,), closest points (S, 3), face ids (S,) and closest-feature region codes (S,)."""
+    tri = v[f]
+    a_all, b_all, c_all = tri[:, 0], tri[:, 1], tri[:, 2]
+    fn = np.cross(b_all - a_all, c_all - a_all)
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    ext = np.floor((tri.max(axis=1) + h) / h) - np.ceil((tri.min(axis=1) - h) / h) + 1
+    counts = np.maximum(ext, 0).prod(axis=1)
+    big = counts > 200
+    nyz = shape[1] * shape[2]
+    parts = []
+    for column in (False, True):
+        ids_all = np.flatnonzero(big == column)
+        if len(ids_all) == 0:
+            continue
+        # batches of about max_pairs candidates
+        cost = np.where(column, 5 * (ext[ids_all, :].prod(axis=1) / ext[ids_all].min(axis=1)), counts[ids_all])
+        cum = np.cumsum(cost)
+        edges = np.searchsorted(cum, np.arange(0, cum[-1] + max_pairs, max_pairs), side="left")
+        edges = np.unique(np.r_[0, edges, len(ids_all)])
+        for s0, s1 in zip(edges[:-1], edges[1:]):
+            ijk, tid = _shell_candidates(tri, fn, ids_all[s0:s1], origin, shape, h, column)
+            p = origin + h * ijk
+            keep = np.abs(np.einsum("ij,ij->i", p - a_all[tid], fn[tid])) <= h  # near the plane only
+            p, tid, ijk = p[keep], tid[keep], ijk[keep]
+            q, region = meshops.closest_on_triangles(p, a_all[tid], b_all[tid], c_all[tid])
+            d = np.sqrt(((p - q) ** 2).sum(axis=1))
+            ok = d <= h
+            node = ijk[ok, 0] * nyz + ijk[ok, 1] * shape[2] + ijk[ok, 2]
+            parts.append((node, d[ok], q[ok], tid[ok], region[ok]))
+    node = np.concatenate([x[0] for x in parts])
+    d = np.concatenate([x[1] for x in parts])
+    q = np.concatenate([x[2] for x in parts])
+    tid = np.concatenate([x[3] for x in parts])
+    region = np.concatenate([x[4] for x in parts])
+    order = np.lexsort((d, node))
+    node = node[order]
+    first = np.r_[True, node[1:] != node[:-1]]
+    sel = order[first]
+    return node[first], d[sel], q[sel], tid[sel], region[sel]
+
+
+def _node_points(ids, origin, shape, h):
+    k = ids % shape[2]
+    j = (ids // shape[2]) % shape[1]
+    i = ids // (shape[1] * shape[2])
+    return origin + h * np.stack([i, j, k], axis=1).astype(np.float64)
+
+
+def _shifted(a, axis, step):
+    """``a`` shifted by one node along ``axis``: out[i] = a[i + step] (the edge node repeats)."""
+    out = np.empty_like(a)
+    src = [slice(None)] * a.ndim
+    dst = [slice(None)] * a.ndim
+    edge = [slice(None)] * a.ndim
+    if step > 0:
+        src[axis], dst[axis], edge[axis] = slice(1, None), slice(0, -1), slice(-1, None)
+    else:
+        src[axis], dst[axis], edge[axis] = slice(0, -1), slice(1, None), slice(0, 1)
+    out[tuple(dst)] = a[tuple(src)]
+    out[tuple(edge)] = a[tuple(edge)]
+    return out
+
+
+def _nearest_of(pts, cand, tris):
+    """Exact nearest of candidate triangles (M, K) (-1 = none) for points (M, 3): (d, q, tri)."""
+    m, k = cand.shape
+    cand = np.sort(cand, axis=1)
+    uniq = np.ones_like(cand, dtype=bool)
+    uniq[:, 1:] = cand[:, 1:] != cand[:, :-1]
+    uniq &= cand >= 0
+    row, col = np.nonzero(uniq)
+    t = cand[row, col]
+    a, b, c = tris
+    q, _ = meshops.closest_on_triangles(pts[row], a[t], b[t], c[t])
+    d2 = ((pts[row] - q) ** 2).sum(axis=1)
+    order = np.lexsort((d2, row))
+    first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
+    best_d = np.sqrt(d2[first])
+    return best_d, q[first], t[first]
+
+
+def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None) -> dict:
+    """Signed distance grid of the closed surface (v, f), positive outside it, as arrays for the
+    cache: ``values`` (nx, ny, nz) float32, ``origin`` (3,), ``spacing`` (1,), ``stats`` (7,)."""
+    spec = spec or GridSpec()
+    t0 = time.perf_counter()
+    h = spec["voxel"]
+    lo = v.min(axis=0) - spec["pad"]
+    hi = v.max(axis=0) + spec["pad"]
+    # a fixed irrational sub-voxel offset keeps grid nodes off the (often round) mesh coordinates
+    origin = np.floor(lo / h) * h - 0.3819660113 * h
+    shape = tuple(int(np.ceil((hi[i] - origin[i]) / h)) + 1 for i in range(3))
+    n_nodes = int(np.prod(shape))
+
+    # 1. the shell, exactly
+    s_node, s_dist, s_q, s_tri, s_region = _shell(v, f, origin, shape, h)
+    pn = meshops.PseudoNormals(v, f)
+    s_pts = _node_points(s_node, origin, shape, h)
+    s_pn = pn.of(s_tri, s_region)
+    s_rel = s_pts - s_q
+    s_sign = np.where(np.einsum("ij,ij->i", s_rel, s_pn) >= 0, 1.0, -1.0)
+    normals = np.zeros((n_nodes, 3), dtype=np.float32)
+    close = s_dist < 1e-3 * h
+    s_norm = s_sign[:, None] * s_rel / np.where(close, 1.0, s_dist)[:, None]
+    s_norm[close] = s_pn[close]
+    normals[s_node] = s_norm
+    del s_pn, s_rel, s_norm
+    t1 = time.perf_counter()
+
+    # 2. the sign of every region off the shell, by a vote of the shell nodes touching it
+    shell = np.zeros(n_nodes, dtype=bool)
+    shell[s_node] = True
+    shell = shell.reshape(shape)
+    labels, n_lab = ndimage.label(~shell)
+    sign_grid = np.zeros(n_nodes)
+    sign_grid[s_node] = s_sign
+    sign_grid = sign_grid.reshape(shape)
+    acc = np.zeros(shape)
+    for ax in range(3):
+        for step in (1, -1):
+            acc += _shifted(sign_grid, ax, step)
+    del sign_grid
+    touch = (acc != 0) & ~shell
+    votes = np.zeros(n_lab + 1)
+    np.add.at(votes, labels[touch], acc[touch])
+    region_sign = np.where(votes >= 0, 1.0, -1.0)
+    del acc, touch
+    t2 = time.perf_counter()
+
+    # 3. distances off the shell. Far from the surface: the closest point of the nearest shell node
+    # (upper bound, exact for a flat wall). Within the band: exact distances to candidate triangles,
+    # first those of the nearest shell nodes of the node and of its six neighbours, then (a second
+    # sweep) the best triangles found for the six neighbours.
+    _, ind = ndimage.distance_transform_edt(~shell, return_indices=True)
+    nearest = (ind[0].astype(np.int64) * shape[1] + ind[1]) * shape[2] + ind[2]
+    del ind
+    shell_id = np.full(n_nodes, -1, dtype=np.int64)
+    shell_id[s_node] = np.arange(len(s_node))
+    near_sid = shell_id[nearest.ravel()]
+    del nearest, shell_id
+    near_tri = s_tri[near_sid].astype(np.int32).reshape(shape)
+    values = np.empty(n_nodes)
+    values[s_node] = s_sign * s_dist
+    flat_labels = labels.ravel()
+    flat_shell = shell.ravel()
+    tris = (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
+    best_tri = np.full(n_nodes, -1, dtype=np.int32)
+    best_tri[s_node] = s_tri
+    off = ~flat_shell
+    pts_all_ids = np.flatnonzero(off)
+    # far nodes: propagated closest point
+    q_prop = s_q[near_sid[pts_all_ids]]
+    p_prop = _node_points(pts_all_ids, origin, shape, h)
+    d_prop = np.sqrt(((p_prop - q_prop) ** 2).sum(axis=1))
+    inband = d_prop <= spec["band"] + h
+    far_ids = pts_all_ids[~inband]
+    sign = region_sign[flat_labels[far_ids]]
+    values[far_ids] = sign * d_prop[~inband]
+    normals[far_ids] = (sign / d_prop[~inband])[:, None] * (p_prop[~inband] - q_prop[~inband])
+    band_ids = pts_all_ids[inband]
+    del q_prop, p_prop, d_prop, near_sid
+    neighbours = [(ax, st) for ax in range(3) for st in (1, -1)]
+    nyz = shape[1] * shape[2]
+    strides = {0: nyz, 1: shape[2], 2: 1}
+    ijk_band = np.stack(np.unravel_index(band_ids, shape), axis=1)
+
+    def neighbour_ids(ids, ijk, ax, st):
+        j = ijk[:, ax] + st
+        ok = (j >= 0) & (j < shape[ax])
+        return np.where(ok, ids + st * strides[ax], ids)
+
+    flat_near_tri = near_tri.reshape(-1)
+    for sweep in range(SWEEPS):
+        source = flat_near_tri if sweep == 0 else best_tri
+        chunk = 400_000
+        new_best = np.empty(len(band_ids), dtype=np.int32)
+        for c0 in range(0, len(band_ids), chunk):
+            ids = band_ids[c0:c0 + chunk]
+            ijk = ijk_band[c0:c0 + chunk]
+            cols = [source[ids]] + [source[neighbour_ids(ids, ijk, ax, st)] for ax, st in neighbours]
+            cand = np.stack(cols, axis=1).astype(np.int64)
+            pts = _node_points(ids, origin, shape, h)
+            d, q, t = _nearest_of(pts, cand, tris)
+            sign = region_sign[flat_labels[ids]]
+            values[ids] = sign * d
+            normals[ids] = (sign / d)[:, None] * (pts - q)  # off the shell, d >= h > 0
+            new_best[c0:c0 + chunk] = t
+        best_tri[band_ids] = new_best
+    band_count = len(band_ids)
+    t3 = time.perf_counter()
+    stats = np.array([t1 - t0, t2 - t1, t3 - t2, t3 - t0, float(len(s_node)), float(band_count), float(n_lab)])
+    log.info("sdf grid %s built in %.1f s (%d shell nodes)", shape, t3 - t0, len(s_node))
+    return {
+        "values": values.reshape(shape).astype(np.float32),
+        "normals": normals.reshape(*shape, 3).astype(np.float16),
+        "origin": origin.astype(np.float64),
+        "spacing": np.array([h]),
+        # shell_s, sign_s, distance_s, total_s, shell_nodes, band_nodes, regions
+        "stats": stats,
+    }
+
+
+class GridField:
+    """Signed distance grid field (``swabsim.physics.fields.CollisionField``).
+
+    values (nx, ny, nz) m at nodes ``origin + spacing * (i, j, k)``; positive in air."""
+
+    def __init__(self, values: np.ndarray, origin, spacing: float, normals: np.ndarray | None = None):
+        values = np.asarray(values, dtype=np.float32)
+        if values.ndim != 3 or min(values.shape) < 2:
+            raise ValueError("values: must be a 3-D grid with at least 2 nodes per axis")
+        h = float(spacing)
+        if normals is None:  # the gradient by central differences
+            g = np.gradient(values.astype(np.float64), h)
+            normals = np.stack(g, axis=-1)
+        elif normals.shape != (*values.shape, 3):
+            raise ValueError("normals: must have shape values.shape + (3,)")
+        table = np.empty((*values.shape, 4), dtype=np.float32)
+        table[..., 0] = values
+        table[..., 1:] = normals
+        self.shape = values.shape
+        self.spacing = h
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self._table = table.reshape(-1, 4)
+        self._inv_h = 1.0 / h
+        self._origin_scaled = self.origin / h
+        self._qmax = np.array(values.shape, dtype=np.float64) - 1.0 - 1e-9
+        nx, ny, nz = values.shape
+        self._strides_f = np.array([ny * nz, nz, 1], dtype=np.float64)
+        self._offsets = np.array([di * ny * nz + dj * nz + dk
+                                  for di in (0, 1) for dj in (0, 1) for dk in (0, 1)], dtype=np.intp)
+        self.values = values
+
+    @property
+    def bounds(self) -> np.ndarray:
+        return np.stack([self.origin, self.origin + self.spacing * (np.array(self.shape) - 1)])
+
+    def query(self, points):
+        """points (P, 3) -> (distance (P,), normal (P, 3)); see the module docstring."""
+        p = np.asarray(points, dtype=np.float64)
+        q = p * self._inv_h
+        q -= self._origin_scaled
+        qc = np.maximum(q, 0.0)
+        np.minimum(qc, self._qmax, out=qc)
+        i0 = np.floor(qc)
+        w = np.empty((len(p), 3, 2))  # per axis: (1 - f, f)
+        np.subtract(qc, i0, out=w[:, :, 1])
+        np.subtract(1.0, w[:, :, 1], out=w[:, :, 0])
+        base = (i0 @ self._strides_f).astype(np.intp)
+        corners = self._table.take(base[:, None] + self._offsets, axis=0)  # (P, 8, 4)
+        w8 = (w[:, 0, :, None, None] * w[:, 1, None, :, None]) * w[:, 2, None, None, :]
+        out = (w8.reshape(-1, 1, 8) @ corners)[:, 0]  # (P, 4): distance and normal, interpolated
+        g = out[:, 1:]
+        gn = np.sqrt(np.einsum("ij,ij->i", g, g))
+        if not gn.all():  # a critical point (the middle of a symmetric gap): any unit vector will do
+            g[gn == 0] = (0.0, 0.0, 1.0)
+            gn[gn == 0] = 1.0
+        normal = g / gn[:, None]
+        q -= qc  # the part outside the grid box, in voxels
+        dist = out[:, 0] + self.spacing * np.sqrt(np.einsum("ij,ij->i", q, q))
+        return dist, normal
