@@ -1,0 +1,532 @@
+"""The import pipeline: an airway surface file becomes a stored anatomy (and phantom variants too).
+
+Steps (:func:`import_mesh`), each refusing with a message that says what is wrong and which option
+fixes it; nothing is stored unless every step succeeds:
+
+1. read: a *reader* per format turns the file into a :class:`SurfaceInput` (vertices, faces, in the
+   file's units). STL, OBJ and PLY are read with trimesh. Label volumes (NIfTI, NRRD) will be one more
+   reader (marching cubes) feeding the same steps: see :func:`register_reader`;
+2. validate: not empty, finite coordinates, within the size and face limits;
+3. units: ``--units mm|cm|m`` (or guessed from the size when not given: a nasal airway is 3-30 cm
+   long), then ``--scale``; the result must be 3-30 cm across;
+4. repair: merge duplicate vertices, drop degenerate and duplicate faces and small loose pieces
+   ("specks", under 1 % of the area), make the winding consistent and outward;
+5. close openings: fill each open boundary loop (the nostrils, a cut outlet) with a flat fan; the
+   filled loops are remembered: nostrils become the nostril ellipses, the others free outlets;
+6. landmarks (:mod:`swabsim.anatomy.landmarks`), overridable by a landmarks JSON, and the clinical
+   frame; the mesh is moved into it;
+7. tissue (:mod:`swabsim.anatomy.tissue`) and the collision fields (grid cached by mesh hash).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import landmarks as lm
+from . import meshops
+from .phantom import PhantomParams, generate_phantom
+from .store import anatomies_dir, check_new_name, save_anatomy, tissue_of
+from .tissue import TissueOptions
+
+__all__ = [
+    "ImportRefused",
+    "SurfaceInput",
+    "ImportResult",
+    "register_reader",
+    "READERS",
+    "read_surface",
+    "import_mesh",
+    "import_surface",
+    "build_phantom",
+    "MAX_FACES",
+    "UNIT_FACTORS",
+]
+
+log = logging.getLogger(__name__)
+
+MAX_FACES = 5_000_000
+UNIT_FACTORS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+SIZE_RANGE_M = (0.03, 0.30)  # the largest extent of a nasal airway, after units and scale
+SPECK_FRACTION = 0.01
+
+
+class ImportRefused(ValueError):
+    """The file cannot be imported; the message names the problem and the option that would fix it."""
+
+
+@dataclass
+class SurfaceInput:
+    """A surface as read: vertices (V, 3) in the file's units, faces (F, 3), and where it came from."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    source: dict = field(default_factory=dict)
+
+
+@dataclass
+class ImportResult:
+    name: str
+    path: Path
+    metadata: dict
+    report: dict
+
+
+# ----------------------------------------------------------------------------------------------
+# readers
+
+
+def _read_trimesh(path: Path, fmt: str, **_options) -> SurfaceInput:
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), file_type=fmt, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds on garbage
+        raise ImportRefused(f"file: {path.name} is not a readable {fmt.upper()} mesh ({type(exc).__name__}: "
+                            f"{str(exc)[:120]})") from None
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise ImportRefused(f"file: {path.name} holds no triangle mesh")
+    return SurfaceInput(np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64),
+                        {"format": fmt})
+
+
+READERS: dict[str, Callable[..., SurfaceInput]] = {
+    "stl": lambda p, **o: _read_trimesh(p, "stl", **o),
+    "obj": lambda p, **o: _read_trimesh(p, "obj", **o),
+    "ply": lambda p, **o: _read_trimesh(p, "ply", **o),
+}
+
+
+def register_reader(suffix: str, reader: Callable[..., SurfaceInput]) -> None:
+    """Add an input format: ``reader(path, **options) -> SurfaceInput`` (vertices in the file's units;
+    a label-volume reader returns its marching-cubes surface in mm and sets ``source['units']``)."""
+    READERS[suffix.lower().lstrip(".")] = reader
+
+
+def _suffix(path: Path) -> str:
+    name = path.name.lower()
+    for suf in sorted(READERS, key=len, reverse=True):
+        if name.endswith("." + suf):
+            return suf
+    raise ImportRefused(f"file: {path.name}: unknown format; expected one of "
+                        f"{', '.join('.' + s for s in sorted(READERS))}")
+
+
+def read_surface(path, max_bytes: int | None = None, reader_options: dict | None = None) -> SurfaceInput:
+    """Read and validate a surface file (steps 1-2)."""
+    from ..settings import get_settings
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImportRefused(f"file: {path} does not exist or is not a file")
+    size = path.stat().st_size
+    limit = get_settings().max_upload_bytes if max_bytes is None else max_bytes
+    if size == 0:
+        raise ImportRefused(f"file: {path.name} is empty")
+    if size > limit:
+        raise ImportRefused(f"file: {path.name} is {size:,} bytes, over the limit of {limit:,} "
+                            "(SWABSIM_MAX_UPLOAD_BYTES); decimate the mesh first")
+    fmt = _suffix(path)
+    surf = READERS[fmt](path, **(reader_options or {}))
+    v, f = surf.vertices, surf.faces
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or len(v) < 4:
+        raise ImportRefused(f"file: {path.name} contains no triangles")
+    if len(f) > MAX_FACES:
+        raise ImportRefused(f"file: {path.name} has {len(f):,} triangles, over the limit of {MAX_FACES:,}; "
+                            "decimate the mesh first")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ImportRefused(f"file: {path.name} has faces that refer to missing vertices")
+    used = np.unique(f)
+    if not np.isfinite(v[used]).all():
+        bad = int((~np.isfinite(v[f]).all(axis=(1, 2))).sum())
+        raise ImportRefused(f"file: {path.name} has {bad:,} triangles with NaN or infinite coordinates")
+    with open(path, "rb") as fh:
+        digest = hashlib.sha256(fh.read()).hexdigest()
+    surf.source.update({"file": path.name, "bytes": size, "sha256": digest})
+    return surf
+
+
+# ----------------------------------------------------------------------------------------------
+# units and repair
+
+
+def _units_factor(v: np.ndarray, units: str | None, scale: float) -> tuple[float, str, bool]:
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise ImportRefused("scale: must be a finite number > 0")
+    extent = float((v.max(axis=0) - v.min(axis=0)).max())
+    if extent <= 0:
+        raise ImportRefused("file: all vertices coincide; the mesh has no size")
+    guessed = units is None
+    if units is None:
+        for u, (lo, hi) in (("m", SIZE_RANGE_M), ("cm", (3.0, 30.0)), ("mm", (30.0, 300.0))):
+            if lo <= extent * scale <= hi:
+                units = u
+                break
+        else:
+            raise ImportRefused(f"units: the mesh is {extent:g} units across, which is no nasal airway in m, cm or "
+                                "mm; give --units and --scale")
+    if units not in UNIT_FACTORS:
+        raise ImportRefused(f"units: {units!r} is not one of mm, cm, m")
+    factor = UNIT_FACTORS[units] * scale
+    size = extent * factor
+    if not (SIZE_RANGE_M[0] <= size <= SIZE_RANGE_M[1]):
+        raise ImportRefused(f"units: with {units} x {scale:g} the mesh is {size * 100:.3g} cm across, an absurd size "
+                            f"for a nasal airway ({SIZE_RANGE_M[0] * 100:g}-{SIZE_RANGE_M[1] * 100:g} cm); "
+                            "check --units and --scale")
+    return factor, units, guessed
+
+
+def _repair(v: np.ndarray, f: np.ndarray, keep_largest: bool) -> tuple[np.ndarray, np.ndarray, dict]:
+    rep: dict = {}
+    extent = float((v.max(axis=0) - v.min(axis=0)).max())
+    q = np.round(v / (extent * 1e-9))
+    _, first, inv = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    rep["merged_vertices"] = int(len(v) - len(first))
+    v = v[first]
+    f = inv.ravel()[f]
+    # faces that collapsed to an edge or a point (slivers with three distinct vertices stay: they
+    # are part of the surface's topology and manifold3d handles them)
+    degenerate = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    rep["degenerate_faces"] = int(degenerate.sum())
+    f = f[~degenerate]
+    _, keep = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    rep["duplicate_faces"] = int(len(f) - len(keep))
+    f = f[np.sort(keep)]
+    if len(f) == 0:
+        raise ImportRefused("file: every triangle is degenerate; the mesh encloses no volume")
+    lab = meshops.components(f, len(v))
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    comp_area = np.bincount(lab, weights=area)
+    big = np.flatnonzero(comp_area >= SPECK_FRACTION * comp_area.sum())
+    rep["dropped_specks"] = int(len(comp_area) - len(big))
+    if len(big) > 1:
+        if not keep_largest:
+            shares = ", ".join(f"{100 * x / comp_area.sum():.0f} %" for x in sorted(comp_area[big], reverse=True)[:5])
+            raise ImportRefused(f"file: the mesh has {len(big)} separate pieces of comparable size (areas {shares}); "
+                                "a nasal airway is one piece where both sides meet in the nasopharynx. Join them "
+                                "in a mesh editor, or pass --keep-largest to import the largest piece only")
+        big = big[[int(np.argmax(comp_area[big]))]]
+        rep["dropped_pieces"] = int(len(comp_area) - 1 - rep["dropped_specks"])
+    f = f[np.isin(lab, big)]
+    used = np.unique(f)
+    remap = np.full(len(v), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return v[used], remap[f], rep
+
+
+def _edges_check(f: np.ndarray) -> None:
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    n_bad = int((counts > 2).sum())
+    if n_bad:
+        raise ImportRefused(f"file: {n_bad:,} edges are shared by more than two triangles (non-manifold); repair "
+                            "the mesh (e.g. MeshLab: Cleaning and Repairing > Repair non Manifold Edges) and retry")
+
+
+def _close(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    import trimesh
+
+    _edges_check(f)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    trimesh.repair.fix_winding(mesh)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    try:
+        loops = meshops.boundary_loops(f)
+    except ValueError as exc:
+        raise ImportRefused(f"file: the open boundary cannot be closed ({exc}); close the openings in a mesh editor "
+                            "and retry") from None
+    holes = []
+    new_v, new_f = [v], [f]
+    n = len(v)
+    for loop in loops:
+        c, tri = meshops.fill_loop(v, loop)
+        tri = tri.copy()
+        tri[:, 0] = n
+        n += 1
+        new_v.append(c)
+        new_f.append(tri)
+        holes.append({"outline": v[loop], "_faces": tri})
+    v = np.concatenate(new_v)
+    f = np.concatenate(new_f)
+    vol = meshops.signed_volume(v, f)
+    flipped = vol < 0
+    if flipped:
+        f = f[:, ::-1].copy()
+    for h in holes:
+        tri = h.pop("_faces")
+        if flipped:
+            tri = tri[:, ::-1]
+        fn = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]).sum(axis=0)
+        h["normal"] = fn / max(np.linalg.norm(fn), 1e-300)  # outward of the air volume
+        h["area_m2"] = float(0.5 * np.linalg.norm(fn))
+    # only real openings (>= 1 mm^2) are candidates for nostrils and outlets; smaller ones were cracks
+    holes = [h for h in holes if h["area_m2"] >= 1e-6]
+    try:
+        meshops.to_manifold(v, f)
+    except ValueError as exc:
+        raise ImportRefused(f"file: after filling {len(holes)} opening(s) the surface is still not a closed "
+                            f"2-manifold ({exc}); repair it in a mesh editor and retry") from None
+    if abs(vol) < 1e-7:
+        raise ImportRefused(f"file: the surface encloses no volume ({abs(vol) * 1e6:.3g} cm^3); an airway mesh "
+                            "must bound the air")
+    return v, f, holes
+
+
+# ----------------------------------------------------------------------------------------------
+# landmark overrides
+
+
+def _vec(x, where: str) -> np.ndarray:
+    if not (isinstance(x, (list, tuple)) and len(x) == 3 and all(isinstance(c, (int, float)) for c in x)):
+        raise ImportRefused(f"landmarks.{where}: expected three numbers [x, y, z]")
+    a = np.asarray(x, dtype=float)
+    if not np.isfinite(a).all():
+        raise ImportRefused(f"landmarks.{where}: must be finite")
+    return a
+
+
+def parse_overrides(marks, factor: float) -> dict:
+    """Landmark overrides in the file's coordinates and units -> metres (same frame)."""
+    if marks is None:
+        return {}
+    if isinstance(marks, (str, Path)):
+        text = str(marks)
+        p = Path(text)
+        if not text.lstrip().startswith("{") and p.is_file():
+            text = p.read_text()
+        try:
+            marks = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ImportRefused(f"landmarks: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(marks, dict):
+        raise ImportRefused("landmarks: must be a JSON object")
+    unknown = set(marks) - set(lm.OVERRIDABLE)
+    if unknown:
+        raise ImportRefused(f"landmarks: unknown key(s) {sorted(unknown)}; allowed: {', '.join(lm.OVERRIDABLE)}")
+    out: dict = {}
+    for key, val in marks.items():
+        if key in ("columella", "ala"):
+            out[key] = (_vec(val, key) * factor).tolist()
+        elif key in ("palate_plane", "septum_plane"):
+            if not isinstance(val, dict) or set(val) != {"point", "normal"}:
+                raise ImportRefused(f"landmarks.{key}: expected {{\"point\": [x, y, z], \"normal\": [x, y, z]}}")
+            n = _vec(val["normal"], f"{key}.normal")
+            if np.linalg.norm(n) == 0:
+                raise ImportRefused(f"landmarks.{key}.normal: must be non-zero")
+            out[key] = {"point": (_vec(val["point"], f"{key}.point") * factor).tolist(),
+                        "normal": (n / np.linalg.norm(n)).tolist()}
+        else:
+            if not isinstance(val, dict) or not {"center", "normal", "semi_axes"} <= set(val):
+                raise ImportRefused(f"landmarks.{key}: expected an ellipse {{\"center\", \"normal\", \"semi_axes\" "
+                                    "[, \"axes\"]}}")
+            sa = val["semi_axes"]
+            if not (isinstance(sa, (list, tuple)) and len(sa) == 2 and all(isinstance(x, (int, float)) and x > 0
+                                                                           for x in sa)):
+                raise ImportRefused(f"landmarks.{key}.semi_axes: expected two positive numbers")
+            n = _vec(val["normal"], f"{key}.normal")
+            if np.linalg.norm(n) == 0:
+                raise ImportRefused(f"landmarks.{key}.normal: must be non-zero")
+            n = n / np.linalg.norm(n)
+            e = {"center": (_vec(val["center"], f"{key}.center") * factor).tolist(), "normal": n.tolist(),
+                 "semi_axes": [float(x) * factor for x in sa], "source": "landmarks file"}
+            if "axes" in val:
+                ax = val["axes"]
+                if not (isinstance(ax, (list, tuple)) and len(ax) == 2):
+                    raise ImportRefused(f"landmarks.{key}.axes: expected two vectors")
+                a0 = _vec(ax[0], f"{key}.axes[0]")
+                a0 = a0 - (a0 @ n) * n
+                if np.linalg.norm(a0) < 1e-9:
+                    raise ImportRefused(f"landmarks.{key}.axes[0]: must not be parallel to the normal")
+                a0 /= np.linalg.norm(a0)
+                a1 = np.cross(n, a0)
+                if a1 @ _vec(ax[1], f"{key}.axes[1]") < 0:
+                    a1 = -a1
+                e["axes"] = [a0.tolist(), a1.tolist()]
+            out[key] = e
+    return out
+
+
+def _complete_axes(e: dict, up: np.ndarray, right: np.ndarray) -> dict:
+    if "axes" in e:
+        return e
+    n = np.asarray(e["normal"], float)
+    a0 = up - (up @ n) * n
+    a0 = a0 / np.linalg.norm(a0) if np.linalg.norm(a0) > 1e-9 else np.cross(n, right) / np.linalg.norm(np.cross(n, right))
+    a1 = np.cross(n, a0)
+    a1 = a1 * (1.0 if a1 @ right >= 0 else -1.0)
+    return dict(e, axes=[a0.tolist(), a1.tolist()])
+
+
+# ----------------------------------------------------------------------------------------------
+# the pipeline
+
+
+def _to_frame(marks: dict, rot: np.ndarray, origin: np.ndarray) -> dict:
+    def pt(p):
+        return (rot @ (np.asarray(p, float) - origin)).tolist()
+
+    def vec(d):
+        return (rot @ np.asarray(d, float)).tolist()
+
+    out = {}
+    for k, val in marks.items():
+        if k in ("columella", "ala"):
+            out[k] = pt(val)
+        elif k in ("palate_plane", "septum_plane"):
+            out[k] = {"point": pt(val["point"]), "normal": vec(val["normal"])}
+        else:
+            e = {"center": pt(val["center"]), "normal": vec(val["normal"]), "axes": [vec(a) for a in val["axes"]],
+                 "semi_axes": [float(s) for s in val["semi_axes"]]}
+            for extra in ("source", "area_m2"):
+                if extra in val:
+                    e[extra] = val[extra]
+            out[k] = e
+    return out
+
+
+def _float32_surface(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v32 = v.astype(np.float32)
+    uniq, inv = np.unique(v32, axis=0, return_inverse=True)
+    f = inv.ravel()[f]
+    ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    return meshops.canonical(uniq.astype(np.float64), f[ok])
+
+
+def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
+    """Derive the tissue (and the grid) from the staged airway; refuse if the tissue is not one solid."""
+    from .store import grid_of
+
+    info: dict = {}
+    root = anatomies_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=root, prefix=".staged.", suffix=".stl")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(stl)
+        t0 = time.perf_counter()
+        try:
+            tv, tf = tissue_of(meta, Path(tmp), hashlib.sha256(stl).hexdigest())
+        except ValueError as exc:
+            raise ImportRefused(f"file: the tissue around the airway could not be derived ({exc})") from None
+        info["tissue_s"] = time.perf_counter() - t0
+        info["tissue_faces"] = int(len(tf))
+        if build_fields:
+            t0 = time.perf_counter()
+            grid_of(tv, tf, float(meta["grid"]["voxel_m"]))
+            info["grid_s"] = time.perf_counter() - t0
+    finally:
+        os.unlink(tmp)
+    return info
+
+
+def import_surface(surf: SurfaceInput, name: str, units: str | None = None, scale: float = 1.0,
+                   landmarks=None, side: str = "right", keep_largest: bool = False, overwrite: bool = False,
+                   voxel: float = 0.5e-3, build_fields: bool = True) -> ImportResult:
+    """Steps 3-7 on an already-read surface (the entry point for any reader)."""
+    t_start = time.perf_counter()
+    check_new_name(name, overwrite)
+    if side not in ("right", "left"):
+        raise ImportRefused("side: must be 'right' or 'left'")
+    if not (0.1e-3 <= voxel <= 2e-3):
+        raise ImportRefused("voxel: must be between 0.1 and 2 mm")
+    units = units or surf.source.get("units")
+    factor, units, guessed = _units_factor(surf.vertices[np.unique(surf.faces)], units, scale)
+    overrides = parse_overrides(landmarks, factor)
+    v = surf.vertices * factor
+    v, f, repair = _repair(v, surf.faces, keep_largest)
+    v, f, holes = _close(v, f)
+    repair["filled_openings"] = len(holes)
+    try:
+        est = lm.estimate(v, f, side=side, holes=holes, overrides=overrides)
+    except lm.LandmarkError as exc:
+        raise ImportRefused(str(exc)) from None
+    rot, origin = est["rotation"], est["origin"]
+    up, right = rot[2], rot[1]
+    marks = {k: (_complete_axes(val, up, right) if k in ("nostril", "other_nostril", "target") else val)
+             for k, val in est["landmarks"].items()}
+    marks = _to_frame(marks, rot, origin)
+    vc = (v - origin) @ rot.T
+    vc, fc = _float32_surface(vc, f)
+    stl = meshops.stl_bytes(vc, fc, header="swabsim imported airway")
+    outlets = [{"ring": ((o["ring"] - origin) @ rot.T).tolist(), "outward": (rot @ o["outward"]).tolist()}
+               for o in est["outlets"]]
+    src = dict(surf.source, units=units, units_guessed=guessed, scale=float(scale))
+    meta = {
+        "name": name,
+        "units": "m",
+        "kind": "imported",
+        "provenance": f"imported from {src.get('file', 'a surface')} (sha256 {src.get('sha256', '?')[:12]}), "
+                      f"{units}{' (guessed)' if guessed else ''} x {scale:g}",
+        "side": side,
+        "medial_direction": [0.0, -1.0 if side == "right" else 1.0, 0.0],
+        "frame": "clinical: origin nostril centre, +x posterior parallel to the palate, +z superior, "
+                 "+y patient right (y = z cross x)",
+        **marks,
+        "reached": {"rule": "tip within tolerance_m of the target patch", "tolerance_m": 0.002},
+        "outlets": outlets,
+        "tissue": {"options": TissueOptions().key()},
+        "grid": {"voxel_m": float(voxel)},
+        "source": src,
+        "transform": {"note": "p_clinical = rotation @ (factor * p_file - origin)", "factor": factor,
+                      "rotation": rot.tolist(), "origin": origin.tolist()},
+        "repair": repair,
+        "notes": est["notes"],
+        "mesh_sha256": hashlib.sha256(stl).hexdigest(),
+    }
+    fields = _prepare_fields(meta, stl, build_fields)
+    path = save_anatomy(name, stl, meta, overwrite=overwrite)
+    report = {"repair": repair, "notes": est["notes"], "faces": int(len(fc)), **fields,
+              "total_s": time.perf_counter() - t_start}
+    log.info("imported %s: %s", name, report)
+    return ImportResult(name, path, meta, report)
+
+
+def import_mesh(path, name: str, units: str | None = None, scale: float = 1.0, landmarks=None,
+                side: str = "right", keep_largest: bool = False, overwrite: bool = False,
+                voxel: float = 0.5e-3, build_fields: bool = True, max_bytes: int | None = None,
+                reader_options: dict | None = None) -> ImportResult:
+    """Import an airway surface file (STL, OBJ, PLY, or any registered reader) as anatomy ``name``.
+
+    ``units``: mm, cm or m (None: guessed from the size); ``scale``: extra factor after the units;
+    ``landmarks``: overrides (a dict, JSON text or a JSON file path) in the file's coordinates and
+    units. Raises :class:`ImportRefused` (a ValueError) and stores nothing on any problem."""
+    check_new_name(name, overwrite)
+    surf = read_surface(path, max_bytes=max_bytes, reader_options=reader_options)
+    return import_surface(surf, name, units=units, scale=scale, landmarks=landmarks, side=side,
+                          keep_largest=keep_largest, overwrite=overwrite, voxel=voxel, build_fields=build_fields)
+
+
+def build_phantom(params, name: str, overwrite: bool = False, build_fields: bool = True) -> ImportResult:
+    """Generate a phantom variant from ``params`` (a dict, JSON text or JSON file path) and store it."""
+    t0 = time.perf_counter()
+    check_new_name(name, overwrite)
+    if isinstance(params, (str, Path)):
+        text = str(params)
+        if not text.lstrip().startswith("{") and Path(text).is_file():
+            text = Path(text).read_text()
+        try:
+            params = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ImportRefused(f"params: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(params, dict):
+        raise ImportRefused("params: must be a JSON object of phantom parameters")
+    p = PhantomParams(**params)  # pydantic ValidationError names the field
+    ph = generate_phantom(p, name=name)
+    changed = {k: val for k, val in p.model_dump(mode="json").items()
+               if val != PhantomParams().model_dump(mode="json")[k]}
+    meta = dict(ph.metadata, kind="built",
+                provenance=f"{ph.metadata['provenance']}, variant {json.dumps(changed, sort_keys=True)}")
+    fields = _prepare_fields(meta, ph.stl, build_fields)
+    path = save_anatomy(name, ph.stl, meta, overwrite=overwrite)
+    return ImportResult(name, path, meta, {"changed": changed, **fields, "total_s": time.perf_counter() - t0})
