@@ -79,6 +79,11 @@ def test_client_round_trip(live_server):
         with pytest.raises(ApiError) as err:
             c.figure(jid, "nothing")
         assert err.value.status == 404
+        with pytest.raises(ApiError) as err:
+            c.upload_anatomy(b"", name="empty_upload")
+        assert err.value.status == 422 and "empty" in err.value.message
+        clear = c.clearance("bent_tube", (0, 0, 0), simulate_body()["end"])
+        assert "clearance_m" in clear
 
         long_id = c.submit("simulate", **long_simulate_body(30.0))
         t_end = time.monotonic() + 60

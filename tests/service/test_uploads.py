@@ -110,17 +110,40 @@ def test_upload_over_the_size_limit(cluster, tmp_path):
         assert api.get("/health").status_code == 200
 
 
-def test_valid_upload_becomes_an_import_job(api_sqlite):
-    from swabsim.service.importer import import_function
+def test_refused_by_the_import_pipeline_reader(api_sqlite):
+    """A file that passes the quick checks but is no mesh the reader accepts is refused at upload."""
+    r = api_sqlite.post(
+        URL, params={"name": "ascii_garbage"}, content=b"solid x\nfacet normal nonsense\nendsolid\n"
+    )
+    assert r.status_code == 422, r.text
+    assert r.json()["message"].startswith("file:")
+    assert api_sqlite.get("/api/v1/jobs").json()["total"] == 0
 
-    r = api_sqlite.post(URL, params={"name": "cube_upload", "units": "m"}, content=_binary_stl(_cube()))
-    if import_function() is None:
-        assert r.status_code == 501 and "import" in r.json()["detail"]
-        pytest.skip("swabsim.anatomy has no mesh import function yet")
+
+@pytest.mark.slow
+def test_upload_and_import_the_phantom_mesh(api_sqlite):
+    """The shipped phantom's airway, uploaded as a user's file, goes through the real import pipeline
+    on a worker and becomes a listed anatomy with metadata and a mesh."""
+    from pathlib import Path
+
+    import swabsim
+    from swabsim.client import Client  # noqa: F401  (the client's upload is tested in test_client)
+
+    stl = Path(swabsim.__file__).resolve().parents[2] / "meshes" / "phantom.stl"
+    if not stl.exists():
+        pytest.skip("no shipped phantom mesh in this build")
+    name = "uploaded_phantom"
+    r = api_sqlite.post(URL, params={"name": name, "units": "m"}, content=stl.read_bytes())
     assert r.status_code == 202, r.text
-    job = wait_job(lambda j: api_sqlite.get(f"/api/v1/jobs/{j}").json(), r.json()["id"], timeout=180)
-    assert job["kind"] == "import" and job["state"] in ("succeeded", "failed")
-    if job["state"] == "failed":  # a cube is no nasal cavity: the pipeline must say why
-        assert job["error"]
-    else:
-        assert "cube_upload" in list_anatomies()
+    assert r.json()["kind"] == "import" and r.json()["params"]["upload"].endswith("/source.stl")
+    job = wait_job(lambda j: api_sqlite.get(f"/api/v1/jobs/{j}").json(), r.json()["id"], timeout=200)
+    assert job["state"] == "succeeded", job
+    summary = api_sqlite.get(f"/api/v1/jobs/{job['id']}/result").json()
+    assert summary["name"] == name and summary["metadata"]["units"] == "m"
+    assert name in [a["name"] for a in api_sqlite.get("/api/v1/anatomies").json()]
+    meta = api_sqlite.get(f"/api/v1/anatomies/{name}").json()
+    assert set(meta["nostril"]) >= {"center", "normal", "axes", "semi_axes"}
+    mesh = api_sqlite.get(f"/api/v1/anatomies/{name}/mesh")
+    assert mesh.status_code == 200 and len(mesh.content) > 84
+    again = api_sqlite.post(URL, params={"name": name, "units": "m"}, content=stl.read_bytes())
+    assert again.status_code == 422 and again.json()["message"].startswith("name:")

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 __all__ = [
     "ImportParams",
     "import_function",
+    "validate_surface",
     "sniff_upload",
     "run_import",
     "UploadRefused",
@@ -43,7 +44,9 @@ class ImportParams(BaseModel):
 
     name: str = Field(pattern=_NAME, description="Name of the new anatomy.")
     format: Literal["stl", "obj", "ply"]
-    units: Literal["mm", "cm", "m"] = Field("mm", description="Units of the file's coordinates.")
+    units: Literal["mm", "cm", "m"] | None = Field(
+        None, description="Units of the coordinates; None: guessed."
+    )
     scale: float = Field(1.0, gt=0.0, le=1000.0, description="Extra scale factor applied after the units.")
     landmarks: dict[str, Any] | None = Field(
         None, description="Landmark overrides (see `swabsim anatomy import`)."
@@ -120,6 +123,20 @@ def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
             raise UploadRefused("file", "not a PLY mesh (it does not start with 'ply')")
 
 
+def validate_surface(path: Path, max_bytes: int) -> None:
+    """The anatomy package's reader and checks (steps 1-2 of the import: a readable triangle mesh,
+    under the face limit, finite coordinates), so such problems are refused at upload."""
+    try:
+        from ..anatomy.importer import ImportRefused, read_surface
+    except ImportError:  # pragma: no cover - this build has no import pipeline
+        return
+    try:
+        read_surface(path, max_bytes=max_bytes)
+    except ImportRefused as exc:
+        field, _, msg = str(exc).partition(": ")
+        raise UploadRefused(field if msg and " " not in field else "file", msg or str(exc)) from None
+
+
 def check_stl_vertices(path: Path) -> None:
     """Binary STL: every vertex finite (NaN or infinite coordinates are refused)."""
     import numpy as np
@@ -151,11 +168,11 @@ def run_import(params: dict, *, data_dir: Path, progress, cancelled):
     if cancelled():
         raise JobCancelled("import cancelled")
     progress(0.05, "importing")
-    result = fn(src, name=p.name, units=p.units, scale=p.scale, landmarks=p.landmarks)
+    result = fn(
+        src, name=p.name, units=p.units, scale=p.scale, landmarks=p.landmarks, max_bytes=src.stat().st_size
+    )
     progress(1.0, "imported")
     from ..anatomy import registry
 
     registry.clear_cache()
-    meta = getattr(result, "metadata", result) if not isinstance(result, dict) else result
-    summary = {"name": p.name, "metadata": meta if isinstance(meta, dict) else {"result": repr(meta)}}
-    return JobOutput(summary=summary)
+    return JobOutput(summary={"name": p.name, "metadata": result.metadata, "report": result.report})

@@ -245,7 +245,10 @@ async def upload_anatomy(
     state: StateDep,
     name: Annotated[str, Query(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$", description="New anatomy's name.")],
     format: Annotated[Literal["stl", "obj", "ply"], Query(description="File format.")] = "stl",
-    units: Annotated[Literal["mm", "cm", "m"], Query(description="Units of the coordinates.")] = "mm",
+    units: Annotated[
+        Literal["mm", "cm", "m"] | None,
+        Query(description="Units of the coordinates (default: guessed from the size)."),
+    ] = None,
     scale: Annotated[float, Query(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0,
     landmarks: Annotated[
         str | None, Query(max_length=20_000, description="Landmark overrides, JSON.")
@@ -262,7 +265,14 @@ async def upload_anatomy(
     from fastapi.concurrency import run_in_threadpool
 
     from ... import crud
-    from ...importer import ImportParams, UploadRefused, check_stl_vertices, import_function, sniff_upload
+    from ...importer import (
+        ImportParams,
+        UploadRefused,
+        check_stl_vertices,
+        import_function,
+        sniff_upload,
+        validate_surface,
+    )
 
     from ....anatomy import list_anatomies as names
 
@@ -300,6 +310,7 @@ async def upload_anatomy(
         if format == "stl":
             await run_in_threadpool(check_stl_vertices, Path(tmp))
         os.replace(tmp, dest)
+        await run_in_threadpool(validate_surface, dest, config.max_upload_bytes)
     except UploadRefused as exc:
         import shutil
 
