@@ -10,7 +10,6 @@ import zipfile
 import numpy as np
 import pytest
 
-from swabsim.anatomy import list_anatomies
 
 from .utils.factories import wait_job
 
@@ -127,7 +126,6 @@ def test_upload_and_import_the_phantom_mesh(api_sqlite):
     from pathlib import Path
 
     import swabsim
-    from swabsim.client import Client  # noqa: F401  (the client's upload is tested in test_client)
 
     stl = Path(swabsim.__file__).resolve().parents[2] / "meshes" / "phantom.stl"
     if not stl.exists():
