@@ -166,7 +166,7 @@ def _csr_dot(indptr, indices, data, x, out):
 @numba.njit(cache=True)
 def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, dt, t_mode, t_par, diverge_energy,
              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-             world, Zfree, need, U_out):
+             world, Zfree, need, U_out, U_max):
     """First half of a step for every alive row: positions, arrival and divergence checks, energy
     accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
     points may be within reach of tissue (field query needed). Returns the number of rows to query.
@@ -226,6 +226,8 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, dt, t_mode
             u += Z[b, 1 + j] * kq[j]
         u *= 0.5
         U_out[b] = u
+        if u > U_max[b]:
+            U_max[b] = u
         if not (u <= diverge_energy):  # also catches NaN
             diverged[b] = True
             alive[b] = False

@@ -5,7 +5,8 @@
 
 Phi = expm(dt A) and beta = int_0^dt expm(tau A) d tau B come from one matrix exponential of the
 augmented matrix dt [[A, B], [0, 0]] (the paper's eq. 8 omits dt on B). They are cached in memory and
-on disk per (swab parameters, dt), so repeated simulations never recompute them.
+on disk per (swab parameters, dt), so repeated simulations never recompute them. The augmented
+matrix is balanced (scipy.linalg.matrix_balance) before the exponential.
 
 Here F is the generalized force on q (the paper's Pi is the identity in these coordinates; nodal
 forces are mapped by the transpose of the kinematic map, see :mod:`.contact`).
@@ -53,14 +54,18 @@ def _compute(model: BeamModel, dt: float) -> dict[str, np.ndarray]:
     aug = np.zeros((n2 + n, n2 + n))
     aug[:n2, :n2] = dt * A
     aug[:n2, n2:] = dt * B
-    E = scipy.linalg.expm(aug)
+    # Balance first (a diagonal similarity): positions, velocities and forces differ in scale by up to
+    # omega_max ~ 1e5-1e6, and unbalanced, expm loses ~1e-7 relative accuracy (measured: propagation
+    # over 1 s with dt = 10 ms vs 1 ms disagreed by 2e-7 unbalanced, 6e-11 balanced).
+    Ab, (scale, _) = scipy.linalg.matrix_balance(aug, permute=False, separate=True)
+    E = scale[:, None] * scipy.linalg.expm(Ab) / scale[None, :]
     return {"Phi": E[:n2, :n2].copy(), "beta": E[:n2, n2:].copy()}
 
 
 @functools.lru_cache(maxsize=64)
 def _propagator(params: SwabParams, dt: float) -> Propagator:
     model = BeamModel(params)
-    key = cache_key({"v": 1, "swab": params.key(), "dt": float(dt)})
+    key = cache_key({"v": 2, "swab": params.key(), "dt": float(dt)})
     arrays = cached_arrays("propagators", key, lambda: _compute(model, dt))
     Phi, beta = arrays["Phi"], arrays["beta"]
     Phi.setflags(write=False)

@@ -91,6 +91,7 @@ class SimResult:
     objective: float
     max_contact_force_N: float
     mean_contact_force_N: float
+    max_strain_energy_J: float
     contact_count: int
     contact_steps: int
     steps: int
@@ -118,6 +119,7 @@ class BatchResult:
     objective: np.ndarray
     max_contact_force_N: np.ndarray
     mean_contact_force_N: np.ndarray
+    max_strain_energy_J: np.ndarray
     contact_count: np.ndarray
     contact_steps: np.ndarray
     steps: np.ndarray
@@ -141,6 +143,7 @@ class BatchResult:
             "objective": float(self.objective[b]),
             "max_contact_force_N": float(self.max_contact_force_N[b]),
             "mean_contact_force_N": float(self.mean_contact_force_N[b]),
+            "max_strain_energy_J": float(self.max_strain_energy_J[b]),
             "contact_count": int(self.contact_count[b]),
             "contact_steps": int(self.contact_steps[b]),
             "steps": int(self.steps[b]),
@@ -270,6 +273,7 @@ class Engine:
         in_contact = np.zeros((B, P), bool)
         ftot = np.zeros(B)
         U_now = np.zeros(B)
+        U_max = np.zeros(B)
         no_dist, no_nrm = np.zeros((0, P)), np.zeros((0, P, 3))
         frames: list[tuple] = []
         nodes_idx = self.model.node_sample_index
@@ -277,7 +281,7 @@ class Engine:
         for step in range(max_steps + 1):
             nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
                              alive, step, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move, self.radius,
-                             QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now)
+                             QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now, U_max)
             if generic_target and step > 0:
                 hit = alive & np.asarray(target.reached(final_tip), bool)
                 if hit.any():  # step_pre already counted this step's energy: take it back
@@ -320,6 +324,7 @@ class Engine:
         return BatchResult(
             reached=reached, time_to_reach_s=t_reach, mean_strain_energy_J=mean_energy, objective=objective,
             max_contact_force_N=fmax, mean_contact_force_N=fsum / T, contact_count=n_onsets,
+            max_strain_energy_J=U_max,
             contact_steps=n_contact_steps, steps=steps, diverged=diverged, final_tip=final_tip,
             wall_time_s=time.perf_counter() - t_wall, traces=traces,
         )
@@ -399,6 +404,7 @@ def simulate(
         reached=row["reached"], time_to_reach_s=row["time_to_reach_s"],
         mean_strain_energy_J=row["mean_strain_energy_J"], objective=row["objective"],
         max_contact_force_N=row["max_contact_force_N"], mean_contact_force_N=row["mean_contact_force_N"],
+        max_strain_energy_J=row["max_strain_energy_J"],
         contact_count=row["contact_count"], contact_steps=row["contact_steps"], steps=row["steps"],
         wall_time_s=res.wall_time_s, diverged=row["diverged"], start=start.tolist(), end=end.tolist(),
         force_N=float(f_a), final_tip=row["final_tip"], trace=res.traces[0] if res.traces else None,

@@ -1,0 +1,227 @@
+"""Verification of the swab model against analytic results (``swabsim verify``; also the tests).
+
+Each check returns rows {quantity, analytic, model, rel_error, tolerance, passed}. The tolerances are
+the issue's acceptance limits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from scipy.integrate import solve_ivp
+
+from .beam import BeamModel, SwabParams, paper_energy_matrix
+from .contact import ContactParams
+from .fields import BentTubeField, EllipseTarget, HalfSpaceField
+from .integrator import continuous_system, propagator
+from .simulate import simulate, simulate_batch
+
+__all__ = ["run_verification", "CHECKS"]
+
+BETA_L = (1.8751040687, 4.6940911330, 7.8547574382)
+
+
+def _row(quantity, analytic, model, tol, rel=None):
+    rel = abs(model - analytic) / abs(analytic) if rel is None else rel
+    return {"quantity": quantity, "analytic": float(analytic), "model": float(model),
+            "rel_error": float(rel), "tolerance": float(tol), "passed": bool(rel <= tol)}
+
+
+def frequencies(nodes: int = 31) -> list[dict]:
+    """Clamped-free natural frequencies (base fixed): 3 bending, 1 axial."""
+    p = SwabParams(nodes=nodes)
+    m = BeamModel(p)
+    w2 = scipy.linalg.eigh(m.K_kappa, m.M[1:, 1:], eigvals_only=True)
+    w = np.sqrt(np.clip(np.sort(w2), 0, None))
+    EI, rhoA, L = p.youngs_modulus * p.inertia, p.density * p.area, p.length
+    rows = []
+    # bending modes come in (v, w) pairs of equal frequency; axial modes are single
+    bend = [(b**2) * np.sqrt(EI / (rhoA * L**4)) for b in BETA_L]
+    axial = np.pi / (2 * L) * np.sqrt(p.youngs_modulus / p.density)
+    for n, wa in enumerate(bend, 1):
+        wm = w[np.argmin(np.abs(w - wa))]
+        rows.append(_row(f"bending frequency {n} (rad/s), N={nodes}", wa, wm, 1e-3))
+    wm = w[np.argmin(np.abs(w - axial))]
+    rows.append(_row(f"axial frequency 1 (rad/s), N={nodes}", axial, wm, 5e-3))
+    return rows
+
+
+def static_deflection(nodes: int = 31, load: float = 0.01) -> list[dict]:
+    """Tip deflection under a transverse tip load P: P L^3 / (3 E I)."""
+    p = SwabParams(nodes=nodes)
+    m = BeamModel(p)
+    f = np.zeros(m.nq - 1)
+    tip_v = m.dof(nodes - 1, 1) - 1
+    f[tip_v] = load
+    x = np.linalg.solve(m.K_kappa, f)
+    analytic = load * p.length**3 / (3 * p.youngs_modulus * p.inertia)
+    return [_row(f"static tip deflection (m), P={load} N", analytic, x[tip_v], 5e-3)]
+
+
+def energy_matrix_factor(nodes: int = 31) -> list[dict]:
+    """U = 1/2 k^T K k versus the paper's k^T Q k: bending counts twice in the paper's Q."""
+    p = SwabParams(nodes=nodes)
+    m = BeamModel(p)
+    Q = paper_energy_matrix(p)
+    rng = np.random.default_rng(0)
+    k = rng.normal(size=m.nq - 1) * 1e-4
+    ax = np.zeros_like(k)
+    ax[0::5] = k[0::5]
+    be = k - ax
+    U = lambda x: 0.5 * x @ m.K_kappa @ x  # noqa: E731
+    return [
+        _row("paper k^T Q k / U, axial-only state", 1.0, (ax @ Q @ ax) / U(ax), 1e-12),
+        _row("paper k^T Q k / U, bending-only state", 2.0, (be @ Q @ be) / U(be), 1e-12),
+    ]
+
+
+def integrator_vs_ivp(nodes: int = 31, t_end: float = 1.0, load: float = 1e-3) -> list[dict]:
+    """Exact propagation against scipy solve_ivp (Radau, rtol 1e-10) on the contact-free ODE: the
+    swab starts bent by a static tip load and vibrates under a different constant tip load (so both
+    Phi and beta are exercised). The loads are transverse: the axial modes (up to ~1e6 rad/s, barely
+    damped) stay exactly at rest, which lets Radau take steps set by the bending dynamics; with an
+    axial step force a reference at rtol 1e-10 is itself only good to ~3e-7 (measured with DOP853)."""
+    p = SwabParams(nodes=nodes)
+    m = BeamModel(p)
+    A, Bm = continuous_system(m)
+    n = m.nq
+    tip_v, tip_w = m.dof(nodes - 1, 1), m.dof(nodes - 1, 3)
+    f0 = np.zeros(n - 1)
+    f0[tip_v - 1], f0[tip_w - 1] = load, -0.5 * load
+    z0 = np.zeros(2 * n)
+    z0[1:n] = np.linalg.solve(m.K_kappa, f0)
+    F = np.zeros(n)
+    F[tip_v], F[tip_w] = -0.3 * load, 0.8 * load
+    dt = 1e-3
+    prop = propagator(p, dt)
+    z = z0.copy()
+    for _ in range(int(round(t_end / dt))):
+        z = prop.Phi @ z + prop.beta @ F
+    bF = Bm @ F
+    sol = solve_ivp(lambda t, y: A @ y + bF, (0.0, t_end), z0, method="Radau", jac=A, rtol=1e-10,
+                    atol=1e-14 * np.abs(z0).max(), t_eval=[t_end])
+    ref = sol.y[:, -1]
+    rel = np.linalg.norm(z - ref) / np.linalg.norm(ref)
+    return [_row(f"expm vs solve_ivp (Radau, rtol 1e-10) relative state error after {t_end} s, N={nodes}",
+                 0.0, rel, 1e-8, rel=rel)]
+
+
+def energy_conservation(nodes: int = 31, steps: int = 10_000) -> list[dict]:
+    """Zero damping, no force: T + U conserved over ``steps`` exact steps."""
+    p = SwabParams(nodes=nodes, damping=0.0, base_friction=0.0)
+    m = BeamModel(p)
+    prop = propagator(p, 1e-3)
+    n = m.nq
+    rng = np.random.default_rng(1)
+    z = np.zeros(2 * n)
+    f = np.zeros(n - 1)
+    f[m.dof(nodes - 1, 1) - 1] = 1e-3
+    z[1:n] = np.linalg.solve(m.K_kappa, f)
+    z[n:] = rng.normal(size=n) * 1e-4
+    E = lambda z: 0.5 * z[n:] @ m.M @ z[n:] + 0.5 * z[:n] @ m.K @ z[:n]  # noqa: E731
+    E0 = E(z)
+    worst = 0.0
+    for _ in range(steps):
+        z = prop.Phi @ z
+        worst = max(worst, abs(E(z) - E0) / E0)
+    return [_row(f"energy drift, no damping, {steps} steps", 0.0, worst, 1e-9, rel=worst)]
+
+
+def free_insertion(f_a: float = 0.08) -> list[dict]:
+    """No contact: the base velocity tends to f_a / alpha_x."""
+    p = SwabParams()
+    prop = propagator(p, 1e-3)
+    n = BeamModel(p).nq
+    F = np.zeros(n)
+    F[0] = f_a
+    z = np.zeros(2 * n)
+    for _ in range(1000):
+        z = prop.Phi @ z + prop.beta @ F
+    return [_row("free insertion base velocity (m/s) at 1 s", f_a / p.base_friction, z[n], 1e-6)]
+
+
+def wall_push(f_a: float = 0.08, scheme: str = "implicit") -> list[dict]:
+    """Tip-first against a flat wall: at rest the total normal force equals f_a; no growing
+    oscillation (the force's spread over the last 0.5 s is smaller than over the 0.5 s before)."""
+    field = HalfSpaceField(point=(0.02, 0.0, 0.0), normal=(-1.0, 0.0, 0.0))
+    res = simulate([0.0, 0.0, 0.0], [0.1, 0.0, 0.0], f_a, field=field, target=None, time_limit=2.0,
+                   contact=ContactParams(scheme=scheme), trace_every=0.001)
+    tr = res.trace
+    fx = -tr.forces[:, :, 0].sum(axis=1)  # normal force on the swab points along -x
+    late = fx[tr.t >= 1.5]
+    before = fx[(tr.t >= 1.0) & (tr.t < 1.5)]
+    rows = [_row("wall push: total normal force at rest / f_a", 1.0, late[-1] / f_a, 1e-2)]
+    grow = (late.max() - late.min()) / max(before.max() - before.min(), 1e-300)
+    rows.append({"quantity": "wall push: force spread last 0.5 s / previous 0.5 s", "analytic": 0.0,
+                 "model": float(grow), "rel_error": float(grow), "tolerance": 1.0,
+                 "passed": bool(grow <= 1.0 and np.isfinite(fx).all())})
+    return rows
+
+
+def _bent_tube_case():
+    f = BentTubeField()
+    end = f.centreline_end()
+    ed = f.exit_direction()
+    c = end - 0.01 * ed
+    n = -ed
+    a0 = np.array([0.0, 1.0, 0.0])
+    tgt = EllipseTarget(center=tuple(c), axes=(tuple(a0), tuple(np.cross(n, a0))), semi_axes=(2.5e-3, 2.5e-3))
+    return f, tgt, c
+
+
+def stability(lams=(1.0, 10.0, 100.0, 1e3, 1e4, 1e5), dts=(1e-4, 5e-4, 1e-3, 2e-3),
+              angles_deg=(-6, -3, 0, 3, 6, 9), time_limit: float = 1.5) -> list[dict]:
+    """Implicit contact in the bent tube: no divergence, bounded energy, for every (lambda, dt)."""
+    field, tgt, c = _bent_tube_case()
+    ends = np.array([[0.1, 0.0, 0.1 * np.tan(np.deg2rad(a))] for a in angles_deg])
+    worst_U, ok = 0.0, True
+    for lam in lams:
+        for dt in dts:
+            r = simulate_batch(np.zeros_like(ends), ends, np.full(len(ends), 0.08), field=field, target=tgt,
+                               contact=ContactParams(stiffness=lam), dt=dt, time_limit=time_limit)
+            finite = np.isfinite(r.max_strain_energy_J).all() and not r.diverged.any()
+            ok &= bool(finite)
+            worst_U = max(worst_U, float(np.nanmax(r.max_strain_energy_J)))
+    return [{"quantity": f"stability: max strain energy (J) over lambda {min(lams):g}-{max(lams):g} N/m, "
+                         f"dt {min(dts) * 1e3:g}-{max(dts) * 1e3:g} ms, {len(angles_deg)} angles",
+             "analytic": 0.0, "model": worst_U, "rel_error": worst_U, "tolerance": 1e-2,
+             "passed": bool(ok and worst_U <= 1e-2)}]
+
+
+def convergence(f_a: float = 0.08) -> list[dict]:
+    """A contact-making insertion in the bent tube: objective from N = 31 to 61 and dt 1 to 0.25 ms."""
+    field, tgt, c = _bent_tube_case()
+    end = c + np.array([0.0, 0.0, -0.002])
+    run = lambda N, dt: simulate([0, 0, 0], end, f_a, field=field, target=tgt, swab=SwabParams(nodes=N),  # noqa: E731
+                                 dt=dt, record_trace=False)
+    base = run(31, 1e-3)
+    rows = []
+    for label, r in (("N 31 -> 61", run(61, 1e-3)), ("dt 1 -> 0.25 ms", run(31, 2.5e-4))):
+        ok = base.reached and r.reached and base.contact_steps > 0
+        row = _row(f"convergence of the objective, {label}", base.objective, r.objective, 2e-2)
+        row["passed"] = bool(row["passed"] and ok)
+        rows.append(row)
+    return rows
+
+
+CHECKS = {
+    "frequencies": frequencies,
+    "static_deflection": static_deflection,
+    "energy_matrix_factor": energy_matrix_factor,
+    "integrator_vs_ivp": integrator_vs_ivp,
+    "energy_conservation": energy_conservation,
+    "free_insertion": free_insertion,
+    "wall_push": wall_push,
+    "stability": stability,
+    "convergence": convergence,
+}
+
+
+def run_verification(only: list[str] | None = None, progress=None) -> list[dict]:
+    rows = []
+    names = [n for n in CHECKS if only is None or n in only]
+    for i, name in enumerate(names):
+        rows += CHECKS[name]()
+        if progress:
+            progress((i + 1) / len(names), name)
+    return rows
