@@ -48,3 +48,14 @@ def test_write_output_layout(tmp_path):
     assert names == ["arrays.npz", "figures/fig.png", "files/m.stl", "summary.json"]
     assert json.loads((tmp_path / "o" / "summary.json").read_text()) == {"x": None, "y": 2.0}
     assert np.load(tmp_path / "o" / "arrays.npz")["a"].tolist() == [0, 1, 2]
+
+
+def test_a_worker_with_another_anatomy_version_is_refused():
+    import pytest
+
+    from swabsim.studies.parallel import anatomy_sha256, check_same_anatomy, engine_options
+
+    opts = engine_options(SweepParams(anatomy="bent_tube"))
+    check_same_anatomy(opts, [anatomy_sha256(opts)] * 3)
+    with pytest.raises(RuntimeError, match="changed while the study ran"):
+        check_same_anatomy(opts, [anatomy_sha256(opts), "0" * 64])

@@ -97,7 +97,7 @@ def _client():
         t0 = time.perf_counter()
         for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
             logging.getLogger(name).setLevel(logging.WARNING)
-        _State.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        _State.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                       scheduler_kwargs={"dashboard": False}, silence_logs=logging.WARNING)
         _State.client = Client(_State.cluster)
         # warm every worker (imports, anatomy, field, propagator, compiled kernels) outside the timings

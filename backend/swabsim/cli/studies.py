@@ -215,7 +215,7 @@ def _client(workers: int | None):
     for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core",
                  "distributed.worker", "distributed.http.proxy", "distributed.diskutils"):
         logging.getLogger(name).setLevel(quiet)
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                       scheduler_kwargs={"dashboard": False}, silence_logs=quiet) as cluster, \
             Client(cluster) as c:
         yield c
@@ -283,8 +283,11 @@ def _run(args) -> int:
             bar.set_postfix_str(message, refresh=False)
             bar.update(max(n - bar.n, 0))  # redraws at most every mininterval
 
+    workers = args.workers
+    if args.kind == "optimize" and params.starts * len(params.forces or [params.force]) == 1:
+        workers = 0  # one COBYLA run is sequential: no cluster to start
     try:
-        with _client(args.workers) as client:
+        with _client(workers) as client:
             out = run_job(args.kind, params, progress=progress, client=client)
     finally:
         if bar is not None:

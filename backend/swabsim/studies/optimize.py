@@ -32,7 +32,16 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .params import OptimizeParams, PathSpec
-from .parallel import dask_client, engine_options, evaluate_lines, map_tasks, n_workers, setup
+from .parallel import (
+    anatomy_sha256,
+    check_same_anatomy,
+    dask_client,
+    engine_options,
+    evaluate_lines,
+    map_tasks,
+    n_workers,
+    setup,
+)
 from .paths import describe_path, resolve_path
 from .runner import JobCancelled, JobOutput, kind
 
@@ -355,8 +364,9 @@ def _lockstep(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emi
 
 
 def _group_task(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emit=None, progress=None):
-    # a map_tasks task: one lockstep group on a worker
-    return _lockstep(p, specs, should_stop=should_stop, emit=emit, progress=progress)
+    # a map_tasks task: one lockstep group on a worker (with the hash of the anatomy it simulated)
+    runs, history = _lockstep(p, specs, should_stop=should_stop, emit=emit, progress=progress)
+    return runs, history, anatomy_sha256(engine_options(p))
 
 
 def _start_points(p: OptimizeParams, anatomy) -> list[tuple[float, float, float, float]]:
@@ -412,8 +422,9 @@ def optimize(params: OptimizeParams | dict | None = None, /, *, iter_callback: C
         parts = map_tasks(_group_task, [(p, g) for g in groups], client=c, weights=[len(g) for g in groups],
                           progress=progress, cancelled=cancelled,
                           on_message=on_message if iter_callback is not None else None)
-    runs = sorted((r for rs, _ in parts for r in rs), key=lambda r: r.run)
-    history = tuple(sorted((e for _, hs in parts for e in hs), key=lambda e: (e.run, e.index)))
+    check_same_anatomy(opts, [h for _, _, h in parts])
+    runs = sorted((r for rs, _, _ in parts for r in rs), key=lambda r: r.run)
+    history = tuple(sorted((e for _, hs, _ in parts for e in hs), key=lambda e: (e.run, e.index)))
     optima = []
     for f in forces:
         mine = [r for r in runs if r.force_N == float(f)]

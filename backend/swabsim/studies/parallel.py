@@ -36,6 +36,8 @@ __all__ = [
     "dask_client",
     "n_workers",
     "LINE_KEYS",
+    "anatomy_sha256",
+    "check_same_anatomy",
 ]
 
 #: per-insertion arrays returned by :func:`evaluate_lines` / :func:`run_lines` (shape (B,))
@@ -60,11 +62,29 @@ def setup(opts: EngineOptions):
     return simulation_setup(opts)
 
 
+@functools.lru_cache(maxsize=8)
+def anatomy_sha256(opts: EngineOptions) -> str:
+    """The hash of the anatomy this process simulates for ``opts`` (see :func:`output.anatomy_hash`)."""
+    from .output import anatomy_hash
+
+    return anatomy_hash(setup(opts)[0])[0]
+
+
+def check_same_anatomy(opts: EngineOptions, hashes) -> None:
+    """Raise if any worker simulated a different version of the anatomy than this process has."""
+    mine = anatomy_sha256(opts)
+    other = sorted({str(h) for h in hashes} - {mine})
+    if other:
+        raise RuntimeError(f"anatomy: {opts.anatomy!r} changed while the study ran (this process has "
+                           f"{mine[:12]}, a worker simulated {other[0][:12]}); run it again")
+
+
 def evaluate_lines(opts: EngineOptions, starts, ends, forces,
                    should_stop: Callable[[], bool] | None = None,
                    progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
     """One batch of insertions: starts, ends (B, 3) m, forces (B,) N -> arrays (B,) of :data:`LINE_KEYS`
-    plus ``final_tip`` (B, 3) and ``wall_time_s`` (scalar array). Runs where it is called."""
+    plus ``final_tip`` (B, 3), ``wall_time_s`` (scalar array) and ``anatomy_sha256`` (str). Runs where it
+    is called."""
     from ..physics import simulate_batch
 
     _, field, target, swab, contact = setup(opts)
@@ -79,6 +99,7 @@ def evaluate_lines(opts: EngineOptions, starts, ends, forces,
     out = {k: np.asarray(getattr(res, k)) for k in LINE_KEYS}
     out["final_tip"] = np.asarray(res.final_tip)
     out["wall_time_s"] = np.asarray(res.wall_time_s)
+    out["anatomy_sha256"] = anatomy_sha256(opts)
     return out
 
 
@@ -257,6 +278,7 @@ def run_lines(opts: EngineOptions, starts, ends, forces, *, client=None, chunk: 
     t0 = time.perf_counter()
     parts = map_tasks(_eval_chunk, items, client=client, weights=[len(ix) for ix in idx],
                       progress=progress, cancelled=cancelled)
+    check_same_anatomy(opts, [p["anatomy_sha256"] for p in parts])
     out: dict[str, np.ndarray] = {}
     for key in LINE_KEYS + ("final_tip",):
         first = parts[0][key]
