@@ -7,7 +7,10 @@ inside/outside test for a closed mesh. The normal is the unit vector from the cl
 to the query point, flipped inside tissue (so it always points from tissue into air).
 
 This is the reference ("the paper's nearest surface"). It loops over points in Python (fcl has no
-batch distance query) at about 10-30 us a point; the grid field is the fast one.
+batch distance query): about 25 us a point inside tissue, 150 us in the narrow lumen, 400 us far
+outside the head. With a ``screen`` field (the anatomies use their grid), points that the screen puts
+farther than ``screen_distance`` (5 mm) from the surface, where no swab can touch anything, take the
+screen's value instead of an fcl query; within that distance every answer is exact.
 """
 
 from __future__ import annotations
@@ -33,9 +36,11 @@ def bvh_object(v: np.ndarray, f: np.ndarray):
 class ExactField:
     """Signed distance to a closed, outward-oriented tissue surface; positive outside it (air)."""
 
-    def __init__(self, v: np.ndarray, f: np.ndarray):
+    def __init__(self, v: np.ndarray, f: np.ndarray, screen=None, screen_distance: float = 5e-3):
         import fcl
 
+        self.screen = screen
+        self.screen_distance = float(screen_distance)
         self.vertices = np.asarray(v, dtype=np.float64)
         self.faces = np.asarray(f, dtype=np.int64)
         self._mesh = bvh_object(self.vertices, self.faces)
@@ -61,6 +66,17 @@ class ExactField:
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
         if len(p) == 0:
             return np.zeros(0), np.zeros((0, 3))
+        if self.screen is not None:
+            d_s, n_s = self.screen.query(p)
+            near = np.abs(d_s) <= self.screen_distance
+            if not near.all():
+                d_s, n_s = np.array(d_s, dtype=float), np.array(n_s, dtype=float)
+                if near.any():
+                    d_s[near], n_s[near] = self._exact(p[near])
+                return d_s, n_s
+        return self._exact(p)
+
+    def _exact(self, p):
         tri = self.nearest_faces(p)
         v, f = self.vertices, self.faces
         q, region = meshops.closest_on_triangles(p, v[f[tri, 0]], v[f[tri, 1]], v[f[tri, 2]])

@@ -405,7 +405,7 @@ def _float32_surface(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
     """Derive the tissue (and the grid) from the staged airway; refuse if the tissue is not one solid."""
-    from .store import grid_of
+    from .store import grid_of, read_stl
 
     info: dict = {}
     root = anatomies_dir()
@@ -423,7 +423,7 @@ def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
         info["tissue_faces"] = int(len(tf))
         if build_fields:
             t0 = time.perf_counter()
-            grid_of(tv, tf, float(meta["grid"]["voxel_m"]))
+            grid_of(tv, tf, float(meta["grid"]["voxel_m"]), focus=read_stl(Path(tmp))[0])
             info["grid_s"] = time.perf_counter() - t0
     finally:
         os.unlink(tmp)

@@ -193,14 +193,14 @@ class _Passage:
         mid_top = zf + H
         kf = [
             (0.0, -nh / 2, nh / 2, -nw / 2, nw * np.ones(9), 2.0),
-            (vest_mid, zf - 0.2 * mm, 0.5 * (nh / 2 + zf + p.valve_height) + 1.5 * mm, 0.5 * (-nw / 2 + ys),
-             np.array([1.1, 1.15, 1.1, 1.0, 0.9, 0.75, 0.6, 0.42, 0.25]) * max(nw, vw) * 1.05, 2.6),
+            (vest_mid, zf + 0.3 * mm, 0.5 * (nh / 2 + zf + p.valve_height) + 3.5 * mm, 0.5 * (-nw / 2 + ys),
+             np.array([1.0, 1.1, 1.12, 1.08, 1.0, 0.9, 0.75, 0.55, 0.3]) * max(nw, vw) * 1.05, 2.6),
             (xv, zf, zf + p.valve_height, ys, valve_prof, 3.0),
             (0.5 * (xv + p.inferior_turbinate_start) + 4 * mm, zf, zf + 0.85 * H, ys, cav_prof, 6.0),
             (p.inferior_turbinate_start + 12 * mm, zf, mid_top, ys, cav_prof, 8.0),
             (xc - 14 * mm, zf, mid_top - 2 * mm, ys, cav_prof, 8.0),
-            (xc - 5 * mm, zf, zf + 0.5 * (H + p.choana_height), ys, 0.5 * (cav_prof + ch_prof), 6.0),
-            (xc, zf, zf + p.choana_height, ys, ch_prof, 4.0),
+            (xc - 7 * mm, zf, zf + 0.5 * (H + p.choana_height), ys, 0.5 * (cav_prof + ch_prof), 6.0),
+            (xc - 2 * mm, zf, zf + p.choana_height, ys, ch_prof, 4.0),
             (xe, zf, zf + p.choana_height, ys, ch_prof, 4.0),
         ]
         xs = np.array([k[0] for k in kf])
@@ -366,7 +366,7 @@ def _superellipsoid(center, semi, power: float, subdivisions: int = 5) -> tuple[
     return v, f
 
 
-_NP_POWER = 6.0
+_NP_POWER = 8.0
 
 
 def _nasopharynx(pa: _Passage):

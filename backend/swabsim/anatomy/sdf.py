@@ -12,8 +12,11 @@ Build (:func:`build_sdf`), for a closed outward-oriented tissue surface:
    sign of the shell nodes that touch it;
 4. the distance elsewhere: closest points propagated from the shell (those of the nearest shell
    node of the node and of its six neighbours, by the Euclidean distance transform), and, within
-   ``band`` of the surface, the exact distance to the best candidate's triangle. Propagated
-   distances are upper bounds of the true distance and exact for a flat wall.
+   ``band`` of the surface, exact distances to candidate triangles (those of the nearest shell nodes
+   of the node and its six neighbours, then a second sweep over the neighbours' best triangles).
+   Propagated distances are upper bounds of the true distance and exact for a flat wall. With a
+   ``focus`` (the airway), the outer skin of the tissue block, far from any airway surface, keeps the
+   propagated values (no swab gets there).
 
 Query (:class:`GridField`): nodes store the distance and the unit normal (the gradient of the exact
 distance: the direction from the node's closest surface point, or the pseudonormal on the
@@ -45,12 +48,13 @@ SDF_VERSION = 1  # bump when the build algorithm changes (part of the cache key)
 class GridSpec(dict):
     """Build parameters (a dict, so that it goes into the cache key as is). Lengths in m."""
 
-    def __init__(self, voxel: float = 0.5e-3, pad: float = 3e-3, band: float = 4e-3):
+    def __init__(self, voxel: float = 0.5e-3, pad: float = 3e-3, band: float = 4e-3, focus_radius: float = 8e-3):
         if not (0.1e-3 <= voxel <= 2e-3):
             raise ValueError("voxel: must be in [0.1 mm, 2 mm]")
         if pad < 1.5e-3:
             raise ValueError("pad: must be >= 1.5 mm (more than the swab radius)")
-        super().__init__(voxel=float(voxel), pad=float(pad), band=float(band), version=SDF_VERSION)
+        super().__init__(voxel=float(voxel), pad=float(pad), band=float(band), focus_radius=float(focus_radius),
+                         version=SDF_VERSION)
 
 
 def _expand(counts):
@@ -145,7 +149,7 @@ def _shell(v, f, origin, shape, h, max_pairs=1_000_000):
     q = np.concatenate([x[2] for x in parts])
     tid = np.concatenate([x[3] for x in parts])
     region = np.concatenate([x[4] for x in parts])
-    order = np.lexsort((d, node))
+    order = np.argsort(node + d / (2.0 * h))  # by node, then distance (d <= h)
     node = node[order]
     first = np.r_[True, node[1:] != node[:-1]]
     sel = order[first]
@@ -175,26 +179,38 @@ def _shifted(a, axis, step):
 
 
 def _nearest_of(pts, cand, tris):
-    """Exact nearest of candidate triangles (M, K) (-1 = none) for points (M, 3): (d, q, tri)."""
+    """Exact nearest of candidate triangles (M, K) for points (M, 3): (distance, closest point, tri).
+
+    Each distinct candidate of a row is evaluated once; the rest are masked."""
     m, k = cand.shape
     cand = np.sort(cand, axis=1)
-    uniq = np.ones_like(cand, dtype=bool)
+    uniq = np.ones((m, k), dtype=bool)
     uniq[:, 1:] = cand[:, 1:] != cand[:, :-1]
-    uniq &= cand >= 0
     row, col = np.nonzero(uniq)
     t = cand[row, col]
     a, b, c = tris
     q, _ = meshops.closest_on_triangles(pts[row], a[t], b[t], c[t])
-    d2 = ((pts[row] - q) ** 2).sum(axis=1)
-    order = np.lexsort((d2, row))
-    first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
-    best_d = np.sqrt(d2[first])
-    return best_d, q[first], t[first]
+    d2 = np.full((m, k), np.inf)
+    d2[row, col] = ((pts[row] - q) ** 2).sum(axis=1)
+    best_col = np.argmin(d2, axis=1)
+    rows = np.arange(m)
+    qs = np.empty((m, 3))
+    flat = np.full((m, k), -1, dtype=np.int64)
+    flat[row, col] = np.arange(len(row))
+    pick = flat[rows, best_col]
+    qs[:] = q[pick]
+    return np.sqrt(d2[rows, best_col]), qs, cand[rows, best_col]
 
 
-def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None) -> dict:
+def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus: np.ndarray | None = None) -> dict:
     """Signed distance grid of the closed surface (v, f), positive outside it, as arrays for the
-    cache: ``values`` (nx, ny, nz) float32, ``origin`` (3,), ``spacing`` (1,), ``stats`` (7,)."""
+    cache: ``values`` (nx, ny, nz) float32, ``normals`` (nx, ny, nz, 3) float16, ``origin`` (3,),
+    ``spacing`` (1,), ``stats`` (7,).
+
+    ``focus`` (K, 3): where accuracy matters (the anatomies pass the airway's vertices). Band nodes
+    whose nearest surface lies more than ``spec['focus_radius']`` from every focus point (the outer
+    skin of the head) keep the propagated distance (an upper bound, within about 0.1 mm) instead of
+    the exact sweeps. None: exact everywhere in the band."""
     spec = spec or GridSpec()
     t0 = time.perf_counter()
     h = spec["voxel"]
@@ -251,7 +267,6 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None) -> dic
     shell_id[s_node] = np.arange(len(s_node))
     near_sid = shell_id[nearest.ravel()]
     del nearest, shell_id
-    near_tri = s_tri[near_sid].astype(np.int32).reshape(shape)
     values = np.empty(n_nodes)
     values[s_node] = s_sign * s_dist
     flat_labels = labels.ravel()
@@ -271,6 +286,20 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None) -> dic
     values[far_ids] = sign * d_prop[~inband]
     normals[far_ids] = (sign / d_prop[~inband])[:, None] * (p_prop[~inband] - q_prop[~inband])
     band_ids = pts_all_ids[inband]
+    near_tri = s_tri[near_sid].astype(np.int32).reshape(shape)
+    if focus is not None and len(band_ids):
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.asarray(focus, float))
+        relevant = np.zeros(len(f), dtype=bool)
+        for probe in (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]], (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3.0):
+            relevant |= np.isfinite(tree.query(probe, distance_upper_bound=spec["focus_radius"])[0])
+        keep = relevant[near_tri.reshape(-1)[band_ids]]
+        skipped = band_ids[~keep]
+        values[skipped] = region_sign[flat_labels[skipped]] * d_prop[inband][~keep]
+        normals[skipped] = ((region_sign[flat_labels[skipped]] / d_prop[inband][~keep])[:, None]
+                            * (p_prop[inband][~keep] - q_prop[inband][~keep]))
+        band_ids = band_ids[keep]
     del q_prop, p_prop, d_prop, near_sid
     neighbours = [(ax, st) for ax in range(3) for st in (1, -1)]
     nyz = shape[1] * shape[2]
@@ -299,7 +328,7 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None) -> dic
             normals[ids] = (sign / d)[:, None] * (pts - q)  # off the shell, d >= h > 0
             new_best[c0:c0 + chunk] = t
         best_tri[band_ids] = new_best
-    band_count = len(band_ids)
+    band_count = len(band_ids)  # refined exactly
     t3 = time.perf_counter()
     stats = np.array([t1 - t0, t2 - t1, t3 - t2, t3 - t0, float(len(s_node)), float(band_count), float(n_lab)])
     log.info("sdf grid %s built in %.1f s (%d shell nodes)", shape, t3 - t0, len(s_node))

@@ -94,13 +94,17 @@ def tissue_of(meta: dict, airway_path: Path, mesh_sha: str) -> tuple[np.ndarray,
     return arrays["vertices"], arrays["faces"]
 
 
-def grid_of(tissue_v: np.ndarray, tissue_f: np.ndarray, voxel: float):
+def grid_of(tissue_v: np.ndarray, tissue_f: np.ndarray, voxel: float, focus: np.ndarray | None = None):
+    """The grid field of a tissue surface (cached by the mesh hash, the build spec and the focus)."""
     from . import meshops
     from .sdf import GridField, GridSpec, build_sdf
 
     spec = GridSpec(voxel=voxel)
-    key = cache_key({"tissue": meshops.mesh_sha256(tissue_v, tissue_f), "spec": dict(spec)})
-    arrays = cached_arrays("sdf", key, lambda: build_sdf(tissue_v, tissue_f, spec))
+    payload = {"tissue": meshops.mesh_sha256(tissue_v, tissue_f), "spec": dict(spec)}
+    if focus is not None:
+        payload["focus"] = hashlib.sha256(np.ascontiguousarray(focus, dtype="<f8").tobytes()).hexdigest()
+    key = cache_key(payload)
+    arrays = cached_arrays("sdf", key, lambda: build_sdf(tissue_v, tissue_f, spec, focus=focus))
     return GridField(arrays["values"], arrays["origin"], float(arrays["spacing"][0]), arrays["normals"])
 
 
@@ -117,15 +121,16 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
 
     def grid():
         voxel = float(meta.get("grid", {}).get("voxel_m", 0.5e-3))
-        return grid_of(*tissue(), voxel)
+        return grid_of(*tissue(), voxel, focus=read_stl(airway_path)[0])
 
     def exact():
         from .exact import ExactField
 
-        return ExactField(*tissue())
+        return ExactField(*tissue(), screen=anatomy.field("grid"))
 
-    return Anatomy(meta["name"], meta, {"grid": grid, "exact": exact}, default_field="grid",
-                   mesh_path=str(airway_path))
+    anatomy = Anatomy(meta["name"], meta, {"grid": grid, "exact": exact}, default_field="grid",
+                      mesh_path=str(airway_path))
+    return anatomy
 
 
 def _phantom() -> Anatomy:
