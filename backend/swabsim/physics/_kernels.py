@@ -164,7 +164,7 @@ def _csr_dot(indptr, indices, data, x, out):
 
 
 @numba.njit(cache=True)
-def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, dt, t_mode, t_par, diverge_energy,
+def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par, diverge_energy,
              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
              world, Zfree, need, U_out, U_max):
     """First half of a step for every alive row: positions, arrival and divergence checks, energy
@@ -220,6 +220,8 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, dt, t_mode
                 t_reach[b] = step * dt
                 alive[b] = False
                 continue
+        if step >= max_steps:  # time limit: the arrival check above was the last thing to do
+            continue
         _csr_dot(Kk[0], Kk[1], Kk[2], Z[b, 1:nq], kq)
         u = 0.0
         for j in range(nq - 1):
@@ -249,11 +251,14 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, dt, t_mode
     for b in range(B):
         if alive[b]:
             n_alive += 1
-    if n_alive == B:
+    # BLAS rounds a row differently depending on which kernel handles it (gemv for one row, edge
+    # kernels for a remainder of rows). Padding the product to a multiple of 8 rows makes every row's
+    # result bitwise independent of the batch (measured): single and batched runs agree exactly.
+    if n_alive == B and B % 8 == 0:
         Zfree[:, :] = np.dot(Z, PhiT)
     elif n_alive > 0:
         idx = np.nonzero(alive)[0]
-        sub = np.empty((n_alive, Z.shape[1]))
+        sub = np.zeros((((n_alive + 7) // 8) * 8, Z.shape[1]))
         for a in range(n_alive):
             sub[a] = Z[idx[a]]
         res = np.dot(sub, PhiT)

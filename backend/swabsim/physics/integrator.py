@@ -5,8 +5,9 @@
 
 Phi = expm(dt A) and beta = int_0^dt expm(tau A) d tau B come from one matrix exponential of the
 augmented matrix dt [[A, B], [0, 0]] (the paper's eq. 8 omits dt on B). They are cached in memory and
-on disk per (swab parameters, dt), so repeated simulations never recompute them. The augmented
-matrix is balanced (scipy.linalg.matrix_balance) before the exponential.
+on disk per (swab parameters, dt), so repeated simulations never recompute them. The exponential is
+taken in energy coordinates (see :func:`_compute`), which keeps it accurate despite the stiff axial
+modes.
 
 Here F is the generalized force on q (the paper's Pi is the identity in these coordinates; nodal
 forces are mapped by the transpose of the kinematic map, see :mod:`.contact`).
@@ -48,24 +49,38 @@ class Propagator:
     beta: np.ndarray
 
 
+#: shift (rad/s) that makes K + w0^2 M positive definite for the energy coordinates (the base
+#: translation has no stiffness); well below the first bending frequency (169 rad/s)
+ENERGY_SHIFT = 10.0
+
+
 def _compute(model: BeamModel, dt: float) -> dict[str, np.ndarray]:
+    """Phi, beta in energy coordinates y = T z, T = diag(S, C) with S^T S = K + w0^2 M, C^T C = M.
+
+    There the undamped generator is nearly skew-symmetric (exactly so for w0 = 0), so the matrix
+    exponential is well conditioned. In the raw coordinates positions, velocities and forces differ
+    in scale by up to omega_max ~ 1e6 and expm loses accuracy. Measured at N = 31, zero damping, over
+    10,000 steps: energy drift 1.5e-7 raw, 6.4e-9 with matrix balancing, 5.1e-10 in energy coordinates;
+    propagation over 1 s with dt = 10 ms vs 1 ms (N = 5): 2e-7 raw, 6e-11 balanced, 3e-12 here."""
     A, B = continuous_system(model)
     n2, n = B.shape
+    C = np.linalg.cholesky(model.M).T
+    S = np.linalg.cholesky(model.K + ENERGY_SHIFT**2 * model.M).T
+    T = scipy.linalg.block_diag(S, C)
+    At = T @ np.linalg.solve(T.T, A.T).T  # T A T^-1
     aug = np.zeros((n2 + n, n2 + n))
-    aug[:n2, :n2] = dt * A
-    aug[:n2, n2:] = dt * B
-    # Balance first (a diagonal similarity): positions, velocities and forces differ in scale by up to
-    # omega_max ~ 1e5-1e6, and unbalanced, expm loses ~1e-7 relative accuracy (measured: propagation
-    # over 1 s with dt = 10 ms vs 1 ms disagreed by 2e-7 unbalanced, 6e-11 balanced).
-    Ab, (scale, _) = scipy.linalg.matrix_balance(aug, permute=False, separate=True)
-    E = scale[:, None] * scipy.linalg.expm(Ab) / scale[None, :]
-    return {"Phi": E[:n2, :n2].copy(), "beta": E[:n2, n2:].copy()}
+    aug[:n2, :n2] = dt * At
+    aug[:n2, n2:] = dt * (T @ B)
+    E = scipy.linalg.expm(aug)
+    Phi = np.linalg.solve(T, E[:n2, :n2] @ T)
+    beta = np.linalg.solve(T, E[:n2, n2:])
+    return {"Phi": Phi, "beta": beta}
 
 
 @functools.lru_cache(maxsize=64)
 def _propagator(params: SwabParams, dt: float) -> Propagator:
     model = BeamModel(params)
-    key = cache_key({"v": 2, "swab": params.key(), "dt": float(dt)})
+    key = cache_key({"v": 3, "swab": params.key(), "dt": float(dt)})
     arrays = cached_arrays("propagators", key, lambda: _compute(model, dt))
     Phi, beta = arrays["Phi"], arrays["beta"]
     Phi.setflags(write=False)

@@ -280,7 +280,7 @@ class Engine:
         k = self._csr
         for step in range(max_steps + 1):
             nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
-                             alive, step, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move, self.radius,
+                             alive, step, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move, self.radius,
                              QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now, U_max)
             if generic_target and step > 0:
                 hit = alive & np.asarray(target.reached(final_tip), bool)

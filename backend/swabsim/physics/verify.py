@@ -75,12 +75,15 @@ def energy_matrix_factor(nodes: int = 31) -> list[dict]:
     ]
 
 
-def integrator_vs_ivp(nodes: int = 31, t_end: float = 1.0, load: float = 1e-3) -> list[dict]:
-    """Exact propagation against scipy solve_ivp (Radau, rtol 1e-10) on the contact-free ODE: the
-    swab starts bent by a static tip load and vibrates under a different constant tip load (so both
-    Phi and beta are exercised). The loads are transverse: the axial modes (up to ~1e6 rad/s, barely
-    damped) stay exactly at rest, which lets Radau take steps set by the bending dynamics; with an
-    axial step force a reference at rtol 1e-10 is itself only good to ~3e-7 (measured with DOP853)."""
+def integrator_vs_ivp(nodes: int = 5, t_end: float = 1.0, load: float = 1e-3, rtol: float = 1e-12) -> list[dict]:
+    """Exact propagation against scipy solve_ivp on the contact-free ODE: the swab starts bent by a
+    static tip load and vibrates under a different constant tip load (Phi and beta both exercised).
+
+    Reference: DOP853. The system is stiff (axial modes up to ~2e5 rad/s at N = 5) and barely damped,
+    so an implicit method must resolve the oscillations anyway (Radau at rtol 1e-10 took 216 s for
+    0.1 s); an explicit one needs ~33,000 steps per second for stability, over which its own global
+    error at rtol 1e-10 is 4e-7 (measured). At rtol 1e-12 the reference is good to ~5e-9, which is
+    what a 1e-8 acceptance needs. The loads are transverse so the axial block stays exactly at rest."""
     p = SwabParams(nodes=nodes)
     m = BeamModel(p)
     A, Bm = continuous_system(m)
@@ -98,11 +101,11 @@ def integrator_vs_ivp(nodes: int = 31, t_end: float = 1.0, load: float = 1e-3) -
     for _ in range(int(round(t_end / dt))):
         z = prop.Phi @ z + prop.beta @ F
     bF = Bm @ F
-    sol = solve_ivp(lambda t, y: A @ y + bF, (0.0, t_end), z0, method="Radau", jac=A, rtol=1e-10,
-                    atol=1e-14 * np.abs(z0).max(), t_eval=[t_end])
+    sol = solve_ivp(lambda t, y: A @ y + bF, (0.0, t_end), z0, method="DOP853", rtol=rtol,
+                    atol=rtol * 1e-4 * np.abs(z0).max(), t_eval=[t_end])
     ref = sol.y[:, -1]
     rel = np.linalg.norm(z - ref) / np.linalg.norm(ref)
-    return [_row(f"expm vs solve_ivp (Radau, rtol 1e-10) relative state error after {t_end} s, N={nodes}",
+    return [_row(f"expm vs solve_ivp (DOP853, rtol {rtol:g}) relative state error after {t_end} s, N={nodes}",
                  0.0, rel, 1e-8, rel=rel)]
 
 

@@ -93,6 +93,7 @@ class PathSpec(_Model):
 class SimulateParams(EngineOptions, PathSpec):
     force: float = Field(..., gt=0.0, le=LIMITS.max_force_N, description="Insertion force f_a, N.")
     trace_every: float = Field(0.01, ge=1e-3, le=1.0, description="Playback trace interval, s.")
+    check_path: bool = Field(True, description="Require start on the nostril and end on the target ellipse.")
 
 
 class OptimizeParams(EngineOptions):

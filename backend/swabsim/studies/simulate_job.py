@@ -6,7 +6,7 @@ import json
 
 from ..physics import ContactParams, SwabParams, simulate
 from .params import SimulateParams
-from .paths import resolve_path
+from .paths import describe_path, resolve_path
 from .runner import JobCancelled, JobOutput, kind
 
 __all__ = ["run_simulate", "simulation_setup"]
@@ -26,7 +26,7 @@ def simulation_setup(p):
 @kind("simulate")
 def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobOutput:
     anatomy, field, target, swab, contact = simulation_setup(p)
-    start, end = resolve_path(anatomy, p)
+    start, end = resolve_path(anatomy, p, check=p.check_path)
     try:
         res = simulate(
             start, end, p.force, field=field, target=target, swab=swab, contact=contact, dt=p.dt,
@@ -36,6 +36,7 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
     except InterruptedError:
         raise JobCancelled("simulate cancelled") from None
     summary = res.to_json()
+    summary.update(describe_path(anatomy, start, end) if "columella" in anatomy.metadata else {})
     summary.update({"anatomy": p.anatomy, "field": p.field or anatomy.default_field, "nodes": p.nodes,
                     "dt": p.dt, "time_limit": p.time_limit, "contact_scheme": p.contact_scheme})
     trace = res.trace

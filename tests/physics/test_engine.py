@@ -1,0 +1,139 @@
+"""The engine: batched == single, contact schemes, statistics, caching and input errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from swabsim.anatomy import get_anatomy
+from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
+from swabsim.physics.beam import BeamModel
+from swabsim.physics.fields import HalfSpaceField
+from swabsim.physics.integrator import propagator
+
+
+@pytest.fixture(scope="module")
+def tube():
+    a = get_anatomy("bent_tube")
+    return a, a.field(), a.target()
+
+
+def _lines(a, n, seed):
+    rng = np.random.default_rng(seed)
+    return a.nostril.sample(rng, n), a.target_ellipse.sample(rng, n)
+
+
+def test_batched_equals_single_to_1e_9(tube):
+    a, field, target = tube
+    s, e = _lines(a, 12, seed=5)
+    f = np.linspace(0.005, 0.2, 12)
+    rb = simulate_batch(s, e, f, field=field, target=target, time_limit=2.0)
+    assert rb.reached.sum() >= 6 and (rb.contact_steps > 0).sum() >= 6  # a real mix of outcomes
+    for i in range(12):
+        r = simulate(s[i], e[i], f[i], field=field, target=target, time_limit=2.0, record_trace=False)
+        assert r.reached == rb.reached[i]
+        assert r.steps == rb.steps[i]
+        for key in ("objective", "mean_strain_energy_J", "max_contact_force_N", "mean_contact_force_N"):
+            ref = getattr(rb, key)[i]
+            assert abs(getattr(r, key) - ref) <= 1e-9 * max(abs(ref), 1e-300), (i, key)
+
+
+def test_paper_explicit_scheme_blows_up_where_implicit_is_stable(tube):
+    a, field, target = tube
+    s, e = _lines(a, 16, seed=2)
+    f = np.full(16, 0.08)
+    explicit = simulate_batch(s, e, f, field=field, target=target, time_limit=1.5,
+                              contact=ContactParams(scheme="explicit"))
+    implicit = simulate_batch(s, e, f, field=field, target=target, time_limit=1.5)
+    assert explicit.diverged.any()
+    assert not implicit.diverged.any()
+    assert np.nanmax(implicit.max_strain_energy_J) < 1e-3
+
+
+def test_unreached_insertion_gets_penalty_and_statistics(tube):
+    a, field, target = tube
+    r = simulate(a.nostril.center, a.target_ellipse.center, 0.002, field=field, target=target, time_limit=0.5)
+    assert not r.reached and r.objective == 1000.0 and r.time_to_reach_s is None
+    assert r.steps == 500
+    assert r.mean_strain_energy_J >= 0
+
+
+def test_objective_is_time_averaged_strain_energy(tube):
+    a, field, target = tube
+    r = simulate(a.nostril.center, np.asarray(a.target_ellipse.center) + [0, 0, -0.002], 0.08, field=field,
+                 target=target, trace_every=0.001)
+    assert r.reached
+    # the trace samples U every step: its mean over the insertion is the objective (Algorithm 1)
+    assert np.mean(r.trace.energy) == pytest.approx(r.objective, rel=1e-9)
+    assert r.trace.nodes.shape == (r.steps, 31, 3)
+    # mean contact force is the time average of the sum of point force magnitudes
+    assert np.mean(r.trace.contact_force) == pytest.approx(r.mean_contact_force_N, rel=1e-9)
+    assert r.trace.contact_force.max() == pytest.approx(r.max_contact_force_N, rel=1e-12)
+    json.dumps(r.trace.to_json())
+
+
+def test_tip_starts_at_start_and_grasp_moves_along_axis():
+    field = HalfSpaceField(point=(1.0, 0, 0), normal=(-1.0, 0, 0))  # far away: free flight
+    start, end = np.array([0.01, 0.02, 0.03]), np.array([0.11, 0.02, 0.03])
+    r = simulate(start, end, 0.08, field=field, target=None, time_limit=0.5, trace_every=0.001)
+    assert np.allclose(r.trace.nodes[0, -1], start, atol=1e-12)
+    assert np.allclose(r.trace.nodes[0, 0], start - [0.15, 0, 0], atol=1e-12)
+    # free flight: 0.5 s at f_a / alpha_x = 0.1 m/s, less the start-up transient
+    moved = r.trace.nodes[-1, -1] - start
+    assert moved[0] == pytest.approx(0.1 * 0.499, rel=2e-3)
+    assert np.allclose(moved[1:], 0.0, atol=1e-12)
+    assert r.contact_steps == 0 and r.mean_strain_energy_J < 1e-12
+
+
+def test_contact_force_balances_push_at_rest():
+    field = HalfSpaceField(point=(0.01, 0, 0), normal=(-1.0, 0, 0))
+    r = simulate([0, 0, 0], [0.1, 0, 0], 0.05, field=field, target=None, time_limit=1.0, trace_every=0.01)
+    assert r.trace.contact_force[-1] == pytest.approx(0.05, rel=1e-3)
+    # penetration = f / lambda, lambda = E_t A / l_t = 6283 N/m
+    lam = 1e6 * np.pi * 1e-6 / 5e-4
+    assert r.final_tip[0] - (0.01 - 1e-3) == pytest.approx(0.05 / lam, rel=2e-2)
+
+
+def test_propagators_cached_on_disk(tmp_path, monkeypatch):
+    monkeypatch.setenv("SWABSIM_CACHE_DIR", str(tmp_path))
+    p = SwabParams(nodes=7, length=0.1)
+    P1 = propagator(p, 7e-4)
+    files = list((tmp_path / "propagators").glob("*.npz"))
+    assert len(files) == 1
+    from swabsim.physics import integrator
+
+    integrator._propagator.cache_clear()
+    P2 = propagator(p, 7e-4)  # from disk
+    assert np.array_equal(P1.Phi, P2.Phi) and np.array_equal(P1.beta, P2.beta)
+    files[0].write_bytes(b"garbage")  # a corrupt entry is recomputed, not trusted
+    integrator._propagator.cache_clear()
+    P3 = propagator(p, 7e-4)
+    assert np.allclose(P3.Phi, P1.Phi, rtol=0, atol=1e-15)
+
+
+def test_strain_energy_matches_quadratic_form():
+    m = BeamModel(SwabParams(nodes=11))
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(3, m.nq)) * 1e-4
+    U = m.strain_energy(q)
+    for i in range(3):
+        k = q[i, 1:]
+        assert U[i] == pytest.approx(0.5 * k @ m.K_kappa @ k, rel=1e-12)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(nodes=4), "nodes"), (dict(length=-1.0), "length"), (dict(radius=float("nan")), "radius"),
+])
+def test_bad_swab_parameters_name_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        SwabParams(**kwargs)
+
+
+def test_bad_inputs_name_the_field(tube):
+    a, fld, target = tube
+    with pytest.raises(ValueError, match="^end:"):
+        simulate([0, 0, 0], [0, 0, 0], 0.08, field=fld, target=target)
+    with pytest.raises(ValueError, match="^force:"):
+        simulate([0, 0, 0], [0.1, 0, 0], float("inf"), field=fld, target=target)
+    with pytest.raises(ValueError, match="^contact_scheme:"):
+        ContactParams(scheme="semi")
