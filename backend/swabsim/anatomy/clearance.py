@@ -67,9 +67,10 @@ def clearance(anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: floa
         raise ValueError("start: coordinates must be finite")
     if not (0 < radius < 0.01):
         raise ValueError("radius: must be in (0, 10 mm)")
-    u, full = _unit(e - s)
+    full = float(np.linalg.norm(e - s))
     if full < 1e-6:
         raise ValueError("end: must differ from start by at least 1 um")
+    u = (e - s) / full
     if stop_short is None:
         stop_short = float(anatomy.metadata.get("reached", {}).get("tolerance_m", 2e-3))
     if stop_short < 0:
@@ -94,12 +95,17 @@ def clearance(anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: floa
             groups = np.split(cands, np.flatnonzero(np.diff(cands) > 1) + 1)
             groups.sort(key=lambda g: float(d[g].min()))
             centres = [int(g[np.argmin(d[g])]) for g in groups[:3]]
-            fine = np.concatenate([np.linspace(ts[max(j - 2, 0)], ts[min(j + 2, n - 1)], 9) for j in centres])
+            # the window around a sample: 0.5 mm, wider for deep penetrations (beyond the grid's exact
+            # band its minimum along the line may be a little off)
+            half = max(2 * step, 0.25 * abs(float(d[i])))
+            m = 9 if half <= 2 * step else 17
+            fine = np.concatenate([np.linspace(max(ts[j] - half, 0.0), min(ts[j] + half, length), m)
+                                   for j in centres])
             phi, _ = exact.query(s + fine[:, None] * u)
             refine = []
-            for k0 in range(0, len(fine), 9):
-                k = k0 + int(np.argmin(phi[k0:k0 + 9]))
-                if k0 < k < k0 + 8:  # parabola through the smallest sample and its neighbours
+            for k0 in range(0, len(fine), m):
+                k = k0 + int(np.argmin(phi[k0:k0 + m]))
+                if k0 < k < k0 + m - 1:  # parabola through the smallest sample and its neighbours
                     y0, y1, y2 = phi[k - 1], phi[k], phi[k + 1]
                     den = y0 - 2 * y1 + y2
                     if den > 0:

@@ -86,8 +86,27 @@ class ImportResult:
 # readers
 
 
+def _check_stl(path: Path) -> None:
+    """A binary STL's size must match its triangle count (random bytes usually do not)."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if head[:5].lower() == b"solid" and b"facet" in head.lower():
+        return  # ASCII
+    if size < 84:
+        raise ImportRefused(f"file: {path.name} is not a readable STL mesh ({size} bytes, shorter than a binary "
+                            "STL header)")
+    n = int.from_bytes(head[80:84], "little")
+    if size != 84 + 50 * n:
+        raise ImportRefused(f"file: {path.name} is not a readable STL mesh (its header says {n:,} triangles, "
+                            f"{84 + 50 * n:,} bytes, but the file has {size:,}); truncated or not an STL")
+
+
 def _read_trimesh(path: Path, fmt: str, **_options) -> SurfaceInput:
     import trimesh
+
+    if fmt == "stl":
+        _check_stl(path)
 
     try:
         loaded = trimesh.load(str(path), file_type=fmt, force="mesh", process=False)
@@ -139,7 +158,7 @@ def read_surface(path, max_bytes: int | None = None, reader_options: dict | None
     fmt = _suffix(path)
     surf = READERS[fmt](path, **(reader_options or {}))
     v, f = surf.vertices, surf.faces
-    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or len(v) < 4:
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise ImportRefused(f"file: {path.name} contains no triangles")
     if len(f) > MAX_FACES:
         raise ImportRefused(f"file: {path.name} has {len(f):,} triangles, over the limit of {MAX_FACES:,}; "
@@ -150,6 +169,8 @@ def read_surface(path, max_bytes: int | None = None, reader_options: dict | None
     if not np.isfinite(v[used]).all():
         bad = int((~np.isfinite(v[f]).all(axis=(1, 2))).sum())
         raise ImportRefused(f"file: {path.name} has {bad:,} triangles with NaN or infinite coordinates")
+    if len(f) < 4:
+        raise ImportRefused(f"file: {path.name} has {len(f)} triangle(s), which enclose no volume")
     with open(path, "rb") as fh:
         digest = hashlib.sha256(fh.read()).hexdigest()
     surf.source.update({"file": path.name, "bytes": size, "sha256": digest})
@@ -272,14 +293,14 @@ def _close(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[d
         h["area_m2"] = float(0.5 * np.linalg.norm(fn))
     # only real openings (>= 1 mm^2) are candidates for nostrils and outlets; smaller ones were cracks
     holes = [h for h in holes if h["area_m2"] >= 1e-6]
+    if abs(vol) < 1e-7:
+        raise ImportRefused(f"file: the surface encloses no volume ({abs(vol) * 1e6:.3g} cm^3 once its "
+                            f"{len(loops)} opening(s) are closed); an airway mesh must bound the air")
     try:
         meshops.to_manifold(v, f)
     except ValueError as exc:
         raise ImportRefused(f"file: after filling {len(holes)} opening(s) the surface is still not a closed "
                             f"2-manifold ({exc}); repair it in a mesh editor and retry") from None
-    if abs(vol) < 1e-7:
-        raise ImportRefused(f"file: the surface encloses no volume ({abs(vol) * 1e6:.3g} cm^3); an airway mesh "
-                            "must bound the air")
     return v, f, holes
 
 

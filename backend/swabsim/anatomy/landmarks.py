@@ -146,15 +146,17 @@ def _distance_to_mesh(points, v, f, near_faces):
     return np.array(out)
 
 
-def _facets(v, f):
-    """Groups of adjacent coplanar faces (trimesh.facets) with their areas, normals and outlines."""
+def _facets(v, f, facing=None, min_area: float = 10 * MM * MM):
+    """Groups of adjacent coplanar faces (trimesh.facets) of at least ``min_area`` whose outward normal
+    is within 60 degrees of ``facing`` (if given), with their areas, normals and outlines."""
     import trimesh
 
     mesh = trimesh.Trimesh(v, f, process=False)
     out = []
+    normals = np.asarray(mesh.facets_normal)
     for k, faces in enumerate(mesh.facets):
         area = float(mesh.facets_area[k])
-        if area < 5 * MM * MM:
+        if area < min_area or (facing is not None and normals[k] @ facing < 0.5):
             continue
         sub = mesh.submesh([faces], append=True, repair=False)
         try:
@@ -228,7 +230,7 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
         if ((cen - c) @ ap) <= lo + 0.25 * (hi - lo) and (np.asarray(hole["normal"]) @ ap) < -0.3:
             cands.append(("hole", hole, o))
     if not cands:
-        for fc in _facets(v, f):
+        for fc in _facets(v, f, facing=-ap):
             cen = fc["outline"].mean(axis=0)
             if ((cen - c) @ ap) <= lo + 0.25 * (hi - lo) and fc["normal"] @ ap < -0.5 and fc["area"] >= 10 * MM * MM:
                 cands.append(("cap", fc, fc["outline"]))

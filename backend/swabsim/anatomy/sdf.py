@@ -377,9 +377,17 @@ class GridField:
     def bounds(self) -> np.ndarray:
         return np.stack([self.origin, self.origin + self.spacing * (np.array(self.shape) - 1)])
 
+    _CHUNK = 4096  # points per pass: keeps the temporaries in cache for big batches
+
     def query(self, points):
         """points (P, 3) -> (distance (P,), normal (P, 3)); see the module docstring."""
         p = np.asarray(points, dtype=np.float64)
+        if len(p) > self._CHUNK:
+            parts = [self._query(p[i:i + self._CHUNK]) for i in range(0, len(p), self._CHUNK)]
+            return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
+        return self._query(p)
+
+    def _query(self, p):
         q = p * self._inv_h
         q -= self._origin_scaled
         qc = np.maximum(q, 0.0)
