@@ -51,7 +51,7 @@ def test_grid_agrees_with_exact_near_the_wall(phantom, pure_exact, near_wall_poi
     p, de, ne = near_wall_points
     dg, ng = grid.query(p)
     err = np.abs(dg - de)
-    tol = max(0.1 * MM, 0.5 * h)
+    tol = max(0.1 * MM, 0.5 * h) + 1e-6  # + float32 storage rounding
     assert err.max() <= tol, f"max distance error {err.max() / MM:.3f} mm > {tol / MM:.2f} mm"
     assert (err <= 0.1 * MM).mean() >= 0.97, f"{(err > 0.1 * MM).mean():.2%} beyond 0.1 mm"
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", ng, ne), -1.0, 1.0)))

@@ -139,7 +139,7 @@ def _shell(v, f, origin, shape, h, max_pairs=1_000_000):
             p = origin + h * ijk
             keep = np.abs(np.einsum("ij,ij->i", p - a_all[tid], fn[tid])) <= h  # near the plane only
             p, tid, ijk = p[keep], tid[keep], ijk[keep]
-            q, region = meshops.closest_on_triangles(p, a_all[tid], b_all[tid], c_all[tid])
+            q, region = meshops.closest_on_triangles(p, a_all[tid], b_all[tid], c_all[tid], single=True)
             d = np.sqrt(((p - q) ** 2).sum(axis=1))
             ok = d <= h
             node = ijk[ok, 0] * nyz + ijk[ok, 1] * shape[2] + ijk[ok, 2]
@@ -189,7 +189,7 @@ def _nearest_of(pts, cand, tris):
     row, col = np.nonzero(uniq)
     t = cand[row, col]
     a, b, c = tris
-    q, _ = meshops.closest_on_triangles(pts[row], a[t], b[t], c[t])
+    q, _ = meshops.closest_on_triangles(pts[row], a[t], b[t], c[t], single=True)
     d2 = np.full((m, k), np.inf)
     d2[row, col] = ((pts[row] - q) ** 2).sum(axis=1)
     best_col = np.argmin(d2, axis=1)
@@ -312,23 +312,37 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus:
         return np.where(ok, ids + st * strides[ax], ids)
 
     flat_near_tri = near_tri.reshape(-1)
+    band_count = len(band_ids)  # refined exactly
     for sweep in range(SWEEPS):
         source = flat_near_tri if sweep == 0 else best_tri
         chunk = 400_000
         new_best = np.empty(len(band_ids), dtype=np.int32)
+        todo = np.ones(len(band_ids), dtype=bool)
         for c0 in range(0, len(band_ids), chunk):
             ids = band_ids[c0:c0 + chunk]
             ijk = ijk_band[c0:c0 + chunk]
             cols = [source[ids]] + [source[neighbour_ids(ids, ijk, ax, st)] for ax, st in neighbours]
             cand = np.stack(cols, axis=1).astype(np.int64)
+            if sweep > 0:  # nodes whose neighbours all agree with them have nothing new to try
+                same = (cand == cand[:, :1]).all(axis=1)
+                todo[c0:c0 + chunk] = ~same
+                new_best[c0:c0 + chunk] = cand[:, 0]
+                ids, cand = ids[~same], cand[~same]
+                if len(ids) == 0:
+                    continue
+                rows = np.flatnonzero(~same) + c0
+            else:
+                rows = np.arange(c0, c0 + len(ids))
             pts = _node_points(ids, origin, shape, h)
             d, q, t = _nearest_of(pts, cand, tris)
             sign = region_sign[flat_labels[ids]]
             values[ids] = sign * d
             normals[ids] = (sign / d)[:, None] * (pts - q)  # off the shell, d >= h > 0
-            new_best[c0:c0 + chunk] = t
+            new_best[rows] = t
         best_tri[band_ids] = new_best
-    band_count = len(band_ids)  # refined exactly
+        band_ids, ijk_band = band_ids[todo], ijk_band[todo]  # the next sweep: only where something changed
+        if len(band_ids) == 0:
+            break
     t3 = time.perf_counter()
     stats = np.array([t1 - t0, t2 - t1, t3 - t2, t3 - t0, float(len(s_node)), float(band_count), float(n_lab)])
     log.info("sdf grid %s built in %.1f s (%d shell nodes)", shape, t3 - t0, len(s_node))
