@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .beam import BeamModel, SwabParams
 from ._kernels import step_post, step_pre
@@ -233,6 +234,14 @@ class Engine:
         should_stop: Callable[[], bool] | None = None,
         penalty: float = PENALTY,
     ) -> BatchResult:
+        # the products are small (8k x 302 x 302): threaded BLAS only adds synchronisation, and on a busy
+        # machine its spinning threads made a step 40x slower (measured 57 ms vs 1.4 ms)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._run(starts, ends, forces, field, target, time_limit, record_trace, trace_every,
+                             progress, should_stop, penalty)
+
+    def _run(self, starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress,
+             should_stop, penalty) -> BatchResult:
         t_wall = time.perf_counter()
         starts = np.atleast_2d(np.asarray(starts, dtype=float))
         ends = np.atleast_2d(np.asarray(ends, dtype=float))
