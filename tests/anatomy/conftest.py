@@ -7,11 +7,11 @@ settings put it, so the phantom's 0.5 mm grid is built once per machine, not onc
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
 import pytest
-
 from swabsim.settings import get_settings
 
 
@@ -92,7 +92,7 @@ def air_intervals_on_line(v, f, x, z):
     ys = []
     for lp in section_loops(v, f, x):
         closed = np.vstack([lp, lp[:1]])
-        for (y0, z0), (y1, z1) in zip(closed[:-1], closed[1:]):
+        for (y0, z0), (y1, z1) in itertools.pairwise(closed):
             if (z0 - z) * (z1 - z) < 0:
                 ys.append(y0 + (z - z0) * (y1 - y0) / (z1 - z0))
     ys = sorted(ys)

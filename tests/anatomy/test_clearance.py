@@ -7,7 +7,6 @@ import time
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy import clearance as clearance_api
 from swabsim.anatomy.clearance import clearance
 
@@ -23,12 +22,15 @@ def _reference(field, s, e, radius=1 * MM, stop_short=2 * MM, step=0.05 * MM):
     return float(d.min() - radius)
 
 
-@pytest.mark.parametrize("start, end", [
-    ((0.0, -2 * MM, -3 * MM), (0.0949, -2 * MM, -3 * MM)),  # the floor line: clear
-    ((0.0, 0.0, 0.0), (0.0949, 0.0, 0.0)),  # the centre line: grazes the valve
-    ((0.0, -2 * MM, -3 * MM), (0.075, -2 * MM, 0.040)),  # steep: into the turbinates
-    ((0.0, 3 * MM, 2 * MM), (0.0949, -4 * MM, -3 * MM)),  # oblique
-])
+@pytest.mark.parametrize(
+    "start, end",
+    [
+        ((0.0, -2 * MM, -3 * MM), (0.0949, -2 * MM, -3 * MM)),  # the floor line: clear
+        ((0.0, 0.0, 0.0), (0.0949, 0.0, 0.0)),  # the centre line: grazes the valve
+        ((0.0, -2 * MM, -3 * MM), (0.075, -2 * MM, 0.040)),  # steep: into the turbinates
+        ((0.0, 3 * MM, 2 * MM), (0.0949, -4 * MM, -3 * MM)),  # oblique
+    ],
+)
 def test_clearance_matches_a_dense_exact_reference(phantom, pure_exact, start, end):
     out = clearance(phantom, start, end)
     ref = _reference(pure_exact, start, end)
@@ -44,7 +46,9 @@ def test_clear_line_uses_the_fcl_capsule(phantom, pure_exact):
     out = clearance(phantom, start, end, stop_short=0.0)
     assert out["method"] == "fcl capsule"
     assert out["clearance_m"] > 2 * MM
-    assert out["clearance_m"] == pytest.approx(_reference(pure_exact, start, end, stop_short=0.0), abs=0.01 * MM)
+    assert out["clearance_m"] == pytest.approx(
+        _reference(pure_exact, start, end, stop_short=0.0), abs=0.01 * MM
+    )
     assert out["contact_intervals_m"] == []
 
 
@@ -75,12 +79,15 @@ def test_package_entry_point_and_analytic_anatomies():
     assert out["method"].startswith("sampled")
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"end": (0.0, 0.0, 0.0)}, "end"),
-    ({"radius": 0.0}, "radius"),
-    ({"stop_short": -1.0}, "stop_short"),
-    ({"start": (float("nan"), 0.0, 0.0)}, "start"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"end": (0.0, 0.0, 0.0)}, "end"),
+        ({"radius": 0.0}, "radius"),
+        ({"stop_short": -1.0}, "stop_short"),
+        ({"start": (float("nan"), 0.0, 0.0)}, "start"),
+    ],
+)
 def test_bad_input(phantom, kwargs, field):
     args = {"start": (0.0, 0.0, 0.0), "end": (0.09, 0.0, 0.0), **kwargs}
     with pytest.raises(ValueError, match=field):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from swabsim.cli import main
 
 MM = 1e-3
@@ -26,7 +25,16 @@ def test_list_and_show(capsys):
     rc, out, _ = run(capsys, "anatomy", "show", "phantom", "--json")
     meta = json.loads(out)
     assert rc == 0 and meta["units"] == "m" and meta["fields"] == ["grid", "exact"]
-    for key in ("nostril", "target", "palate_plane", "septum_plane", "columella", "ala", "reached", "mesh_sha256"):
+    for key in (
+        "nostril",
+        "target",
+        "palate_plane",
+        "septum_plane",
+        "columella",
+        "ala",
+        "reached",
+        "mesh_sha256",
+    ):
         assert key in meta
 
 
@@ -36,8 +44,17 @@ def test_unknown_anatomy_exits_2(capsys):
 
 
 def test_build_list_remove(capsys):
-    rc, out, _ = run(capsys, "anatomy", "build", "--params", '{"septal_deviation": 0.002}', "--name", "cli_dev",
-                     "--no-fields", "--json")
+    rc, out, _ = run(
+        capsys,
+        "anatomy",
+        "build",
+        "--params",
+        '{"septal_deviation": 0.002}',
+        "--name",
+        "cli_dev",
+        "--no-fields",
+        "--json",
+    )
     assert rc == 0 and json.loads(out)["metadata"]["params"]["septal_deviation"] == 0.002
     rc, out, _ = run(capsys, "anatomy", "list", "--json")
     assert "cli_dev" in {r["name"] for r in json.loads(out)["anatomies"]}
@@ -48,12 +65,15 @@ def test_build_list_remove(capsys):
     assert "cli_dev" not in {r["name"] for r in json.loads(out)["anatomies"]}
 
 
-@pytest.mark.parametrize("params, field", [
-    ('{"septal_deviation": 0.05}', "septal_deviation"),
-    ('{"choana_x": 0.063}', "choana_x"),
-    ("{not json", "params"),
-    ("[1, 2]", "params"),
-])
+@pytest.mark.parametrize(
+    "params, field",
+    [
+        ('{"septal_deviation": 0.05}', "septal_deviation"),
+        ('{"choana_x": 0.063}', "choana_x"),
+        ("{not json", "params"),
+        ("[1, 2]", "params"),
+    ],
+)
 def test_build_refuses_bad_params_naming_the_field(capsys, params, field):
     rc, _, err = run(capsys, "anatomy", "build", "--params", params, "--name", "never")
     assert rc == 2 and err.startswith(f"swabsim anatomy: {field}") and len(err.strip().splitlines()) == 1
@@ -64,8 +84,9 @@ def test_import_and_refusals(capsys, tmp_path, airway):
 
     path = tmp_path / "airway_mm.stl"
     trimesh.Trimesh(airway[0] * 1000, airway[1], process=False).export(path)
-    rc, out, _ = run(capsys, "anatomy", "import", str(path), "--name", "cli_imp", "--units", "mm", "--no-fields",
-                     "--json")
+    rc, out, _ = run(
+        capsys, "anatomy", "import", str(path), "--name", "cli_imp", "--units", "mm", "--no-fields", "--json"
+    )
     assert rc == 0
     res = json.loads(out)
     assert res["metadata"]["kind"] == "imported" and res["metadata"]["source"]["units"] == "mm"
@@ -80,16 +101,28 @@ def test_import_and_refusals(capsys, tmp_path, airway):
 
 
 def test_clearance_command(capsys):
-    rc, out, _ = run(capsys, "clearance", "--anatomy", "phantom", "--start", "0,-0.002,-0.003",
-                     "--end", "0.0949,-0.002,-0.003", "--json")
+    rc, out, _ = run(
+        capsys,
+        "clearance",
+        "--anatomy",
+        "phantom",
+        "--start",
+        "0,-0.002,-0.003",
+        "--end",
+        "0.0949,-0.002,-0.003",
+        "--json",
+    )
     assert rc == 0
     res = json.loads(out)
     assert res["feasible"] and res["clearance_m"] > 0 and res["time_ms"] < 50
     rc, out, _ = run(capsys, "clearance", "--start", "0,0,0", "--end", "0.075,0,0.045")
     assert rc == 0 and out.startswith("collides")
-    for bad, field in ((("--start", "0,0"), "start"), (("--start", "0,0,x"), "start"),
-                       (("--start", "0,0,0", "--radius", "-1"), "radius")):
-        rc, _, err = run(capsys, "clearance", "--end", "0.09,0,0", *(bad if bad[0] == "--start" else bad))
+    for bad, field in (
+        (("--start", "0,0"), "start"),
+        (("--start", "0,0,x"), "start"),
+        (("--start", "0,0,0", "--radius", "-1"), "radius"),
+    ):
+        rc, _, err = run(capsys, "clearance", "--end", "0.09,0,0", *bad)
         assert rc == 2 and err.startswith(f"swabsim clearance: {field}")
     rc, _, err = run(capsys, "clearance", "--anatomy", "nosuch", "--start", "0,0,0", "--end", "0.09,0,0")
     assert rc == 2 and "unknown anatomy" in err

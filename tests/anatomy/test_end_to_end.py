@@ -7,18 +7,33 @@ import importlib.util
 import json
 
 import pytest
-
 from swabsim.cli import main
 
 MM = 1e-3
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("swabsim.cli.physics") is None,
-                                reason="this build has no `swabsim simulate` command (the simulation core's CLI)")
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("swabsim.cli.physics") is None,
+    reason="this build has no `swabsim simulate` command (the simulation core's CLI)",
+)
 
 
 def _simulate(capsys, start, end, field):
-    rc = main(["simulate", "--anatomy", "phantom", "--start", ",".join(map(repr, start)),
-               "--end", ",".join(map(repr, end)), "--force", "0.08", "--field", field, "--json"])
+    rc = main(
+        [
+            "simulate",
+            "--anatomy",
+            "phantom",
+            "--start",
+            ",".join(map(repr, start)),
+            "--end",
+            ",".join(map(repr, end)),
+            "--force",
+            "0.08",
+            "--field",
+            field,
+            "--json",
+        ]
+    )
     out, err = capsys.readouterr()
     assert rc == 0, err
     return json.loads(out)

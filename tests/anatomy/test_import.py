@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
-
 from swabsim.anatomy import get_anatomy, list_anatomies
 from swabsim.anatomy.importer import ImportRefused, build_phantom, import_mesh
 from swabsim.anatomy.phantom import generate_phantom
@@ -23,8 +22,12 @@ def landmark_errors(meta: dict, ref: dict, scale: float = 1.0) -> dict:
     out = {}
     for k in ("nostril", "target", "other_nostril"):
         out[k] = float(np.linalg.norm(np.subtract(meta[k]["center"], np.multiply(ref[k]["center"], scale))))
-        out[k + "_deg"] = float(np.degrees(np.arccos(np.clip(np.dot(meta[k]["normal"], ref[k]["normal"]), -1, 1))))
-        out[k + "_semi"] = float(np.abs(np.subtract(meta[k]["semi_axes"], np.multiply(ref[k]["semi_axes"], scale))).max())
+        out[k + "_deg"] = float(
+            np.degrees(np.arccos(np.clip(np.dot(meta[k]["normal"], ref[k]["normal"]), -1, 1)))
+        )
+        out[k + "_semi"] = float(
+            np.abs(np.subtract(meta[k]["semi_axes"], np.multiply(ref[k]["semi_axes"], scale))).max()
+        )
     for k in ("columella", "ala"):
         out[k] = float(np.linalg.norm(np.subtract(meta[k], np.multiply(ref[k], scale))))
     for k in ("palate_plane", "septum_plane"):
@@ -85,7 +88,9 @@ def test_open_mesh_gets_its_nostrils_closed_and_fitted(tmp_path, airway, shipped
 
 
 def test_variant_with_a_deviated_septum(tmp_path):
-    ph = generate_phantom({"septal_deviation": 2 * MM, "septal_deviation_x": 35 * MM, "turbinate_swelling": 0.5 * MM})
+    ph = generate_phantom(
+        {"septal_deviation": 2 * MM, "septal_deviation_x": 35 * MM, "turbinate_swelling": 0.5 * MM}
+    )
     path = tmp_path / "deviated.stl"
     path.write_bytes(ph.stl)
     res = import_mesh(path, name="deviated", units="m", build_fields=False)
@@ -97,14 +102,22 @@ def test_import_with_fields_and_overrides(tmp_path, airway, shipped_meta):
     path = tmp_path / "mm.stl"
     trimesh.Trimesh(v * 1000, f, process=False).export(path)
     target = dict(shipped_meta["target"])
-    target = {"center": [c * 1000 for c in target["center"]], "normal": target["normal"], "semi_axes": [4.0, 4.0]}
-    res = import_mesh(path, name="withfields", units="mm", landmarks=json.dumps({"target": target}), voxel=1 * MM)
+    target = {
+        "center": [c * 1000 for c in target["center"]],
+        "normal": target["normal"],
+        "semi_axes": [4.0, 4.0],
+    }
+    res = import_mesh(
+        path, name="withfields", units="mm", landmarks=json.dumps({"target": target}), voxel=1 * MM
+    )
     assert res.metadata["target"]["semi_axes"] == pytest.approx([4 * MM, 4 * MM])
     assert np.allclose(res.metadata["target"]["center"], shipped_meta["target"]["center"], atol=0.1 * MM)
     assert any("target" in n for n in res.metadata["notes"])
     a = get_anatomy("withfields")
     assert a.metadata["kind"] == "imported" and a.field("grid").spacing == 1 * MM
-    d, _ = a.field("grid").query(np.array([[0.04, -2 * MM, -3 * MM], [0.04, -8 * MM, 10 * MM], [-0.05, 0, 0]]))
+    d, _ = a.field("grid").query(
+        np.array([[0.04, -2 * MM, -3 * MM], [0.04, -8 * MM, 10 * MM], [-0.05, 0, 0]])
+    )
     assert d[0] > 0 and d[1] < 0 and d[2] > 0  # floor air, septum tissue, in front of the face air
     de, _ = a.field("exact").query(np.array([[0.04, -2 * MM, -3 * MM]]))
     assert de[0] == pytest.approx(d[0], abs=0.5 * MM)
@@ -112,7 +125,9 @@ def test_import_with_fields_and_overrides(tmp_path, airway, shipped_meta):
 
 
 def test_build_variant_is_stored_and_listed():
-    res = build_phantom('{"valve_width": 0.005, "turbinate_swelling": 0.001}', name="swollen", build_fields=False)
+    res = build_phantom(
+        '{"valve_width": 0.005, "turbinate_swelling": 0.001}', name="swollen", build_fields=False
+    )
     assert res.metadata["kind"] == "built"
     assert res.report["changed"] == {"valve_width": 0.005, "turbinate_swelling": 0.001}
     a = get_anatomy("swollen")
@@ -121,6 +136,7 @@ def test_build_variant_is_stored_and_listed():
 
 
 # --- refusals: a clear message, and nothing stored ---------------------------------------------
+
 
 def _write(tmp_path, name, data):
     p = tmp_path / name
@@ -136,35 +152,49 @@ def _two_pieces(airway, gap):
     return trimesh.Trimesh(vv, ff, process=False)
 
 
-@pytest.mark.parametrize("case, message", [
-    ("empty", "is empty"),
-    ("garbage", "not a readable STL"),
-    ("nan", "NaN or infinite"),
-    ("sheet", "enclose no volume|encloses no volume"),
-    ("absurd", "absurd size"),
-    ("too_big", "over the limit"),
-    ("pieces", "--keep-largest"),
-    ("non_manifold", "non-manifold"),
-    ("unknown_format", "unknown format"),
-    ("bad_landmarks", "landmarks.nostril"),
-    ("bad_units", "units"),
-])
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("empty", "is empty"),
+        ("garbage", "not a readable STL"),
+        ("nan", "NaN or infinite"),
+        ("sheet", "enclose no volume|encloses no volume"),
+        ("absurd", "absurd size"),
+        ("too_big", "over the limit"),
+        ("pieces", "--keep-largest"),
+        ("non_manifold", "non-manifold"),
+        ("unknown_format", "unknown format"),
+        ("bad_landmarks", "landmarks.nostril"),
+        ("bad_units", "units"),
+    ],
+)
 def test_bad_files_are_refused_and_nothing_is_stored(tmp_path, airway, case, message):
     before = stored()
     kwargs = {"build_fields": False}
     if case == "empty":
         path = _write(tmp_path, "a.stl", b"")
     elif case == "garbage":
-        path = _write(tmp_path, "a.stl", bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8)))
+        path = _write(
+            tmp_path, "a.stl", bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8))
+        )
     elif case == "nan":
-        path = _write(tmp_path, "a.stl", "solid x\nfacet normal 0 0 1\nouter loop\nvertex nan 0 0\nvertex 1 0 0\n"
-                                         "vertex 0 1 0\nendloop\nendfacet\nendsolid x\n")
+        path = _write(
+            tmp_path,
+            "a.stl",
+            "solid x\nfacet normal 0 0 1\nouter loop\nvertex nan 0 0\nvertex 1 0 0\n"
+            "vertex 0 1 0\nendloop\nendfacet\nendsolid x\n",
+        )
     elif case == "sheet":
         path = tmp_path / "a.stl"
         n = 11  # an open 5 cm square sheet of 200 triangles
-        xy = np.stack(np.meshgrid(np.linspace(0, 0.05, n), np.linspace(0, 0.05, n), indexing="ij"), -1).reshape(-1, 2)
-        quads = [(i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j)
-                 for i in range(n - 1) for j in range(n - 1)]
+        xy = np.stack(
+            np.meshgrid(np.linspace(0, 0.05, n), np.linspace(0, 0.05, n), indexing="ij"), -1
+        ).reshape(-1, 2)
+        quads = [
+            (i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j)
+            for i in range(n - 1)
+            for j in range(n - 1)
+        ]
         faces = [(a, b, c) for a, b, c, _ in quads] + [(a, c, d) for a, _, c, d in quads]
         trimesh.Trimesh(np.column_stack([xy, np.zeros(len(xy))]), faces, process=False).export(path)
     elif case == "absurd":
@@ -189,7 +219,9 @@ def test_bad_files_are_refused_and_nothing_is_stored(tmp_path, airway, case, mes
     elif case == "bad_landmarks":
         path = tmp_path / "a.stl"
         trimesh.Trimesh(*airway, process=False).export(path)
-        kwargs["landmarks"] = {"nostril": {"center": [0, 0], "normal": [1, 0, 0], "semi_axes": [0.007, 0.004]}}
+        kwargs["landmarks"] = {
+            "nostril": {"center": [0, 0], "normal": [1, 0, 0], "semi_axes": [0.007, 0.004]}
+        }
     elif case == "bad_units":
         path = tmp_path / "a.stl"
         trimesh.Trimesh(*airway, process=False).export(path)
@@ -208,8 +240,15 @@ def test_keep_largest_accepts_a_mesh_with_a_loose_piece(tmp_path, airway, shippe
     assert_recovered(res.metadata, shipped_meta)
 
 
-@pytest.mark.parametrize("name, message", [("phantom", "built-in"), ("bent_tube", "built-in"),
-                                           ("9lives", "must start with a letter"), ("a/b", "must start")])
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("phantom", "built-in"),
+        ("bent_tube", "built-in"),
+        ("9lives", "must start with a letter"),
+        ("a/b", "must start"),
+    ],
+)
 def test_names_are_checked_first(airway, tmp_path, name, message):
     with pytest.raises(ValueError, match=message):
         import_mesh(tmp_path / "never-read.stl", name=name)

@@ -6,13 +6,24 @@ import hashlib
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy.landmarks import ray_last_hit
 from swabsim.anatomy.store import shipped_dir
 
 MM = 1e-3
-KEYS = ("name", "units", "provenance", "side", "nostril", "target", "palate_plane", "septum_plane", "columella",
-        "ala", "reached", "mesh_sha256")
+KEYS = (
+    "name",
+    "units",
+    "provenance",
+    "side",
+    "nostril",
+    "target",
+    "palate_plane",
+    "septum_plane",
+    "columella",
+    "ala",
+    "reached",
+    "mesh_sha256",
+)
 
 
 def _check_ellipse(e):
@@ -31,7 +42,10 @@ def test_keys_units_and_hash(phantom, shipped_meta):
     assert phantom.metadata["units"] == "m"
     assert phantom.metadata["side"] == "right"
     assert phantom.metadata["reached"]["tolerance_m"] == 0.002
-    assert phantom.metadata["mesh_sha256"] == hashlib.sha256((shipped_dir() / "phantom.stl").read_bytes()).hexdigest()
+    assert (
+        phantom.metadata["mesh_sha256"]
+        == hashlib.sha256((shipped_dir() / "phantom.stl").read_bytes()).hexdigest()
+    )
     for k in ("nostril", "target", "other_nostril"):
         _check_ellipse(shipped_meta[k])
     assert phantom.field_kinds == ["grid", "exact"] and phantom.default_field == "grid"

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import trimesh
 from pydantic import ValidationError
-
 from swabsim.anatomy import meshops
 from swabsim.anatomy.landmarks import ray_last_hit
 from swabsim.anatomy.phantom import PhantomParams, generate_phantom, metadata_json
@@ -97,7 +96,7 @@ def test_nostril_ellipse_and_vestibule(airway):
     assert area == pytest.approx(np.pi * P.nostril_height * P.nostril_width / 4, rel=0.03)
 
     def section(x):
-        return [lp for lp in section_loops(v, f, x) if lp[:, 0].mean() > YMID][0]
+        return next(lp for lp in section_loops(v, f, x) if lp[:, 0].mean() > YMID)
 
     # the vestibule rises backwards: its roof and its centre climb from the nostril to mid-depth
     assert section(8 * MM)[:, 1].max() > section(1 * MM)[:, 1].max() + 3 * MM
@@ -119,8 +118,15 @@ def test_valve_area(airway, shipped_meta):
 def test_cavity_floor_gaps_and_turbinates(airway):
     v, f = airway
     x = 40 * MM
-    height = max(lp[:, 1].max() for xx in np.arange(30 * MM, 60 * MM, 2 * MM)
-                 for lp in section_loops(v, f, xx) if lp[:, 0].mean() > YMID) - ZF
+    height = (
+        max(
+            lp[:, 1].max()
+            for xx in np.arange(30 * MM, 60 * MM, 2 * MM)
+            for lp in section_loops(v, f, xx)
+            if lp[:, 0].mean() > YMID
+        )
+        - ZF
+    )
     assert height == pytest.approx(P.cavity_height, abs=0.5 * MM)
     floor = _side_intervals(v, f, x, ZF + 3 * MM)
     assert len(floor) == 1 and 10 * MM <= floor[0][1] - floor[0][0] <= 15 * MM
@@ -135,7 +141,9 @@ def test_cavity_floor_gaps_and_turbinates(airway):
     assert edge == pytest.approx(lo, abs=0.2 * MM)
     assert 8 * MM <= edge <= 10 * MM
     mid = P.middle_turbinate_floor_gap
-    assert _gap(v, f, 50 * MM, (ZF + mid, ZF + mid + 10 * MM)) == pytest.approx(P.common_meatus_gap, abs=0.2 * MM)
+    assert _gap(v, f, 50 * MM, (ZF + mid, ZF + mid + 10 * MM)) == pytest.approx(
+        P.common_meatus_gap, abs=0.2 * MM
+    )
 
 
 def test_inferior_turbinate_extent(airway):
@@ -177,7 +185,9 @@ def test_floor_line_is_near_feasible_and_steep_lines_hit_turbinates(phantom):
 
 
 def test_septal_deviation_narrows_the_modelled_side(default):
-    ph = generate_phantom({"septal_deviation": 3 * MM, "septal_deviation_x": 30 * MM, "septal_deviation_z": 4 * MM})
+    ph = generate_phantom(
+        {"septal_deviation": 3 * MM, "septal_deviation_x": 30 * MM, "septal_deviation_z": 4 * MM}
+    )
     v, f = ph.vertices, ph.faces
     v0, f0 = default.vertices, default.faces
 
@@ -199,8 +209,11 @@ def test_turbinate_swelling_closes_the_gaps():
     v, f = ph.vertices, ph.faces
     lo = P.inferior_turbinate_floor_gap
     assert _gap(v, f, 40 * MM, (ZF + lo - 2 * MM, ZF + lo + 13 * MM)) == pytest.approx(
-        P.common_meatus_gap - 1 * MM, abs=0.2 * MM)
-    assert _lower_edge(v, f, 40 * MM, (ZF + 5 * MM, ZF + 14 * MM)) == pytest.approx(lo - 1 * MM, abs=0.25 * MM)
+        P.common_meatus_gap - 1 * MM, abs=0.2 * MM
+    )
+    assert _lower_edge(v, f, 40 * MM, (ZF + 5 * MM, ZF + 14 * MM)) == pytest.approx(
+        lo - 1 * MM, abs=0.25 * MM
+    )
     assert ph.metadata["dimensions"]["common_meatus_gap_m"] == pytest.approx(P.common_meatus_gap - 1 * MM)
 
 
@@ -217,24 +230,31 @@ def test_valve_width_changes_the_valve_area(shipped_meta):
 def test_scale_and_side():
     big = generate_phantom({"scale": 1.1})
     hit, _ = ray_last_hit(big.vertices, big.faces, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
-    assert hit[0] == pytest.approx(1.1 * generate_phantom().metadata["dimensions"]["nostril_to_posterior_wall_m"],
-                                   abs=0.1 * MM)
+    assert hit[0] == pytest.approx(
+        1.1 * generate_phantom().metadata["dimensions"]["nostril_to_posterior_wall_m"], abs=0.1 * MM
+    )
     assert big.metadata["nostril"]["semi_axes"][0] == pytest.approx(1.1 * P.nostril_height / 2)
     left = generate_phantom({"side": "left"})
     assert left.metadata["medial_direction"] == [0.0, 1.0, 0.0]
     assert left.metadata["septum_plane"]["point"][1] == pytest.approx(-YMID)
-    first = [(a, b) for a, b in air_intervals_on_line(left.vertices, left.faces, 40 * MM, ZF + 6 * MM)
-             if 0.5 * (a + b) < -YMID][-1]
+    first = [
+        (a, b)
+        for a, b in air_intervals_on_line(left.vertices, left.faces, 40 * MM, ZF + 6 * MM)
+        if 0.5 * (a + b) < -YMID
+    ][-1]
     assert first[1] == pytest.approx(-YS, abs=0.2 * MM)  # the septum is at +y for the left side
 
 
-@pytest.mark.parametrize("params, field", [
-    ({"valve_x": 0.001}, "valve_x"),
-    ({"septal_deviation": 0.02}, "septal_deviation"),
-    ({"choana_x": 0.063}, "choana_x"),
-    ({"scale": float("nan")}, "scale"),
-    ({"unknown": 1}, "unknown"),
-])
+@pytest.mark.parametrize(
+    "params, field",
+    [
+        ({"valve_x": 0.001}, "valve_x"),
+        ({"septal_deviation": 0.02}, "septal_deviation"),
+        ({"choana_x": 0.063}, "choana_x"),
+        ({"scale": float("nan")}, "scale"),
+        ({"unknown": 1}, "unknown"),
+    ],
+)
 def test_bad_parameters_are_refused_by_name(params, field):
     with pytest.raises(ValidationError) as err:
         PhantomParams(**params)

@@ -12,12 +12,12 @@ from .registry import UnknownAnatomyError, get_anatomy, list_anatomies
 __all__ = [
     "Anatomy",
     "Ellipse",
-    "get_anatomy",
-    "list_anatomies",
     "UnknownAnatomyError",
-    "import_mesh",
     "build_phantom",
     "clearance",
+    "get_anatomy",
+    "import_mesh",
+    "list_anatomies",
 ]
 
 

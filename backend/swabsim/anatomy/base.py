@@ -10,7 +10,7 @@ import numpy as np
 
 from ..physics.fields import CollisionField, EllipseTarget, Target
 
-__all__ = ["Ellipse", "Anatomy"]
+__all__ = ["Anatomy", "Ellipse"]
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-__all__ = ["clearance", "SWAB_RADIUS"]
+__all__ = ["SWAB_RADIUS", "clearance"]
 
 SWAB_RADIUS = 1e-3
 
@@ -53,8 +53,9 @@ def _capsule_distance(exact, a: np.ndarray, b: np.ndarray, radius: float) -> flo
     return float(d)
 
 
-def clearance(anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: float | None = None,
-              step: float = 0.25e-3) -> dict:
+def clearance(
+    anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: float | None = None, step: float = 0.25e-3
+) -> dict:
     """Clearance of the rigid swab from ``start`` toward ``end`` (m, the anatomy's frame); a dict with
     clearance_m, feasible, the closest point and where along the line it is, and how it was found."""
     kinds = anatomy.field_kinds
@@ -99,19 +100,22 @@ def clearance(anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: floa
             # band its minimum along the line may be a little off)
             half = max(2 * step, 0.25 * abs(float(d[i])))
             m = 9 if half <= 2 * step else 17
-            fine = np.concatenate([np.linspace(max(ts[j] - half, 0.0), min(ts[j] + half, length), m)
-                                   for j in centres])
+            fine = np.concatenate(
+                [np.linspace(max(ts[j] - half, 0.0), min(ts[j] + half, length), m) for j in centres]
+            )
             phi, _ = exact.query(s + fine[:, None] * u)
             refine = []
             for k0 in range(0, len(fine), m):
-                k = k0 + int(np.argmin(phi[k0:k0 + m]))
+                k = k0 + int(np.argmin(phi[k0 : k0 + m]))
                 if k0 < k < k0 + m - 1:  # parabola through the smallest sample and its neighbours
                     y0, y1, y2 = phi[k - 1], phi[k], phi[k + 1]
                     den = y0 - 2 * y1 + y2
                     if den > 0:
                         refine.append(fine[k] + 0.5 * (fine[k + 1] - fine[k]) * (y0 - y2) / den)
             cand_t = np.concatenate([fine, refine])
-            cand_phi = np.concatenate([phi, exact.query(s + np.asarray(refine)[:, None] * u)[0]]) if refine else phi
+            cand_phi = (
+                np.concatenate([phi, exact.query(s + np.asarray(refine)[:, None] * u)[0]]) if refine else phi
+            )
             k = int(np.argmin(cand_phi))
             best_t, best_d = float(cand_t[k]), float(cand_phi[k])
             method = "exact field near the closest samples"

@@ -44,7 +44,6 @@ class ExactField:
         self.vertices = np.asarray(v, dtype=np.float64)
         self.faces = np.asarray(f, dtype=np.int64)
         self._mesh = bvh_object(self.vertices, self.faces)
-        self._probe = fcl.CollisionObject(fcl.Sphere(0.0), fcl.Transform())
         self._request = fcl.DistanceRequest(enable_nearest_points=True)
         self._pn = meshops.PseudoNormals(self.vertices, self.faces)
         self._fcl = fcl
@@ -53,7 +52,9 @@ class ExactField:
         """(P,) index of the triangle nearest to each point."""
         fcl = self._fcl
         out = np.empty(len(points), dtype=np.int64)
-        probe, mesh, req = self._probe, self._mesh, self._request
+        # a probe per call: the API serves clearance queries from several threads at once
+        probe = fcl.CollisionObject(fcl.Sphere(0.0), fcl.Transform())
+        mesh, req = self._mesh, self._request
         for i, p in enumerate(np.asarray(points, dtype=np.float64)):
             probe.setTranslation(p)
             res = fcl.DistanceResult()

@@ -40,17 +40,17 @@ from .store import anatomies_dir, check_new_name, save_anatomy, tissue_of
 from .tissue import TissueOptions
 
 __all__ = [
-    "ImportRefused",
-    "SurfaceInput",
-    "ImportResult",
-    "register_reader",
+    "MAX_FACES",
     "READERS",
-    "read_surface",
+    "UNIT_FACTORS",
+    "ImportRefused",
+    "ImportResult",
+    "SurfaceInput",
+    "build_phantom",
     "import_mesh",
     "import_surface",
-    "build_phantom",
-    "MAX_FACES",
-    "UNIT_FACTORS",
+    "read_surface",
+    "register_reader",
 ]
 
 log = logging.getLogger(__name__)
@@ -94,12 +94,15 @@ def _check_stl(path: Path) -> None:
     if head[:5].lower() == b"solid" and b"facet" in head.lower():
         return  # ASCII
     if size < 84:
-        raise ImportRefused(f"file: {path.name} is not a readable STL mesh ({size} bytes, shorter than a binary "
-                            "STL header)")
+        raise ImportRefused(
+            f"file: {path.name} is not a readable STL mesh ({size} bytes, shorter than a binary STL header)"
+        )
     n = int.from_bytes(head[80:84], "little")
     if size != 84 + 50 * n:
-        raise ImportRefused(f"file: {path.name} is not a readable STL mesh (its header says {n:,} triangles, "
-                            f"{84 + 50 * n:,} bytes, but the file has {size:,}); truncated or not an STL")
+        raise ImportRefused(
+            f"file: {path.name} is not a readable STL mesh (its header says {n:,} triangles, "
+            f"{84 + 50 * n:,} bytes, but the file has {size:,}); truncated or not an STL"
+        )
 
 
 def _read_trimesh(path: Path, fmt: str, **_options) -> SurfaceInput:
@@ -110,13 +113,17 @@ def _read_trimesh(path: Path, fmt: str, **_options) -> SurfaceInput:
 
     try:
         loaded = trimesh.load(str(path), file_type=fmt, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many kinds on garbage
-        raise ImportRefused(f"file: {path.name} is not a readable {fmt.upper()} mesh ({type(exc).__name__}: "
-                            f"{str(exc)[:120]})") from None
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds of errors on garbage
+        raise ImportRefused(
+            f"file: {path.name} is not a readable {fmt.upper()} mesh ({type(exc).__name__}: {str(exc)[:120]})"
+        ) from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise ImportRefused(f"file: {path.name} holds no triangle mesh")
-    return SurfaceInput(np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64),
-                        {"format": fmt})
+    return SurfaceInput(
+        np.asarray(loaded.vertices, dtype=np.float64),
+        np.asarray(loaded.faces, dtype=np.int64),
+        {"format": fmt},
+    )
 
 
 READERS: dict[str, Callable[..., SurfaceInput]] = {
@@ -137,8 +144,9 @@ def _suffix(path: Path) -> str:
     for suf in sorted(READERS, key=len, reverse=True):
         if name.endswith("." + suf):
             return suf
-    raise ImportRefused(f"file: {path.name}: unknown format; expected one of "
-                        f"{', '.join('.' + s for s in sorted(READERS))}")
+    raise ImportRefused(
+        f"file: {path.name}: unknown format; expected one of {', '.join('.' + s for s in sorted(READERS))}"
+    )
 
 
 def read_surface(path, max_bytes: int | None = None, reader_options: dict | None = None) -> SurfaceInput:
@@ -153,16 +161,20 @@ def read_surface(path, max_bytes: int | None = None, reader_options: dict | None
     if size == 0:
         raise ImportRefused(f"file: {path.name} is empty")
     if size > limit:
-        raise ImportRefused(f"file: {path.name} is {size:,} bytes, over the limit of {limit:,} "
-                            "(SWABSIM_MAX_UPLOAD_BYTES); decimate the mesh first")
+        raise ImportRefused(
+            f"file: {path.name} is {size:,} bytes, over the limit of {limit:,} "
+            "(SWABSIM_MAX_UPLOAD_BYTES); decimate the mesh first"
+        )
     fmt = _suffix(path)
     surf = READERS[fmt](path, **(reader_options or {}))
     v, f = surf.vertices, surf.faces
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise ImportRefused(f"file: {path.name} contains no triangles")
     if len(f) > MAX_FACES:
-        raise ImportRefused(f"file: {path.name} has {len(f):,} triangles, over the limit of {MAX_FACES:,}; "
-                            "decimate the mesh first")
+        raise ImportRefused(
+            f"file: {path.name} has {len(f):,} triangles, over the limit of {MAX_FACES:,}; "
+            "decimate the mesh first"
+        )
     if f.min() < 0 or f.max() >= len(v):
         raise ImportRefused(f"file: {path.name} has faces that refer to missing vertices")
     used = np.unique(f)
@@ -194,16 +206,20 @@ def _units_factor(v: np.ndarray, units: str | None, scale: float) -> tuple[float
                 units = u
                 break
         else:
-            raise ImportRefused(f"units: the mesh is {extent:g} units across, which is no nasal airway in m, cm or "
-                                "mm; give --units and --scale")
+            raise ImportRefused(
+                f"units: the mesh is {extent:g} units across, which is no nasal airway in m, cm or "
+                "mm; give --units and --scale"
+            )
     if units not in UNIT_FACTORS:
         raise ImportRefused(f"units: {units!r} is not one of mm, cm, m")
     factor = UNIT_FACTORS[units] * scale
     size = extent * factor
     if not (SIZE_RANGE_M[0] <= size <= SIZE_RANGE_M[1]):
-        raise ImportRefused(f"units: with {units} x {scale:g} the mesh is {size * 100:.3g} cm across, an absurd size "
-                            f"for a nasal airway ({SIZE_RANGE_M[0] * 100:g}-{SIZE_RANGE_M[1] * 100:g} cm); "
-                            "check --units and --scale")
+        raise ImportRefused(
+            f"units: with {units} x {scale:g} the mesh is {size * 100:.3g} cm across, an absurd size "
+            f"for a nasal airway ({SIZE_RANGE_M[0] * 100:g}-{SIZE_RANGE_M[1] * 100:g} cm); "
+            "check --units and --scale"
+        )
     return factor, units, guessed
 
 
@@ -233,10 +249,14 @@ def _repair(v: np.ndarray, f: np.ndarray, keep_largest: bool) -> tuple[np.ndarra
     rep["dropped_specks"] = int(len(comp_area) - len(big))
     if len(big) > 1:
         if not keep_largest:
-            shares = ", ".join(f"{100 * x / comp_area.sum():.0f} %" for x in sorted(comp_area[big], reverse=True)[:5])
-            raise ImportRefused(f"file: the mesh has {len(big)} separate pieces of comparable size (areas {shares}); "
-                                "a nasal airway is one piece where both sides meet in the nasopharynx. Join them "
-                                "in a mesh editor, or pass --keep-largest to import the largest piece only")
+            shares = ", ".join(
+                f"{100 * x / comp_area.sum():.0f} %" for x in sorted(comp_area[big], reverse=True)[:5]
+            )
+            raise ImportRefused(
+                f"file: the mesh has {len(big)} separate pieces of comparable size (areas {shares}); "
+                "a nasal airway is one piece where both sides meet in the nasopharynx. Join them "
+                "in a mesh editor, or pass --keep-largest to import the largest piece only"
+            )
         big = big[[int(np.argmax(comp_area[big]))]]
         rep["dropped_pieces"] = int(len(comp_area) - 1 - rep["dropped_specks"])
     f = f[np.isin(lab, big)]
@@ -251,8 +271,10 @@ def _edges_check(f: np.ndarray) -> None:
     _, counts = np.unique(e, axis=0, return_counts=True)
     n_bad = int((counts > 2).sum())
     if n_bad:
-        raise ImportRefused(f"file: {n_bad:,} edges are shared by more than two triangles (non-manifold); repair "
-                            "the mesh (e.g. MeshLab: Cleaning and Repairing > Repair non Manifold Edges) and retry")
+        raise ImportRefused(
+            f"file: {n_bad:,} edges are shared by more than two triangles (non-manifold); repair "
+            "the mesh (e.g. MeshLab: Cleaning and Repairing > Repair non Manifold Edges) and retry"
+        )
 
 
 def _close(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[dict]]:
@@ -265,8 +287,9 @@ def _close(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[d
     try:
         loops = meshops.boundary_loops(f)
     except ValueError as exc:
-        raise ImportRefused(f"file: the open boundary cannot be closed ({exc}); close the openings in a mesh editor "
-                            "and retry") from None
+        raise ImportRefused(
+            f"file: the open boundary cannot be closed ({exc}); close the openings in a mesh editor and retry"
+        ) from None
     holes = []
     new_v, new_f = [v], [f]
     n = len(v)
@@ -294,13 +317,17 @@ def _close(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[d
     # only real openings (>= 1 mm^2) are candidates for nostrils and outlets; smaller ones were cracks
     holes = [h for h in holes if h["area_m2"] >= 1e-6]
     if abs(vol) < 1e-7:
-        raise ImportRefused(f"file: the surface encloses no volume ({abs(vol) * 1e6:.3g} cm^3 once its "
-                            f"{len(loops)} opening(s) are closed); an airway mesh must bound the air")
+        raise ImportRefused(
+            f"file: the surface encloses no volume ({abs(vol) * 1e6:.3g} cm^3 once its "
+            f"{len(loops)} opening(s) are closed); an airway mesh must bound the air"
+        )
     try:
         meshops.to_manifold(v, f)
     except ValueError as exc:
-        raise ImportRefused(f"file: after filling {len(holes)} opening(s) the surface is still not a closed "
-                            f"2-manifold ({exc}); repair it in a mesh editor and retry") from None
+        raise ImportRefused(
+            f"file: after filling {len(holes)} opening(s) the surface is still not a closed "
+            f"2-manifold ({exc}); repair it in a mesh editor and retry"
+        ) from None
     return v, f, holes
 
 
@@ -334,33 +361,45 @@ def parse_overrides(marks, factor: float) -> dict:
         raise ImportRefused("landmarks: must be a JSON object")
     unknown = set(marks) - set(lm.OVERRIDABLE)
     if unknown:
-        raise ImportRefused(f"landmarks: unknown key(s) {sorted(unknown)}; allowed: {', '.join(lm.OVERRIDABLE)}")
+        raise ImportRefused(
+            f"landmarks: unknown key(s) {sorted(unknown)}; allowed: {', '.join(lm.OVERRIDABLE)}"
+        )
     out: dict = {}
     for key, val in marks.items():
         if key in ("columella", "ala"):
             out[key] = (_vec(val, key) * factor).tolist()
         elif key in ("palate_plane", "septum_plane"):
             if not isinstance(val, dict) or set(val) != {"point", "normal"}:
-                raise ImportRefused(f"landmarks.{key}: expected {{\"point\": [x, y, z], \"normal\": [x, y, z]}}")
+                raise ImportRefused(f'landmarks.{key}: expected {{"point": [x, y, z], "normal": [x, y, z]}}')
             n = _vec(val["normal"], f"{key}.normal")
             if np.linalg.norm(n) == 0:
                 raise ImportRefused(f"landmarks.{key}.normal: must be non-zero")
-            out[key] = {"point": (_vec(val["point"], f"{key}.point") * factor).tolist(),
-                        "normal": (n / np.linalg.norm(n)).tolist()}
+            out[key] = {
+                "point": (_vec(val["point"], f"{key}.point") * factor).tolist(),
+                "normal": (n / np.linalg.norm(n)).tolist(),
+            }
         else:
             if not isinstance(val, dict) or not {"center", "normal", "semi_axes"} <= set(val):
-                raise ImportRefused(f"landmarks.{key}: expected an ellipse {{\"center\", \"normal\", \"semi_axes\" "
-                                    "[, \"axes\"]}}")
+                raise ImportRefused(
+                    f'landmarks.{key}: expected an ellipse {{"center", "normal", "semi_axes" [, "axes"]}}}}'
+                )
             sa = val["semi_axes"]
-            if not (isinstance(sa, (list, tuple)) and len(sa) == 2 and all(isinstance(x, (int, float)) and x > 0
-                                                                           for x in sa)):
+            if not (
+                isinstance(sa, (list, tuple))
+                and len(sa) == 2
+                and all(isinstance(x, (int, float)) and x > 0 for x in sa)
+            ):
                 raise ImportRefused(f"landmarks.{key}.semi_axes: expected two positive numbers")
             n = _vec(val["normal"], f"{key}.normal")
             if np.linalg.norm(n) == 0:
                 raise ImportRefused(f"landmarks.{key}.normal: must be non-zero")
             n = n / np.linalg.norm(n)
-            e = {"center": (_vec(val["center"], f"{key}.center") * factor).tolist(), "normal": n.tolist(),
-                 "semi_axes": [float(x) * factor for x in sa], "source": "landmarks file"}
+            e = {
+                "center": (_vec(val["center"], f"{key}.center") * factor).tolist(),
+                "normal": n.tolist(),
+                "semi_axes": [float(x) * factor for x in sa],
+                "source": "landmarks file",
+            }
             if "axes" in val:
                 ax = val["axes"]
                 if not (isinstance(ax, (list, tuple)) and len(ax) == 2):
@@ -383,7 +422,11 @@ def _complete_axes(e: dict, up: np.ndarray, right: np.ndarray) -> dict:
         return e
     n = np.asarray(e["normal"], float)
     a0 = up - (up @ n) * n
-    a0 = a0 / np.linalg.norm(a0) if np.linalg.norm(a0) > 1e-9 else np.cross(n, right) / np.linalg.norm(np.cross(n, right))
+    a0 = (
+        a0 / np.linalg.norm(a0)
+        if np.linalg.norm(a0) > 1e-9
+        else np.cross(n, right) / np.linalg.norm(np.cross(n, right))
+    )
     a1 = np.cross(n, a0)
     a1 = a1 * (1.0 if a1 @ right >= 0 else -1.0)
     return dict(e, axes=[a0.tolist(), a1.tolist()])
@@ -407,8 +450,12 @@ def _to_frame(marks: dict, rot: np.ndarray, origin: np.ndarray) -> dict:
         elif k in ("palate_plane", "septum_plane"):
             out[k] = {"point": pt(val["point"]), "normal": vec(val["normal"])}
         else:
-            e = {"center": pt(val["center"]), "normal": vec(val["normal"]), "axes": [vec(a) for a in val["axes"]],
-                 "semi_axes": [float(s) for s in val["semi_axes"]]}
+            e = {
+                "center": pt(val["center"]),
+                "normal": vec(val["normal"]),
+                "axes": [vec(a) for a in val["axes"]],
+                "semi_axes": [float(s) for s in val["semi_axes"]],
+            }
             for extra in ("source", "area_m2"):
                 if extra in val:
                     e[extra] = val[extra]
@@ -441,7 +488,7 @@ def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
         except ValueError as exc:
             raise ImportRefused(f"file: the tissue around the airway could not be derived ({exc})") from None
         info["tissue_s"] = time.perf_counter() - t0
-        info["tissue_faces"] = int(len(tf))
+        info["tissue_faces"] = len(tf)
         if build_fields:
             t0 = time.perf_counter()
             grid_of(tv, tf, float(meta["grid"]["voxel_m"]), focus=read_stl(Path(tmp))[0])
@@ -451,9 +498,18 @@ def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
     return info
 
 
-def import_surface(surf: SurfaceInput, name: str, units: str | None = None, scale: float = 1.0,
-                   landmarks=None, side: str = "right", keep_largest: bool = False, overwrite: bool = False,
-                   voxel: float = 0.5e-3, build_fields: bool = True) -> ImportResult:
+def import_surface(
+    surf: SurfaceInput,
+    name: str,
+    units: str | None = None,
+    scale: float = 1.0,
+    landmarks=None,
+    side: str = "right",
+    keep_largest: bool = False,
+    overwrite: bool = False,
+    voxel: float = 0.5e-3,
+    build_fields: bool = True,
+) -> ImportResult:
     """Steps 3-7 on an already-read surface (the entry point for any reader)."""
     t_start = time.perf_counter()
     check_new_name(name, overwrite)
@@ -474,49 +530,72 @@ def import_surface(surf: SurfaceInput, name: str, units: str | None = None, scal
         raise ImportRefused(str(exc)) from None
     rot, origin = est["rotation"], est["origin"]
     up, right = rot[2], rot[1]
-    marks = {k: (_complete_axes(val, up, right) if k in ("nostril", "other_nostril", "target") else val)
-             for k, val in est["landmarks"].items()}
+    marks = {
+        k: (_complete_axes(val, up, right) if k in ("nostril", "other_nostril", "target") else val)
+        for k, val in est["landmarks"].items()
+    }
     marks = _to_frame(marks, rot, origin)
     vc = (v - origin) @ rot.T
     vc, fc = _float32_surface(vc, f)
     stl = meshops.stl_bytes(vc, fc, header="swabsim imported airway")
-    outlets = [{"ring": ((o["ring"] - origin) @ rot.T).tolist(), "outward": (rot @ o["outward"]).tolist()}
-               for o in est["outlets"]]
+    outlets = [
+        {"ring": ((o["ring"] - origin) @ rot.T).tolist(), "outward": (rot @ o["outward"]).tolist()}
+        for o in est["outlets"]
+    ]
     src = dict(surf.source, units=units, units_guessed=guessed, scale=float(scale))
     meta = {
         "name": name,
         "units": "m",
         "kind": "imported",
         "provenance": f"imported from {src.get('file', 'a surface')} (sha256 {src.get('sha256', '?')[:12]}), "
-                      f"{units}{' (guessed)' if guessed else ''} x {scale:g}",
+        f"{units}{' (guessed)' if guessed else ''} x {scale:g}",
         "side": side,
         "medial_direction": [0.0, -1.0 if side == "right" else 1.0, 0.0],
         "frame": "clinical: origin nostril centre, +x posterior parallel to the palate, +z superior, "
-                 "+y patient right (y = z cross x)",
+        "+y patient right (y = z cross x)",
         **marks,
         "reached": {"rule": "tip within tolerance_m of the target patch", "tolerance_m": 0.002},
         "outlets": outlets,
         "tissue": {"options": TissueOptions().key()},
         "grid": {"voxel_m": float(voxel)},
         "source": src,
-        "transform": {"note": "p_clinical = rotation @ (factor * p_file - origin)", "factor": factor,
-                      "rotation": rot.tolist(), "origin": origin.tolist()},
+        "transform": {
+            "note": "p_clinical = rotation @ (factor * p_file - origin)",
+            "factor": factor,
+            "rotation": rot.tolist(),
+            "origin": origin.tolist(),
+        },
         "repair": repair,
         "notes": est["notes"],
         "mesh_sha256": hashlib.sha256(stl).hexdigest(),
     }
     fields = _prepare_fields(meta, stl, build_fields)
     path = save_anatomy(name, stl, meta, overwrite=overwrite)
-    report = {"repair": repair, "notes": est["notes"], "faces": int(len(fc)), **fields,
-              "total_s": time.perf_counter() - t_start}
+    report = {
+        "repair": repair,
+        "notes": est["notes"],
+        "faces": len(fc),
+        **fields,
+        "total_s": time.perf_counter() - t_start,
+    }
     log.info("imported %s: %s", name, report)
     return ImportResult(name, path, meta, report)
 
 
-def import_mesh(path, name: str, units: str | None = None, scale: float = 1.0, landmarks=None,
-                side: str = "right", keep_largest: bool = False, overwrite: bool = False,
-                voxel: float = 0.5e-3, build_fields: bool = True, max_bytes: int | None = None,
-                reader_options: dict | None = None) -> ImportResult:
+def import_mesh(
+    path,
+    name: str,
+    units: str | None = None,
+    scale: float = 1.0,
+    landmarks=None,
+    side: str = "right",
+    keep_largest: bool = False,
+    overwrite: bool = False,
+    voxel: float = 0.5e-3,
+    build_fields: bool = True,
+    max_bytes: int | None = None,
+    reader_options: dict | None = None,
+) -> ImportResult:
     """Import an airway surface file (STL, OBJ, PLY, or any registered reader) as anatomy ``name``.
 
     ``units``: mm, cm or m (None: guessed from the size); ``scale``: extra factor after the units;
@@ -524,8 +603,18 @@ def import_mesh(path, name: str, units: str | None = None, scale: float = 1.0, l
     units. Raises :class:`ImportRefused` (a ValueError) and stores nothing on any problem."""
     check_new_name(name, overwrite)
     surf = read_surface(path, max_bytes=max_bytes, reader_options=reader_options)
-    return import_surface(surf, name, units=units, scale=scale, landmarks=landmarks, side=side,
-                          keep_largest=keep_largest, overwrite=overwrite, voxel=voxel, build_fields=build_fields)
+    return import_surface(
+        surf,
+        name,
+        units=units,
+        scale=scale,
+        landmarks=landmarks,
+        side=side,
+        keep_largest=keep_largest,
+        overwrite=overwrite,
+        voxel=voxel,
+        build_fields=build_fields,
+    )
 
 
 def build_phantom(params, name: str, overwrite: bool = False, build_fields: bool = True) -> ImportResult:
@@ -544,10 +633,16 @@ def build_phantom(params, name: str, overwrite: bool = False, build_fields: bool
         raise ImportRefused("params: must be a JSON object of phantom parameters")
     p = PhantomParams(**params)  # pydantic ValidationError names the field
     ph = generate_phantom(p, name=name)
-    changed = {k: val for k, val in p.model_dump(mode="json").items()
-               if val != PhantomParams().model_dump(mode="json")[k]}
-    meta = dict(ph.metadata, kind="built",
-                provenance=f"{ph.metadata['provenance']}, variant {json.dumps(changed, sort_keys=True)}")
+    changed = {
+        k: val
+        for k, val in p.model_dump(mode="json").items()
+        if val != PhantomParams().model_dump(mode="json")[k]
+    }
+    meta = dict(
+        ph.metadata,
+        kind="built",
+        provenance=f"{ph.metadata['provenance']}, variant {json.dumps(changed, sort_keys=True)}",
+    )
     fields = _prepare_fields(meta, ph.stl, build_fields)
     path = save_anatomy(name, ph.stl, meta, overwrite=overwrite)
     return ImportResult(name, path, meta, {"changed": changed, **fields, "total_s": time.perf_counter() - t0})

@@ -21,12 +21,14 @@ Frame: origin at the modelled nostril's centre, +x posterior parallel to the pal
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from . import meshops
 
-__all__ = ["LandmarkError", "estimate", "ellipse_from_outline", "ray_last_hit", "OVERRIDABLE"]
+__all__ = ["OVERRIDABLE", "LandmarkError", "ellipse_from_outline", "estimate", "ray_last_hit"]
 
 OVERRIDABLE = ("nostril", "other_nostril", "target", "palate_plane", "septum_plane", "columella", "ala")
 MM = 1e-3
@@ -83,8 +85,9 @@ def _symmetry_plane(pts, w, normal0, iterations: int = 25):
     return n, d
 
 
-def ellipse_from_outline(points: np.ndarray, inward_hint: np.ndarray, up_hint: np.ndarray,
-                         right_hint: np.ndarray) -> dict:
+def ellipse_from_outline(
+    points: np.ndarray, inward_hint: np.ndarray, up_hint: np.ndarray, right_hint: np.ndarray
+) -> dict:
     """Ellipse dict fitted to a closed planar-ish outline (K, 3) by its area moments.
 
     normal: the plane normal along ``inward_hint``; axes[0]: the principal axis nearest ``up_hint``
@@ -110,8 +113,13 @@ def ellipse_from_outline(points: np.ndarray, inward_hint: np.ndarray, up_hint: n
     a0 = dirs[k_up] * np.sign(dirs[k_up] @ up_hint or 1.0)
     a1 = dirs[1 - k_up]
     a1 = a1 * np.sign(a1 @ right_hint or 1.0)
-    return {"center": centre.tolist(), "normal": _unit(n).tolist(), "axes": [_unit(a0).tolist(), _unit(a1).tolist()],
-            "semi_axes": [float(semi[k_up]), float(semi[1 - k_up])], "area_m2": float(area)}
+    return {
+        "center": centre.tolist(),
+        "normal": _unit(n).tolist(),
+        "axes": [_unit(a0).tolist(), _unit(a1).tolist()],
+        "semi_axes": [float(semi[k_up]), float(semi[1 - k_up])],
+        "area_m2": float(area),
+    }
 
 
 def ray_last_hit(v, f, origin, direction):
@@ -165,13 +173,23 @@ def _facets(v, f, facing=None, min_area: float = 10 * MM * MM):
             continue
         if len(loops) != 1:
             continue
-        out.append({"area": area, "normal": np.asarray(mesh.facets_normal[k]),
-                    "outline": np.asarray(sub.vertices)[loops[0]]})
+        out.append(
+            {
+                "area": area,
+                "normal": np.asarray(mesh.facets_normal[k]),
+                "outline": np.asarray(sub.vertices)[loops[0]],
+            }
+        )
     return out
 
 
-def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict] | None = None,
-             overrides: dict | None = None) -> dict:
+def estimate(
+    v: np.ndarray,
+    f: np.ndarray,
+    side: str = "right",
+    holes: list[dict] | None = None,
+    overrides: dict | None = None,
+) -> dict:
     """Landmarks and frame of a closed airway (v, f) in metres, in the input's own coordinates.
 
     ``holes``: filled openings, each {"outline": (K, 3), "normal": outward (3,)}; they are the first
@@ -197,8 +215,10 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
     ap = _unit(evec[:, 2] - (evec[:, 2] @ ns) * ns)
     loops = meshops.plane_section_loops(v, f, ns * ds, ns)
     if loops:
-        sizes = [abs(meshops.polygon_area_moments(np.stack([(lp - c) @ ap, (lp - c) @ np.cross(ns, ap)], 1))[0])
-                 for lp in loops]
+        sizes = [
+            abs(meshops.polygon_area_moments(np.stack([(lp - c) @ ap, (lp - c) @ np.cross(ns, ap)], 1))[0])
+            for lp in loops
+        ]
         crossing = loops[int(np.argmax(sizes))].mean(axis=0)
         if (crossing - c) @ ap < 0:
             ap = -ap
@@ -211,7 +231,9 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
     front = s_ap <= lo + 0.15 * (hi - lo)
     middle = (s_ap >= lo + 0.3 * (hi - lo)) & (s_ap <= lo + 0.6 * (hi - lo))
     if front.sum() < 10 or middle.sum() < 10:
-        raise LandmarkError("landmarks: the mesh is too small or too uneven to find the nostrils and the cavity")
+        raise LandmarkError(
+            "landmarks: the mesh is too small or too uneven to find the nostrils and the cavity"
+        )
     rise_up = np.quantile(s_up[middle], 0.98) - np.quantile(s_up[front], 0.98)
     rise_down = np.quantile(s_up[front], 0.02) - np.quantile(s_up[middle], 0.02)
     if rise_down > rise_up:
@@ -232,11 +254,23 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
     if not cands:
         for fc in _facets(v, f, facing=-ap):
             cen = fc["outline"].mean(axis=0)
-            if ((cen - c) @ ap) <= lo + 0.25 * (hi - lo) and fc["normal"] @ ap < -0.5 and fc["area"] >= 10 * MM * MM:
+            if (
+                ((cen - c) @ ap) <= lo + 0.25 * (hi - lo)
+                and fc["normal"] @ ap < -0.5
+                and fc["area"] >= 10 * MM * MM
+            ):
                 cands.append(("cap", fc, fc["outline"]))
     nostrils: dict[str, dict] = {}
-    for kind, item, outline in sorted(cands, key=lambda t: -abs(meshops.polygon_area_moments(
-            np.stack([(t[2] - t[2].mean(0)) @ up, (t[2] - t[2].mean(0)) @ right], 1))[0])):
+    for kind, item, outline in sorted(
+        cands,
+        key=lambda t: (
+            -abs(
+                meshops.polygon_area_moments(
+                    np.stack([(t[2] - t[2].mean(0)) @ up, (t[2] - t[2].mean(0)) @ right], 1)
+                )[0]
+            )
+        ),
+    ):
         which = "right" if side_of(outline.mean(axis=0)) > 0 else "left"
         if which not in nostrils:
             e = ellipse_from_outline(outline, ap, up, right)
@@ -259,12 +293,16 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
                 e = ellipse_from_outline(sec, ap, up, right)
                 e["source"] = f"anterior section {depth / MM:.0f} mm behind the tip of the passage"
                 nostrils[which] = e
-                notes.append(f"{which} nostril: no opening or flat cap found; used the passage's anterior section")
+                notes.append(
+                    f"{which} nostril: no opening or flat cap found; used the passage's anterior section"
+                )
                 break
     key_mod, key_other = ("right", "left") if side == "right" else ("left", "right")
     if "nostril" not in overrides and key_mod not in nostrils:
-        raise LandmarkError(f"nostril: could not find the {side} nostril (no anterior opening, cap or section); "
-                            "pass it with --landmarks '{\"nostril\": {...}}'")
+        raise LandmarkError(
+            f"nostril: could not find the {side} nostril (no anterior opening, cap or section); "
+            "pass it with --landmarks '{\"nostril\": {...}}'"
+        )
     nostril = overrides.get("nostril") or nostrils[key_mod]
     other = overrides.get("other_nostril") or nostrils.get(key_other)
     used_items = [nostrils[k].get("_item") for k in nostrils]
@@ -282,13 +320,15 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
         fx, fz = [], []
         for sgn in (1.0, -1.0):
             mine = (lateral_sign * sgn) > 0
-            for b0, b1 in zip(bins[:-1], bins[1:]):
+            for b0, b1 in itertools.pairwise(bins):
                 m = mine & (s_ap >= b0) & (s_ap < b1)
                 if m.sum() >= 5:
                     fx.append(0.5 * (b0 + b1))
                     fz.append(np.quantile(s_up[m], 0.02))
         if len(fx) < 6:
-            raise LandmarkError("palate_plane: too few floor points to fit the palate; pass it with --landmarks")
+            raise LandmarkError(
+                "palate_plane: too few floor points to fit the palate; pass it with --landmarks"
+            )
         slope, icpt = np.polyfit(np.array(fx), np.array(fz), 1)
         ang = np.arctan(slope)
         ap_p = _unit(np.cos(ang) * ap + np.sin(ang) * up)
@@ -312,8 +352,10 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
     else:
         hit, face = ray_last_hit(v, f, origin, x)
         if hit is None:
-            raise LandmarkError("target: the ray from the nostril along +x never leaves the airway; "
-                                "pass the target with --landmarks")
+            raise LandmarkError(
+                "target: the ray from the nostril along +x never leaves the airway; "
+                "pass the target with --landmarks"
+            )
         fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         cen = v[f].mean(axis=1)
         near = np.flatnonzero(np.linalg.norm(cen - hit, axis=1) < 3 * MM)
@@ -330,8 +372,12 @@ def estimate(v: np.ndarray, f: np.ndarray, side: str = "right", holes: list[dict
             if _distance_to_mesh(rim, v, f, region).max() <= 1 * MM or semi.max() <= 3 * MM:
                 break
             semi = semi * 0.85
-        target = {"center": hit.tolist(), "normal": normal.tolist(), "axes": [a0.tolist(), a1.tolist()],
-                  "semi_axes": semi.tolist()}
+        target = {
+            "center": hit.tolist(),
+            "normal": normal.tolist(),
+            "axes": [a0.tolist(), a1.tolist()],
+            "semi_axes": semi.tolist(),
+        }
     # columella and ala: the nostril rim points toward and away from the septum
     a1 = np.asarray(nostril["axes"][1], float)
     cen = np.asarray(nostril["center"], float)

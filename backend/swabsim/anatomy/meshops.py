@@ -11,26 +11,28 @@ import hashlib
 import numpy as np
 
 __all__ = [
-    "loft",
-    "to_manifold",
-    "from_manifold",
+    "PseudoNormals",
     "boolean",
-    "canonical",
-    "mesh_sha256",
-    "signed_volume",
-    "surface_area",
-    "components",
     "boundary_loops",
+    "canonical",
+    "closest_on_triangles",
+    "components",
     "fill_loop",
-    "stl_bytes",
+    "from_manifold",
+    "loft",
+    "mesh_sha256",
     "plane_section_loops",
     "polygon_area_moments",
-    "closest_on_triangles",
-    "PseudoNormals",
+    "signed_volume",
+    "stl_bytes",
+    "surface_area",
+    "to_manifold",
 ]
 
 
-def loft(rings: list[np.ndarray], cap_start: bool = True, cap_end: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def loft(
+    rings: list[np.ndarray], cap_start: bool = True, cap_end: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed tube through ``rings`` (each (N, 3), same N, consistent order), capped by fans.
 
     A ring with N == 1 is a pole. Caps are fans around the ring centroid, so each capped ring must be
@@ -70,7 +72,11 @@ def loft(rings: list[np.ndarray], cap_start: bool = True, cap_end: bool = True) 
         verts.append(np.asarray(r, float).mean(axis=0, keepdims=True))
         count += 1
         s = starts[ring_index]
-        tri = np.stack([np.full(n, c), s + jn, s + j], 1) if not flip else np.stack([np.full(n, c), s + j, s + jn], 1)
+        tri = (
+            np.stack([np.full(n, c), s + jn, s + j], 1)
+            if not flip
+            else np.stack([np.full(n, c), s + j, s + jn], 1)
+        )
         faces.append(tri)
     v = np.concatenate(verts)
     f = np.concatenate(faces).astype(np.int64)
@@ -115,8 +121,11 @@ def boolean(head, tail: list, op: str):
     """manifold3d batch boolean: op in {"add", "subtract", "intersect"}."""
     import manifold3d
 
-    ops = {"add": manifold3d.OpType.Add, "subtract": manifold3d.OpType.Subtract,
-           "intersect": manifold3d.OpType.Intersect}
+    ops = {
+        "add": manifold3d.OpType.Add,
+        "subtract": manifold3d.OpType.Subtract,
+        "intersect": manifold3d.OpType.Intersect,
+    }
     return manifold3d.Manifold.batch_boolean([head, *tail], ops[op])
 
 
@@ -345,7 +354,8 @@ class PseudoNormals:
             e1 = v[f[:, (i + 1) % 3]] - p0
             e2 = v[f[:, (i + 2) % 3]] - p0
             cosang = np.einsum("ij,ij->i", e1, e2) / np.maximum(
-                np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+                np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300
+            )
             ang = np.arccos(np.clip(cosang, -1.0, 1.0))
             np.add.at(vn, f[:, i], fn * ang[:, None])
         self.vertex = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)

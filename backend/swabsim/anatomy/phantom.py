@@ -39,7 +39,7 @@ from scipy.interpolate import PchipInterpolator
 from . import meshops
 from .tissue import TissueOptions
 
-__all__ = ["PhantomParams", "Phantom", "generate_phantom", "metadata_json", "GENERATOR_VERSION"]
+__all__ = ["GENERATOR_VERSION", "Phantom", "PhantomParams", "generate_phantom", "metadata_json"]
 
 GENERATOR_VERSION = 1
 MM = 1e-3
@@ -52,8 +52,12 @@ class PhantomParams(BaseModel):
 
     side: Literal["right", "left"] = Field("right", description="Modelled side (where the frame origin is).")
     scale: float = Field(1.0, ge=0.7, le=1.4, description="Overall scale about the nostril centre.")
-    nostril_height: float = Field(14 * MM, ge=8 * MM, le=20 * MM, description="Nostril ellipse, vertical axis.")
-    nostril_width: float = Field(9 * MM, ge=5 * MM, le=14 * MM, description="Nostril ellipse, medial-lateral axis.")
+    nostril_height: float = Field(
+        14 * MM, ge=8 * MM, le=20 * MM, description="Nostril ellipse, vertical axis."
+    )
+    nostril_width: float = Field(
+        9 * MM, ge=5 * MM, le=14 * MM, description="Nostril ellipse, medial-lateral axis."
+    )
     columella_width: float = Field(7 * MM, ge=3 * MM, le=12 * MM, description="Between the two nostrils.")
     vestibule_depth: float = Field(15 * MM, ge=8 * MM, le=20 * MM, description="Nostril to the valve entry.")
     valve_x: float = Field(17 * MM, ge=12 * MM, le=24 * MM, description="Internal nasal valve, depth.")
@@ -62,31 +66,43 @@ class PhantomParams(BaseModel):
     floor_width: float = Field(12 * MM, ge=8 * MM, le=16 * MM, description="Nasal floor width (per side).")
     cavity_height: float = Field(45 * MM, ge=35 * MM, le=55 * MM, description="Floor to roof.")
     septum_thickness: float = Field(3 * MM, ge=1.5 * MM, le=6 * MM, description="Septum, wall to wall.")
-    common_meatus_gap: float = Field(2.5 * MM, ge=1 * MM, le=5 * MM,
-                                     description="Inferior/middle turbinate to septum.")
+    common_meatus_gap: float = Field(
+        2.5 * MM, ge=1 * MM, le=5 * MM, description="Inferior/middle turbinate to septum."
+    )
     inferior_turbinate_start: float = Field(20 * MM, ge=15 * MM, le=35 * MM)
     inferior_turbinate_end: float = Field(65 * MM, ge=45 * MM, le=75 * MM)
-    inferior_turbinate_floor_gap: float = Field(9 * MM, ge=5 * MM, le=14 * MM,
-                                                description="Lower edge of the inferior turbinate above the floor.")
+    inferior_turbinate_floor_gap: float = Field(
+        9 * MM, ge=5 * MM, le=14 * MM, description="Lower edge of the inferior turbinate above the floor."
+    )
     middle_turbinate_start: float = Field(32 * MM, ge=20 * MM, le=45 * MM)
     middle_turbinate_end: float = Field(70 * MM, ge=50 * MM, le=76 * MM)
     middle_turbinate_floor_gap: float = Field(22 * MM, ge=16 * MM, le=30 * MM)
     superior_turbinate_start: float = Field(48 * MM, ge=35 * MM, le=60 * MM)
     superior_turbinate_end: float = Field(70 * MM, ge=55 * MM, le=76 * MM)
-    choana_x: float = Field(72 * MM, ge=62 * MM, le=80 * MM, description="Choana (posterior end of the septum).")
+    choana_x: float = Field(
+        72 * MM, ge=62 * MM, le=80 * MM, description="Choana (posterior end of the septum)."
+    )
     choana_height: float = Field(25 * MM, ge=15 * MM, le=32 * MM)
     choana_width: float = Field(13 * MM, ge=8 * MM, le=18 * MM)
-    posterior_wall_x: float = Field(95 * MM, ge=82 * MM, le=110 * MM,
-                                    description="Posterior nasopharyngeal wall, depth.")
+    posterior_wall_x: float = Field(
+        95 * MM, ge=82 * MM, le=110 * MM, description="Posterior nasopharyngeal wall, depth."
+    )
     nasopharynx_height: float = Field(30 * MM, ge=20 * MM, le=40 * MM)
     nasopharynx_width: float = Field(36 * MM, ge=24 * MM, le=50 * MM)
-    septal_deviation: float = Field(0.0, ge=-6 * MM, le=6 * MM,
-                                    description="Septal bulge, + toward the modelled side.")
+    septal_deviation: float = Field(
+        0.0, ge=-6 * MM, le=6 * MM, description="Septal bulge, + toward the modelled side."
+    )
     septal_deviation_x: float = Field(30 * MM, ge=8 * MM, le=70 * MM, description="Bulge centre, depth.")
-    septal_deviation_z: float = Field(12 * MM, ge=0.0, le=40 * MM, description="Bulge centre above the floor.")
+    septal_deviation_z: float = Field(
+        12 * MM, ge=0.0, le=40 * MM, description="Bulge centre above the floor."
+    )
     septal_deviation_spread: float = Field(8 * MM, ge=3 * MM, le=25 * MM, description="Bulge Gaussian sigma.")
-    turbinate_swelling: float = Field(0.0, ge=0.0, le=3 * MM, description="Mucosal thickening of the turbinates.")
-    target_semi_axes: tuple[float, float] = Field((6 * MM, 5 * MM), description="Target patch (vertical, lateral).")
+    turbinate_swelling: float = Field(
+        0.0, ge=0.0, le=3 * MM, description="Mucosal thickening of the turbinates."
+    )
+    target_semi_axes: tuple[float, float] = Field(
+        (6 * MM, 5 * MM), description="Target patch (vertical, lateral)."
+    )
     slice_spacing: float = Field(1 * MM, ge=0.25 * MM, le=2 * MM, description="Loft slice spacing (mesh).")
     section_points: int = Field(128, ge=48, le=512, description="Points per passage cross-section (mesh).")
 
@@ -94,29 +110,57 @@ class PhantomParams(BaseModel):
     def _order(self):
         mm = 1e-3
         checks = [
-            (self.valve_x > self.vestibule_depth - 1 * mm, "valve_x: must be at least vestibule_depth - 1 mm"),
-            (self.inferior_turbinate_start > self.valve_x + 1 * mm,
-             "inferior_turbinate_start: must be > valve_x + 1 mm"),
-            (self.inferior_turbinate_end > self.inferior_turbinate_start + 10 * mm,
-             "inferior_turbinate_end: must be > inferior_turbinate_start + 10 mm"),
-            (self.middle_turbinate_end > self.middle_turbinate_start + 10 * mm,
-             "middle_turbinate_end: must be > middle_turbinate_start + 10 mm"),
-            (self.superior_turbinate_end > self.superior_turbinate_start + 6 * mm,
-             "superior_turbinate_end: must be > superior_turbinate_start + 6 mm"),
-            (self.choana_x > max(self.inferior_turbinate_end, self.middle_turbinate_end,
-                                 self.superior_turbinate_end) + 1 * mm,
-             "choana_x: must lie behind the turbinates (> their ends + 1 mm)"),
+            (
+                self.valve_x > self.vestibule_depth - 1 * mm,
+                "valve_x: must be at least vestibule_depth - 1 mm",
+            ),
+            (
+                self.inferior_turbinate_start > self.valve_x + 1 * mm,
+                "inferior_turbinate_start: must be > valve_x + 1 mm",
+            ),
+            (
+                self.inferior_turbinate_end > self.inferior_turbinate_start + 10 * mm,
+                "inferior_turbinate_end: must be > inferior_turbinate_start + 10 mm",
+            ),
+            (
+                self.middle_turbinate_end > self.middle_turbinate_start + 10 * mm,
+                "middle_turbinate_end: must be > middle_turbinate_start + 10 mm",
+            ),
+            (
+                self.superior_turbinate_end > self.superior_turbinate_start + 6 * mm,
+                "superior_turbinate_end: must be > superior_turbinate_start + 6 mm",
+            ),
+            (
+                self.choana_x
+                > max(self.inferior_turbinate_end, self.middle_turbinate_end, self.superior_turbinate_end)
+                + 1 * mm,
+                "choana_x: must lie behind the turbinates (> their ends + 1 mm)",
+            ),
             (self.posterior_wall_x > self.choana_x + 12 * mm, "posterior_wall_x: must be > choana_x + 12 mm"),
-            (self.middle_turbinate_floor_gap > self.inferior_turbinate_floor_gap + 8 * mm,
-             "middle_turbinate_floor_gap: must be > inferior_turbinate_floor_gap + 8 mm"),
-            (self.cavity_height > self.middle_turbinate_floor_gap + 14 * mm,
-             "cavity_height: must be > middle_turbinate_floor_gap + 14 mm"),
-            (self.nasopharynx_width > 2 * self.choana_width + self.septum_thickness,
-             "nasopharynx_width: must exceed both choanae and the septum"),
-            (self.nasopharynx_height > self.choana_height + 2 * mm, "nasopharynx_height: must be > choana_height + 2 mm"),
-            (self.septal_deviation_x < self.choana_x - 5 * mm, "septal_deviation_x: must be in front of the choana"),
-            (all(3 * mm <= s <= 12 * mm for s in self.target_semi_axes),
-             "target_semi_axes: each must be in [3 mm, 12 mm]"),
+            (
+                self.middle_turbinate_floor_gap > self.inferior_turbinate_floor_gap + 8 * mm,
+                "middle_turbinate_floor_gap: must be > inferior_turbinate_floor_gap + 8 mm",
+            ),
+            (
+                self.cavity_height > self.middle_turbinate_floor_gap + 14 * mm,
+                "cavity_height: must be > middle_turbinate_floor_gap + 14 mm",
+            ),
+            (
+                self.nasopharynx_width > 2 * self.choana_width + self.septum_thickness,
+                "nasopharynx_width: must exceed both choanae and the septum",
+            ),
+            (
+                self.nasopharynx_height > self.choana_height + 2 * mm,
+                "nasopharynx_height: must be > choana_height + 2 mm",
+            ),
+            (
+                self.septal_deviation_x < self.choana_x - 5 * mm,
+                "septal_deviation_x: must be in front of the choana",
+            ),
+            (
+                all(3 * mm <= s <= 12 * mm for s in self.target_semi_axes),
+                "target_semi_axes: each must be in [3 mm, 12 mm]",
+            ),
         ]
         for ok, msg in checks:
             if not ok:
@@ -193,8 +237,14 @@ class _Passage:
         mid_top = zf + H
         kf = [
             (0.0, -nh / 2, nh / 2, -nw / 2, nw * np.ones(9), 2.0),
-            (vest_mid, zf + 0.3 * mm, 0.5 * (nh / 2 + zf + p.valve_height) + 3.5 * mm, 0.5 * (-nw / 2 + ys),
-             np.array([1.0, 1.1, 1.12, 1.08, 1.0, 0.9, 0.75, 0.55, 0.3]) * max(nw, vw) * 1.05, 2.6),
+            (
+                vest_mid,
+                zf + 0.3 * mm,
+                0.5 * (nh / 2 + zf + p.valve_height) + 3.5 * mm,
+                0.5 * (-nw / 2 + ys),
+                np.array([1.0, 1.1, 1.12, 1.08, 1.0, 0.9, 0.75, 0.55, 0.3]) * max(nw, vw) * 1.05,
+                2.6,
+            ),
             (xv, zf, zf + p.valve_height, ys, valve_prof, 3.0),
             (0.5 * (xv + p.inferior_turbinate_start) + 4 * mm, zf, zf + 0.85 * H, ys, cav_prof, 6.0),
             (p.inferior_turbinate_start + 12 * mm, zf, mid_top, ys, cav_prof, 8.0),
@@ -232,8 +282,14 @@ class _Passage:
         p = self.p
         if p.septal_deviation == 0.0:
             return np.zeros(np.broadcast(x, z).shape)
-        r2 = (np.asarray(x) - p.septal_deviation_x) ** 2 + (np.asarray(z) - (self.z_floor + p.septal_deviation_z)) ** 2
-        return p.septal_deviation * np.exp(-r2 / (2 * p.septal_deviation_spread**2)) * _smoothstep(x, 3 * MM, 9 * MM)
+        r2 = (np.asarray(x) - p.septal_deviation_x) ** 2 + (
+            np.asarray(z) - (self.z_floor + p.septal_deviation_z)
+        ) ** 2
+        return (
+            p.septal_deviation
+            * np.exp(-r2 / (2 * p.septal_deviation_spread**2))
+            * _smoothstep(x, 3 * MM, 9 * MM)
+        )
 
     def section(self, x: float, sign: float, levels: int = 400) -> np.ndarray:
         """Dense closed polygon (K, 2) of (y, z) of the passage at depth x.
@@ -304,12 +360,36 @@ def _turbinates(p: PhantomParams) -> list[_Turbinate]:
     mm = MM
     st_floor = p.middle_turbinate_floor_gap + 11.5 * mm
     return [
-        _Turbinate("inferior", p.inferior_turbinate_start, p.inferior_turbinate_end, p.common_meatus_gap,
-                   p.inferior_turbinate_floor_gap, 5.5 * mm, 7.0 * mm, 30.0),
-        _Turbinate("middle", p.middle_turbinate_start, p.middle_turbinate_end, p.common_meatus_gap,
-                   p.middle_turbinate_floor_gap, 4.5 * mm, 6.0 * mm, 25.0),
-        _Turbinate("superior", p.superior_turbinate_start, p.superior_turbinate_end, p.common_meatus_gap - 0.5 * mm,
-                   st_floor, 3.2 * mm, 3.5 * mm, 20.0),
+        _Turbinate(
+            "inferior",
+            p.inferior_turbinate_start,
+            p.inferior_turbinate_end,
+            p.common_meatus_gap,
+            p.inferior_turbinate_floor_gap,
+            5.5 * mm,
+            7.0 * mm,
+            30.0,
+        ),
+        _Turbinate(
+            "middle",
+            p.middle_turbinate_start,
+            p.middle_turbinate_end,
+            p.common_meatus_gap,
+            p.middle_turbinate_floor_gap,
+            4.5 * mm,
+            6.0 * mm,
+            25.0,
+        ),
+        _Turbinate(
+            "superior",
+            p.superior_turbinate_start,
+            p.superior_turbinate_end,
+            p.common_meatus_gap - 0.5 * mm,
+            st_floor,
+            3.2 * mm,
+            3.5 * mm,
+            20.0,
+        ),
     ]
 
 
@@ -324,7 +404,9 @@ def _turbinate_placement(t: _Turbinate, swelling: float):
     return centre, u, v, t.a + swelling, t.b + swelling
 
 
-def _turbinate_mesh(pa: _Passage, t: _Turbinate, sign: float, swelling: float) -> tuple[np.ndarray, np.ndarray]:
+def _turbinate_mesh(
+    pa: _Passage, t: _Turbinate, sign: float, swelling: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed solid: tilted elliptic sections along x, tapering (about the lateral root) to poles."""
     p = pa.p
     centre, u, v, a, b = _turbinate_placement(t, swelling)
@@ -436,9 +518,14 @@ def generate_phantom(params: PhantomParams | dict | None = None, name: str = "ph
     target = _ellipse_dict([tx, ty, tz], [-1, 0, 0], [[0, 0, 1], [0, 1, 0]], p.target_semi_axes)
     x_mid_cavity = 0.5 * (p.inferior_turbinate_start + p.inferior_turbinate_end)
     meta = {
-        "palate_plane": {"point": [x_mid_cavity, pa.y_septum + 0.5 * p.floor_width, pa.z_floor], "normal": [0, 0, 1]},
-        "septum_plane": {"point": [x_mid_cavity, pa.y_midline, pa.z_floor + 0.5 * p.cavity_height],
-                         "normal": [0, 1, 0]},
+        "palate_plane": {
+            "point": [x_mid_cavity, pa.y_septum + 0.5 * p.floor_width, pa.z_floor],
+            "normal": [0, 0, 1],
+        },
+        "septum_plane": {
+            "point": [x_mid_cavity, pa.y_midline, pa.z_floor + 0.5 * p.cavity_height],
+            "normal": [0, 1, 0],
+        },
         "columella": [0.0, -nw / 2, 0.0],
         "ala": [0.0, nw / 2, 0.0],
     }
@@ -465,8 +552,12 @@ def generate_phantom(params: PhantomParams | dict | None = None, name: str = "ph
         return q.tolist()
 
     def ell(e):
-        return {"center": pt(e["center"]), "normal": vec(e["normal"]), "axes": [vec(a) for a in e["axes"]],
-                "semi_axes": [x * s for x in e["semi_axes"]]}
+        return {
+            "center": pt(e["center"]),
+            "normal": vec(e["normal"]),
+            "axes": [vec(a) for a in e["axes"]],
+            "semi_axes": [x * s for x in e["semi_axes"]],
+        }
 
     v, f = _float32_exact(v, f)
     stl = meshops.stl_bytes(v, f, header=f"swabsim phantom v{GENERATOR_VERSION}")
@@ -478,17 +569,22 @@ def generate_phantom(params: PhantomParams | dict | None = None, name: str = "ph
         "side": p.side,
         "medial_direction": [0.0, 1.0 if mirror else -1.0, 0.0],
         "frame": "clinical: origin nostril centre, +x posterior parallel to the palate, +z superior, "
-                 "+y patient right (y = z cross x)",
+        "+y patient right (y = z cross x)",
         "nostril": ell(nostril),
         "target": ell(target),
         "palate_plane": {"point": pt(meta["palate_plane"]["point"]), "normal": [0.0, 0.0, 1.0]},
-        "septum_plane": {"point": pt(meta["septum_plane"]["point"]), "normal": vec(meta["septum_plane"]["normal"])},
+        "septum_plane": {
+            "point": pt(meta["septum_plane"]["point"]),
+            "normal": vec(meta["septum_plane"]["normal"]),
+        },
         "columella": pt(meta["columella"]),
         "ala": pt(meta["ala"]),
         "other_nostril": ell(_other_nostril(pa)),
         "reached": {"rule": "tip within tolerance_m of the target patch", "tolerance_m": 0.002},
-        "dimensions": {k: float(val) * s if k.endswith("_m") else (float(val) * s * s if k.endswith("_m2") else val)
-                       for k, val in dims.items()},
+        "dimensions": {
+            k: float(val) * s if k.endswith("_m") else (float(val) * s * s if k.endswith("_m2") else val)
+            for k, val in dims.items()
+        },
         "params": p.model_dump(mode="json"),
         "outlets": [],
         "tissue": {"options": TissueOptions().key()},
@@ -513,7 +609,9 @@ def _float32_exact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def _other_nostril(pa: _Passage) -> dict:
     p = pa.p
     cy = 2 * pa.y_midline
-    return _ellipse_dict([0, cy, 0], [1, 0, 0], [[0, 0, 1], [0, 1, 0]], [p.nostril_height / 2, p.nostril_width / 2])
+    return _ellipse_dict(
+        [0, cy, 0], [1, 0, 0], [[0, 0, 1], [0, 1, 0]], [p.nostril_height / 2, p.nostril_width / 2]
+    )
 
 
 def _dimensions(pa: _Passage) -> dict:
@@ -522,7 +620,6 @@ def _dimensions(pa: _Passage) -> dict:
     xs = np.linspace(p.vestibule_depth - 3 * MM, p.valve_x + 5 * MM, 41)
     areas = np.array([pa.nominal_area(x) for x in xs])
     i = int(np.argmin(areas))
-    centre, u, v, a, b = _turbinate_placement(_turbinates(p)[0], p.turbinate_swelling)
     return {
         "nostril_to_posterior_wall_m": float(_np_surface_x(pa, 0.0, 0.0)),
         "valve_x_m": float(xs[i]),

@@ -8,7 +8,7 @@ import functools
 from .analytic import analytic_anatomies
 from .base import Anatomy
 
-__all__ = ["get_anatomy", "list_anatomies", "UnknownAnatomyError"]
+__all__ = ["UnknownAnatomyError", "get_anatomy", "list_anatomies"]
 
 
 class UnknownAnatomyError(KeyError):

@@ -29,6 +29,7 @@ the clamped point: positive, continuous, and never a contact for a swab thinner 
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 
@@ -37,7 +38,7 @@ from scipy import ndimage
 
 from . import meshops
 
-__all__ = ["SDF_VERSION", "GridSpec", "build_sdf", "GridField"]
+__all__ = ["SDF_VERSION", "GridField", "GridSpec", "build_sdf"]
 
 log = logging.getLogger(__name__)
 
@@ -48,13 +49,20 @@ SDF_VERSION = 1  # bump when the build algorithm changes (part of the cache key)
 class GridSpec(dict):
     """Build parameters (a dict, so that it goes into the cache key as is). Lengths in m."""
 
-    def __init__(self, voxel: float = 0.5e-3, pad: float = 3e-3, band: float = 4e-3, focus_radius: float = 8e-3):
+    def __init__(
+        self, voxel: float = 0.5e-3, pad: float = 3e-3, band: float = 4e-3, focus_radius: float = 8e-3
+    ):
         if not (0.1e-3 <= voxel <= 2e-3):
             raise ValueError("voxel: must be in [0.1 mm, 2 mm]")
         if pad < 1.5e-3:
             raise ValueError("pad: must be >= 1.5 mm (more than the swab radius)")
-        super().__init__(voxel=float(voxel), pad=float(pad), band=float(band), focus_radius=float(focus_radius),
-                         version=SDF_VERSION)
+        super().__init__(
+            voxel=float(voxel),
+            pad=float(pad),
+            band=float(band),
+            focus_radius=float(focus_radius),
+            version=SDF_VERSION,
+        )
 
 
 def _expand(counts):
@@ -77,9 +85,14 @@ def _shell_candidates(tri, fn, ids, origin, shape, h, column):
     if not column:
         owner, local = _expand(ext.prod(axis=1))
         e, li = ext[owner], lo[owner]
-        ijk = np.stack([li[:, 0] + local // (e[:, 1] * e[:, 2]),
-                        li[:, 1] + (local // e[:, 2]) % e[:, 1],
-                        li[:, 2] + local % e[:, 2]], axis=1)
+        ijk = np.stack(
+            [
+                li[:, 0] + local // (e[:, 1] * e[:, 2]),
+                li[:, 1] + (local // e[:, 2]) % e[:, 1],
+                li[:, 2] + local % e[:, 2],
+            ],
+            axis=1,
+        )
         return ijk, ids[owner]
     n = fn[ids]
     dom = np.argmax(np.abs(n), axis=1)
@@ -103,7 +116,11 @@ def _shell_candidates(tri, fn, ids, origin, shape, h, column):
     k0 = np.ceil((xd - half - origin[d_ax]) / h).astype(np.int64)
     span = 5  # 2 h / |n_d| <= 2 sqrt(3) h: at most 4 nodes
     kk = k0[:, None] + np.arange(span)[None, :]
-    ok = (kk * h + origin[d_ax][:, None] <= (xd + half)[:, None]) & (kk >= 0) & (kk < np.array(shape)[d_ax][:, None])
+    ok = (
+        (kk * h + origin[d_ax][:, None] <= (xd + half)[:, None])
+        & (kk >= 0)
+        & (kk < np.array(shape)[d_ax][:, None])
+    )
     sel_row, sel_col = np.nonzero(ok)
     ijk = np.empty((len(sel_row), 3), dtype=np.int64)
     rows = np.arange(len(sel_row))
@@ -130,11 +147,13 @@ def _shell(v, f, origin, shape, h, max_pairs=1_000_000):
         if len(ids_all) == 0:
             continue
         # batches of about max_pairs candidates
-        cost = np.where(column, 5 * (ext[ids_all, :].prod(axis=1) / ext[ids_all].min(axis=1)), counts[ids_all])
+        cost = np.where(
+            column, 5 * (ext[ids_all, :].prod(axis=1) / ext[ids_all].min(axis=1)), counts[ids_all]
+        )
         cum = np.cumsum(cost)
         edges = np.searchsorted(cum, np.arange(0, cum[-1] + max_pairs, max_pairs), side="left")
         edges = np.unique(np.r_[0, edges, len(ids_all)])
-        for s0, s1 in zip(edges[:-1], edges[1:]):
+        for s0, s1 in itertools.pairwise(edges):
             ijk, tid = _shell_candidates(tri, fn, ids_all[s0:s1], origin, shape, h, column)
             p = origin + h * ijk
             keep = np.abs(np.einsum("ij,ij->i", p - a_all[tid], fn[tid])) <= h  # near the plane only
@@ -202,7 +221,9 @@ def _nearest_of(pts, cand, tris):
     return np.sqrt(d2[rows, best_col]), qs, cand[rows, best_col]
 
 
-def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus: np.ndarray | None = None) -> dict:
+def build_sdf(
+    v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus: np.ndarray | None = None
+) -> dict:
     """Signed distance grid of the closed surface (v, f), positive outside it, as arrays for the
     cache: ``values`` (nx, ny, nz) float32, ``normals`` (nx, ny, nz, 3) float16, ``origin`` (3,),
     ``spacing`` (1,), ``stats`` (7,).
@@ -297,8 +318,9 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus:
         keep = relevant[near_tri.reshape(-1)[band_ids]]
         skipped = band_ids[~keep]
         values[skipped] = region_sign[flat_labels[skipped]] * d_prop[inband][~keep]
-        normals[skipped] = ((region_sign[flat_labels[skipped]] / d_prop[inband][~keep])[:, None]
-                            * (p_prop[inband][~keep] - q_prop[inband][~keep]))
+        normals[skipped] = (region_sign[flat_labels[skipped]] / d_prop[inband][~keep])[:, None] * (
+            p_prop[inband][~keep] - q_prop[inband][~keep]
+        )
         band_ids = band_ids[keep]
     del q_prop, p_prop, d_prop, near_sid
     neighbours = [(ax, st) for ax in range(3) for st in (1, -1)]
@@ -319,14 +341,14 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus:
         new_best = np.empty(len(band_ids), dtype=np.int32)
         todo = np.ones(len(band_ids), dtype=bool)
         for c0 in range(0, len(band_ids), chunk):
-            ids = band_ids[c0:c0 + chunk]
-            ijk = ijk_band[c0:c0 + chunk]
+            ids = band_ids[c0 : c0 + chunk]
+            ijk = ijk_band[c0 : c0 + chunk]
             cols = [source[ids]] + [source[neighbour_ids(ids, ijk, ax, st)] for ax, st in neighbours]
             cand = np.stack(cols, axis=1).astype(np.int64)
             if sweep > 0:  # nodes whose neighbours all agree with them have nothing new to try
                 same = (cand == cand[:, :1]).all(axis=1)
-                todo[c0:c0 + chunk] = ~same
-                new_best[c0:c0 + chunk] = cand[:, 0]
+                todo[c0 : c0 + chunk] = ~same
+                new_best[c0 : c0 + chunk] = cand[:, 0]
                 ids, cand = ids[~same], cand[~same]
                 if len(ids) == 0:
                     continue
@@ -344,7 +366,9 @@ def build_sdf(v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus:
         if len(band_ids) == 0:
             break
     t3 = time.perf_counter()
-    stats = np.array([t1 - t0, t2 - t1, t3 - t2, t3 - t0, float(len(s_node)), float(band_count), float(n_lab)])
+    stats = np.array(
+        [t1 - t0, t2 - t1, t3 - t2, t3 - t0, float(len(s_node)), float(band_count), float(n_lab)]
+    )
     log.info("sdf grid %s built in %.1f s (%d shell nodes)", shape, t3 - t0, len(s_node))
     return {
         "values": values.reshape(shape).astype(np.float32),
@@ -381,10 +405,11 @@ class GridField:
         self._inv_h = 1.0 / h
         self._origin_scaled = self.origin / h
         self._qmax = np.array(values.shape, dtype=np.float64) - 1.0 - 1e-9
-        nx, ny, nz = values.shape
+        _, ny, nz = values.shape
         self._strides_f = np.array([ny * nz, nz, 1], dtype=np.float64)
-        self._offsets = np.array([di * ny * nz + dj * nz + dk
-                                  for di in (0, 1) for dj in (0, 1) for dk in (0, 1)], dtype=np.intp)
+        self._offsets = np.array(
+            [di * ny * nz + dj * nz + dk for di in (0, 1) for dj in (0, 1) for dk in (0, 1)], dtype=np.intp
+        )
         self.values = values
 
     @property
@@ -397,7 +422,7 @@ class GridField:
         """points (P, 3) -> (distance (P,), normal (P, 3)); see the module docstring."""
         p = np.asarray(points, dtype=np.float64)
         if len(p) > self._CHUNK:
-            parts = [self._query(p[i:i + self._CHUNK]) for i in range(0, len(p), self._CHUNK)]
+            parts = [self._query(p[i : i + self._CHUNK]) for i in range(0, len(p), self._CHUNK)]
             return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
         return self._query(p)
 

@@ -28,16 +28,16 @@ from .base import Anatomy
 __all__ = [
     "NAME_PATTERN",
     "anatomies_dir",
-    "shipped_dir",
-    "mesh_anatomies",
-    "stored_names",
-    "check_new_name",
-    "save_anatomy",
-    "remove_anatomy",
-    "read_stl",
     "anatomy_from_files",
-    "tissue_of",
+    "check_new_name",
     "grid_of",
+    "mesh_anatomies",
+    "read_stl",
+    "remove_anatomy",
+    "save_anatomy",
+    "shipped_dir",
+    "stored_names",
+    "tissue_of",
 ]
 
 log = logging.getLogger(__name__)
@@ -82,8 +82,15 @@ def tissue_of(meta: dict, airway_path: Path, mesh_sha: str) -> tuple[np.ndarray,
     opts = TissueOptions(**meta.get("tissue", {}).get("options", {}))
     nostrils = [meta["nostril"]] + ([meta["other_nostril"]] if meta.get("other_nostril") else [])
     outlets = meta.get("outlets", [])
-    key = cache_key({"airway": mesh_sha, "nostrils": nostrils, "outlets": outlets, "options": opts.key(),
-                     "version": TISSUE_VERSION})
+    key = cache_key(
+        {
+            "airway": mesh_sha,
+            "nostrils": nostrils,
+            "outlets": outlets,
+            "options": opts.key(),
+            "version": TISSUE_VERSION,
+        }
+    )
 
     def compute():
         v, f = read_stl(airway_path)
@@ -128,8 +135,9 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
 
         return ExactField(*tissue(), screen=anatomy.field("grid"))
 
-    anatomy = Anatomy(meta["name"], meta, {"grid": grid, "exact": exact}, default_field="grid",
-                      mesh_path=str(airway_path))
+    anatomy = Anatomy(
+        meta["name"], meta, {"grid": grid, "exact": exact}, default_field="grid", mesh_path=str(airway_path)
+    )
     return anatomy
 
 
@@ -157,9 +165,14 @@ def stored_names() -> list[str]:
     root = anatomies_dir()
     if not root.is_dir():
         return []
-    return sorted(p.name for p in root.iterdir()
-                  if p.is_dir() and re.match(NAME_PATTERN, p.name) and (p / "anatomy.json").is_file()
-                  and (p / "airway.stl").is_file())
+    return sorted(
+        p.name
+        for p in root.iterdir()
+        if p.is_dir()
+        and re.match(NAME_PATTERN, p.name)
+        and (p / "anatomy.json").is_file()
+        and (p / "airway.stl").is_file()
+    )
 
 
 def _stored(name: str):
@@ -186,8 +199,10 @@ def check_new_name(name: str, overwrite: bool = False) -> None:
     from .analytic import analytic_anatomies
 
     if not isinstance(name, str) or not re.match(NAME_PATTERN, name):
-        raise ValueError(f"name: {name!r} must start with a letter and use only letters, digits, '_', '.', '-' "
-                         "(at most 64 characters)")
+        raise ValueError(
+            f"name: {name!r} must start with a letter and use only letters, digits, '_', '.', '-' "
+            "(at most 64 characters)"
+        )
     if name in _SHIPPED or name in analytic_anatomies():
         raise ValueError(f"name: {name!r} is a built-in anatomy; choose another name")
     if not overwrite and (anatomies_dir() / name).exists():

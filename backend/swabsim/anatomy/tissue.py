@@ -35,8 +35,13 @@ class TissueOptions:
     ring_points: int = 96
 
     def key(self) -> dict:
-        return {"margin": self.margin, "nostril_inset": self.nostril_inset, "bore_length": self.bore_length,
-                "outlet_inset": self.outlet_inset, "ring_points": self.ring_points}
+        return {
+            "margin": self.margin,
+            "nostril_inset": self.nostril_inset,
+            "bore_length": self.bore_length,
+            "outlet_inset": self.outlet_inset,
+            "ring_points": self.ring_points,
+        }
 
 
 def ellipse_ring(ell: dict, n: int) -> np.ndarray:
@@ -87,8 +92,14 @@ def derive_tissue(
         ring = ellipse_ring(ell, opt.ring_points)
         cutters.append(_prism(ring, -np.asarray(ell["normal"], float), opt.nostril_inset, opt.bore_length))
     for out in outlets or []:
-        cutters.append(_prism(np.asarray(out["ring"], float), np.asarray(out["outward"], float),
-                              opt.outlet_inset, opt.margin + opt.bore_length))
+        cutters.append(
+            _prism(
+                np.asarray(out["ring"], float),
+                np.asarray(out["outward"], float),
+                opt.outlet_inset,
+                opt.margin + opt.bore_length,
+            )
+        )
     tissue = meshops.boolean(head, cutters, "subtract")
     pieces = tissue.decompose()
     if not pieces:
@@ -100,7 +111,7 @@ def derive_tissue(
     v, f = meshops.canonical(v, f)
     report = {
         "tissue_volume_m3": float(vols[keep]),
-        "tissue_faces": int(len(f)),
+        "tissue_faces": len(f),
         "dropped_tissue_pieces": len(dropped),
         "dropped_tissue_volume_m3": float(sum(dropped)),
         "genus": int(pieces[keep].genus()),

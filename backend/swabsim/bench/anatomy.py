@@ -14,7 +14,7 @@ import time
 
 from . import row
 
-__all__ = ["sdf_build_s", "clearance_query_ms"]
+__all__ = ["clearance_query_ms", "sdf_build_s"]
 
 
 @row("sdf_build_s", unit="s", goal=60.0)
@@ -30,13 +30,24 @@ def sdf_build_s(quick: bool) -> dict:
     voxel = 1e-3 if quick else float(meta["grid"]["voxel_m"])
     t0 = time.perf_counter()
     v, f = read_stl(folder / "phantom.stl")
-    tv, tf, _ = derive_tissue(v, f, [meta["nostril"], meta["other_nostril"]], meta.get("outlets", []),
-                              TissueOptions(**meta["tissue"]["options"]))
+    tv, tf, _ = derive_tissue(
+        v,
+        f,
+        [meta["nostril"], meta["other_nostril"]],
+        meta.get("outlets", []),
+        TissueOptions(**meta["tissue"]["options"]),
+    )
     t1 = time.perf_counter()
     arrays = build_sdf(tv, tf, GridSpec(voxel=voxel), focus=v)
     t2 = time.perf_counter()
-    return {"value": t2 - t0, "tissue_s": round(t1 - t0, 3), "grid_s": round(t2 - t1, 3), "voxel_m": voxel,
-            "grid_shape": list(arrays["values"].shape), "tissue_faces": int(len(tf))}
+    return {
+        "value": t2 - t0,
+        "tissue_s": round(t1 - t0, 3),
+        "grid_s": round(t2 - t1, 3),
+        "voxel_m": voxel,
+        "grid_shape": list(arrays["values"].shape),
+        "tissue_faces": len(tf),
+    }
 
 
 @row("clearance_query_ms", unit="ms", goal=10.0)
@@ -61,5 +72,10 @@ def clearance_query_ms(quick: bool) -> dict:
         times.append((time.perf_counter() - t0) * 1e3)
         feasible += out["feasible"]
     times.sort()
-    return {"value": statistics.median(times), "p95_ms": times[int(0.95 * (len(times) - 1))], "max_ms": times[-1],
-            "lines": n, "feasible_lines": feasible}
+    return {
+        "value": statistics.median(times),
+        "p95_ms": times[int(0.95 * (len(times) - 1))],
+        "max_ms": times[-1],
+        "lines": n,
+        "feasible_lines": feasible,
+    }

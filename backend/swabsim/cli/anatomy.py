@@ -30,28 +30,48 @@ def register(sub) -> None:
     q.set_defaults(func=_show)
 
     q = asub.add_parser("build", help="generate and store a variant of the parametric phantom")
-    q.add_argument("--params", required=True, metavar="JSON",
-                   help="phantom parameters (metres) as JSON text or a JSON file, e.g. '{\"septal_deviation\": 0.003}'")
+    q.add_argument(
+        "--params",
+        required=True,
+        metavar="JSON",
+        help="phantom parameters (metres) as JSON text or a JSON file, e.g. '{\"septal_deviation\": 0.003}'",
+    )
     q.add_argument("--name", required=True, help="name of the new anatomy")
     q.add_argument("--overwrite", action="store_true", help="replace a stored anatomy of that name")
-    q.add_argument("--no-fields", action="store_true", help="do not build the collision grid now (lazily later)")
+    q.add_argument(
+        "--no-fields", action="store_true", help="do not build the collision grid now (lazily later)"
+    )
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=_build)
 
     q = asub.add_parser("import", help="import an airway surface mesh (STL, OBJ, PLY)")
     q.add_argument("file", help="the airway surface (the air, not the tissue)")
     q.add_argument("--name", required=True, help="name of the new anatomy")
-    q.add_argument("--units", choices=["mm", "cm", "m"], default=None,
-                   help="units of the file's coordinates (default: guessed from the size, and recorded)")
+    q.add_argument(
+        "--units",
+        choices=["mm", "cm", "m"],
+        default=None,
+        help="units of the file's coordinates (default: guessed from the size, and recorded)",
+    )
     q.add_argument("--scale", type=float, default=1.0, help="extra scale factor after the units (default 1)")
-    q.add_argument("--landmarks", default=None, metavar="JSON",
-                   help="landmark overrides (JSON text or file) in the file's coordinates and units: nostril, "
-                        "other_nostril, target, palate_plane, septum_plane, columella, ala")
-    q.add_argument("--side", choices=["right", "left"], default="right", help="modelled nostril (default right)")
-    q.add_argument("--keep-largest", action="store_true", help="keep only the largest piece of a multi-piece mesh")
+    q.add_argument(
+        "--landmarks",
+        default=None,
+        metavar="JSON",
+        help="landmark overrides (JSON text or file) in the file's coordinates and units: nostril, "
+        "other_nostril, target, palate_plane, septum_plane, columella, ala",
+    )
+    q.add_argument(
+        "--side", choices=["right", "left"], default="right", help="modelled nostril (default right)"
+    )
+    q.add_argument(
+        "--keep-largest", action="store_true", help="keep only the largest piece of a multi-piece mesh"
+    )
     q.add_argument("--voxel-mm", type=float, default=0.5, help="collision grid voxel, mm (default 0.5)")
     q.add_argument("--overwrite", action="store_true", help="replace a stored anatomy of that name")
-    q.add_argument("--no-fields", action="store_true", help="do not build the collision grid now (lazily later)")
+    q.add_argument(
+        "--no-fields", action="store_true", help="do not build the collision grid now (lazily later)"
+    )
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=_import)
 
@@ -64,8 +84,13 @@ def register(sub) -> None:
     c.add_argument("--start", required=True, metavar="X,Y,Z", help="tip start point, m")
     c.add_argument("--end", required=True, metavar="X,Y,Z", help="end point (on the target), m")
     c.add_argument("--radius", type=float, default=1e-3, help="swab radius, m (default 0.001)")
-    c.add_argument("--stop-short", type=float, default=None, metavar="M",
-                   help="stop this far before end (default: the anatomy's reached tolerance, 0.002)")
+    c.add_argument(
+        "--stop-short",
+        type=float,
+        default=None,
+        metavar="M",
+        help="stop this far before end (default: the anatomy's reached tolerance, 0.002)",
+    )
     c.add_argument("--json", action="store_true", help="print JSON")
     c.set_defaults(func=_clearance)
 
@@ -86,12 +111,19 @@ def _list(args) -> int:
     for n in list_anatomies():
         try:
             a = _get(n)
-        except Exception as exc:  # a broken stored anatomy must not hide the others
+        except Exception as exc:  # noqa: BLE001 - a broken stored anatomy must not hide the others
             rows.append({"name": n, "kind": "unreadable", "provenance": str(exc)})
             continue
-        rows.append({"name": n, "kind": a.metadata.get("kind", "analytic"), "side": a.metadata.get("side"),
-                     "fields": a.field_kinds, "has_mesh": a.mesh_path is not None,
-                     "provenance": a.metadata.get("provenance")})
+        rows.append(
+            {
+                "name": n,
+                "kind": a.metadata.get("kind", "analytic"),
+                "side": a.metadata.get("side"),
+                "fields": a.field_kinds,
+                "has_mesh": a.mesh_path is not None,
+                "provenance": a.metadata.get("provenance"),
+            }
+        )
     text = "\n".join(f"{r['name']:24s} {r['kind']:10s} {r.get('provenance') or ''}" for r in rows)
     emit({"anatomies": rows}, args.json, text)
     return 0
@@ -106,8 +138,10 @@ def _show(args) -> int:
 
 def _result(res, as_json: bool) -> None:
     out = {"name": res.name, "path": str(res.path), "report": res.report, "metadata": res.metadata}
-    text = (f"stored {res.name!r} in {res.path}\n"
-            f"nostril centre (input frame origin) -> target centre {res.metadata['target']['center']}")
+    text = (
+        f"stored {res.name!r} in {res.path}\n"
+        f"nostril centre (input frame origin) -> target centre {res.metadata['target']['center']}"
+    )
     emit(out, as_json, text)
 
 
@@ -115,7 +149,9 @@ def _build(args) -> int:
     from ..anatomy.importer import ImportRefused, build_phantom
 
     try:
-        res = build_phantom(args.params, name=args.name, overwrite=args.overwrite, build_fields=not args.no_fields)
+        res = build_phantom(
+            args.params, name=args.name, overwrite=args.overwrite, build_fields=not args.no_fields
+        )
     except ImportRefused as exc:
         raise CLIError(str(exc)) from None
     _result(res, args.json)
@@ -130,9 +166,18 @@ def _import(args) -> int:
     if not Path(args.file).is_file():
         raise CLIError(f"file: {args.file} does not exist")
     try:
-        res = import_mesh(args.file, name=args.name, units=args.units, scale=args.scale, landmarks=args.landmarks,
-                          side=args.side, keep_largest=args.keep_largest, overwrite=args.overwrite,
-                          voxel=args.voxel_mm * 1e-3, build_fields=not args.no_fields)
+        res = import_mesh(
+            args.file,
+            name=args.name,
+            units=args.units,
+            scale=args.scale,
+            landmarks=args.landmarks,
+            side=args.side,
+            keep_largest=args.keep_largest,
+            overwrite=args.overwrite,
+            voxel=args.voxel_mm * 1e-3,
+            build_fields=not args.no_fields,
+        )
     except ImportRefused as exc:
         raise CLIError(str(exc)) from None
     _result(res, args.json)
@@ -163,7 +208,9 @@ def _clearance(args) -> int:
     a = _get(args.anatomy)
     out = clearance(a, start, end, radius=args.radius, stop_short=args.stop_short)
     verdict = "clear" if out["feasible"] else "collides"
-    text = (f"{verdict}: clearance {out['clearance_m'] * 1e3:+.3f} mm at {out['closest_at_m'] * 1e3:.1f} mm along "
-            f"the line ({out['method']}, {out['time_ms']:.1f} ms)")
+    text = (
+        f"{verdict}: clearance {out['clearance_m'] * 1e3:+.3f} mm at {out['closest_at_m'] * 1e3:.1f} mm along "
+        f"the line ({out['method']}, {out['time_ms']:.1f} ms)"
+    )
     emit(out, args.json, text)
     return 0
