@@ -7,9 +7,11 @@ import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..results import ArtifactIntegrityError
 
@@ -17,6 +19,7 @@ __all__ = ["FieldError", "install_error_handlers", "format_errors"]
 
 log = logging.getLogger(__name__)
 
+_PARSE_ERROR = "There was an error parsing the body"  # fastapi.routing's text for an undecodable body
 _LIMIT_KEYS = ("ge", "gt", "le", "lt", "min_length", "max_length", "pattern", "expected")
 
 
@@ -81,6 +84,16 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(FieldError)
     async def _field_error(_request: Request, exc: FieldError):
         return _response([{"loc": exc.loc, "msg": exc.message, "type": exc.type}])
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        # FastAPI answers 400 "There was an error parsing the body" (undocumented, no message) for a
+        # JSON body that is not UTF-8; make it the documented 422 that says what is wrong
+        cause = exc.__cause__
+        if exc.status_code == 400 and cause is not None and exc.detail == _PARSE_ERROR:
+            msg = f"body: not valid JSON ({type(cause).__name__}: {str(cause)[:200]})"
+            return _response([{"loc": ["body"], "msg": msg, "type": "json_invalid"}])
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(ArtifactIntegrityError)
     async def _integrity(_request: Request, exc: ArtifactIntegrityError):
