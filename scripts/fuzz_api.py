@@ -1,0 +1,226 @@
+#!/usr/bin/env python3
+"""API fuzzing with schemathesis against the app's own OpenAPI schema: every operation, positive
+and negative generation, on the in-process ASGI app (default) or a live server (``--url``).
+
+The app under test has a bearer token configured (sent with every generated request), no reachable
+Dask scheduler (so nothing queued ever runs), and a store seeded with a succeeded ``simulate`` and
+a succeeded ``sweep`` (run in-process), so that besides random ids (404) the result routes are also
+fuzzed on real results, and the anatomy routes on real anatomies.
+
+Checks on every response: no status >= 500 (``/ready``'s documented 503 without workers excepted),
+the status code is documented, the content type and headers are the documented ones, and the body
+conforms to the response schema. Prints one JSON document (requests per operation, failures).
+
+    .venv/bin/python scripts/fuzz_api.py                   # 60 examples per operation and mode
+    .venv/bin/python scripts/fuzz_api.py --examples 300 --seed 2
+
+The bounded version in the suite is ``tests/reliability/test_api_fuzz.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import secrets
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+__all__ = ["make_app", "fuzz", "CHECK_NAMES"]
+
+#: the response checks (schemathesis's names); request-side checks (positive data accepted /
+#: negative data rejected) are left out: the job models' cross-field rules (an ``end`` or both
+#: angles, lines on the ellipses) and the open reads cannot be expressed in OpenAPI
+CHECK_NAMES = (
+    "not_a_server_error",
+    "status_code_conformance",
+    "content_type_conformance",
+    "response_headers_conformance",
+    "response_schema_conformance",
+)
+
+
+def make_app(workdir: Path, token: str):
+    """The app on a fresh store in ``workdir``, with ``token``, no reachable scheduler, and two
+    succeeded jobs; returns ``(app, {"simulate": id, "sweep": id})``."""
+    from swabsim.service import crud, db
+    from swabsim.service.core.config import load_config
+    from swabsim.service.main import create_app
+    from swabsim.service.worker import execute_job
+    from swabsim.settings import Settings
+    from swabsim.studies.params import JOB_MODELS
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from reliability_harness import BENT_TUBE_END
+
+    data = Path(workdir) / "data"
+    cfg = load_config(
+        Settings(data_dir=data),
+        database_url=f"sqlite:///{data / 'swabsim.db'}",
+        dask_scheduler=None,
+        api_token=token,
+    )
+    db.migrate(cfg.database_url)
+    engine = db.get_engine(cfg.database_url)
+    seeded = {}
+    for kind, body in (
+        (
+            "simulate",
+            {"anatomy": "bent_tube", "start": [0, 0, 0], "end": BENT_TUBE_END, "force": 0.05, "time_limit": 0.1},
+        ),
+        ("sweep", {"anatomy": "bent_tube", "samples": 6, "time_limit": 0.1, "bins": 2, "nodes": 11, "seed": 1}),
+    ):
+        params = JOB_MODELS[kind].model_validate(body).model_dump(mode="json")
+        row = crud.create_job(engine, kind, params)
+        assert execute_job(row["id"], cfg.database_url, str(cfg.results_dir)) == "succeeded"
+        seeded[kind] = row["id"]
+    # a scheduler address nothing listens on: jobs are stored and stay queued
+    return create_app(cfg, scheduler="tcp://127.0.0.1:9"), seeded
+
+
+def _checks():
+    from schemathesis.checks import load_all_checks
+    from schemathesis.specs.openapi import checks as oc
+    import schemathesis.checks as core
+
+    load_all_checks()
+    out = []
+    for name in CHECK_NAMES:
+        out.append(getattr(core, name, None) or getattr(oc, name))
+    return out
+
+
+def fuzz(
+    app=None,
+    url: str | None = None,
+    token: str | None = None,
+    seeded: dict | None = None,
+    examples: int = 60,
+    fixed_examples: int | None = None,
+    seed: int = 0,
+    log=print,
+) -> dict:
+    """Run every operation ``examples`` times per generation mode (positive, negative), plus
+    ``fixed_examples`` (default ``examples // 2``) positive examples on the seeded jobs and the
+    analytic anatomies. Returns ``{"requests", "per_operation", "failures", "status_counts", ...}``."""
+    import hypothesis
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+    from schemathesis import GenerationMode
+
+    if app is not None:
+        schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    else:
+        schema = schemathesis.openapi.from_url(f"{url}/openapi.json")
+    checks = _checks()
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    fixed_examples = examples // 2 if fixed_examples is None else fixed_examples
+    seeded = seeded or {}
+    ops = [r.ok() for r in schema.get_all_operations()]
+    per_op: dict[str, int] = collections.Counter()
+    status_counts: dict[str, int] = collections.Counter()
+    failures: list[dict] = []
+    seen_failures: set[str] = set()
+
+    def variants(op):
+        """(label, mode, fixed path parameters, example count)"""
+        yield "positive", GenerationMode.POSITIVE, None, examples
+        yield "negative", GenerationMode.NEGATIVE, None, examples
+        if not fixed_examples:
+            return
+        names = {p.name for p in op.path_parameters}
+        if "job_id" in names:
+            for kind, jid in seeded.items():
+                fixed = {"job_id": jid}
+                if "name" in names:
+                    fixed["name"] = "trace.json" if op.path.endswith("/files/{name}") else "success_rate"
+                yield f"positive job={kind}", GenerationMode.POSITIVE, fixed, fixed_examples
+        elif "name" in names and op.path.startswith("/api/v1/anatomies/"):
+            for anatomy in ("bent_tube", "halfspace", "narrow_tube"):
+                yield f"positive anatomy={anatomy}", GenerationMode.POSITIVE, {"name": anatomy}, fixed_examples
+
+    t0 = time.perf_counter()
+    for op in ops:
+        label_op = f"{op.method.upper()} {op.path}"
+        for label, mode, fixed, n in variants(op):
+            count = [0]
+
+            @hypothesis.seed(seed)
+            @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+            @given(case=op.as_strategy(generation_mode=mode, path_parameters=fixed))
+            def run_case(case):
+                count[0] += 1
+                try:
+                    response = case.call(headers=headers, timeout=60)
+                except Exception as exc:  # the transport itself failed (an app exception in-process)
+                    key = f"{label_op} transport {type(exc).__name__}"
+                    if key not in seen_failures:
+                        seen_failures.add(key)
+                        failures.append({"operation": label_op, "variant": label, "failure": repr(exc)[:1500]})
+                    return
+                if op.path == "/ready" and response.status_code == 503:
+                    status_counts["503 /ready"] += 1
+                    return  # documented: no worker is connected
+                status_counts[str(response.status_code)] += 1
+                try:
+                    case.validate_response(response, checks=checks, headers=headers)
+                except BaseException as exc:  # schemathesis raises a FailureGroup (BaseExceptionGroup)
+                    if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+                        raise
+                    text = str(exc)
+                    key = f"{label_op} {text.splitlines()[2] if len(text.splitlines()) > 2 else text[:80]}"
+                    if key not in seen_failures:
+                        seen_failures.add(key)
+                        failures.append({"operation": label_op, "variant": label, "failure": text[:2500]})
+
+            t1 = time.perf_counter()
+            run_case()
+            per_op[f"{label_op} [{label}]"] = count[0]
+            log(f"{label_op:55s} {label:28s} {count[0]:4d} requests {time.perf_counter() - t1:6.2f} s")
+    return {
+        "operations": len(ops),
+        "requests": sum(per_op.values()),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "per_operation": dict(per_op),
+        "status_counts": dict(sorted(status_counts.items())),
+        "server_errors": sum(v for k, v in status_counts.items() if k.startswith("5") and k != "503 /ready"),
+        "failures": failures,
+        "checks": list(CHECK_NAMES),
+        "seed": seed,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--examples", type=int, default=60, help="per operation and generation mode")
+    ap.add_argument("--fixed-examples", type=int, default=None, help="per seeded job / anatomy")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--url", default=None, help="a live server instead of the in-process app")
+    ap.add_argument("--token", default=None, help="its SWABSIM_API_TOKEN (with --url)")
+    args = ap.parse_args(argv)
+    logf = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    if args.url:
+        rep = fuzz(url=args.url, token=args.token, examples=args.examples, fixed_examples=0, seed=args.seed, log=logf)
+    else:
+        workdir = Path(tempfile.mkdtemp(prefix="swabsim-fuzz-"))
+        os.environ.setdefault("SWABSIM_DATA_DIR", str(workdir / "data"))
+        token = secrets.token_urlsafe(32)
+        app, seeded = make_app(workdir, token)
+        rep = fuzz(
+            app,
+            token=token,
+            seeded=seeded,
+            examples=args.examples,
+            fixed_examples=args.fixed_examples,
+            seed=args.seed,
+            log=logf,
+        )
+    print(json.dumps(rep, indent=1))
+    return 0 if not rep["failures"] and rep["server_errors"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
