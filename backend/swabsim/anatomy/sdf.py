@@ -43,7 +43,7 @@ __all__ = ["SDF_VERSION", "GridField", "GridSpec", "build_sdf"]
 log = logging.getLogger(__name__)
 
 SWEEPS = 2
-SDF_VERSION = 1  # bump when the build algorithm changes (part of the cache key)
+SDF_VERSION = 2  # bump when the build algorithm changes (part of the cache key)
 
 
 class GridSpec(dict):
