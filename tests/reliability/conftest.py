@@ -2,7 +2,8 @@
 
 The harness and the full-length runs live in ``scripts/`` (``fault_injection.py``, ``load_test.py``,
 ``fuzz_api.py``, ``reliability_harness.py``); these tests import them and run bounded versions.
-Tests marked ``benchmark`` (the full-length runs) are skipped unless selected with ``-m benchmark``.
+Tests marked ``benchmark`` (the full-length runs) are deselected by pyproject's ``-m 'not benchmark'``;
+run them with ``pytest tests/reliability -m benchmark``.
 """
 
 from __future__ import annotations
@@ -15,15 +16,6 @@ import pytest
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
-
-
-def pytest_collection_modifyitems(config, items):
-    if "benchmark" in (config.getoption("-m") or ""):
-        return
-    skip = pytest.mark.skip(reason="full-length run: select with -m benchmark (figures in docs/reliability.md)")
-    for item in items:
-        if "benchmark" in item.keywords and "tests/reliability" in str(item.fspath).replace("\\", "/"):
-            item.add_marker(skip)
 
 
 @pytest.fixture
