@@ -45,3 +45,41 @@ def test_undecodable_json_body_is_a_422_with_a_message(offline_app):
     r = c.post("/api/v1/jobs/simulate", json={}, headers={"Authorization": "Bearer nope"})
     assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
     assert c.get("/api/v1/jobs/0123").status_code == 404
+
+
+def _binary_stl(tris) -> bytes:
+    import struct
+
+    import numpy as np
+
+    tris = np.asarray(tris, np.float32).reshape(-1, 3, 3)
+    out = bytearray(b"swabsim test".ljust(80, b" ")) + struct.pack("<I", len(tris))
+    for t in tris:
+        out += struct.pack("<3f", 0, 0, 0) + t.astype("<f4").tobytes() + b"\x00\x00"
+    return bytes(out)
+
+
+def test_mesh_of_the_wrong_scale_is_refused_at_upload(offline_app):
+    """Found by the bad-upload corpus (test_bad_uploads): a valid mesh of an absurd size (a 5 cm box
+    declared in mm, a 5000-unit box, scale 1000) was queued (202) and only its import job failed; the
+    import's units rule now runs at upload, so it is a 422 naming ``units`` and nothing is stored."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.02, 0.03, 0.05))
+    huge = trimesh.creation.box(extents=(5000, 5000, 5000))
+    c = offline_app
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    for params, data, words in (
+        ({"units": "mm"}, _binary_stl(box.vertices[box.faces]), "absurd size"),
+        ({"units": "m", "scale": 1000}, _binary_stl(box.vertices[box.faces]), "absurd size"),
+        ({}, _binary_stl(huge.vertices[huge.faces]), "no nasal airway"),
+    ):
+        r = c.post("/api/v1/anatomies", params={"name": "scaled", **params}, content=data, headers=auth)
+        assert r.status_code == 422, (params, r.status_code, r.text)
+        body = r.json()
+        assert body["message"].startswith("units:") and words in body["message"], body
+        assert body["detail"][0]["loc"] == ["query", "units"]
+    assert c.get("/api/v1/jobs").json()["total"] == 0
+    # the same box in its real units is accepted and queued
+    r = c.post("/api/v1/anatomies", params={"name": "scaled"}, content=_binary_stl(box.vertices[box.faces]), headers=auth)
+    assert r.status_code == 202 and r.json()["kind"] == "import", r.text

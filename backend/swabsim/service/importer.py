@@ -123,18 +123,32 @@ def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
             raise UploadRefused("file", "not a PLY mesh (it does not start with 'ply')")
 
 
-def validate_surface(path: Path, max_bytes: int) -> None:
+def validate_surface(path: Path, max_bytes: int, units: str | None = None, scale: float = 1.0) -> None:
     """The anatomy package's reader and checks (steps 1-2 of the import: a readable triangle mesh,
-    under the face limit, finite coordinates), so such problems are refused at upload."""
+    under the face limit, finite coordinates) and its units rule (the size after ``units`` and
+    ``scale``, or the guessed units, must be that of a nasal airway), so that such problems are
+    refused at upload instead of failing the import job later."""
     try:
         from ..anatomy.importer import ImportRefused, read_surface
     except ImportError:  # pragma: no cover - this build has no import pipeline
         return
     try:
-        read_surface(path, max_bytes=max_bytes)
+        surf = read_surface(path, max_bytes=max_bytes)
+        _check_size(surf, units, scale)
     except ImportRefused as exc:
         field, _, msg = str(exc).partition(": ")
         raise UploadRefused(field if msg and " " not in field else "file", msg or str(exc)) from None
+
+
+def _check_size(surf, units: str | None, scale: float) -> None:
+    """The import's own units and size rule (step 3), on the vertices the faces use."""
+    try:
+        from ..anatomy.importer import _units_factor
+    except ImportError:  # pragma: no cover - an anatomy package without the rule
+        return
+    import numpy as np
+
+    _units_factor(surf.vertices[np.unique(surf.faces)], units, scale)
 
 
 def check_stl_vertices(path: Path) -> None:

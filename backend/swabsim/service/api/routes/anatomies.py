@@ -310,14 +310,15 @@ async def upload_anatomy(
         if format == "stl":
             await run_in_threadpool(check_stl_vertices, Path(tmp))
         os.replace(tmp, dest)
-        await run_in_threadpool(validate_surface, dest, config.max_upload_bytes)
+        await run_in_threadpool(validate_surface, dest, config.max_upload_bytes, units, scale)
     except UploadRefused as exc:
         import shutil
 
         shutil.rmtree(folder, ignore_errors=True)
         if exc.status == 413:
             raise HTTPException(413, detail=str(exc)) from None
-        raise FieldError(("body", exc.field), str(exc)) from None
+        where = "query" if exc.field in ("units", "scale", "landmarks") else "body"
+        raise FieldError((where, exc.field), str(exc)) from None
     except BaseException:
         import shutil
 
