@@ -602,7 +602,12 @@ def import_mesh(
     ``landmarks``: overrides (a dict, JSON text or a JSON file path) in the file's coordinates and
     units. Raises :class:`ImportRefused` (a ValueError) and stores nothing on any problem."""
     check_new_name(name, overwrite)
-    surf = read_surface(path, max_bytes=max_bytes, reader_options=reader_options)
+    surf = read_surface(path, max_bytes=max_bytes, reader_options={"side": side, **(reader_options or {})})
+    # a label-volume reader estimates the landmarks on the volume (swabsim.anatomy.volume_landmarks);
+    # a --landmarks file given by the user replaces them
+    from_volume = surf.source.pop("landmarks", None)
+    if landmarks is None and from_volume:
+        landmarks = from_volume
     return import_surface(
         surf,
         name,
@@ -646,3 +651,7 @@ def build_phantom(params, name: str, overwrite: bool = False, build_fields: bool
     fields = _prepare_fields(meta, ph.stl, build_fields)
     path = save_anatomy(name, ph.stl, meta, overwrite=overwrite)
     return ImportResult(name, path, meta, {"changed": changed, **fields, "total_s": time.perf_counter() - t0})
+
+
+# the label-volume readers (.nii, .nii.gz, .nrrd) register themselves
+from . import volume as _volume  # noqa: E402,F401

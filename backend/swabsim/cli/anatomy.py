@@ -44,7 +44,7 @@ def register(sub) -> None:
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=_build)
 
-    q = asub.add_parser("import", help="import an airway surface mesh (STL, OBJ, PLY)")
+    q = asub.add_parser("import", help="import an airway surface mesh (STL, OBJ, PLY) or label volume (NIfTI, NRRD)")
     q.add_argument("file", help="the airway surface (the air, not the tissue)")
     q.add_argument("--name", required=True, help="name of the new anatomy")
     q.add_argument(
@@ -68,6 +68,11 @@ def register(sub) -> None:
         "--keep-largest", action="store_true", help="keep only the largest piece of a multi-piece mesh"
     )
     q.add_argument("--voxel-mm", type=float, default=0.5, help="collision grid voxel, mm (default 0.5)")
+    q.add_argument(
+        "--label",
+        default="1",
+        help="label volumes (.nii, .nii.gz, .nrrd): the airway's label N, or 'all' for every non-zero voxel (default 1)",
+    )
     q.add_argument("--overwrite", action="store_true", help="replace a stored anatomy of that name")
     q.add_argument(
         "--no-fields", action="store_true", help="do not build the collision grid now (lazily later)"
@@ -177,6 +182,7 @@ def _import(args) -> int:
             overwrite=args.overwrite,
             voxel=args.voxel_mm * 1e-3,
             build_fields=not args.no_fields,
+            reader_options={"label": args.label},
         )
     except ImportRefused as exc:
         raise CLIError(str(exc)) from None

@@ -1,0 +1,230 @@
+"""Landmarks of a real airway, from its label volume (after the septal leaks are closed).
+
+Everything is computed on the voxel mask in index space (left-right, front-back, up-down axes found from
+the orientation) and returned in patient LPS mm, as landmark overrides for the import pipeline:
+
+- septum plane: the valley between the two passages (:func:`swabsim.anatomy.volume.septum_midplane`);
+- sinuses: air more than ``SINUS_LATERAL_MM`` from the septum's mid-plane in front of the choanae (the
+  maxillary sinuses and lateral ethmoid cells), or more than ``SINUS_ABOVE_FLOOR_MM`` above the nasal
+  floor (frontal, upper ethmoid and sphenoid); they stay free space in the surface, but no landmark
+  uses them and the target is checked to be outside them;
+- nostrils: the openings on the underside of the vestibule: the lowest air of the anterior 35 mm, per
+  side of the septum, sectioned ``NOSTRIL_ABOVE_MM`` above its lowest voxel; the ellipse by the area
+  moments of the section; the normal points up, into the nose;
+- palate: a line through the floor (the lowest air within ``FLOOR_LATERAL_MM`` of the septum) of both
+  passages from 25 to 55 mm behind the nose tip; its normal is superior;
+- target: from the modelled passage at 40 mm depth and 6 mm above the floor, along the palate line
+  backward: the first air-to-tissue crossing behind the choanae (the posterior nasopharyngeal wall); a
+  5 x 4 mm patch whose normal is the mask's smoothed gradient (out of the wall into the air).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from .importer import ImportRefused
+
+SINUS_LATERAL_MM = 12.0
+SINUS_ABOVE_FLOOR_MM = 38.0
+NOSTRIL_ABOVE_MM = 1.5
+FLOOR_LATERAL_MM = 8.0
+TARGET_ABOVE_FLOOR_MM = 6.0
+TARGET_SEMI_AXES_MM = (5.0, 4.0)
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", choana_mm=None, sides=None):
+    """(overrides in LPS mm, report) for the mask (array axes as in the file)."""
+    from .volume import septum_midplane
+
+    lr, ap, si, tip, sgn, sp = (axes[k] for k in ("lr", "ap", "si", "tip", "ap_sign", "sp"))
+    perm = (lr, ap, si)
+    m = np.moveaxis(mask, perm, (0, 1, 2))
+    n0, n1, n2 = m.shape
+    coef, _ = septum_midplane(mask, lr, ap, si, tip, sgn, sp)
+    lr_sign = 1 if vol.ijk_to_lps[0, lr] > 0 else -1  # +1: increasing lr index is toward patient left
+    si_sign = 1 if vol.ijk_to_lps[2, si] > 0 else -1
+
+    def to_lps(p):  # p in (lr, ap, si) index space
+        q = np.zeros(3)
+        q[list(perm)] = p
+        return vol.to_lps(q)
+
+    def vec_lps(d):
+        q = np.zeros(3)
+        q[list(perm)] = d
+        return _unit(vol.ijk_to_lps[:3, :3] @ q)
+
+    ii, jj, kk = np.nonzero(m)
+    depth = (jj - tip) * sgn * sp
+    mid = coef[0] + coef[1] * jj + coef[2] * kk
+    lat_mm = (ii - mid) * sp * lr_sign  # + toward patient left
+    height = kk * si_sign * sp  # mm, + superior
+    report: dict = {}
+
+    # the floor and the palate, near the septum, from 25 to 55 mm
+    fx, fz = [], []
+    for s in (-1, 1):
+        for d0 in np.arange(25.0, 55.0, 2.0):
+            sel = (depth >= d0) & (depth < d0 + 2) & (s * lat_mm > 0) & (np.abs(lat_mm) <= FLOOR_LATERAL_MM)
+            if sel.sum() >= 5:
+                fx.append(d0 + 1.0)
+                fz.append(np.quantile(height[sel], 0.02))
+    if len(fx) < 6:
+        raise ImportRefused("palate_plane: too few floor points to fit the palate; pass it with --landmarks")
+    slope, icpt = np.polyfit(fx, fz, 1)
+    floor_at = lambda d: icpt + slope * d  # noqa: E731
+    report["palate_slope_deg"] = round(float(np.degrees(np.arctan(slope))), 2)
+
+    # choanae: where the passages meet (from the leak report if present, else the first 3 mm of
+    # slices where air crosses the mid-plane over a wide area)
+    ch = choana_mm
+    if ch is None:
+        low = height < floor_at(depth) - 10.0
+        if not (low & (depth > 30.0)).any():
+            raise ImportRefused("landmarks: no pharynx below the nasal floor (the choanae cannot be placed)")
+        ch = float(depth[low & (depth > 30.0)].min()) - 6.0
+    report["choanae_behind_tip_mm"] = float(ch)
+
+    # sinuses
+    floor_h = floor_at(depth)
+    sinus = ((np.abs(lat_mm) > SINUS_LATERAL_MM) & (depth < ch)) | (height > floor_h + SINUS_ABOVE_FLOOR_MM)
+    report["sinus_voxels"] = int(sinus.sum())
+    report["sinus_cm3"] = round(float(sinus.sum() * sp**3 / 1000.0), 2)
+    sinus_mask = np.zeros_like(m)
+    sinus_mask[ii[sinus], jj[sinus], kk[sinus]] = True
+
+    # nostrils
+    marks: dict = {}
+    nostrils = {}
+    side_of = None
+    if sides is not None:
+        side_of = np.moveaxis(sides, perm, (0, 1, 2))[ii, jj, kk]
+    for which, s in (("right", -1), ("left", 1)):
+        mine = (side_of == s) if side_of is not None else (s * lat_mm > 0)
+        sel = (depth <= 35.0) & mine & ~sinus
+        if sel.sum() < 20:
+            continue
+        kmin = np.quantile(kk[sel] * si_sign, 0.001) * si_sign
+        kcut = kmin + si_sign * NOSTRIL_ABOVE_MM / sp
+        ksl = int(round(kcut))
+        sec = m[:, :, ksl].copy()
+        jgrid = np.arange(n1)
+        dgrid = (jgrid - tip) * sgn * sp
+        sec[:, dgrid > 35.0] = False
+        ig = np.arange(n0)[:, None]
+        midk = coef[0] + coef[1] * jgrid[None, :] + coef[2] * ksl
+        if sides is not None:
+            sec &= np.moveaxis(sides, perm, (0, 1, 2))[:, :, ksl] == s
+        else:
+            sec &= (s * (ig - midk) * lr_sign) > 0
+        lab, n = ndimage.label(sec)
+        if n == 0:
+            continue
+        big = 1 + int(np.argmax(np.bincount(lab.ravel())[1:]))
+        pi, pj = np.nonzero(lab == big)
+        pts = np.stack([pi, pj], 1).astype(float)
+        c = pts.mean(0)
+        cov = np.cov((pts - c).T) + np.eye(2) / 12.0
+        lam, vec = np.linalg.eigh(cov)
+        semi = 2.0 * np.sqrt(lam) * sp
+        centre = to_lps([c[0], c[1], ksl])
+        up = vec_lps([0, 0, si_sign])
+        dirs = [vec_lps([vec[0, q], vec[1, q], 0]) for q in range(2)]
+        nostrils[which] = {
+            "center": centre.tolist(),
+            "normal": up.tolist(),
+            "semi_axes": [float(semi[1]), float(semi[0])],
+            "axes": [dirs[1].tolist(), dirs[0].tolist()],
+            "area_mm2": float(len(pts) * sp * sp),
+            "_ijk": [float(c[0]), float(c[1]), float(ksl)],
+        }
+    other = "left" if side == "right" else "right"
+    if side not in nostrils:
+        raise ImportRefused(f"nostril: no {side} nostril found in the volume; pass it with --landmarks")
+    for which in nostrils:
+        e = nostrils[which]
+        a1 = np.asarray(e["axes"][1])
+        # axes[0]: toward anterior-ish major axis; the pipeline only needs two in-plane directions
+        marks["nostril" if which == side else "other_nostril"] = {
+            "center": e["center"],
+            "normal": e["normal"],
+            "semi_axes": e["semi_axes"],
+            "axes": [e["axes"][0], a1.tolist()],
+        }
+    report["nostrils_ijk"] = {k: v["_ijk"] for k, v in nostrils.items()}
+    report["nostril_area_mm2"] = {k: round(v["area_mm2"], 1) for k, v in nostrils.items()}
+
+    # septum plane (normal from the septum toward the modelled side)
+    d_ref, k_ref = 30.0, floor_at(30.0) * si_sign / sp + si_sign * 10.0 / sp
+    j_ref = tip + sgn * d_ref / sp
+    p_sep = to_lps([coef[0] + coef[1] * j_ref + coef[2] * k_ref, j_ref, k_ref])
+    n_sep = vec_lps([1.0, -coef[1], -coef[2]])
+    toward = -1 if side == "right" else 1  # patient right is -L
+    if n_sep[0] * toward < 0:
+        n_sep = -n_sep
+    marks["septum_plane"] = {"point": p_sep.tolist(), "normal": n_sep.tolist()}
+
+    # palate plane
+    j_p = tip + sgn * 40.0 / sp
+    mid_p = coef[0] + coef[1] * j_p + coef[2] * (floor_at(40.0) * si_sign / sp)
+    p_pal = to_lps([mid_p, j_p, floor_at(40.0) * si_sign / sp])
+    along = vec_lps([0.0, sgn * 1.0, si_sign * slope])  # posterior along the floor
+    n_pal = _unit(np.cross(along, n_sep))
+    if n_pal[2] < 0:
+        n_pal = -n_pal
+    marks["palate_plane"] = {"point": p_pal.tolist(), "normal": n_pal.tolist()}
+
+    # target: along the floor line, behind the choanae, the first air -> tissue crossing
+    s = -1 if side == "right" else 1
+    sel = (depth >= 39) & (depth < 41) & (s * lat_mm > 0) & (np.abs(lat_mm) <= FLOOR_LATERAL_MM)
+    i0 = float(np.median(ii[sel])) if sel.any() else coef[0] + s * lr_sign * 3.0 / sp
+    h0 = floor_at(40.0) + TARGET_ABOVE_FLOOR_MM
+    step = 0.25
+    ds = np.arange(40.0, 160.0, step)
+    jv = tip + sgn * ds / sp
+    kv = (floor_at(40.0) + slope * (ds - 40.0) + TARGET_ABOVE_FLOOR_MM) * si_sign / sp
+    iv = np.full_like(ds, i0)
+    q = np.rint(np.stack([iv, jv, kv], 1)).astype(int)
+    ok = ((q >= 0) & (q < m.shape)).all(axis=1)
+    air = np.zeros(len(ds), bool)
+    air[ok] = m[q[ok, 0], q[ok, 1], q[ok, 2]]
+    # the wall: an air -> tissue crossing behind the choanae followed by >= 5 mm of tissue
+    run = int(round(5.0 / step))
+    hit = None
+    for n_ in range(1, len(ds) - 1):
+        if ds[n_] > ch + 2.0 and air[n_ - 1] and not air[n_] and not air[n_ : n_ + run].any():
+            hit = np.array([iv[n_ - 1], jv[n_ - 1], kv[n_ - 1]], float)
+            d = float(ds[n_ - 1])
+            break
+    if hit is None:
+        raise ImportRefused("target: no posterior nasopharyngeal wall behind the choanae along the floor line")
+    report["target_behind_tip_mm"] = round(float(d), 1)
+    lo = np.maximum(np.floor(hit).astype(int) - 8, 0)
+    hi = np.minimum(np.floor(hit).astype(int) + 9, m.shape)
+    sub = ndimage.gaussian_filter(m[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]].astype(float), 2.0)
+    g = np.array(np.gradient(sub))[:, *(np.floor(hit).astype(int) - lo)]
+    normal = vec_lps(g)  # toward the air
+    # in voxel index space the gradient is per index; vec_lps maps it with the spacing (isotropic)
+    centre = to_lps(hit)
+    up = vec_lps([0, 0, si_sign])
+    a0 = _unit(up - (up @ normal) * normal)
+    a1 = np.cross(normal, a0)
+    marks["target"] = {
+        "center": centre.tolist(),
+        "normal": normal.tolist(),
+        "semi_axes": list(TARGET_SEMI_AXES_MM),
+        "axes": [a0.tolist(), a1.tolist()],
+    }
+    q = np.rint(hit).astype(int)
+    near = sinus_mask[max(q[0] - 6, 0) : q[0] + 7, max(q[1] - 6, 0) : q[1] + 7, max(q[2] - 6, 0) : q[2] + 7]
+    report["target_sinus_voxels_within_3mm"] = int(near.sum())
+    report["target_ijk"] = hit.tolist()
+    report["septum_midplane_vox"] = [float(x) for x in coef]
+    report["floor"] = {"slope": float(slope), "intercept_mm": float(icpt)}
+    return marks, report
