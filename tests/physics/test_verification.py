@@ -68,10 +68,11 @@ def test_wall_push_comes_to_rest_with_normal_force_f_a():
     assert rows[1]["passed"], rows[1]
 
 
-@pytest.mark.slow
 def test_stable_over_lambda_and_dt_in_bent_tube():
     rows = verify.stability()
+    assert len(rows) == 25
     _assert_rows(rows)
+    assert max(r["model"] for r in rows) < 1e-2
 
 
 def test_objective_converges_in_nodes_and_dt():
