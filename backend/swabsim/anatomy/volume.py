@@ -312,7 +312,7 @@ def close_septal_leaks(mask: np.ndarray, axes: dict, max_area_mm2: float = LEAK_
     markers[sub & (dsub <= 6.0) & (lat > 1.0)] = 2
     markers[sub & (dsub <= 6.0) & (lat < -1.0)] = 1
     dist = ndimage.distance_transform_edt(sub)
-    lab = watershed(-dist, markers, mask=sub, connectivity=1)
+    lab = watershed(-dist, markers, mask=sub, connectivity=3)
     # the meeting surface: voxels of the right part with a left neighbour (26-connected), thickened
     # by the left voxels face-adjacent to it, so that a closed leak is a wall of about 1 mm
     meet = (lab == 1) & ndimage.binary_dilation(lab == 2, structure=np.ones((3, 3, 3), bool))

@@ -1,0 +1,44 @@
+"""The real CBCT airway (../shared/anatomy/, never copied into the repository), imported once a session."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+REAL = Path(__file__).resolve().parents[2].parent / "shared" / "anatomy" / "cbct_upper_airway_label.nii.gz"
+SKIP_REASON = f"the real CBCT case is absent ({REAL}); it lives in ../shared/anatomy/ beside the repository"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def real_data_dir(tmp_path_factory):
+    from swabsim.settings import get_settings
+
+    cache = get_settings().resolved_cache_dir
+    mp = pytest.MonkeyPatch()
+    mp.setenv("SWABSIM_DATA_DIR", str(tmp_path_factory.mktemp("swabsim-real")))
+    mp.setenv("SWABSIM_CACHE_DIR", str(cache))
+    from swabsim.anatomy import registry
+
+    registry.clear_cache()
+    yield
+    registry.clear_cache()
+    mp.undo()
+
+
+@pytest.fixture(scope="session")
+def real_path():
+    if not REAL.is_file():
+        pytest.skip(SKIP_REASON)
+    return REAL
+
+
+@pytest.fixture(scope="session")
+def real_import(real_path):
+    """(ImportResult, seconds): the case imported without the collision grid (built on first use)."""
+    from swabsim.anatomy.importer import import_mesh
+
+    t0 = time.perf_counter()
+    res = import_mesh(real_path, "cbct_real", build_fields=False)
+    return res, time.perf_counter() - t0
