@@ -173,7 +173,9 @@ def test_bad_volumes_are_refused_and_store_nothing(tmp_path, monkeypatch, case, 
         monkeypatch.setattr(volume, "MAX_VOXELS", 1000)
         _nifti(p, _box())
     elif case == "tiny":
-        _nifti(p, _box())
+        a = np.zeros((20, 20, 20), np.int16)
+        a[5:12, 5:12, 5:12] = 1  # 343 voxels, 43 mm^3
+        _nifti(p, a)
     before = _stored()
     with pytest.raises(ImportRefused, match=message):
         import_mesh(p, f"bad_{case}", reader_options={"label": label}, build_fields=False)
