@@ -77,11 +77,14 @@ def sweep_success_figure(bins: list[dict]):
     """A plotly bar chart of the success rate per force bin with its confidence interval."""
     import plotly.graph_objects as go
 
+    bins = [b for b in bins if b.get("n") and b.get("success_rate") is not None]  # empty bins: no bar
     centres = [0.5 * (b["force_min_N"] + b["force_max_N"]) for b in bins]
     widths = [b["force_max_N"] - b["force_min_N"] for b in bins]
     rate = [b["success_rate"] for b in bins]
-    lo = [max(0.0, b["success_rate"] - b["ci_low"]) for b in bins]
-    hi = [max(0.0, b["ci_high"] - b["success_rate"]) for b in bins]
+    lo = [max(0.0, b["success_rate"] - (b.get("ci_low") if b.get("ci_low") is not None else b["success_rate"]))
+          for b in bins]
+    hi = [max(0.0, (b.get("ci_high") if b.get("ci_high") is not None else b["success_rate"]) - b["success_rate"])
+          for b in bins]
     fig = go.Figure(
         go.Bar(
             x=centres, y=rate, width=[0.9 * w for w in widths], marker_color="#2a7fbf",
@@ -106,7 +109,7 @@ def sweep_force_box_figure(bins: list[dict]):
             continue
         name = f"{b['force_min_N']:.3f}-{b['force_max_N']:.3f}"
         fig.add_trace(
-            go.Box(name=name, q1=[q[0]], median=[q[1]], q3=[q[2]], lowerfence=[w[0]], upperfence=[w[1]],
+            go.Box(name=name, x=[name], q1=[q[0]], median=[q[1]], q3=[q[2]], lowerfence=[w[0]], upperfence=[w[1]],
                    marker_color="#d0702a", showlegend=False)
         )
     fig.update_layout(title=dict(text="max contact force by force bin", font=dict(size=13)), **_LAYOUT)

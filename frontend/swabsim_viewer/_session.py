@@ -139,6 +139,9 @@ class Session:
         self._opt_live: list[tuple[int, float]] = []
         self._build_gui()
         self.client.scene.set_up_direction("+z")
+        # software WebGL (and modest laptops) render much faster without the HDRI and shadow maps
+        self.client.scene.configure_environment_map(None)
+        self.client.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.client.scene.on_click()(self._on_scene_click)
         names = [a["name"] for a in app.anatomies()]
         self.anatomy_dd.options = tuple(names) or ("phantom",)
@@ -191,7 +194,7 @@ class Session:
             self.reset_btn = gui.add_button("Reset to the ellipse centres")
             with gui.add_folder("Display", expand_by_default=False):
                 self.show_mesh = gui.add_checkbox("Mesh", True)
-                self.opacity = gui.add_slider("Mesh opacity", 0.05, 1.0, 0.05, 0.35)
+                self.opacity = gui.add_slider("Mesh opacity", 0.05, 1.0, 0.05, 0.3)
                 self.clip_mode = gui.add_dropdown("Clip / section", CLIP_MODES, initial_value="none")
                 self.clip_pos = gui.add_number("Clip at (mm)", 0.0, step=0.5)
                 self.show_palate = gui.add_checkbox("Palate plane", True)
@@ -247,9 +250,9 @@ class Session:
             self.opt_cancel = gui.add_button("Cancel", color="red", visible=False)
             self.opt_plot = gui.add_uplot(
                 (np.array([0.0, 1.0]), np.array([np.nan, np.nan])),
-                uplot_series("evaluation", ("best objective", "#c800c8")),
-                title="objective history (best so far)",
-                scales={"x": {"time": False, "auto": True}, "y": {"distr": 3}},
+                uplot_series("evaluation", ("log10 best objective", "#c800c8")),
+                title="objective history (log10 of the best so far)",
+                scales={"x": {"time": False, "auto": True}},
                 aspect=1.6,
                 visible=False,
             )
@@ -825,7 +828,7 @@ class Session:
                 self._node("/swab/shaft", scene.add_line_segments(
                     "/swab/shaft", geo.polyline_segments(pts), seg_cols, thickness=5.0, thickness_units="screen"))
                 self._node("/swab/nodes", scene.add_point_cloud(
-                    "/swab/nodes", pts, node_cols, point_size=1.3, point_shape="circle"))
+                    "/swab/nodes", pts, node_cols, point_size=0.8, point_shape="circle", point_shading="flat"))
             else:
                 shaft.points, shaft.colors = geo.polyline_segments(pts), seg_cols
                 dots.points, dots.colors = pts, node_cols
@@ -912,7 +915,7 @@ class Session:
         self._opt_live.append((k, best))
         if len(self._opt_live) >= 2:
             k_arr, b_arr = (np.array(v, float) for v in zip(*self._opt_live))
-            self.opt_plot.data = (k_arr, b_arr)
+            self.opt_plot.data = (k_arr, np.log10(np.maximum(b_arr, 1e-300)))
 
     def _show_optimum(self, job_id: str, _job: dict) -> None:
         s = self.api.result(job_id)
@@ -923,7 +926,8 @@ class Session:
             self.opt = opt
         if len(obj) >= 2:
             k = np.arange(1, len(obj) + 1, dtype=float)
-            self.opt_plot.data = (k, np.minimum.accumulate(np.where(np.isfinite(obj), obj, np.inf)))
+            best = np.minimum.accumulate(np.where(np.isfinite(obj) & (obj > 0), obj, np.inf))
+            self.opt_plot.data = (k, np.log10(np.where(np.isfinite(best), best, np.nan)))
         scene = self.client.scene
         s_mm, e_mm = geo.to_scene(opt.start), geo.to_scene(opt.end)
         self._node("/optimum/line", scene.add_line_segments(

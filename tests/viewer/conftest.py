@@ -1,0 +1,219 @@
+"""Fixtures of the viewer tests: the real API (``swabsim serve --workers 1 --no-viewer`` on a free
+port, a fresh data folder, the machine's cache so the phantom's fields are built once per machine),
+the viewer app in this process (so a test can read a tab's server-side state), and Debian's
+chromium driven headless by playwright with software WebGL.
+
+Screenshots go to ``artifacts/viewer/`` (and, for the main states, ``docs/screenshots/``)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "artifacts" / "viewer"
+SCREENSHOTS = ROOT / "docs" / "screenshots"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-gl=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+VIEWPORT = {"width": 1400, "height": 900}
+PANEL_WIDTH = 400  #: the GUI panel on the right; the rest of the page is the scene canvas
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def api_url(tmp_path_factory):
+    """The swabsim API with one Dask worker; yields its base URL."""
+    from swabsim.client import Client
+    from swabsim.settings import get_settings
+
+    port = _free_port()
+    data = tmp_path_factory.mktemp("viewer-api-data")
+    env = {
+        **os.environ,
+        "SWABSIM_DATA_DIR": str(data),
+        "SWABSIM_CACHE_DIR": str(get_settings().resolved_cache_dir),
+        "SWABSIM_LOG_JSON": "false",
+        "SWABSIM_LOG_LEVEL": "WARNING",
+    }
+    env.pop("SWABSIM_API_TOKEN", None)
+    env.pop("SWABSIM_DASK_SCHEDULER", None)
+    log = open(data / "api.log", "wb")
+    cmd = [sys.executable, "-c", "from swabsim.cli import main; raise SystemExit(main())"]
+    proc = subprocess.Popen(
+        cmd + ["serve", "--workers", "1", "--no-viewer", "--port", str(port)],
+        env=env, stdout=log, stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    with Client(url, timeout=5) as c:
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"swabsim serve exited ({proc.returncode}); see {data / 'api.log'}")
+            try:
+                c.ready()
+                break
+            except Exception:
+                if time.monotonic() > deadline:
+                    proc.terminate()
+                    raise
+                time.sleep(0.5)
+    # warm the phantom's collision fields (built once per machine, then read from the cache)
+    with Client(url, timeout=300) as c:
+        c.clearance("phantom", (0.0, 0.0, 0.0), (0.09, 0.0, 0.0))
+    yield url
+    proc.terminate()
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    log.close()
+
+
+@pytest.fixture(scope="session")
+def viewer(api_url):
+    """The viewer app (in this process) on an ephemeral port."""
+    from swabsim_viewer import ViewerApp
+
+    app = ViewerApp(api_url, port=0)
+    yield app
+    app.stop()
+
+
+@pytest.fixture(scope="session")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _folders():
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+
+
+class Tab:
+    """One browser tab on the viewer and its server-side :class:`Session`."""
+
+    def __init__(self, page, session):
+        self.page, self.session = page, session
+
+    def shot(self, name: str, docs: str | None = None) -> bytes:
+        """Save a screenshot as artifacts/viewer/<name>.png (and docs/screenshots/<docs>.png)."""
+        png = self.page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
+        if docs:
+            (SCREENSHOTS / f"{docs}.png").write_bytes(png)
+        return png
+
+    def tab(self, label: str) -> None:
+        self.page.get_by_role("tab", name=label).click()
+        self.page.wait_for_timeout(300)
+
+    def field(self, label: str, nth: int = 0):
+        """The input of the GUI row labelled ``label`` (viser's text inputs are not tied to their
+        label element, so this goes through the row)."""
+        xpath = (f"//label[normalize-space()='{label}']"
+                 "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input")
+        return self.page.locator(f"xpath={xpath}").nth(nth)
+
+    def number(self, label: str, value: str, nth: int = 0) -> None:
+        box = self.field(label, nth)
+        box.fill(value)
+        box.press("Enter")
+        box.blur()
+
+    def button(self, label: str):
+        return self.page.get_by_role("button", name=label, exact=True)
+
+
+def wait_until(predicate, timeout: float = 60.0, interval: float = 0.1, what: str = "condition"):
+    t0 = time.monotonic()
+    deadline = t0 + timeout
+    while True:
+        value = predicate()
+        if value:
+            print(f"waited {time.monotonic() - t0:.1f} s for {what}")
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)
+
+
+@pytest.fixture
+def open_tab(viewer, browser):
+    """``open_tab()`` -> a new :class:`Tab` (its own browser context, so its own viser client)."""
+    contexts = []
+
+    def _open() -> Tab:
+        ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+        contexts.append(ctx)
+        page = ctx.new_page()
+        before = set(viewer.sessions)
+        page.goto(viewer.url)
+        page.wait_for_selector("canvas", timeout=60_000)
+        new = wait_until(lambda: set(viewer.sessions) - before, 60, what="the tab's session")
+        session = viewer.sessions[new.pop()]
+        wait_until(lambda: any("loaded" in m for _, m in session.messages), 60, what="the anatomy")
+        page.get_by_text("anatomy phantom loaded").wait_for(timeout=30_000)
+        close = page.locator(".mantine-Notification-closeButton")
+        for i in range(close.count()):  # viser's "software WebGL" notice
+            try:
+                close.nth(i).click(timeout=2_000)
+            except Exception:
+                pass
+        page.wait_for_timeout(1500)  # let swiftshader draw
+        return Tab(page, session)
+
+    yield _open
+    for ctx in contexts:
+        ctx.close()
+
+
+def scene_stats(png: bytes, width: int = VIEWPORT["width"] - PANEL_WIDTH) -> dict:
+    """Pixel statistics of the scene region (left of the GUI panel) of a screenshot: how many
+    pixels differ from the white background, how many distinct colours, how many are tissue-pink."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))[:, :width].astype(int)
+    non_bg = np.any(np.abs(img - 255) > 12, axis=-1)
+    colours = len(np.unique((img // 8).reshape(-1, 3), axis=0))
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    pink = (r > 180) & (r - b > 12) & (r - g > 8) & (g > 120)
+    return {"non_background": int(non_bg.sum()), "colours": colours, "pink": int(pink.sum()),
+            "fraction": float(non_bg.mean())}
+
+
+def assert_scene_drawn(png: bytes, min_fraction: float = 0.03, min_colours: int = 40) -> dict:
+    stats = scene_stats(png)
+    assert stats["fraction"] >= min_fraction, f"the scene looks blank: {stats}"
+    assert stats["colours"] >= min_colours, f"the scene has too few colours: {stats}"
+    return stats

@@ -1,0 +1,226 @@
+"""The viewer in a real browser (Debian's chromium, headless, software WebGL) against the real API.
+
+Each test saves screenshots under artifacts/viewer/ and checks that the scene region of the page is
+not blank. Clicks on the ellipses are real canvas clicks at the screen coordinates of points inside
+the ellipses, projected with the tab's camera (which the viewer sets), so the ray casting runs
+through viser's click event and the API's pick endpoint exactly as for a user."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from swabsim_viewer import _geometry as geo
+
+from .conftest import assert_scene_drawn, wait_until
+
+pytestmark = pytest.mark.browser
+
+
+def _in_ellipse(meta: dict, key: str, u: float, v: float) -> np.ndarray:
+    e = meta[key]
+    return (np.asarray(e["center"], float) + u * e["semi_axes"][0] * np.asarray(e["axes"][0], float)
+            + v * e["semi_axes"][1] * np.asarray(e["axes"][1], float))
+
+
+def _screen(tab, point_m) -> tuple[float, float]:
+    cam = tab.session.client.camera
+    # the camera the viewer set, as the browser reports it back
+    wait_until(lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.meta)[1], atol=1e-3), 10,
+               what="the camera")
+    box = tab.page.locator("canvas").first.bounding_box()
+    uv = geo.project_to_screen(geo.to_scene(point_m)[None], cam.wxyz, cam.position, cam.fov,
+                               cam.image_width, cam.image_height)[0]
+    return box["x"] + uv[0] * box["width"] / cam.image_width, box["y"] + uv[1] * box["height"] / cam.image_height
+
+
+def _input_value(tab, label: str) -> float:
+    return float(tab.field(label).input_value())
+
+
+def test_page_loads_and_mesh_renders(open_tab):
+    tab = open_tab()
+    png = tab.shot("01_loaded", docs="viewer_loaded")
+    stats = assert_scene_drawn(png)
+    assert stats["pink"] > 2000, f"the tissue mesh is not visible: {stats}"
+    s = tab.session
+    assert s.mesh is not None and "/anatomy/mesh" in s.nodes
+    for name in ("/anatomy/nostril/rim", "/anatomy/target/rim", "/anatomy/palate_plane", "/anatomy/septum_plane",
+                 "/anatomy/grid", "/path/line", "/path/gizmo_S", "/path/gizmo_E"):
+        assert name in s.nodes, name
+    # the clearance of the default path arrives, colour-coded
+    tab.page.locator(".swabsim-clearance").wait_for(timeout=30_000)
+    assert tab.page.locator(".swabsim-clearance").get_attribute("data-state") in ("clear", "tight", "blocked")
+    # toggling the planes hides them
+    tab.page.get_by_text("Display").click()
+    tab.page.get_by_label("Palate plane", exact=True).uncheck()
+    wait_until(lambda: not s.nodes["/anatomy/palate_plane"].visible, 10, what="the palate plane hidden")
+
+
+def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
+    tab = open_tab()
+    s = tab.session
+    pitch0, yaw0 = _input_value(tab, "Pitch (deg)"), _input_value(tab, "Yaw (deg)")
+    # nostril: a point inside the ellipse, off the gizmo's arrows
+    want_s = _in_ellipse(s.meta, "nostril", 0.45, 0.45)
+    tab.page.mouse.click(*_screen(tab, want_s))
+    wait_until(lambda: np.linalg.norm(s.start - want_s) < 0.6e-3, 30, what="S set by the click")
+    assert any(m.startswith("S picked") for _, m in s.messages)
+    wait_until(lambda: abs(_input_value(tab, "Entry offset (mm)") - s.path["offset_mm"]) < 0.05, 10,
+               what=f"the offset input ({s.path['offset_mm']})")
+    # target
+    want_e = _in_ellipse(s.meta, "target", -0.4, 0.4)
+    tab.page.mouse.click(*_screen(tab, want_e))
+    wait_until(lambda: np.linalg.norm(s.end - want_e) < 0.6e-3, 30, what="E set by the click")
+    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.path["pitch_deg"]) < 0.05, 10, what="pitch input")
+    assert abs(_input_value(tab, "Yaw (deg)") - s.path["yaw_deg"]) < 0.05
+    assert (_input_value(tab, "Pitch (deg)"), _input_value(tab, "Yaw (deg)")) != (pitch0, yaw0)
+    # the points lie on the ellipses (projected on the server) and the text inputs follow
+    assert geo.ellipse_radius(s.meta["nostril"], s.start) <= 1.0 + 1e-6
+    assert geo.ellipse_radius(s.meta["target"], s.end) <= 1.0 + 1e-6
+    s_text = tab.field("S (mm)").input_value()
+    assert np.allclose([float(x) for x in s_text.split(",")], s.start * 1e3, atol=0.01)
+    # typing an angle moves E and keeps S
+    start = s.start.copy()
+    tab.number("Yaw (deg)", "1.5")
+    wait_until(lambda: abs(s.path["yaw_deg"] - 1.5) < 1e-6, 20, what="yaw applied")
+    assert np.allclose(s.start, start)
+    tab.page.locator(".swabsim-clearance").wait_for(timeout=30_000)
+    assert_scene_drawn(tab.shot("02_picked", docs="viewer_picked"))
+
+
+def test_run_shows_progress_then_playback_and_plots(open_tab):
+    tab = open_tab()
+    s = tab.session
+    tab.tab("Simulate")
+    tab.number("Time limit (s)", "3")
+    tab.button("Run").click()
+    # progress while the job runs
+    tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=10_000)
+    tab.shot("03_running")
+    wait_until(lambda: s.sim is not None, 90, what="the simulation")
+    tab.page.get_by_text("strain energy vs time").wait_for(timeout=20_000)
+    tab.page.get_by_text("contact force vs time").wait_for(timeout=5_000)
+    assert tab.page.locator(".swabsim-summary").is_visible()
+    assert "reached" in tab.page.locator(".swabsim-summary").inner_text()
+    assert tab.page.locator(".u-wrap canvas, .uplot canvas").count() >= 2  # uPlot charts drawn
+    assert "/swab/shaft" in s.nodes
+    # playback: play, frames advance, pause
+    tab.button("Play").click()
+    wait_until(lambda: s._frame > 3, 20, what="playback to advance")
+    tab.button("Pause").click()
+    frame = s._frame
+    tab.page.wait_for_timeout(500)
+    assert s._frame == frame
+    n_contact = int(s.sim.contact.sum(axis=1).argmax())
+    s.timeline.value = n_contact  # the frame with the most contact nodes (drawn red)
+    tab.page.wait_for_timeout(800)
+    stats = assert_scene_drawn(tab.shot("04_playback", docs="viewer_playback"))
+    assert stats["non_background"] > 0
+
+
+def test_optimise_draws_the_optimum_path(open_tab):
+    tab = open_tab()
+    s = tab.session
+    tab.tab("Optimise")
+    tab.number("Max evaluations", "10")
+    tab.number("Time limit per run (s)", "3")
+    wait_until(lambda: s.max_evals.value == 10 and s.opt_time.value == 3, 10, what="the inputs")
+    tab.button("Optimise").click()
+    tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=10_000)
+    wait_until(lambda: s.opt is not None, 120, what="the optimisation")
+    tab.button("Use this path").wait_for(timeout=10_000)
+    assert "/optimum/line" in s.nodes and "/optimum/label" in s.nodes
+    table = tab.page.locator(".swabsim-optimum").inner_text()
+    assert "pitch" in table and "yaw" in table
+    assert 5 <= len(s.opt.objective) <= 10
+    assert_scene_drawn(tab.shot("05_optimum", docs="viewer_optimum"))
+    tab.button("Use this path").click()
+    wait_until(lambda: np.allclose(s.start, s.opt.start, atol=1e-9) and np.allclose(s.end, s.opt.end, atol=1e-9),
+               20, what="the optimum used as the path")
+    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.opt.summary["pitch_deg"]) < 0.05, 10,
+               what="pitch input")
+
+
+def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
+    a, b = open_tab(), open_tab()
+    assert a.session is not b.session
+    start_a, end_a = a.session.start.copy(), a.session.end.copy()
+    # out of range
+    a.number("Pitch (deg)", "120")
+    a.page.get_by_text("Pitch: 120 deg is out of range (-89 to 89 deg)").first.wait_for(timeout=10_000)
+    wait_until(lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3), 10,
+               what="the pitch input restored")
+    # NaN in a coordinate
+    box = a.field("S (mm)")
+    box.fill("nan, 0, 0")
+    box.press("Enter")
+    a.page.get_by_text("S x: NaN is not a number").first.wait_for(timeout=10_000)
+    # a line off the ellipses: the API's 422 message is shown
+    box.fill("30, 0, 0")
+    box.press("Enter")
+    a.page.get_by_text("must lie on the nostril ellipse").first.wait_for(timeout=10_000)
+    a.tab("Simulate")
+    a.number("Time limit (s)", "600")
+    a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=10_000)
+    assert np.allclose(a.session.start, start_a) and np.allclose(a.session.end, end_a)
+    assert any(level == "error" for level, _ in a.session.messages)
+    a.shot("06_refused", docs="viewer_refused")
+    # the other tab is unaffected and still works
+    assert not any(level == "error" for level, _ in b.session.messages)
+    b.number("Yaw (deg)", "2")
+    wait_until(lambda: abs(b.session.path["yaw_deg"] - 2.0) < 1e-6, 20, what="tab B's yaw")
+    b.page.get_by_text("path set from pitch").first.wait_for(timeout=10_000)
+    assert np.allclose(a.session.end, end_a), "tab A's state changed with tab B's input"
+    assert_scene_drawn(b.shot("07_other_tab"))
+
+
+def test_studies_and_exports(open_tab, tmp_path):
+    tab = open_tab()
+    s = tab.session
+    tab.tab("Simulate")
+    tab.number("Time limit (s)", "2")
+    tab.button("Run").click()
+    wait_until(lambda: s.sim is not None, 90, what="the simulation")
+    tab.tab("Studies")
+    tab.number("Grid (per axis)", "2")
+    tab.number("Time limit per insertion (s)", "1.2")
+    tab.number("Samples", "6")
+    tab.number("Samples", "8", nth=1)
+    tab.number("Bins", "3")
+    box = tab.field("Force bounds (N)")
+    box.fill("0.1, 0.2")
+    box.press("Enter")
+    wait_until(lambda: s.pert_grid.value == 2 and s.sweep_samples.value == 6 and s.spans_samples.value == 8
+               and s.spans_thresholds.value == "0.1, 0.2" and s.study_time.value == 1.2, 10, what="the inputs")
+    tab.button("Run perturbation around the path").click()
+    wait_until(lambda: "perturb" in s.studies and len(s.pert_panels) == 3, 120, what="the perturbation")
+    tab.button("Run sweep").click()
+    wait_until(lambda: "sweep" in s.studies and len(s.sweep_panels) >= 2, 120, what="the sweep")
+    tab.button("Run spans").click()
+    wait_until(lambda: "spans" in s.studies, 120, what="the spans")
+    tab.page.locator(".js-plotly-plot").first.wait_for(timeout=20_000)
+    assert tab.page.locator(".js-plotly-plot").count() >= 5  # three contours, success bars, box plot
+    tab.page.wait_for_timeout(1000)
+    assert_scene_drawn(tab.shot("08_studies", docs="viewer_studies"))
+    # exports
+    tab.tab("Export")
+    with tab.page.expect_download() as dl:
+        tab.button("Trajectory (JSON)").click()
+    path = tmp_path / "trajectory.json"
+    dl.value.save_as(path)
+    doc = json.loads(path.read_text())
+    assert doc["schema"] == "swabsim.trajectory/1"
+    assert np.isclose(np.linalg.norm(doc["direction"]), 1.0)
+    assert doc["force_N"] == pytest.approx(s.sim.summary["force_N"])
+    assert len(doc["predicted"]["contact_force_N"]) == len(doc["predicted"]["t_s"]) > 10
+    with tab.page.expect_download() as dl:
+        tab.button("Playback recording (.viser)").click()
+    rec = tmp_path / "playback.viser"
+    dl.value.save_as(rec)
+    assert rec.stat().st_size > 10_000
+    tab.button("Figures (PNG)").click()
+    wait_until(lambda: "simulation_history.png" in s.last_export and "perturb_contour_translate.png" in s.last_export,
+               30, what="the figures")

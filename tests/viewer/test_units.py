@@ -1,0 +1,110 @@
+"""The viewer's pure parts without a browser: validation messages, geometry, exports, the entry point."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from swabsim_viewer import _geometry as geo
+from swabsim_viewer._export import trajectory_json
+from swabsim_viewer._validate import InputError, checked, parse_list, parse_vec3_mm
+
+
+@pytest.mark.parametrize(
+    "name, label, value, message",
+    [
+        ("force", "Force", 5.0, "Force: 5 N is out of range (0.001 to 0.2 N)"),
+        ("force", "Force", float("nan"), "Force: NaN is not a number (allowed 0.001 to 0.2 N)"),
+        ("force", "Force", math.inf, "Force: infinity is out of range (0.001 to 0.2 N)"),
+        ("pitch", "Pitch", -90.0, "Pitch: -90 deg is out of range (-89 to 89 deg)"),
+        ("max_evaluations", "Max evaluations", 5.5, "Max evaluations: 5.5 is out of range (10 to 5000)"),
+        ("starts", "Starts", 2.5, "Starts: 2.5 is not a whole number"),
+        ("time_limit", "Time limit", "abc", "Time limit: 'abc' is not a number"),
+    ],
+)
+def test_refusals_name_the_input_and_the_range(name, label, value, message):
+    with pytest.raises(InputError) as exc:
+        checked(name, label, value)
+    assert str(exc.value) == message
+
+
+def test_accepted_values_come_back_clean():
+    assert checked("force", "Force", "0.05") == 0.05
+    assert checked("grid", "Grid", 5.0) == 5 and isinstance(checked("grid", "Grid", 5.0), int)
+    assert parse_vec3_mm("S", "1.5, 0 -2") == (0.0015, 0.0, -0.002)
+    assert parse_list("Force bounds", "0.015, 0.025", 0.001, 1.0, "N") == [0.015, 0.025]
+    for bad, msg in [("nan, 0, 0", "S x: NaN is not a number"), ("1, 2", "give three coordinates"),
+                     ("0, inf, 0", "S y: infinity"), ("0, 0, 5000", "S z: 5000 mm is out of range")]:
+        with pytest.raises(InputError, match=msg):
+            parse_vec3_mm("S", bad)
+
+
+ELLIPSE = {"center": [0.01, 0.0, 0.0], "normal": [1.0, 0.0, 0.0], "axes": [[0, 0, 1], [0, 1, 0]],
+           "semi_axes": [0.007, 0.0045]}
+
+
+def test_ellipse_geometry():
+    rim = geo.ellipse_outline(ELLIPSE, 32)
+    assert rim.shape == (32, 3)
+    assert np.allclose([geo.ellipse_radius(ELLIPSE, p) for p in rim], 1.0)
+    v, f = geo.ellipse_disk(ELLIPSE, 16)
+    assert v.shape == (17, 3) and f.shape == (16, 3) and f.max() == 16
+    assert geo.ellipse_radius(ELLIPSE, [0.05, 0.0, 0.0035]) == pytest.approx(0.5)  # off-plane: projected
+
+
+def test_curvature_of_a_circle_and_strain():
+    r = 0.02
+    t = np.linspace(0, np.pi / 2, 60)
+    arc = np.stack([r * np.cos(t), r * np.sin(t), 0 * t], axis=1)
+    k = geo.curvature(arc)
+    assert np.allclose(k, 1 / r, rtol=1e-3)
+    assert np.allclose(geo.bending_strain(arc), geo.SHAFT_RADIUS_M / r, rtol=1e-3)
+    assert np.allclose(geo.curvature(np.stack([t, 0 * t, 0 * t], axis=1)), 0.0)
+    cols = geo.colormap(np.array([0.0, 0.5, 1.0, 2.0]), 1.0)
+    assert cols.dtype == np.uint8 and (cols[2] == cols[3]).all() and not (cols[0] == cols[2]).all()
+    assert geo.clearance_colour(1e-3) == geo.CLEAR_GREEN and geo.clearance_colour(-1e-4) == geo.CLEAR_RED
+    assert geo.clearance_colour(1e-4) == geo.CLEAR_AMBER and geo.clearance_colour(None) == (150, 150, 150)
+
+
+def test_projection_matches_a_pinhole_camera():
+    # camera at the origin looking down +x (OpenCV: z forward, y down): R columns = camera axes in world
+    rot = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)  # x_cam = -y_w, y_cam = -z_w, z_cam = x_w
+    w = math.sqrt(1 + np.trace(rot)) / 2
+    q = (w, (rot[2, 1] - rot[1, 2]) / (4 * w), (rot[0, 2] - rot[2, 0]) / (4 * w), (rot[1, 0] - rot[0, 1]) / (4 * w))
+    uv = geo.project_to_screen([[10, 0, 0], [10, -1, 0], [10, 0, 1]], q, (0, 0, 0), math.radians(90), 200, 100)
+    assert np.allclose(uv[0], (100, 50))
+    assert np.allclose(uv[1], (105, 50))  # -y world is +x on screen (right)
+    assert np.allclose(uv[2], (100, 45))  # +z world is up on screen
+
+
+def test_camera_pose_sees_both_ellipses_from_their_front():
+    meta = {"nostril": {"center": [0, 0, 0], "normal": [1, 0, 0]},
+            "target": {"center": [0.095, 0, 0], "normal": [-1, 0, 0]}, "palate_plane": {"normal": [0, 0, 1]}}
+    pos, look, up = geo.camera_pose(meta)
+    assert np.allclose(look, [47.5, 0, 0]) and np.allclose(up, [0, 0, 1])
+    assert pos[0] < 0 and pos[2] > 0  # anterior and above: in front of both ellipses' planes
+
+
+def test_trajectory_json_for_a_robot_controller():
+    summary = {"start": [0, 0, 0], "end": [0.09, 0.0, 0.0045], "force_N": 0.05, "reached": True,
+               "time_to_reach_s": 1.2, "max_contact_force_N": 0.07, "field": "grid", "nodes": 31}
+    trace = {"t": [0.0, 0.01, 0.02], "contact_force": [0.0, 0.01, 0.02], "energy": [0, 1e-6, 2e-6]}
+    doc = json.loads(trajectory_json("phantom", {"frame": "clinical"}, summary, trace,
+                                     {"pitch_deg": 2.86, "yaw_deg": 0.0, "offset_mm": 4.5}, "abc"))
+    assert doc["schema"] == "swabsim.trajectory/1" and doc["units"]["force"] == "N"
+    assert np.isclose(np.linalg.norm(doc["direction"]), 1.0)
+    assert doc["insertion_length_m"] == pytest.approx(math.hypot(0.09, 0.0045))
+    assert doc["predicted"]["contact_force_N"] == [0.0, 0.01, 0.02]
+    assert doc["clinical"]["pitch_deg"] == 2.86 and doc["source"]["job_id"] == "abc"
+
+
+def test_entry_point_help():
+    out = subprocess.run([sys.executable, "-m", "swabsim_viewer", "--help"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0
+    assert "--api" in out.stdout and "--port" in out.stdout
