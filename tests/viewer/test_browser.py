@@ -57,6 +57,14 @@ def test_page_loads_and_mesh_renders(open_tab):
     tab.page.get_by_text("Display").click()
     tab.page.get_by_label("Palate plane", exact=True).uncheck()
     wait_until(lambda: not s.nodes["/anatomy/palate_plane"].visible, 10, what="the palate plane hidden")
+    # an analytic anatomy has no mesh: a note instead, the ellipses and planes still drawn
+    tab.field("Anatomy").click()
+    tab.page.get_by_role("option", name="bent_tube", exact=True).click()
+    wait_until(lambda: s.anatomy == "bent_tube", 30, what="the anatomy switch")
+    tab.page.get_by_text("no mesh to draw").wait_for(timeout=20_000)
+    assert s.mesh is None and "/anatomy/mesh" not in s.nodes and "/anatomy/target/rim" in s.nodes
+    tab.page.wait_for_timeout(800)
+    assert_scene_drawn(tab.shot("01b_analytic"), min_fraction=0.005, min_colours=10)
 
 
 def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
@@ -82,6 +90,10 @@ def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
     assert geo.ellipse_radius(s.meta["target"], s.end) <= 1.0 + 1e-6
     s_text = tab.field("S (mm)").input_value()
     assert np.allclose([float(x) for x in s_text.split(",")], s.start * 1e3, atol=0.01)
+    # the gizmo's handler: a dragged position off the plane is projected onto the ellipse on release
+    off_plane = geo.to_scene(_in_ellipse(s.meta, "nostril", -0.3, 0.2) + np.array([0.004, 0.0, 0.0]))
+    s._drag(("S", off_plane, "end"))
+    assert np.allclose(s.start, _in_ellipse(s.meta, "nostril", -0.3, 0.2), atol=1e-9)
     # typing an angle moves E and keeps S
     start = s.start.copy()
     tab.number("Yaw (deg)", "1.5")
