@@ -200,3 +200,30 @@ def test_nrrd_lps_and_ras_and_nifti_agree(tmp_path):
     np.testing.assert_allclose(pts[0], [3.0, 3.5, 4.0])
     np.testing.assert_allclose(pts[1], pts[0])
     np.testing.assert_allclose(pts[2], pts[0])
+
+
+def test_left_side_landmarks(real_path):
+    from swabsim.anatomy.volume import read_volume
+
+    right = json.loads((HAND).read_text())
+    s = read_volume(real_path, side="left")
+    m = s.source["landmarks"]
+    assert np.linalg.norm(np.asarray(m["nostril"]["center"]) - 0.5 * np.asarray(right["nostril_left"]["ijk"])) <= 3.0
+    assert m["septum_plane"]["normal"][0] > 0.9  # from the septum toward the patient's left (+L)
+    assert 60.0 <= s.source["volume"]["landmarks"]["target_behind_tip_mm"] <= 100.0
+    assert s.source["volume"]["landmarks"]["target_sinus_voxels_within_3mm"] == 0
+
+
+def test_cli_label_flag_refuses_an_absent_label(tmp_path):
+    import subprocess
+    import sys
+
+    p = _nifti(tmp_path / "box.nii.gz", _box())
+    r = subprocess.run(
+        [sys.executable, "-m", "swabsim", "anatomy", "import", str(p), "--name", "cli_bad", "--label", "7", "--no-fields"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2, r.stderr
+    assert "has no voxel of label 7" in r.stderr and "labels present: [1]" in r.stderr
