@@ -427,6 +427,17 @@ class GridField:
         return self._query(p)
 
     def _query(self, p):
+        # compiled trilinear kernel (shared with the engine's kernels); numpy reference: _query_numpy
+        from ..physics._kernels import grid_query
+
+        p = np.ascontiguousarray(p, dtype=np.float64)
+        dist = np.empty(len(p))
+        normal = np.empty((len(p), 3))
+        _, ny, nz = self.shape
+        grid_query(p, self._table, self._origin_scaled, self._inv_h, self._qmax, ny, nz, self.spacing, dist, normal)
+        return dist, normal
+
+    def _query_numpy(self, p):
         q = p * self._inv_h
         q -= self._origin_scaled
         qc = np.maximum(q, 0.0)

@@ -401,3 +401,39 @@ def bent_tube_query(points, a0, a1, centre, a2, a3, bend_radius, bend_angle, rad
         else:
             normal[i, 0], normal[i, 1], normal[i, 2] = 0.0, 0.0, 1.0
         dist[i] = far if px < 0.0 else radius - rho
+
+
+@numba.njit(cache=True)
+def grid_query(points, table, origin_scaled, inv_h, qmax, ny, nz, spacing, dist, normal):
+    """Trilinear signed distance and interpolated normal from a node table (N, 4) float32 of
+    (distance, normal xyz) on a regular grid (see anatomy.sdf.GridField). Points outside the box are
+    clamped onto it, their distance increased by the distance to the box. Writes dist, normal."""
+    for i in range(points.shape[0]):
+        q0 = points[i, 0] * inv_h - origin_scaled[0]
+        q1 = points[i, 1] * inv_h - origin_scaled[1]
+        q2 = points[i, 2] * inv_h - origin_scaled[2]
+        c0 = min(max(q0, 0.0), qmax[0])
+        c1 = min(max(q1, 0.0), qmax[1])
+        c2 = min(max(q2, 0.0), qmax[2])
+        i0, i1, i2 = np.floor(c0), np.floor(c1), np.floor(c2)
+        f0, f1, f2 = c0 - i0, c1 - i1, c2 - i2
+        base = int(i0) * ny * nz + int(i1) * nz + int(i2)
+        acc0 = acc1 = acc2 = acc3 = 0.0
+        for di in range(2):
+            w0 = f0 if di else 1.0 - f0
+            for dj in range(2):
+                w1 = f1 if dj else 1.0 - f1
+                for dk in range(2):
+                    w = w0 * w1 * (f2 if dk else 1.0 - f2)
+                    r = base + di * ny * nz + dj * nz + dk
+                    acc0 += w * table[r, 0]
+                    acc1 += w * table[r, 1]
+                    acc2 += w * table[r, 2]
+                    acc3 += w * table[r, 3]
+        gn = np.sqrt(acc1 * acc1 + acc2 * acc2 + acc3 * acc3)
+        if gn == 0.0:  # a critical point (the middle of a symmetric gap): any unit vector will do
+            normal[i, 0], normal[i, 1], normal[i, 2] = 0.0, 0.0, 1.0
+        else:
+            normal[i, 0], normal[i, 1], normal[i, 2] = acc1 / gn, acc2 / gn, acc3 / gn
+        o0, o1, o2 = q0 - c0, q1 - c1, q2 - c2
+        dist[i] = acc0 + spacing * np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
