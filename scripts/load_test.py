@@ -198,18 +198,20 @@ def run(
     n_workers: int = 2,
     seed: int = 0,
     external: bool = False,
+    database_url: str | None = None,
     log=print,
 ) -> dict:
     """Start ``swabsim serve`` on a fresh store with a token (with its own LocalCluster of
     ``n_workers``, or with ``external`` against a separate ``dask scheduler`` and ``dask worker``
-    processes, as in docker-compose.yml), drive the load, stop the server, and check its log (and
-    the workers') for the token."""
+    processes, as in docker-compose.yml; ``database_url``: the job store, default SQLite in the
+    data folder), drive the load, read ``/metrics``, stop the server, and check its log (and the
+    workers') for the token."""
     workdir = Path(workdir)
     data, logs = workdir / "data", workdir / "logs"
     data.mkdir(parents=True, exist_ok=True)
     logs.mkdir(parents=True, exist_ok=True)
     token = secrets.token_urlsafe(32)
-    env = {"SWABSIM_CACHE_DIR": str(workdir / "cache")}
+    env = {"SWABSIM_CACHE_DIR": str(workdir / "cache"), "SWABSIM_DATABASE_URL": database_url or ""}
     others = []
     try:
         if external:
@@ -242,16 +244,34 @@ def run(
                 headers={"Authorization": f"Bearer {token}"},
             )
         rep["store_jobs_before_load"] = len(ids)
+        rep["metrics"] = _metrics(url)
     finally:
         rc = api.stop()
         for p in others:
             p.stop(timeout=10)
     text = api.log() + "".join(p.log() for p in others)
     rep["topology"] = "external scheduler and workers" if external else "LocalCluster in the API process"
+    rep["database"] = "postgresql" if database_url and database_url.startswith("postgres") else "sqlite"
     rep["server_exit_code"] = rc
     rep["token_in_server_log"] = token in text or token[:60] in text
     rep["server_log_lines"] = text.count("\n")
     return rep
+
+
+def _metrics(url: str) -> dict:
+    """The figures of ``GET /metrics`` the checks use."""
+    from prometheus_client.parser import text_string_to_metric_families
+
+    text = httpx.get(f"{url}/metrics", timeout=30).text
+    fams = {f.name: f for f in text_string_to_metric_families(text)}
+    jobs = {f"{s.labels['kind']}/{s.labels['state']}": s.value for s in fams["swabsim_jobs"].samples}
+    counts = [s.value for s in fams["swabsim_job_duration_seconds"].samples if s.name.endswith("_count")]
+    return {
+        "workers": fams["swabsim_workers"].samples[0].value,
+        "jobs": jobs,
+        "durations_counted": sum(counts),
+        "steps_per_second": round(fams["swabsim_simulation_steps_per_second"].samples[0].value),
+    }
 
 
 def ok(rep: dict) -> bool:
@@ -276,6 +296,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--external", action="store_true", help="a separate dask scheduler and workers (as in docker-compose.yml)"
     )
+    ap.add_argument("--database-url", default=None, help="job store of the started server (default SQLite)")
     ap.add_argument("--url", default=None, help="an existing server (default: start one)")
     ap.add_argument("--token", default=None, help="its SWABSIM_API_TOKEN (with --url)")
     ap.add_argument("--workdir", default=None)
@@ -295,6 +316,7 @@ def main(argv=None) -> int:
         n_workers=args.workers,
         seed=args.seed,
         external=args.external,
+        database_url=args.database_url,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
     rep["workdir"] = str(workdir)

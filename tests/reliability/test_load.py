@@ -7,10 +7,14 @@ documented 60 s runs (p50/p95 of GET /jobs/{id} while the pool is busy) are in d
 from __future__ import annotations
 
 import json
+import os
+import uuid
 
 import pytest
 
 import load_test
+
+PG_ADMIN_URL = os.environ.get("SWABSIM_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/test")
 
 #: far above the goal (p95 < 100 ms, see docs/reliability.md): fails when the API stalls (an event
 #: loop blocked by synchronous work answers in seconds), not when a shared CI machine is slow
@@ -28,13 +32,42 @@ def _check(rep: dict, p95_bound_ms: float) -> None:
     assert rep["server_exit_code"] == 0, text  # stopped cleanly on SIGTERM
     assert rep["get_job_busy"]["n"] >= 100, text  # the pool really was busy while clients polled
     assert rep["get_job_busy"]["p95_ms"] < p95_bound_ms, text
+    # /metrics agrees: both workers seen, every job counted as succeeded with its duration
+    m = rep["metrics"]
+    assert m["workers"] == rep["workers"], text
+    assert m["jobs"].get("simulate/succeeded") == rep["jobs_in_store"], text
+    assert m["durations_counted"] == m["jobs"]["simulate/succeeded"] and m["steps_per_second"] > 0, text
     assert load_test.ok(rep)
 
 
+@pytest.fixture
+def pg_database():
+    import psycopg
+
+    name = f"swabsim_load_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    yield PG_ADMIN_URL.rsplit("/", 1)[0] + f"/{name}"
+    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
 @pytest.mark.slow
+@pytest.mark.postgres
 @pytest.mark.timeout(600)
-def test_50_clients_submit_and_poll(workdir):
-    rep = load_test.run(workdir, clients=50, duration=8.0, poll_s=0.2, n_workers=2, external=True, log=lambda m: None)
+def test_50_clients_submit_and_poll(workdir, pg_database):
+    """The docker-compose topology: API, scheduler and two workers as separate processes, PostgreSQL."""
+    rep = load_test.run(
+        workdir,
+        clients=50,
+        duration=8.0,
+        poll_s=0.2,
+        n_workers=2,
+        external=True,
+        database_url=pg_database,
+        log=lambda m: None,
+    )
+    assert rep["database"] == "postgresql"
     _check(rep, P95_BOUND_MS)
 
 
