@@ -36,9 +36,11 @@ def real_path():
 
 @pytest.fixture(scope="session")
 def real_import(real_path):
-    """(ImportResult, seconds): the case imported without the collision grid (built on first use)."""
+    """(ImportResult, (wall s, CPU s)): the case imported without the collision grid (built on first
+    use). The CPU time is the process's own: on a shared 2-core machine the wall time also counts the
+    other jobs."""
     from swabsim.anatomy.importer import import_mesh
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = import_mesh(real_path, "cbct_real", build_fields=False)
-    return res, time.perf_counter() - t0
+    return res, (time.perf_counter() - t0, time.process_time() - c0)

@@ -28,8 +28,9 @@ def _angle(a, b):
 
 
 def test_real_case_imports_in_time(real_import):
-    res, seconds = real_import
-    assert seconds <= 60.0, f"import took {seconds:.1f} s"
+    res, (wall, cpu) = real_import
+    print(f"import without the grid: {wall:.1f} s wall, {cpu:.1f} s CPU")
+    assert cpu <= 60.0 and wall <= 180.0, f"import took {wall:.1f} s wall, {cpu:.1f} s CPU"
     meta = res.metadata
     vol = meta["source"]["volume"]
     assert meta["source"]["format"] == "nifti" and meta["source"]["orientation"] == "LPS"

@@ -8,9 +8,10 @@ non-zero voxel), and then, on the voxel mask:
 1. checks it: 3-D, an integer label image (a float image with non-integer values is refused), sane
    spacing (0.05-5 mm), at most ``MAX_VOXELS`` voxels, the label present and not empty;
 2. drops specks (connected pieces under ``SPECK_VOXELS``) and keeps the largest piece;
-3. closes septal leaks (:func:`close_septal_leaks`): the septum's mid-plane is found from the valley
-   between the two passages; small connections of air across it in front of the choanae are set to
-   tissue; each closed leak is reported (position behind the nose tip, voxels, area);
+3. closes septal leaks (:func:`close_septal_leaks`): the nasal air is split into a right and a left
+   part by a watershed of its distance transform; where the parts meet in front of the choanae the
+   meeting surface is set to tissue, and each piece is reported (position behind the nose tip,
+   voxels, area; at most ``LEAK_MAX_MM2``: a leak, larger: a contact, walled off too);
 4. marks field-of-view cuts: a face of the label's bounding box where the label is cut flat (at least
    ``CUT_MIN_MM2`` of air in its last slice) at the bottom is left open, so that the importer keeps it
    as a free outlet (the open pharynx); other flat cuts are closed (tissue);
@@ -24,7 +25,6 @@ LPS mm coordinates (``source['landmarks']``).
 
 from __future__ import annotations
 
-import gzip
 import logging
 import time
 from dataclasses import dataclass, field
@@ -90,8 +90,6 @@ def _nifti(path: Path) -> LabelVolume:
         data = np.asarray(img.dataobj)
     except Exception as exc:  # noqa: BLE001
         raise ImportRefused(f"file: {path.name}: the image data cannot be read ({type(exc).__name__})") from None
-    import nibabel as nib  # noqa: F811
-
     return LabelVolume(
         data,
         lps,
@@ -487,11 +485,11 @@ def _separate_coincident(v, f, info):
 
 
 def _decimate(v, f, budget, info):
-    import manifold3d
-
     from . import meshops
 
     t0 = time.perf_counter()
+    if meshops.signed_volume(v, f) < 0:
+        f = f[:, ::-1]
     man = meshops.to_manifold(v, f)
     tol = 0.05
     while man.num_tri() > budget and tol < 1.0:
@@ -500,7 +498,6 @@ def _decimate(v, f, budget, info):
     v2, f2 = meshops.from_manifold(man)
     info["decimate_s"] = round(time.perf_counter() - t0, 2)
     info["decimate_tolerance_vox"] = round(tol / 1.5, 3)
-    del manifold3d
     return v2, f2
 
 
@@ -573,5 +570,3 @@ def _reader(path, **options):
 
 for _suffix in ("nii", "nii.gz", "nrrd"):
     register_reader(_suffix, _reader)
-
-del gzip

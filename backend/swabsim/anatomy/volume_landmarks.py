@@ -150,7 +150,6 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
     for which in nostrils:
         e = nostrils[which]
         a1 = np.asarray(e["axes"][1])
-        # axes[0]: toward anterior-ish major axis; the pipeline only needs two in-plane directions
         marks["nostril" if which == side else "other_nostril"] = {
             "center": e["center"],
             "normal": e["normal"],
