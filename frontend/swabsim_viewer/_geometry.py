@@ -26,6 +26,7 @@ __all__ = [
     "clearance_colour",
     "project_to_screen",
     "camera_pose",
+    "decimate",
 ]
 
 MM = 1e3
@@ -194,3 +195,33 @@ def camera_pose(metadata: dict, distance_factor: float = 1.45) -> tuple[np.ndarr
     direction /= np.linalg.norm(direction)
     position = look + direction * length * distance_factor
     return position * MM, look * MM, up
+
+
+def decimate(vertices, faces, max_faces: int = 30_000, cell: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A lighter copy of a triangle mesh for display, by vertex clustering: vertices (V, 3) are merged
+    per cubic cell (the mean of each cell), and faces (F, 3) that collapse are dropped. The cell
+    starts at 1/400 of the mesh's size (or ``cell``) and grows until at most ``max_faces`` remain.
+    Returns (vertices (V', 3), faces (F', 3)); meshes already small enough come back unchanged."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    if len(f) <= max_faces:
+        return v, f
+    lo = v.min(axis=0)
+    size = float(np.max(v.max(axis=0) - lo)) or 1.0
+    h = cell or size / 400.0
+    for _ in range(40):
+        keys = np.floor((v - lo) / h).astype(np.int64)
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        nv = np.zeros((len(counts), 3))
+        np.add.at(nv, inverse, v)
+        nv /= counts[:, None]
+        nf = inverse[f]
+        ok = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
+        nf = nf[ok]
+        _, first = np.unique(np.sort(nf, axis=1), axis=0, return_index=True)
+        nf = nf[np.sort(first)]
+        if len(nf) <= max_faces:
+            return nv, nf
+        h *= 1.25
+    return nv, nf

@@ -231,8 +231,8 @@ class Session:
             self.plots = gui.add_folder("Plots", visible=False)
         self.run_btn.on_click(self._on_run)
         self.sim_cancel.on_click(lambda _: self._cancel("simulate"))
-        self.force.on_update(self._on_force)
-        self.time_limit.on_update(self._on_time_limit)
+        self._watch(self.force, "force", "Force")
+        self._watch(self.time_limit, "time_limit", "Time limit")
         self.timeline.on_update(self._on_timeline)
         self.play_btn.on_click(self._on_play)
         self.colour_by.on_update(lambda _: self._draw_frame(self._frame))
@@ -258,6 +258,9 @@ class Session:
             )
             self.opt_summary = gui.add_html("")
             self.use_opt = gui.add_button("Use this path", visible=False)
+        self._watch(self.max_evals, "max_evaluations", "Max evaluations")
+        self._watch(self.starts, "starts", "Starts")
+        self._watch(self.opt_time, "time_limit", "Time limit per run")
         self.opt_btn.on_click(self._on_optimise)
         self.opt_cancel.on_click(lambda _: self._cancel("optimize"))
         self.use_opt.on_click(self._on_use_optimum)
@@ -288,6 +291,13 @@ class Session:
                 self.spans_status = gui.add_html("")
                 self.show_spans = gui.add_checkbox("Show hulls", True)
             self.study_time = gui.add_number("Time limit per insertion (s)", 2.0, step=0.5)
+        for handle, name, label in (
+            (self.pert_grid, "grid", "Grid"), (self.pert_deg, "span_deg", "Rotation span"),
+            (self.pert_mm, "span_mm", "Translation span"), (self.sweep_samples, "samples", "Samples"),
+            (self.sweep_bins, "bins", "Bins"), (self.spans_samples, "samples", "Samples"),
+            (self.study_time, "time_limit", "Time limit per insertion"),
+        ):
+            self._watch(handle, name, label)
         self.pert_btn.on_click(self._on_perturb)
         self.sweep_btn.on_click(self._on_sweep)
         self.spans_btn.on_click(self._on_spans)
@@ -686,19 +696,25 @@ class Session:
         self.set_path(np.asarray(self.meta["nostril"]["center"]), np.asarray(self.meta["target"]["center"]))
         self.say("path reset to the ellipse centres", "ok")
 
+    def _watch(self, handle, name: str, label: str) -> None:
+        """Check ``handle``'s value (``LIMITS[name]``) whenever the user changes it; a refused value
+        is reported and the input goes back to its last accepted value."""
+        good = {"value": handle.value}
+
+        def on_update(event) -> None:
+            if not _user(event):
+                return
+            try:
+                good["value"] = checked(name, label, handle.value)
+            except InputError as exc:
+                handle.value = good["value"]
+                self.say(str(exc), "error")
+
+        handle.on_update(on_update)
+
     # -------------------------------------------------------------------------------- simulate
     def _good_force(self) -> float:
         return checked("force", "Force", self.force.value)
-
-    @_guarded
-    def _on_force(self, event) -> None:
-        if _user(event):
-            self._good_force()
-
-    @_guarded
-    def _on_time_limit(self, event) -> None:
-        if _user(event):
-            checked("time_limit", "Time limit", self.time_limit.value)
 
     def _start_job(self, kind: str, params: dict, bar, status, button, cancel=None, done=None) -> None:
         running = self.jobs.get(kind)

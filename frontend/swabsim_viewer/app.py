@@ -17,6 +17,7 @@ import numpy as np
 
 from swabsim.client import Client
 
+from ._geometry import decimate
 from ._session import Session
 
 __all__ = ["ViewerApp", "main"]
@@ -29,7 +30,8 @@ class ViewerApp:
 
     ``sessions`` maps each connected viser client id to its :class:`Session`. Anatomy metadata and
     meshes are fetched once and shared between tabs (they are read-only); everything else is per
-    tab."""
+    tab. Meshes are drawn with at most ``max_display_faces`` triangles (vertex clustering), which
+    keeps a transparent anatomy responsive in software-rendered browsers."""
 
     def __init__(
         self,
@@ -39,10 +41,12 @@ class ViewerApp:
         token: str | None = None,
         default_anatomy: str = "phantom",
         verbose: bool = False,
+        max_display_faces: int = 30_000,
     ):
         import viser
 
         self.api_url, self.token, self.default_anatomy = api_url, token, default_anatomy
+        self.max_display_faces = max_display_faces
         self._cache: dict[tuple, object] = {}
         self._cache_lock = threading.Lock()
         self.sessions: dict[int, Session] = {}
@@ -85,7 +89,8 @@ class ViewerApp:
         return self._cached(("meta", name), fetch)
 
     def mesh(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """The tissue surface as (vertices (V, 3) m, faces (F, 3)), or None (analytic anatomy)."""
+        """The tissue surface as (vertices (V, 3) m, faces (F, 3)) for display: the API's mesh,
+        lightened to at most ``MAX_DISPLAY_FACES`` faces (see :func:`_geometry.decimate`)."""
 
         def fetch():
             import trimesh
@@ -93,7 +98,7 @@ class ViewerApp:
             with self.make_client() as c:
                 data = c.mesh(name, format="stl")
             m = trimesh.load(io.BytesIO(data), file_type="stl", force="mesh")
-            return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+            return decimate(m.vertices, m.faces, self.max_display_faces)
 
         return self._cached(("mesh", name), fetch)
 

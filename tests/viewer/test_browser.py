@@ -177,6 +177,8 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     a.tab("Simulate")
     a.number("Time limit (s)", "600")
     a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=10_000)
+    wait_until(lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0, 10,
+               what="the time limit restored")
     assert np.allclose(a.session.start, start_a) and np.allclose(a.session.end, end_a)
     assert any(level == "error" for level, _ in a.session.messages)
     a.shot("06_refused", docs="viewer_refused")

@@ -108,3 +108,16 @@ def test_entry_point_help():
                          timeout=60)
     assert out.returncode == 0
     assert "--api" in out.stdout and "--port" in out.stdout
+
+
+def test_decimate_keeps_the_shape_with_fewer_faces():
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=5, radius=0.01)  # 20480 faces
+    v, f = geo.decimate(m.vertices, m.faces, max_faces=3000)
+    assert len(f) <= 3000 and len(f) > 500
+    assert f.max() < len(v)
+    r = np.linalg.norm(v, axis=1)
+    assert np.all(np.abs(r - 0.01) < 0.0006)  # vertices stay on the sphere (cluster means)
+    same_v, same_f = geo.decimate(m.vertices, m.faces, max_faces=10**6)
+    assert same_f.shape == m.faces.shape
