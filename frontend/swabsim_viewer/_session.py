@@ -72,6 +72,8 @@ class Simulation:
     strain: np.ndarray  #: (F, N) bending strain
     curvature: np.ndarray  #: (F, N) 1/m
     path: dict | None = None  #: POST /paths/resolve of its line
+    samples_mm: np.ndarray | None = None  #: (F, P, 3) contact sample points, scene mm
+    sample_contact: np.ndarray | None = None  #: (F, P) bool
 
 
 @dataclass
@@ -783,6 +785,14 @@ class Session:
         contact = np.asarray(trace.get("contact_nodes", np.zeros(nodes.shape[:2], bool)), bool)
         sim = Simulation(job_id, summary, trace, geo.to_scene(nodes), contact, geo.bending_strain(nodes),
                          geo.curvature(nodes), path)
+        if "sample_x" in trace and "node_sample_index" in trace and "contact" in trace:
+            # the contact samples lie between the nodes: place them by their material coordinate
+            xs = np.asarray(trace["sample_x"], float)
+            xn = xs[np.asarray(trace["node_sample_index"], int)]
+            sim.samples_mm = geo.to_scene(np.stack(
+                [np.stack([np.interp(xs, xn, nodes[f, :, k]) for k in range(3)], axis=-1)
+                 for f in range(len(nodes))]))
+            sim.sample_contact = np.asarray(trace["contact"], bool)
         with self.lock:
             self.sim = sim
         s = summary
@@ -848,11 +858,24 @@ class Session:
             else:
                 shaft.points, shaft.colors = geo.polyline_segments(pts), seg_cols
                 dots.points, dots.colors = pts, node_cols
+            if sim.samples_mm is not None:
+                hit = sim.sample_contact[f]
+                cpts = sim.samples_mm[f][hit] if hit.any() else sim.samples_mm[f][:1]
+                contacts = self.nodes.get("/swab/contacts")
+                if contacts is None:
+                    contacts = self._node("/swab/contacts", scene.add_point_cloud(
+                        "/swab/contacts", cpts, (235, 20, 20), point_size=1.4, point_shape="circle",
+                        point_shading="flat"))
+                else:
+                    contacts.points = cpts
+                contacts.visible = bool(hit.any())
         t = sim.trace["t"][f]
         n_contact = int(sim.contact[f].sum())
+        if sim.sample_contact is not None:
+            n_contact = max(n_contact, int(sim.sample_contact[f].sum()))
         self.frame_info.content = (
             f"<small>t = {t:.3f} s; contact force {sim.trace['contact_force'][f]:.4f} N; "
-            f"{n_contact} node{'s' if n_contact != 1 else ''} in contact</small>"
+            f"{n_contact} point{'s' if n_contact != 1 else ''} in contact (red)</small>"
         )
 
     @_guarded

@@ -126,11 +126,15 @@ def test_run_shows_progress_then_playback_and_plots(open_tab):
     frame = s._frame
     tab.page.wait_for_timeout(500)
     assert s._frame == frame
-    n_contact = int(s.sim.contact.sum(axis=1).argmax())
-    s.timeline.value = n_contact  # the frame with the most contact nodes (drawn red)
+    touching = np.flatnonzero(s.sim.sample_contact.any(axis=1))
+    late = int(touching[-1]) if len(touching) else int(0.85 * (len(s.sim.nodes_mm) - 1))  # deep, in contact
+    s.timeline.value = late
+    wait_until(lambda: s._frame == late, 10, what="the late frame")
     tab.page.wait_for_timeout(800)
     stats = assert_scene_drawn(tab.shot("04_playback", docs="viewer_playback"))
     assert stats["non_background"] > 0
+    if len(touching):
+        assert s.nodes["/swab/contacts"].visible  # the contact points, red
 
 
 def test_optimise_draws_the_optimum_path(open_tab):
