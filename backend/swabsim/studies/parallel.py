@@ -2,8 +2,8 @@
 
 Work is shipped as ``(EngineOptions, starts, ends, forces)``: a worker builds the anatomy, collision
 field and engine itself (cached per process, :func:`setup`), so no field is ever pickled. A chunk is
-one :func:`swabsim.physics.simulate_batch` call (insertions in lockstep, much cheaper per insertion
-than one by one). Results come back in the order of the inputs whatever the chunking or the number of
+one :func:`swabsim.physics.simulate_batch` call (insertions in lockstep: the per-step overhead is paid
+once per chunk, not once per insertion). Results come back in the order of the inputs whatever the chunking or the number of
 workers, so a seeded study gives the same numbers in-process and on a cluster (to the last few bits of
 floating point: batched BLAS products may round differently).
 
@@ -42,8 +42,8 @@ __all__ = [
 
 #: per-insertion arrays returned by :func:`evaluate_lines` / :func:`run_lines` (shape (B,))
 LINE_KEYS = (
-    "reached", "time_to_reach_s", "mean_strain_energy_J", "objective", "max_contact_force_N",
-    "mean_contact_force_N", "contact_count", "contact_steps", "steps", "diverged",
+    "reached", "time_to_reach_s", "mean_strain_energy_J", "max_strain_energy_J", "objective",
+    "max_contact_force_N", "mean_contact_force_N", "contact_count", "contact_steps", "steps", "diverged",
 )
 
 DEFAULT_CHUNK = 128
