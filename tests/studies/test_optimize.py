@@ -170,3 +170,17 @@ def test_forces_table_and_dask_matches_in_process(dask_client):
 def test_optimize_cancellation():
     with pytest.raises(JobCancelled):
         optimize(force=0.08, max_evaluations=10, cancelled=lambda: True, **FAST)
+
+
+def test_lockstep_on_the_engine_equals_separate_runs():
+    import swabsim.studies.optimize as opt
+
+    both = optimize(force=0.08, starts=2, max_evaluations=12, seed=4, **FAST)
+    p = OptimizeParams(force=0.08, max_evaluations=12, **FAST)
+    for run in both.runs:
+        spec = opt._RunSpec(run=run.run, force_N=0.08, start_index=run.start_index, x0=run.x0)
+        _, alone = opt._lockstep(p, [spec])
+        mine = [ev for ev in both.history if ev.run == run.run]
+        assert len(alone) == len(mine)
+        # batched and single insertions agree (the engine pads its state product to fixed row blocks)
+        np.testing.assert_allclose([ev.objective for ev in alone], [ev.objective for ev in mine], rtol=1e-9)

@@ -86,13 +86,12 @@ def test_small_contour_run_matches_direct_simulation():
     centre = simulate(CENTER["start"], CENTER["end"], 0.08, field=field, target=target, swab=swab,
                       contact=contact, time_limit=FAST["time_limit"], record_trace=False)
     assert g.center_reached and centre.reached
-    # batched and single insertions agree to the engine's batch consistency (see the report: B = 1
-    # and B > 1 runs differ by up to ~1e-3 relative near grazing contact)
-    assert g.center_objective == pytest.approx(centre.objective, rel=2e-3)
+    # a line's result does not depend on the batch it ran in
+    assert g.center_objective == pytest.approx(centre.objective, rel=1e-9)
     one = simulate(g.starts[3, 0], g.ends[3, 0], 0.08, field=field, target=target, swab=swab, contact=contact,
                    time_limit=FAST["time_limit"], record_trace=False)
     assert bool(g.reached[3, 0]) == one.reached
-    assert g.objective[3, 0] == pytest.approx(one.objective, rel=2e-3)
+    assert g.objective[3, 0] == pytest.approx(one.objective, rel=1e-9)
     js = res.to_json()
     m = js["modes"]["rotate_start"]
     assert m["grid"] == [4, 4] and m["rise_radius"] == 1.0
