@@ -28,12 +28,15 @@ import random
 import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from swabsim.service.db import get_engine  # noqa: E402
 
 from reliability_harness import (  # noqa: E402
     TERMINAL,
@@ -72,6 +75,19 @@ def _records(url: str, ids: list[str]) -> dict[str, dict] | None:
     return {j["id"]: j for j in r.json()["items"] if j["id"] in want}
 
 
+def _store_terminal(engine, ids: list[str]) -> bool:
+    """Every job of ``ids`` terminal, read from the store itself (works while the API is down)."""
+    from sqlalchemy import func, select
+
+    from swabsim.service.models import TERMINAL_STATES, jobs
+
+    with engine.connect() as conn:
+        n = conn.execute(
+            select(func.count()).select_from(jobs).where(jobs.c.id.in_(ids), jobs.c.state.in_(TERMINAL_STATES))
+        ).scalar()
+    return n == len(ids)
+
+
 def _all_terminal(st: dict | None, ids: list[str]) -> bool:
     return st is not None and len(st) == len(ids) and all(j["state"] in TERMINAL for j in st.values())
 
@@ -107,14 +123,18 @@ def run(
     worker_kills: int = 8,
     api_kills: int = 3,
     n_workers: int = 2,
-    gap_s: tuple[float, float] = (0.5, 2.5),
+    window_s: float | None = None,
     api_down_s: tuple[float, float] = (0.2, 2.0),
     timeout: float = 900.0,
     token: str | None = None,
     allowed_failures: int = 20,
     log=print,
 ) -> dict:
-    """Run the experiment with its data folder, cache and logs in ``workdir``; returns the report."""
+    """Run the experiment with its data folder, cache and logs in ``workdir``; returns the report.
+
+    ``window_s``: the faults happen at uniformly random (seeded) moments in the first ``window_s``
+    seconds after the resubmission; default 80 % of the undisturbed run's duration, so that they
+    land while jobs run on any machine. A fault finding every job terminal is skipped (counted)."""
     workdir = Path(workdir)
     data, logs = workdir / "data", workdir / "logs"
     data.mkdir(parents=True, exist_ok=True)
@@ -145,16 +165,39 @@ def run(
             reference = [fetch_result(c, ref_st[i]) if ref_st[i]["state"] == "succeeded" else None for i in ref_ids]
         log(f"undisturbed: {n_jobs} jobs in {report['undisturbed_s']} s: {report['undisturbed_states']}")
 
-        # 2. the same jobs, with faults
+        # 2. the same jobs, with faults at seeded moments spread over most of the time the
+        # undisturbed run took (the API restarts in the background, so worker kills go on while
+        # it is down)
         t0 = time.perf_counter()
         ids = _submit(url, token, jobs)
-        events = ["worker"] * worker_kills + ["api"] * api_kills
-        rng.shuffle(events)
+        window = window_s if window_s is not None else max(3.0, 0.8 * report["undisturbed_s"])
+        events = sorted(
+            [(rng.uniform(0.3, window), "worker") for _ in range(worker_kills)]
+            + [(rng.uniform(0.3, window), "api") for _ in range(api_kills)]
+        )
+        downs = [rng.uniform(*api_down_s) for _ in range(api_kills)]
+        report["window_s"] = round(window, 1)
+        store = get_engine(f"sqlite:///{data / 'swabsim.db'}")
         injected = collections.Counter()
         skipped = 0
-        for ev in events:
-            time.sleep(rng.uniform(*gap_s))
-            if _all_terminal(_records(url, ids), ids):
+        api_lock = threading.Lock()
+        restarter: threading.Thread | None = None
+        errors: list[BaseException] = []
+
+        def restart(down: float) -> None:
+            nonlocal api, url
+            time.sleep(down)
+            try:
+                new_api, new_url = start_api(logs, data, scheduler=addr, token=token, port=port, env=env)
+            except BaseException as exc:  # reported after the fault phase
+                errors.append(exc)
+                return
+            with api_lock:
+                api, url = new_api, new_url
+
+        for t_ev, ev in events:
+            time.sleep(max(0.0, t0 + t_ev - time.perf_counter()))
+            if _store_terminal(store, ids):
                 skipped += 1  # nothing left to disturb
                 continue
             if ev == "worker":
@@ -176,17 +219,25 @@ def run(
                 injected["worker"] += 1
                 log(f"  t={time.perf_counter() - t0:5.1f} s  SIGKILL worker process {pids[victim]} ({victim})")
             else:
-                api.kill(signal.SIGKILL)
+                if restarter is not None:
+                    restarter.join()  # the previous restart must be up before the next kill
+                with api_lock:
+                    api.kill(signal.SIGKILL)
                 injected["api"] += 1
-                down = rng.uniform(*api_down_s)
+                down = downs[injected["api"] - 1]
                 log(f"  t={time.perf_counter() - t0:5.1f} s  SIGKILL API; restart in {down:.1f} s")
-                time.sleep(down)
-                api, url = start_api(logs, data, scheduler=addr, token=token, port=port, env=env)
+                restarter = threading.Thread(target=restart, args=(down,))
+                restarter.start()
+        if restarter is not None:
+            restarter.join()
+        if errors:
+            raise errors[0]
         report["faults"] = {
             "worker_kills": injected["worker"],
             "api_kills": injected["api"],
             "skipped_nothing_left_running": skipped,
-            "window_s": round(time.perf_counter() - t0, 1),
+            "jobs_claimed_again": None,
+            "last_fault_s": round(time.perf_counter() - t0, 1),
         }
         st = _wait_terminal(lambda: url, ids, timeout)
         report["disturbed_s"] = round(time.perf_counter() - t0, 1)
@@ -199,6 +250,7 @@ def run(
             states = collections.Counter(st[i]["state"] for i in ids)
             report["states"] = dict(states)
             report["attempts"] = {str(k): v for k, v in sorted(collections.Counter(st[i]["attempts"] for i in ids).items())}
+            report["faults"]["jobs_claimed_again"] = sum(1 for i in ids if st[i]["attempts"] > 1)
             report["failed_errors"] = sorted({st[i]["error"] for i in ids if st[i]["state"] == "failed"})[:5]
 
             commits = collections.Counter()
@@ -260,6 +312,7 @@ def main(argv=None) -> int:
     ap.add_argument("--worker-kills", type=int, default=8)
     ap.add_argument("--api-kills", type=int, default=3)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--window", type=float, default=None, help="s over which the faults are spread (default: 80%% of the undisturbed run)")
     ap.add_argument("--allowed-failures", type=int, default=20, help="distributed.scheduler.allowed-failures")
     ap.add_argument("--workdir", default=None, help="data folder and logs (default: a temporary folder)")
     args = ap.parse_args(argv)
@@ -271,6 +324,7 @@ def main(argv=None) -> int:
         worker_kills=args.worker_kills,
         api_kills=args.api_kills,
         n_workers=args.workers,
+        window_s=args.window,
         allowed_failures=args.allowed_failures,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )

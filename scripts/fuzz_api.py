@@ -124,6 +124,7 @@ def fuzz(
     status_counts: dict[str, int] = collections.Counter()
     failures: list[dict] = []
     seen_failures: set[str] = set()
+    slowest: dict[str, float] = {}
 
     def variants(op):
         """(label, mode, fixed path parameters, example count)"""
@@ -153,14 +154,17 @@ def fuzz(
             @given(case=op.as_strategy(generation_mode=mode, path_parameters=fixed))
             def run_case(case):
                 count[0] += 1
+                t_req = time.perf_counter()
                 try:
-                    response = case.call(headers=headers, timeout=60)
+                    response = case.call(headers=headers, timeout=60)  # a hang fails the run
                 except Exception as exc:  # the transport itself failed (an app exception in-process)
                     key = f"{label_op} transport {type(exc).__name__}"
                     if key not in seen_failures:
                         seen_failures.add(key)
                         failures.append({"operation": label_op, "variant": label, "failure": repr(exc)[:1500]})
                     return
+                dt = time.perf_counter() - t_req
+                slowest[label_op] = max(slowest.get(label_op, 0.0), dt)
                 if op.path == "/ready" and response.status_code == 503:
                     status_counts["503 /ready"] += 1
                     return  # documented: no worker is connected
@@ -188,6 +192,7 @@ def fuzz(
         "status_counts": dict(sorted(status_counts.items())),
         "server_errors": sum(v for k, v in status_counts.items() if k.startswith("5") and k != "503 /ready"),
         "failures": failures,
+        "slowest_ms": {k: round(1000 * v, 1) for k, v in sorted(slowest.items(), key=lambda kv: -kv[1])[:5]},
         "checks": list(CHECK_NAMES),
         "seed": seed,
     }

@@ -28,13 +28,11 @@ def _check(rep: dict) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_50_jobs_survive_killed_workers_and_api_restarts(workdir):
-    rep = fault_injection.run(
-        workdir, n_jobs=50, seed=0, worker_kills=4, api_kills=2, gap_s=(0.3, 1.5), timeout=400, log=lambda m: None
-    )
+    rep = fault_injection.run(workdir, n_jobs=50, seed=0, worker_kills=4, api_kills=2, timeout=400, log=lambda m: None)
     _check(rep)
     # the faults really happened while jobs were running: some jobs were claimed more than once
     assert rep["faults"]["worker_kills"] >= 2 and rep["faults"]["api_kills"] >= 1, rep["faults"]
-    assert sum(n for a, n in rep["attempts"].items() if int(a) > 1) >= 1, rep["attempts"]
+    assert rep["faults"]["jobs_claimed_again"] >= 1, rep["attempts"]
 
 
 @pytest.mark.benchmark
