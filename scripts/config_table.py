@@ -65,7 +65,6 @@ def _type(annotation) -> str:
 
 def _default(name: str, field) -> str:
     from pydantic_core import PydanticUndefined
-
     from swabsim.settings import Settings
 
     if field.default_factory is not None:
@@ -103,7 +102,13 @@ def settings_rows() -> list[tuple[str, str, str, str, str]]:
         if name in service_fields:
             readers += f"; `ServiceConfig.{name}`"
         rows.append(
-            (f"`{env_name(name)}`", _default(name, field), f"`{_type(field.annotation)}`", readers, _md(field.description))
+            (
+                f"`{env_name(name)}`",
+                _default(name, field),
+                f"`{_type(field.annotation)}`",
+                readers,
+                _md(field.description),
+            )
         )
     return rows
 
@@ -129,7 +134,9 @@ def derived_rows() -> list[tuple[str, str]]:
     from swabsim.service.core.config import ServiceConfig
 
     values = {f.name: None for f in dataclasses.fields(ServiceConfig)}
-    values.update(data_dir=Path("<data_dir>"), database_url="", cors_origins=(), max_upload_bytes=0, log_json=True)
+    values.update(
+        data_dir=Path("<data_dir>"), database_url="", cors_origins=(), max_upload_bytes=0, log_json=True
+    )
     cfg = ServiceConfig(**values)
     out = []
     for name, attr in sorted(vars(ServiceConfig).items()):

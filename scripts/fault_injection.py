@@ -36,9 +36,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from swabsim.service.db import get_engine  # noqa: E402
-
-from reliability_harness import (  # noqa: E402
+from reliability_harness import (
     TERMINAL,
     diff_results,
     fetch_result,
@@ -48,8 +46,9 @@ from reliability_harness import (  # noqa: E402
     start_worker,
     worker_pids,
 )
+from swabsim.service.db import get_engine
 
-__all__ = ["run", "ok"]
+__all__ = ["ok", "run"]
 
 
 def _wait_workers(scheduler: str, n: int, timeout: float = 180.0) -> None:
@@ -78,12 +77,13 @@ def _records(url: str, ids: list[str]) -> dict[str, dict] | None:
 def _store_terminal(engine, ids: list[str]) -> bool:
     """Every job of ``ids`` terminal, read from the store itself (works while the API is down)."""
     from sqlalchemy import func, select
-
     from swabsim.service.models import TERMINAL_STATES, jobs
 
     with engine.connect() as conn:
         n = conn.execute(
-            select(func.count()).select_from(jobs).where(jobs.c.id.in_(ids), jobs.c.state.in_(TERMINAL_STATES))
+            select(func.count())
+            .select_from(jobs)
+            .where(jobs.c.id.in_(ids), jobs.c.state.in_(TERMINAL_STATES))
         ).scalar()
     return n == len(ids)
 
@@ -162,7 +162,9 @@ def run(
         report["undisturbed_s"] = round(time.perf_counter() - t0, 1)
         report["undisturbed_states"] = dict(collections.Counter(j["state"] for j in ref_st.values()))
         with httpx.Client(base_url=url, timeout=60) as c:
-            reference = [fetch_result(c, ref_st[i]) if ref_st[i]["state"] == "succeeded" else None for i in ref_ids]
+            reference = [
+                fetch_result(c, ref_st[i]) if ref_st[i]["state"] == "succeeded" else None for i in ref_ids
+            ]
         log(f"undisturbed: {n_jobs} jobs in {report['undisturbed_s']} s: {report['undisturbed_states']}")
 
         # 2. the same jobs, with faults at seeded moments spread over most of the time the
@@ -217,7 +219,9 @@ def run(
                     skipped += 1
                     continue
                 injected["worker"] += 1
-                log(f"  t={time.perf_counter() - t0:5.1f} s  SIGKILL worker process {pids[victim]} ({victim})")
+                log(
+                    f"  t={time.perf_counter() - t0:5.1f} s  SIGKILL worker process {pids[victim]} ({victim})"
+                )
             else:
                 if restarter is not None:
                     restarter.join()  # the previous restart must be up before the next kill
@@ -249,7 +253,9 @@ def run(
             report["expected_in_store"] = 2 * n_jobs
             states = collections.Counter(st[i]["state"] for i in ids)
             report["states"] = dict(states)
-            report["attempts"] = {str(k): v for k, v in sorted(collections.Counter(st[i]["attempts"] for i in ids).items())}
+            report["attempts"] = {
+                str(k): v for k, v in sorted(collections.Counter(st[i]["attempts"] for i in ids).items())
+            }
             report["faults"]["jobs_claimed_again"] = sum(1 for i in ids if st[i]["attempts"] > 1)
             report["failed_errors"] = sorted({st[i]["error"] for i in ids if st[i]["state"] == "failed"})[:5]
 
@@ -270,7 +276,11 @@ def run(
             for i, (kind, _body), ref in zip(ids, jobs, reference):
                 if st[i]["state"] != "succeeded":
                     continue
-                run_dirs = sorted(p.name for p in (results_root / i).iterdir()) if (results_root / i).is_dir() else []
+                run_dirs = (
+                    sorted(p.name for p in (results_root / i).iterdir())
+                    if (results_root / i).is_dir()
+                    else []
+                )
                 if len(run_dirs) != 1:
                     folders_wrong.append((i, run_dirs))
                 if ref is None:  # failed undisturbed too: nothing to compare with
@@ -312,7 +322,12 @@ def main(argv=None) -> int:
     ap.add_argument("--worker-kills", type=int, default=8)
     ap.add_argument("--api-kills", type=int, default=3)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--window", type=float, default=None, help="s over which the faults are spread (default: 80%% of the undisturbed run)")
+    ap.add_argument(
+        "--window",
+        type=float,
+        default=None,
+        help="s over which the faults are spread (default: 80%% of the undisturbed run)",
+    )
     ap.add_argument("--allowed-failures", type=int, default=20, help="distributed.scheduler.allowed-failures")
     ap.add_argument("--workdir", default=None, help="data folder and logs (default: a temporary folder)")
     args = ap.parse_args(argv)

@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["make_app", "fuzz", "CHECK_NAMES"]
+__all__ = ["CHECK_NAMES", "fuzz", "make_app"]
 
 #: the response checks (schemathesis's names); request-side checks (positive data accepted /
 #: negative data rejected) are left out: the job models' cross-field rules (an ``end`` or both
@@ -69,9 +69,18 @@ def make_app(workdir: Path, token: str):
     for kind, body in (
         (
             "simulate",
-            {"anatomy": "bent_tube", "start": [0, 0, 0], "end": BENT_TUBE_END, "force": 0.05, "time_limit": 0.1},
+            {
+                "anatomy": "bent_tube",
+                "start": [0, 0, 0],
+                "end": BENT_TUBE_END,
+                "force": 0.05,
+                "time_limit": 0.1,
+            },
         ),
-        ("sweep", {"anatomy": "bent_tube", "samples": 6, "time_limit": 0.1, "bins": 2, "nodes": 11, "seed": 1}),
+        (
+            "sweep",
+            {"anatomy": "bent_tube", "samples": 6, "time_limit": 0.1, "bins": 2, "nodes": 11, "seed": 1},
+        ),
     ):
         params = JOB_MODELS[kind].model_validate(body).model_dump(mode="json")
         row = crud.create_job(engine, kind, params)
@@ -82,9 +91,9 @@ def make_app(workdir: Path, token: str):
 
 
 def _checks():
+    import schemathesis.checks as core
     from schemathesis.checks import load_all_checks
     from schemathesis.specs.openapi import checks as oc
-    import schemathesis.checks as core
 
     load_all_checks()
     out = []
@@ -141,7 +150,12 @@ def fuzz(
                 yield f"positive job={kind}", GenerationMode.POSITIVE, fixed, fixed_examples
         elif "name" in names and op.path.startswith("/api/v1/anatomies/"):
             for anatomy in ("bent_tube", "halfspace", "narrow_tube"):
-                yield f"positive anatomy={anatomy}", GenerationMode.POSITIVE, {"name": anatomy}, fixed_examples
+                yield (
+                    f"positive anatomy={anatomy}",
+                    GenerationMode.POSITIVE,
+                    {"name": anatomy},
+                    fixed_examples,
+                )
 
     t0 = time.perf_counter()
     for op in ops:
@@ -161,7 +175,9 @@ def fuzz(
                     key = f"{label_op} transport {type(exc).__name__}"
                     if key not in seen_failures:
                         seen_failures.add(key)
-                        failures.append({"operation": label_op, "variant": label, "failure": repr(exc)[:1500]})
+                        failures.append(
+                            {"operation": label_op, "variant": label, "failure": repr(exc)[:1500]}
+                        )
                     return
                 dt = time.perf_counter() - t_req
                 slowest[label_op] = max(slowest.get(label_op, 0.0), dt)
@@ -206,9 +222,11 @@ def main(argv=None) -> int:
     ap.add_argument("--url", default=None, help="a live server instead of the in-process app")
     ap.add_argument("--token", default=None, help="its SWABSIM_API_TOKEN (with --url)")
     args = ap.parse_args(argv)
-    logf = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    logf = lambda m: print(m, file=sys.stderr, flush=True)
     if args.url:
-        rep = fuzz(url=args.url, token=args.token, examples=args.examples, fixed_examples=0, seed=args.seed, log=logf)
+        rep = fuzz(
+            url=args.url, token=args.token, examples=args.examples, fixed_examples=0, seed=args.seed, log=logf
+        )
     else:
         workdir = Path(tempfile.mkdtemp(prefix="swabsim-fuzz-"))
         os.environ.setdefault("SWABSIM_DATA_DIR", str(workdir / "data"))

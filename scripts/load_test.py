@@ -40,9 +40,9 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from reliability_harness import BENT_TUBE_END, TERMINAL, start_api, start_scheduler, start_worker  # noqa: E402
+from reliability_harness import BENT_TUBE_END, TERMINAL, start_api, start_scheduler, start_worker
 
-__all__ = ["run_load", "run", "percentile"]
+__all__ = ["percentile", "run", "run_load"]
 
 
 def percentile(xs: list[float], q: float) -> float | None:
@@ -216,7 +216,9 @@ def run(
     try:
         if external:
             sched, addr = start_scheduler(logs, data, env=env)
-            others = [sched] + [start_worker(logs, data, addr, f"worker-{i}", env=env) for i in range(n_workers)]
+            others = [sched] + [
+                start_worker(logs, data, addr, f"worker-{i}", env=env) for i in range(n_workers)
+            ]
             api, url = start_api(logs, data, scheduler=addr, token=token, env=env)
         else:
             api, url = start_api(logs, data, workers=n_workers, token=token, env=env)
@@ -227,7 +229,10 @@ def run(
     try:
         # warm the workers (first simulation in a process loads the compiled kernels)
         with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=120) as c:
-            ids = [c.post("/api/v1/jobs/simulate", json=job_body(random.Random(i))).json()["id"] for i in range(2 * n_workers)]
+            ids = [
+                c.post("/api/v1/jobs/simulate", json=job_body(random.Random(i))).json()["id"]
+                for i in range(2 * n_workers)
+            ]
             for jid in ids:
                 while c.get(f"/api/v1/jobs/{jid}").json()["state"] not in TERMINAL:
                     time.sleep(0.1)
@@ -294,7 +299,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
-        "--external", action="store_true", help="a separate dask scheduler and workers (as in docker-compose.yml)"
+        "--external",
+        action="store_true",
+        help="a separate dask scheduler and workers (as in docker-compose.yml)",
     )
     ap.add_argument("--database-url", default=None, help="job store of the started server (default SQLite)")
     ap.add_argument("--url", default=None, help="an existing server (default: start one)")

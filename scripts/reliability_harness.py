@@ -10,7 +10,6 @@ Not a library: nothing in ``swabsim`` imports it.
 from __future__ import annotations
 
 import io
-import json
 import os
 import signal
 import socket
@@ -23,19 +22,19 @@ from pathlib import Path
 import httpx
 
 __all__ = [
+    "BENT_TUBE_END",
+    "TERMINAL",
     "Proc",
+    "diff_results",
+    "fetch_result",
     "free_port",
+    "mixed_jobs",
+    "normalise_arrays",
+    "normalise_summary",
+    "start_api",
     "start_scheduler",
     "start_worker",
-    "start_api",
     "worker_pids",
-    "mixed_jobs",
-    "normalise_summary",
-    "normalise_arrays",
-    "fetch_result",
-    "diff_results",
-    "TERMINAL",
-    "BENT_TUBE_END",
 ]
 
 TERMINAL = ("succeeded", "failed", "cancelled")
@@ -170,7 +169,9 @@ def start_scheduler(
         "dask-scheduler",
         [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
         Path(logs) / "dask-scheduler.log",
-        env=_env(data_dir, {**(env or {}), "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": str(allowed_failures)}),
+        env=_env(
+            data_dir, {**(env or {}), "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": str(allowed_failures)}
+        ),
     ).start()
     _wait_port("127.0.0.1", port, p, 60)
     return p, f"tcp://127.0.0.1:{port}"
@@ -308,7 +309,9 @@ def mixed_jobs(n: int = 50, seed: int = 0) -> list[tuple[str, dict]]:
             out.append(("optimize", {**base, "max_evaluations": 10, "time_limit": 0.2, "seed": i}))
         else:
             if (i // 10) % 2 == 0:
-                out.append(("spans", {**base, "samples": int(rng.integers(6, 12)), "time_limit": 0.2, "seed": i}))
+                out.append(
+                    ("spans", {**base, "samples": int(rng.integers(6, 12)), "time_limit": 0.2, "seed": i})
+                )
             else:
                 out.append(
                     (
@@ -386,7 +389,11 @@ def diff_results(ref: dict, got: dict) -> list[str]:
         problems.append(f"array names differ: {sorted(set(got['arrays']) ^ set(ref['arrays']))}")
     for k in sorted(set(got["arrays"]) & set(ref["arrays"])):
         a, b = got["arrays"][k], ref["arrays"][k]
-        if a.shape != b.shape or a.dtype != b.dtype or not np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
+        if (
+            a.shape != b.shape
+            or a.dtype != b.dtype
+            or not np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+        ):
             problems.append(f"array {k} differs")
     for section in ("figures", "files"):
         if set(got[section]) != set(ref[section]):

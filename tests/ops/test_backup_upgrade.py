@@ -25,7 +25,6 @@ PG_ADMIN_URL = os.environ.get("SWABSIM_TEST_PG_ADMIN", "postgresql://postgres@12
 
 def _head() -> str:
     from alembic.script import ScriptDirectory
-
     from swabsim.service.db import _alembic_config
 
     return ScriptDirectory.from_config(_alembic_config()).get_current_head()
@@ -36,7 +35,9 @@ def _alembic(url: str, *args: str) -> str:
     env = {**os.environ, "SWABSIM_DATABASE_URL": url}
     env.pop("SWABSIM_API_TOKEN", None)
     exe = Path(sys.executable).with_name("alembic")
-    r = subprocess.run([str(exe), "-c", ALEMBIC_INI, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [str(exe), "-c", ALEMBIC_INI, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout + r.stderr
 
@@ -48,10 +49,14 @@ def _store_with_a_result(data: Path):
     from swabsim.settings import Settings
     from swabsim.studies.params import SimulateParams
 
-    cfg = load_config(Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None)
+    cfg = load_config(
+        Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None
+    )
     db.migrate(cfg.database_url)
     engine = db.get_engine(cfg.database_url)
-    params = SimulateParams(anatomy="bent_tube", start=(0, 0, 0), end=BENT_TUBE_END, force=0.05, time_limit=0.1)
+    params = SimulateParams(
+        anatomy="bent_tube", start=(0, 0, 0), end=BENT_TUBE_END, force=0.05, time_limit=0.1
+    )
     row = crud.create_job(engine, "simulate", params.model_dump(mode="json"))
     assert execute_job(row["id"], cfg.database_url, str(cfg.results_dir)) == "succeeded"
     return cfg, engine, row["id"]
@@ -59,12 +64,13 @@ def _store_with_a_result(data: Path):
 
 def _serve(data: Path):
     from fastapi.testclient import TestClient
-
     from swabsim.service.core.config import load_config
     from swabsim.service.main import create_app
     from swabsim.settings import Settings
 
-    cfg = load_config(Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None)
+    cfg = load_config(
+        Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None
+    )
     return TestClient(create_app(cfg, scheduler="tcp://127.0.0.1:9"))
 
 
@@ -162,7 +168,6 @@ def _pg(url: str, sql: str) -> None:
 @pytest.mark.postgres
 def test_postgres_pg_dump_and_pg_restore(tmp_path):
     from sqlalchemy.engine import make_url
-
     from swabsim.service import crud, db
 
     if not (shutil.which("pg_dump") and shutil.which("pg_restore")):
@@ -180,10 +185,15 @@ def test_postgres_pg_dump_and_pg_restore(tmp_path):
         conn_args = ["-h", u.host or "127.0.0.1", "-p", str(u.port or 5432), "-U", u.username or "postgres"]
         dump = tmp_path / "swabsim.dump"
         with open(dump, "wb") as fh:
-            r = subprocess.run(["pg_dump", "-Fc", *conn_args, names[0]], stdout=fh, stderr=subprocess.PIPE, timeout=120)
+            r = subprocess.run(
+                ["pg_dump", "-Fc", *conn_args, names[0]], stdout=fh, stderr=subprocess.PIPE, timeout=120
+            )
         assert r.returncode == 0, r.stderr.decode()
         r = subprocess.run(
-            ["pg_restore", *conn_args, "-d", names[1], "--no-owner", str(dump)], capture_output=True, text=True, timeout=120
+            ["pg_restore", *conn_args, "-d", names[1], "--no-owner", str(dump)],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert r.returncode == 0, r.stderr
         rows, total = crud.list_jobs(db.get_engine(dst), limit=50)

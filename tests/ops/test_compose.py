@@ -78,7 +78,6 @@ def test_services_images_and_volumes(compose):
 
 def test_commands_parse_with_the_programs_own_parsers(compose):
     from distributed.cli import dask_scheduler, dask_worker
-
     from swabsim.cli import build_parser
 
     services = compose["services"]
@@ -150,10 +149,15 @@ def test_healthchecks_and_start_order(compose):
 
     assert "/health" in {r.path for r in system.router.routes}
     assert "/health" in services["api"]["healthcheck"]["test"][-1]
-    sched_dash = _cmd(services["dask-scheduler"])[_cmd(services["dask-scheduler"]).index("--dashboard-address") + 1]
+    sched_dash = _cmd(services["dask-scheduler"])[
+        _cmd(services["dask-scheduler"]).index("--dashboard-address") + 1
+    ]
     assert sched_dash.rsplit(":", 1)[1] in services["dask-scheduler"]["healthcheck"]["test"][-1]
     wk = _cmd(services["dask-worker"])
-    assert wk[wk.index("--dashboard-address") + 1].rsplit(":", 1)[1] in services["dask-worker"]["healthcheck"]["test"][-1]
+    assert (
+        wk[wk.index("--dashboard-address") + 1].rsplit(":", 1)[1]
+        in services["dask-worker"]["healthcheck"]["test"][-1]
+    )
     assert "pg_isready" in " ".join(services["postgres"]["healthcheck"]["test"])
 
     expected = {
@@ -186,7 +190,9 @@ def test_environment_is_only_what_the_programs_read(compose):
         assert var in POSTGRES_IMAGE_VARS, var
     # what each program needs is there
     api = _env(services["api"])
-    assert {"SWABSIM_DATA_DIR", "SWABSIM_DATABASE_URL", "SWABSIM_DASK_SCHEDULER", "SWABSIM_API_TOKEN"} <= set(api)
+    assert {"SWABSIM_DATA_DIR", "SWABSIM_DATABASE_URL", "SWABSIM_DASK_SCHEDULER", "SWABSIM_API_TOKEN"} <= set(
+        api
+    )
     assert api["SWABSIM_DATABASE_URL"].startswith("postgresql://swabsim:")
     assert api["SWABSIM_DATABASE_URL"].endswith("@postgres:5432/swabsim")
     viewer = _env(services["viewer"])
@@ -247,7 +253,10 @@ def test_dockerfile_installs_the_readme_pins():
     for script in ("start.sh", "test.sh"):  # the README's set-up scripts install the same lock
         text = (ROOT / "scripts" / script).read_text()
         assert "-r requirements.lock" in text and "--no-deps -e ." in text, script
-    assert "requirements.lock" in (ROOT / "README.md").read_text() or "scripts/start.sh" in (ROOT / "README.md").read_text()
+    assert (
+        "requirements.lock" in (ROOT / "README.md").read_text()
+        or "scripts/start.sh" in (ROOT / "README.md").read_text()
+    )
     assert re.search(r"(?m)^USER \w+", docker), "the services must not run as root"
     ignore = (ROOT / ".dockerignore").read_text().split()
     for entry in (".git", ".venv", ".env"):
@@ -288,12 +297,17 @@ def test_docker_compose_config(tmp_path):
         "POSTGRES_PASSWORD": "test-password-for-config",
         "SWABSIM_API_TOKEN": "test-token-0123456789abcdef",
     }
-    r = subprocess.run([*cli, "-f", str(path), "config"], env=env, capture_output=True, text=True, cwd=tmp_path)
+    r = subprocess.run(
+        [*cli, "-f", str(path), "config"], env=env, capture_output=True, text=True, cwd=tmp_path
+    )
     assert r.returncode == 0, r.stderr
     resolved = yaml.safe_load(r.stdout)
     assert set(resolved["services"]) == set(SERVICES)
     api_env = resolved["services"]["api"]["environment"]
-    assert api_env["SWABSIM_DATABASE_URL"] == "postgresql://swabsim:test-password-for-config@postgres:5432/swabsim"
+    assert (
+        api_env["SWABSIM_DATABASE_URL"]
+        == "postgresql://swabsim:test-password-for-config@postgres:5432/swabsim"
+    )
     assert api_env["SWABSIM_LOG_LEVEL"] == "INFO" and str(api_env["SWABSIM_MAX_UPLOAD_BYTES"]) == "67108864"
     # without a required variable it refuses, naming it
     for var in SECRETS:

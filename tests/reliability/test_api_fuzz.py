@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import secrets
 
-import pytest
-
 import fuzz_api
+import pytest
 
 MIN_REQUESTS = 1000
 
@@ -24,14 +23,18 @@ def fuzz_target(tmp_path_factory):
 
 def test_schemathesis_all_operations_no_5xx_and_schema_conformant(fuzz_target):
     app, token, seeded = fuzz_target
-    rep = fuzz_api.fuzz(app, token=token, seeded=seeded, examples=18, fixed_examples=8, seed=0, log=lambda m: None)
+    rep = fuzz_api.fuzz(
+        app, token=token, seeded=seeded, examples=18, fixed_examples=8, seed=0, log=lambda m: None
+    )
     assert rep["requests"] >= MIN_REQUESTS, rep["requests"]
     assert rep["operations"] >= 24
     # every operation was exercised, both ways
     ops = {k.rsplit(" [", 1)[0] for k in rep["per_operation"]}
     assert len(ops) == rep["operations"]
     assert rep["server_errors"] == 0, rep["status_counts"]
-    assert not rep["failures"], "\n\n".join(f"{f['operation']} [{f['variant']}]\n{f['failure']}" for f in rep["failures"])
+    assert not rep["failures"], "\n\n".join(
+        f"{f['operation']} [{f['variant']}]\n{f['failure']}" for f in rep["failures"]
+    )
     # the run reached the interesting answers, not only 404s
     for code in ("200", "202", "401", "404", "422"):
         assert rep["status_counts"].get(code, 0) > 0, rep["status_counts"]

@@ -82,8 +82,20 @@ def corpus() -> list[tuple[str, bytes, dict, int, str]]:
             422,
             "not a readable STL",
         ),
-        ("binary STL, ASCII-like header, cut", _binary_stl(box, header=b"solid facet")[:-40], {}, 422, "no triangles"),
-        ("OBJ face index out of range", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", {"format": "obj"}, 422, "OBJ"),
+        (
+            "binary STL, ASCII-like header, cut",
+            _binary_stl(box, header=b"solid facet")[:-40],
+            {},
+            422,
+            "no triangles",
+        ),
+        (
+            "OBJ face index out of range",
+            b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",
+            {"format": "obj"},
+            422,
+            "OBJ",
+        ),
         (
             "OBJ with a NaN vertex",
             b"v 0 0 nan\nv 0.01 0 0\nv 0 0.01 0\nv 0 0 0.01\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n",
@@ -91,7 +103,13 @@ def corpus() -> list[tuple[str, bytes, dict, int, str]]:
             422,
             "NaN or infinite",
         ),
-        ("OBJ without faces", b"v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\n", {"format": "obj"}, 422, "triangle"),
+        (
+            "OBJ without faces",
+            b"v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\n",
+            {"format": "obj"},
+            422,
+            "triangle",
+        ),
         ("OBJ text labelled STL", obj_text, {}, 422, "binary STL"),
         ("PLY truncated (10 M vertices claimed)", ply_head + b"\0" * 100, {"format": "ply"}, 422, "PLY"),
         ("zip bomb as PLY", zbuf.getvalue(), {"format": "ply"}, 422, "ZIP"),
@@ -105,14 +123,16 @@ def corpus() -> list[tuple[str, bytes, dict, int, str]]:
 def upload_api(tmp_path_factory):
     """The app with a token; refusals happen before anything is queued, so no worker is needed."""
     from fastapi.testclient import TestClient
-
     from swabsim.service.core.config import load_config
     from swabsim.service.main import create_app
     from swabsim.settings import Settings
 
     data = tmp_path_factory.mktemp("uploads") / "data"
     cfg = load_config(
-        Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None, api_token=TOKEN
+        Settings(data_dir=data),
+        database_url=f"sqlite:///{data / 'swabsim.db'}",
+        dask_scheduler=None,
+        api_token=TOKEN,
     )
     with TestClient(create_app(cfg, scheduler="tcp://127.0.0.1:9")) as c:
         yield c
@@ -128,7 +148,11 @@ def test_every_malformed_upload_is_refused_with_a_message(upload_api):
     c = upload_api
     before = c.get("/api/v1/anatomies").json()
     data_dir = c.app.state.swabsim.config.data_dir
-    stored_before = sorted(p.name for p in (data_dir / "anatomies").iterdir()) if (data_dir / "anatomies").exists() else []
+    stored_before = (
+        sorted(p.name for p in (data_dir / "anatomies").iterdir())
+        if (data_dir / "anatomies").exists()
+        else []
+    )
     problems = []
     for i, (case, data, params, code, words) in enumerate(corpus()):
         r = c.post(
@@ -146,7 +170,11 @@ def test_every_malformed_upload_is_refused_with_a_message(upload_api):
     assert not problems, "\n".join(problems)
     assert c.get("/api/v1/anatomies").json() == before
     assert c.get("/api/v1/jobs").json()["total"] == 0
-    stored = sorted(p.name for p in (data_dir / "anatomies").iterdir()) if (data_dir / "anatomies").exists() else []
+    stored = (
+        sorted(p.name for p in (data_dir / "anatomies").iterdir())
+        if (data_dir / "anatomies").exists()
+        else []
+    )
     assert stored == stored_before
     uploads = data_dir / "uploads"
     assert not uploads.exists() or not [p for p in uploads.rglob("*") if p.is_file()]

@@ -16,12 +16,13 @@ import subprocess
 import sys
 
 import pytest
-
 from reliability_harness import BENT_TUBE_END, normalise_arrays, normalise_summary
 
 #: crashes inside ``swabsim.service.results._atomic_write`` (call k of arrays, trace, manifest) and
 #: around the commit (``crud.finish_job``)
-CRASH_POINTS = [f"write:{k}:{stage}" for k in (1, 2, 3) for stage in ("partial", "before_replace", "after_replace")]
+CRASH_POINTS = [
+    f"write:{k}:{stage}" for k in (1, 2, 3) for stage in ("partial", "before_replace", "after_replace")
+]
 CRASH_POINTS += ["commit:before", "commit:after"]
 
 _DRIVER = r"""
@@ -100,7 +101,6 @@ def store(tmp_path_factory):
     """A job store and results folder, the app on them (no workers: nothing is queued), and the
     undisturbed result of the simulation every crash test runs."""
     from fastapi.testclient import TestClient
-
     from swabsim.service import crud, db
     from swabsim.service.core.config import load_config
     from swabsim.service.main import create_app
@@ -113,7 +113,9 @@ def store(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("SWABSIM_DATA_DIR", str(data))
     mp.delenv("SWABSIM_CACHE_DIR", raising=False)
-    cfg = load_config(Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None)
+    cfg = load_config(
+        Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None
+    )
     db.migrate(cfg.database_url)
     engine = db.get_engine(cfg.database_url)
     params = SimulateParams(
@@ -164,7 +166,6 @@ def _crash_all(cfg, plan: list[tuple[str, str]]) -> dict[str, int]:
 
 def test_a_crash_at_any_point_of_writing_never_reads_as_success(store):
     import numpy as np
-
     from swabsim.service import crud
     from swabsim.service.results import read_artifact
     from swabsim.service.worker import execute_job
@@ -196,7 +197,9 @@ def test_a_crash_at_any_point_of_writing_never_reads_as_success(store):
         assert outcome == ("skipped" if point == "commit:after" else "succeeded"), (point, outcome)
         summary, arrays, trace = _result(client, jid)
         assert summary == ref_summary, point
-        assert set(arrays) == set(ref_arrays) and all(np.array_equal(arrays[k], ref_arrays[k]) for k in arrays), point
+        assert set(arrays) == set(ref_arrays) and all(
+            np.array_equal(arrays[k], ref_arrays[k]) for k in arrays
+        ), point
         assert json.loads(trace) == json.loads(ref_trace), point
         folders = list((cfg.results_dir / jid).iterdir())
         assert [f.name for f in folders] == [crud.get_job(engine, jid)["artifacts"]["run"]], (point, folders)

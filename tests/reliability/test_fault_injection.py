@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 import fault_injection
+import pytest
 
 
 def _check(rep: dict) -> None:
@@ -28,7 +27,9 @@ def _check(rep: dict) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_50_jobs_survive_killed_workers_and_api_restarts(workdir):
-    rep = fault_injection.run(workdir, n_jobs=50, seed=0, worker_kills=4, api_kills=2, timeout=400, log=lambda m: None)
+    rep = fault_injection.run(
+        workdir, n_jobs=50, seed=0, worker_kills=4, api_kills=2, timeout=400, log=lambda m: None
+    )
     _check(rep)
     # the faults really happened while jobs were running: some jobs were claimed more than once
     assert rep["faults"]["worker_kills"] >= 2 and rep["faults"]["api_kills"] >= 1, rep["faults"]

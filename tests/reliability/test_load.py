@@ -10,9 +10,8 @@ import json
 import os
 import uuid
 
-import pytest
-
 import load_test
+import pytest
 
 PG_ADMIN_URL = os.environ.get("SWABSIM_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/test")
 

@@ -13,14 +13,16 @@ TOKEN = secrets.token_urlsafe(24)
 def offline_app(tmp_path_factory):
     """The app with a token and no reachable scheduler (nothing runs)."""
     from fastapi.testclient import TestClient
-
     from swabsim.service.core.config import load_config
     from swabsim.service.main import create_app
     from swabsim.settings import Settings
 
     data = tmp_path_factory.mktemp("regressions") / "data"
     cfg = load_config(
-        Settings(data_dir=data), database_url=f"sqlite:///{data / 'swabsim.db'}", dask_scheduler=None, api_token=TOKEN
+        Settings(data_dir=data),
+        database_url=f"sqlite:///{data / 'swabsim.db'}",
+        dask_scheduler=None,
+        api_token=TOKEN,
     )
     with TestClient(create_app(cfg, scheduler="tcp://127.0.0.1:9")) as c:
         yield c
@@ -81,5 +83,10 @@ def test_mesh_of_the_wrong_scale_is_refused_at_upload(offline_app):
         assert body["detail"][0]["loc"] == ["query", "units"]
     assert c.get("/api/v1/jobs").json()["total"] == 0
     # the same box in its real units is accepted and queued
-    r = c.post("/api/v1/anatomies", params={"name": "scaled"}, content=_binary_stl(box.vertices[box.faces]), headers=auth)
+    r = c.post(
+        "/api/v1/anatomies",
+        params={"name": "scaled"},
+        content=_binary_stl(box.vertices[box.faces]),
+        headers=auth,
+    )
     assert r.status_code == 202 and r.json()["kind"] == "import", r.text
