@@ -43,7 +43,7 @@ def test_every_setting_is_a_row_with_its_default():
         elif field.default not in (None, ""):
             assert str(field.default).lower() in shown.lower(), (name, shown)
     # the resolved defaults are the code's
-    placeholder = Settings(data_dir=Path("<data_dir>"))
+    placeholder = Settings(data_dir=Path("<data_dir>"), cache_dir=None, database_url=None)  # not from env
     assert f"`{placeholder.resolved_database_url}`" in rows["SWABSIM_DATABASE_URL"]
     assert f"`{placeholder.resolved_cache_dir}`" in rows["SWABSIM_CACHE_DIR"]
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 from ..cache import cache_key, cached_arrays
 from .beam import BeamModel, SwabParams
@@ -77,11 +78,18 @@ def _compute(model: BeamModel, dt: float) -> dict[str, np.ndarray]:
     return {"Phi": Phi, "beta": beta}
 
 
+def _compute_deterministic(model: BeamModel, dt: float) -> dict[str, np.ndarray]:
+    # one BLAS thread: threaded LAPACK/BLAS round differently with the thread count, and a Dask worker
+    # (one thread) and a CLI process (all cores) must compute the same propagators to the last bit
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _compute(model, dt)
+
+
 @functools.lru_cache(maxsize=64)
 def _propagator(params: SwabParams, dt: float) -> Propagator:
     model = BeamModel(params)
     key = cache_key({"v": 3, "swab": params.key(), "dt": float(dt)})
-    arrays = cached_arrays("propagators", key, lambda: _compute(model, dt))
+    arrays = cached_arrays("propagators", key, lambda: _compute_deterministic(model, dt))
     Phi, beta = arrays["Phi"], arrays["beta"]
     Phi.setflags(write=False)
     beta.setflags(write=False)
