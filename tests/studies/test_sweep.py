@@ -121,3 +121,21 @@ def test_sweep_cancellation_in_process_and_on_dask(dask_client):
 
     with pytest.raises(JobCancelled):
         sweep(samples=64, chunk=8, client=dask_client, cancelled=later, **FAST)
+
+
+def _job_on_a_worker(params):
+    # what the service's worker does: the job is a Dask task and fans out through worker_client()
+    from distributed import worker_client
+
+    from swabsim.studies.runner import run_job
+
+    with worker_client(separate_thread=True) as client:
+        out = run_job("sweep", params, client=client)
+    return out.summary
+
+
+def test_sweep_job_running_as_a_dask_task(dask_client, small_sweep):
+    params = {"samples": 64, "bins": 4, "seed": 5, **FAST}
+    summary = dask_client.submit(_job_on_a_worker, params, pure=False).result(timeout=300)
+    assert [b["successes"] for b in summary["bins"]] == [b.successes for b in small_sweep.bins]
+    assert summary["provenance"]["seed"] == 5
