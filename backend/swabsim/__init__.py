@@ -2,8 +2,9 @@
 
 Public API (everything else is private to its subpackage)::
 
-    swabsim.simulate(start, end, f_a, anatomy="phantom")     # one insertion (Algorithm 1)
-    swabsim.simulate_batch(starts, ends, forces, anatomy=...) # many insertions in lockstep
+    swabsim.simulate(start, end, f_a, field=, target=)       # one insertion (Algorithm 1)
+    swabsim.simulate_batch(starts, ends, forces, field=, target=) # many insertions in lockstep
+    swabsim.optimize(anatomy="phantom", force=0.08)           # COBYLA over the insertion line
     swabsim.get_anatomy(name), swabsim.list_anatomies()
     swabsim.SwabParams, swabsim.ContactParams                 # model parameters (SI units)
 """
@@ -16,6 +17,7 @@ __all__ = [
     "__version__",
     "simulate",
     "simulate_batch",
+    "optimize",
     "SwabParams",
     "ContactParams",
     "get_anatomy",
@@ -28,6 +30,10 @@ def __getattr__(name):  # lazy: keep `import swabsim` light
         from . import physics
 
         return getattr(physics, name)
+    if name == "optimize":
+        from .studies.optimize import optimize
+
+        return optimize
     if name in ("get_anatomy", "list_anatomies"):
         from . import anatomy
 
