@@ -55,7 +55,7 @@ def test_the_service_config_comes_from_the_settings():
 
     fields = {f.name for f in dataclasses.fields(ServiceConfig)}
     assert fields <= set(Settings.model_fields), fields - set(Settings.model_fields)
-    cfg = load_config(Settings(data_dir=Path("/x")))
+    cfg = load_config(Settings(data_dir=Path("/x"), api_token=None))  # not from the environment
     table = _script().current_block(DOC.read_text())
     for prop in ("results_dir", "uploads_dir", "cache_dir"):
         value = str(getattr(cfg, prop)).replace("/x", "<data_dir>")
