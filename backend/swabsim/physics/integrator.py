@@ -88,7 +88,7 @@ def _compute_deterministic(model: BeamModel, dt: float) -> dict[str, np.ndarray]
 @functools.lru_cache(maxsize=64)
 def _propagator(params: SwabParams, dt: float) -> Propagator:
     model = BeamModel(params)
-    key = cache_key({"v": 3, "swab": params.key(), "dt": float(dt)})
+    key = cache_key({"v": 4, "swab": params.key(), "dt": float(dt)})
     arrays = cached_arrays("propagators", key, lambda: _compute_deterministic(model, dt))
     Phi, beta = arrays["Phi"], arrays["beta"]
     Phi.setflags(write=False)
