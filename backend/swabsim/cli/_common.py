@@ -29,19 +29,10 @@ def parse_vec3(text: str, field: str) -> tuple[float, float, float]:
 
 
 def to_jsonable(obj: Any) -> Any:
-    import numpy as np
+    """Plain JSON types (the studies layer's single definition)."""
+    from ..studies.output import jsonable
 
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+    return jsonable(obj)
 
 
 def emit(obj: Any, as_json: bool, text: str | None = None) -> None:

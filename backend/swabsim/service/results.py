@@ -38,25 +38,11 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 TRACE_FILES = ("trace.json",)
 
 
+from ..studies.output import jsonable  # noqa: E402  (one definition, in the studies layer)
+
+
 class ArtifactIntegrityError(RuntimeError):
     """A stored artifact is missing or its SHA-256 does not match the manifest."""
-
-
-def jsonable(obj: Any) -> Any:
-    """Plain JSON types; numpy scalars/arrays converted, non-finite floats -> None."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def _check_name(name: str) -> str:
