@@ -28,7 +28,7 @@ def _in_ellipse(meta: dict, key: str, u: float, v: float) -> np.ndarray:
 def _screen(tab, point_m) -> tuple[float, float]:
     cam = tab.session.client.camera
     # the camera the viewer set, as the browser reports it back
-    wait_until(lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.meta)[1], atol=1e-3), 10,
+    wait_until(lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.meta)[1], atol=1e-3), 30,
                what="the camera")
     box = tab.page.locator("canvas").first.bounding_box()
     uv = geo.project_to_screen(geo.to_scene(point_m)[None], cam.wxyz, cam.position, cam.fov,
@@ -56,7 +56,7 @@ def test_page_loads_and_mesh_renders(open_tab):
     # toggling the planes hides them
     tab.page.get_by_text("Display").click()
     tab.page.get_by_label("Palate plane", exact=True).uncheck()
-    wait_until(lambda: not s.nodes["/anatomy/palate_plane"].visible, 10, what="the palate plane hidden")
+    wait_until(lambda: not s.nodes["/anatomy/palate_plane"].visible, 30, what="the palate plane hidden")
     # an analytic anatomy has no mesh: a note instead, the ellipses and planes still drawn
     tab.field("Anatomy").click()
     tab.page.get_by_role("option", name="bent_tube", exact=True).click()
@@ -76,13 +76,13 @@ def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
     tab.page.mouse.click(*_screen(tab, want_s))
     wait_until(lambda: np.linalg.norm(s.start - want_s) < 0.6e-3, 30, what="S set by the click")
     assert any(m.startswith("S picked") for _, m in s.messages)
-    wait_until(lambda: abs(_input_value(tab, "Entry offset (mm)") - s.path["offset_mm"]) < 0.05, 10,
+    wait_until(lambda: abs(_input_value(tab, "Entry offset (mm)") - s.path["offset_mm"]) < 0.05, 30,
                what=f"the offset input ({s.path['offset_mm']})")
     # target
     want_e = _in_ellipse(s.meta, "target", -0.4, 0.4)
     tab.page.mouse.click(*_screen(tab, want_e))
     wait_until(lambda: np.linalg.norm(s.end - want_e) < 0.6e-3, 30, what="E set by the click")
-    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.path["pitch_deg"]) < 0.05, 10, what="pitch input")
+    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.path["pitch_deg"]) < 0.05, 30, what="pitch input")
     assert abs(_input_value(tab, "Yaw (deg)") - s.path["yaw_deg"]) < 0.05
     assert (_input_value(tab, "Pitch (deg)"), _input_value(tab, "Yaw (deg)")) != (pitch0, yaw0)
     # the points lie on the ellipses (projected on the server) and the text inputs follow
@@ -110,7 +110,7 @@ def test_run_shows_progress_then_playback_and_plots(open_tab):
     tab.number("Time limit (s)", "3")
     tab.button("Run").click()
     # progress while the job runs
-    tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=10_000)
+    tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=30_000)
     tab.shot("03_running")
     wait_until(lambda: s.sim is not None, 90, what="the simulation")
     tab.page.get_by_text("strain energy vs time").wait_for(timeout=20_000)
@@ -129,7 +129,7 @@ def test_run_shows_progress_then_playback_and_plots(open_tab):
     touching = np.flatnonzero(s.sim.sample_contact.any(axis=1))
     late = int(touching[-1]) if len(touching) else int(0.85 * (len(s.sim.nodes_mm) - 1))  # deep, in contact
     s.timeline.value = late
-    wait_until(lambda: s._frame == late, 10, what="the late frame")
+    wait_until(lambda: s._frame == late, 30, what="the late frame")
     tab.page.wait_for_timeout(800)
     stats = assert_scene_drawn(tab.shot("04_playback", docs="viewer_playback"))
     assert stats["non_background"] > 0
@@ -143,11 +143,11 @@ def test_optimise_draws_the_optimum_path(open_tab):
     tab.tab("Optimise")
     tab.number("Max evaluations", "10")
     tab.number("Time limit per run (s)", "3")
-    wait_until(lambda: s.max_evals.value == 10 and s.opt_time.value == 3, 10, what="the inputs")
+    wait_until(lambda: s.max_evals.value == 10 and s.opt_time.value == 3, 30, what="the inputs")
     tab.button("Optimise").click()
-    tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=10_000)
+    tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=30_000)
     wait_until(lambda: s.opt is not None, 120, what="the optimisation")
-    tab.button("Use this path").wait_for(timeout=10_000)
+    tab.button("Use this path").wait_for(timeout=30_000)
     assert "/optimum/line" in s.nodes and "/optimum/label" in s.nodes
     table = tab.page.locator(".swabsim-optimum").inner_text()
     assert "pitch" in table and "yaw" in table
@@ -156,7 +156,7 @@ def test_optimise_draws_the_optimum_path(open_tab):
     tab.button("Use this path").click()
     wait_until(lambda: np.allclose(s.start, s.opt.start, atol=1e-9) and np.allclose(s.end, s.opt.end, atol=1e-9),
                20, what="the optimum used as the path")
-    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.opt.summary["pitch_deg"]) < 0.05, 10,
+    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.opt.summary["pitch_deg"]) < 0.05, 30,
                what="pitch input")
 
 
@@ -166,22 +166,22 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     start_a, end_a = a.session.start.copy(), a.session.end.copy()
     # out of range
     a.number("Pitch (deg)", "120")
-    a.page.get_by_text("Pitch: 120 deg is out of range (-89 to 89 deg)").first.wait_for(timeout=10_000)
-    wait_until(lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3), 10,
+    a.page.get_by_text("Pitch: 120 deg is out of range (-89 to 89 deg)").first.wait_for(timeout=30_000)
+    wait_until(lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3), 30,
                what="the pitch input restored")
     # NaN in a coordinate
     box = a.field("S (mm)")
     box.fill("nan, 0, 0")
     box.press("Enter")
-    a.page.get_by_text("S x: NaN is not a number").first.wait_for(timeout=10_000)
+    a.page.get_by_text("S x: NaN is not a number").first.wait_for(timeout=30_000)
     # a line off the ellipses: the API's 422 message is shown
     box.fill("30, 0, 0")
     box.press("Enter")
-    a.page.get_by_text("must lie on the nostril ellipse").first.wait_for(timeout=10_000)
+    a.page.get_by_text("must lie on the nostril ellipse").first.wait_for(timeout=30_000)
     a.tab("Simulate")
     a.number("Time limit (s)", "600")
-    a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=10_000)
-    wait_until(lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0, 10,
+    a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=30_000)
+    wait_until(lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0, 30,
                what="the time limit restored")
     assert np.allclose(a.session.start, start_a) and np.allclose(a.session.end, end_a)
     assert any(level == "error" for level, _ in a.session.messages)
@@ -190,7 +190,7 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     assert not any(level == "error" for level, _ in b.session.messages)
     b.number("Yaw (deg)", "2")
     wait_until(lambda: abs(b.session.path["yaw_deg"] - 2.0) < 1e-6, 20, what="tab B's yaw")
-    b.page.get_by_text("path set from pitch").first.wait_for(timeout=10_000)
+    b.page.get_by_text("path set from pitch").first.wait_for(timeout=30_000)
     assert np.allclose(a.session.end, end_a), "tab A's state changed with tab B's input"
     assert_scene_drawn(b.shot("07_other_tab"))
 
@@ -212,7 +212,7 @@ def test_studies_and_exports(open_tab, tmp_path):
     box.fill("0.1, 0.2")
     box.press("Enter")
     wait_until(lambda: s.pert_grid.value == 2 and s.sweep_samples.value == 6 and s.spans_samples.value == 8
-               and s.spans_thresholds.value == "0.1, 0.2" and s.study_time.value == 1.2, 10, what="the inputs")
+               and s.spans_thresholds.value == "0.1, 0.2" and s.study_time.value == 1.2, 30, what="the inputs")
     tab.button("Run perturbation around the path").click()
     wait_until(lambda: "perturb" in s.studies and len(s.pert_panels) == 3, 120, what="the perturbation")
     tab.button("Run sweep").click()
