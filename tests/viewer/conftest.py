@@ -3,7 +3,9 @@ port, a fresh data folder, the machine's cache so the phantom's fields are built
 the viewer app in this process (so a test can read a tab's server-side state), and Debian's
 chromium driven headless by playwright with software WebGL.
 
-Screenshots go to ``artifacts/viewer/`` (and, for the main states, ``docs/screenshots/``)."""
+Screenshots go to ``artifacts/viewer/``. The main states also refresh ``docs/screenshots/`` (the
+README's and docs/viewer.md's pictures), but only when ``SWABSIM_UPDATE_SCREENSHOTS=1`` is set, so an
+ordinary run leaves the repository unchanged."""
 
 from __future__ import annotations
 
@@ -19,6 +21,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "artifacts" / "viewer"
 SCREENSHOTS = ROOT / "docs" / "screenshots"
+#: refresh docs/screenshots/ only when asked (SWABSIM_UPDATE_SCREENSHOTS=1)
+UPDATE_SCREENSHOTS = os.environ.get("SWABSIM_UPDATE_SCREENSHOTS", "").strip().lower() in ("1", "true", "yes", "on")
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     "--headless",
@@ -115,7 +119,8 @@ def browser():
 @pytest.fixture(scope="session", autouse=True)
 def _folders():
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    if UPDATE_SCREENSHOTS:
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
 
 
 class Tab:
@@ -125,9 +130,10 @@ class Tab:
         self.page, self.session = page, session
 
     def shot(self, name: str, docs: str | None = None) -> bytes:
-        """Save a screenshot as artifacts/viewer/<name>.png (and docs/screenshots/<docs>.png)."""
+        """Save a screenshot as artifacts/viewer/<name>.png; with SWABSIM_UPDATE_SCREENSHOTS=1 also
+        as docs/screenshots/<docs>.png."""
         png = self.page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
-        if docs:
+        if docs and UPDATE_SCREENSHOTS:
             (SCREENSHOTS / f"{docs}.png").write_bytes(png)
         return png
 
