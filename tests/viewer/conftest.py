@@ -148,11 +148,46 @@ class Tab:
                  "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input")
         return self.page.locator(f"xpath={xpath}").nth(nth)
 
-    def number(self, label: str, value: str, nth: int = 0) -> None:
+    def handle(self, label: str, nth: int = 0):
+        """The tab's server-side GUI input labelled ``label`` (the ``nth`` of that label, in GUI
+        order, as :meth:`field` counts them)."""
+        import viser
+
+        found = {id(h): h for h in vars(self.session).values()
+                 if isinstance(h, viser.GuiInputHandle) and h.label == label}
+        handles = sorted(found.values(), key=lambda h: h.order)
+        assert len(handles) > nth, f"no input #{nth} labelled {label!r} in the session"
+        return handles[nth]
+
+    def enter(self, label: str, value: str, nth: int = 0, accepted: bool = True) -> None:
+        """Type ``value`` into the input labelled ``label``, press Enter, and wait until the tab's
+        session on the server has received it: for an ``accepted`` value, until the server-side
+        input holds it; for one the viewer should refuse, until the server has seen an update.
+
+        The wait is needed because viser's client sends the GUI updates of a tab through one 50 ms
+        throttle shared by every input and button, which keeps only the latest message: when two
+        inputs change within 50 ms (as playwright's ``fill`` does, not a hand on a keyboard), the
+        deferred update of the first is replaced by the second's and never reaches the server,
+        while the browser shows the typed value. Waiting for each value before the next action
+        leaves at most one update in flight."""
+        h = self.handle(label, nth)
+        before = h.update_timestamp
         box = self.field(label, nth)
         box.fill(value)
         box.press("Enter")
         box.blur()
+        if not accepted:
+            wait_until(lambda: h.update_timestamp > before, 30, what=f"{label!r} = {value!r} sent")
+            return
+        if isinstance(h.value, str):
+            def arrived() -> bool:
+                return h.value == value
+        else:
+            want = float(value)
+
+            def arrived() -> bool:
+                return abs(float(h.value) - want) <= 1e-9 * max(1.0, abs(want))
+        wait_until(arrived, 30, what=f"{label!r} = {value!r} on the server")
 
     def button(self, label: str):
         return self.page.get_by_role("button", name=label, exact=True)

@@ -96,7 +96,7 @@ def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
     assert np.allclose(s.start, _in_ellipse(s.meta, "nostril", -0.3, 0.2), atol=1e-9)
     # typing an angle moves E and keeps S
     start = s.start.copy()
-    tab.number("Yaw (deg)", "1.5")
+    tab.enter("Yaw (deg)", "1.5")
     wait_until(lambda: abs(s.path["yaw_deg"] - 1.5) < 1e-6, 20, what="yaw applied")
     assert np.allclose(s.start, start)
     tab.page.locator(".swabsim-clearance").wait_for(timeout=30_000)
@@ -107,7 +107,7 @@ def test_run_shows_progress_then_playback_and_plots(open_tab):
     tab = open_tab()
     s = tab.session
     tab.tab("Simulate")
-    tab.number("Time limit (s)", "3")
+    tab.enter("Time limit (s)", "3")
     tab.button("Run").click()
     # progress while the job runs
     tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=30_000)
@@ -141,9 +141,9 @@ def test_optimise_draws_the_optimum_path(open_tab):
     tab = open_tab()
     s = tab.session
     tab.tab("Optimise")
-    tab.number("Max evaluations", "10")
-    tab.number("Time limit per run (s)", "3")
-    wait_until(lambda: s.max_evals.value == 10 and s.opt_time.value == 3, 30, what="the inputs")
+    tab.enter("Max evaluations", "10")
+    tab.enter("Time limit per run (s)", "3")
+    assert s.max_evals.value == 10 and s.opt_time.value == 3
     tab.button("Optimise").click()
     tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=30_000)
     wait_until(lambda: s.opt is not None, 120, what="the optimisation")
@@ -165,21 +165,18 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     assert a.session is not b.session
     start_a, end_a = a.session.start.copy(), a.session.end.copy()
     # out of range
-    a.number("Pitch (deg)", "120")
+    a.enter("Pitch (deg)", "120", accepted=False)
     a.page.get_by_text("Pitch: 120 deg is out of range (-89 to 89 deg)").first.wait_for(timeout=30_000)
     wait_until(lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3), 30,
                what="the pitch input restored")
     # NaN in a coordinate
-    box = a.field("S (mm)")
-    box.fill("nan, 0, 0")
-    box.press("Enter")
+    a.enter("S (mm)", "nan, 0, 0", accepted=False)
     a.page.get_by_text("S x: NaN is not a number").first.wait_for(timeout=30_000)
     # a line off the ellipses: the API's 422 message is shown
-    box.fill("30, 0, 0")
-    box.press("Enter")
+    a.enter("S (mm)", "30, 0, 0", accepted=False)
     a.page.get_by_text("must lie on the nostril ellipse").first.wait_for(timeout=30_000)
     a.tab("Simulate")
-    a.number("Time limit (s)", "600")
+    a.enter("Time limit (s)", "600", accepted=False)
     a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=30_000)
     wait_until(lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0, 30,
                what="the time limit restored")
@@ -188,33 +185,30 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     a.shot("06_refused", docs="viewer_refused")
     # the other tab is unaffected and still works
     assert not any(level == "error" for level, _ in b.session.messages)
-    b.number("Yaw (deg)", "2")
+    b.enter("Yaw (deg)", "2")
     wait_until(lambda: abs(b.session.path["yaw_deg"] - 2.0) < 1e-6, 20, what="tab B's yaw")
     b.page.get_by_text("path set from pitch").first.wait_for(timeout=30_000)
     assert np.allclose(a.session.end, end_a), "tab A's state changed with tab B's input"
     assert_scene_drawn(b.shot("07_other_tab"))
 
 
-@pytest.mark.skip(reason="flaky: the typed study inputs (spans thresholds, study time) sometimes never reach "
-                         "the session (failed 3 of 5 runs on 2026-12-14); open in the issue notes")
 def test_studies_and_exports(open_tab, tmp_path):
     tab = open_tab()
     s = tab.session
     tab.tab("Simulate")
-    tab.number("Time limit (s)", "2")
+    tab.enter("Time limit (s)", "2")
     tab.button("Run").click()
     wait_until(lambda: s.sim is not None, 90, what="the simulation")
     tab.tab("Studies")
-    tab.number("Grid (per axis)", "2")
-    tab.number("Time limit per insertion (s)", "1.2")
-    tab.number("Samples", "6")
-    tab.number("Samples", "8", nth=1)
-    tab.number("Bins", "3")
-    box = tab.field("Force bounds (N)")
-    box.fill("0.1, 0.2")
-    box.press("Enter")
-    wait_until(lambda: s.pert_grid.value == 2 and s.sweep_samples.value == 6 and s.spans_samples.value == 8
-               and s.spans_thresholds.value == "0.1, 0.2" and s.study_time.value == 1.2, 30, what="the inputs")
+    tab.enter("Grid (per axis)", "2")
+    tab.enter("Time limit per insertion (s)", "1.2")
+    tab.enter("Samples", "6")
+    tab.enter("Samples", "8", nth=1)
+    tab.enter("Bins", "3")
+    tab.enter("Force bounds (N)", "0.1, 0.2")
+    # each value was on the server before the next was typed, so none was dropped on the way
+    assert (s.pert_grid.value, s.study_time.value, s.sweep_samples.value, s.spans_samples.value,
+            s.sweep_bins.value, s.spans_thresholds.value) == (2, 1.2, 6, 8, 3, "0.1, 0.2")
     tab.button("Run perturbation around the path").click()
     wait_until(lambda: "perturb" in s.studies and len(s.pert_panels) == 3, 120, what="the perturbation")
     tab.button("Run sweep").click()
