@@ -43,6 +43,40 @@ def _row(r) -> dict[str, Any] | None:
     return None if r is None else dict(r._mapping)
 
 
+def _active(cancel_requested: bool | None = None) -> tuple:
+    """The job is queued or running (and, unless None, its ``cancel_requested`` is as given)."""
+    if cancel_requested is None:
+        return (jobs.c.state.in_(ACTIVE_STATES),)
+    return jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(cancel_requested)
+
+
+def _owned_by(run_id: str) -> tuple:
+    """The job is running under ``run_id`` (no later claim has superseded this run)."""
+    return jobs.c.run_id == run_id, jobs.c.state == JobState.running.value
+
+
+def _ended(state: str, now: float, message: str | None = None, **values: Any) -> dict[str, Any]:
+    """The values that make a job terminal in ``state`` at ``now`` (message: the state by default)."""
+    return dict(
+        state=state,
+        finished_at=now,
+        updated_at=now,
+        revision=jobs.c.revision + 1,
+        message=message or state,
+        **values,
+    )
+
+
+def _update_if(conn, job_id: str, where: tuple, values: dict[str, Any]) -> bool:
+    """The one conditional write: ``UPDATE jobs SET values WHERE id = job_id AND where...``.
+    True when it changed the job, False when the condition no longer held (nothing written)."""
+    return conn.execute(update(jobs).where(jobs.c.id == job_id, *where).values(**values)).rowcount == 1
+
+
+def _cancel_if_requested(conn, job_id: str, now: float) -> bool:
+    return _update_if(conn, job_id, _active(cancel_requested=True), _ended(JobState.cancelled.value, now))
+
+
 def create_job(engine: Engine, kind: str, params: dict, job_id: str | None = None) -> dict:
     now = time.time()
     values = dict(
@@ -104,10 +138,11 @@ def claim_job(engine: Engine, job_id: str, run_id: str, worker: str) -> dict | N
     or cancel was requested (then it is marked cancelled here)."""
     now = time.time()
     with engine.begin() as conn:
-        res = conn.execute(
-            update(jobs)
-            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(False))
-            .values(
+        claimed = _update_if(
+            conn,
+            job_id,
+            _active(cancel_requested=False),
+            dict(
                 state=JobState.running.value,
                 run_id=run_id,
                 worker=worker,
@@ -119,22 +154,10 @@ def claim_job(engine: Engine, job_id: str, run_id: str, worker: str) -> dict | N
                 progress=0.0,
                 message="running",
                 error=None,
-            )
+            ),
         )
-        if res.rowcount != 1:
-            conn.execute(
-                update(jobs)
-                .where(
-                    jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True)
-                )
-                .values(
-                    state=JobState.cancelled.value,
-                    finished_at=now,
-                    updated_at=now,
-                    revision=jobs.c.revision + 1,
-                    message="cancelled",
-                )
-            )
+        if not claimed:
+            _cancel_if_requested(conn, job_id, now)
             return None
         return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
 
@@ -158,12 +181,7 @@ def heartbeat(
     if messages is not None:
         values["messages"] = messages[-MAX_MESSAGES:]
     with engine.begin() as conn:
-        res = conn.execute(
-            update(jobs)
-            .where(jobs.c.id == job_id, jobs.c.run_id == run_id, jobs.c.state == JobState.running.value)
-            .values(**values)
-        )
-    return res.rowcount == 1
+        return _update_if(conn, job_id, _owned_by(run_id), values)
 
 
 def read_control(engine: Engine, job_id: str) -> tuple[str | None, str | None, bool]:
@@ -192,14 +210,7 @@ def finish_job(
     longer running under ``run_id`` (already finished, cancelled or superseded)."""
     assert state in TERMINAL_STATES
     now = time.time()
-    values: dict[str, Any] = dict(
-        state=state,
-        finished_at=now,
-        updated_at=now,
-        heartbeat_at=now,
-        revision=jobs.c.revision + 1,
-        message=message or state,
-    )
+    values = _ended(state, now, message, heartbeat_at=now)
     if summary is not None:
         values["summary"] = summary
     if artifacts is not None:
@@ -211,32 +222,27 @@ def finish_job(
     if progress is not None:
         values["progress"] = progress
     with engine.begin() as conn:
-        res = conn.execute(
-            update(jobs)
-            .where(jobs.c.id == job_id, jobs.c.run_id == run_id, jobs.c.state == JobState.running.value)
-            .values(**values)
-        )
-    return res.rowcount == 1
+        return _update_if(conn, job_id, _owned_by(run_id), values)
 
 
 def request_cancel(engine: Engine, job_id: str) -> dict | None:
     """Flag a job for cancellation; a queued one becomes cancelled at once, a running one when its
     worker notices (within a second). Terminal jobs are left as they are. None if unknown."""
     now = time.time()
+    queued = jobs.c.state == JobState.queued.value
     with engine.begin() as conn:
-        conn.execute(
-            update(jobs)
-            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(False))
-            .values(
+        _update_if(
+            conn,
+            job_id,
+            _active(cancel_requested=False),
+            dict(
                 cancel_requested=True,
                 updated_at=now,
                 revision=jobs.c.revision + 1,
-                state=case(
-                    (jobs.c.state == JobState.queued.value, JobState.cancelled.value), else_=jobs.c.state
-                ),
-                finished_at=case((jobs.c.state == JobState.queued.value, now), else_=jobs.c.finished_at),
-                message=case((jobs.c.state == JobState.queued.value, "cancelled"), else_="cancel requested"),
-            )
+                state=case((queued, JobState.cancelled.value), else_=jobs.c.state),
+                finished_at=case((queued, now), else_=jobs.c.finished_at),
+                message=case((queued, "cancelled"), else_="cancel requested"),
+            ),
         )
         return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
 
@@ -245,37 +251,13 @@ def fail_job(engine: Engine, job_id: str, reason: str) -> bool:
     """Mark an active job failed (from the API: the worker pool gave up on it)."""
     now = time.time()
     with engine.begin() as conn:
-        res = conn.execute(
-            update(jobs)
-            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES))
-            .values(
-                state=JobState.failed.value,
-                error=reason,
-                finished_at=now,
-                updated_at=now,
-                revision=jobs.c.revision + 1,
-                message="failed",
-            )
-        )
-    return res.rowcount == 1
+        return _update_if(conn, job_id, _active(), _ended(JobState.failed.value, now, error=reason))
 
 
 def cancel_if_active(engine: Engine, job_id: str) -> bool:
     """Mark an active, cancel-requested job cancelled (its worker is gone)."""
-    now = time.time()
     with engine.begin() as conn:
-        res = conn.execute(
-            update(jobs)
-            .where(jobs.c.id == job_id, jobs.c.state.in_(ACTIVE_STATES), jobs.c.cancel_requested.is_(True))
-            .values(
-                state=JobState.cancelled.value,
-                finished_at=now,
-                updated_at=now,
-                revision=jobs.c.revision + 1,
-                message="cancelled",
-            )
-        )
-    return res.rowcount == 1
+        return _cancel_if_requested(conn, job_id, time.time())
 
 
 def active_jobs(engine: Engine) -> list[dict]:
