@@ -13,23 +13,11 @@ from __future__ import annotations
 
 import gzip
 import io
-import secrets
-import struct
 import zipfile
 
 import numpy as np
-import pytest
 
-TOKEN = secrets.token_urlsafe(24)
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
-
-
-def _binary_stl(tris, header: bytes = b"swabsim test", count: int | None = None) -> bytes:
-    tris = np.asarray(tris, np.float32).reshape(-1, 3, 3)
-    out = bytearray(header.ljust(80, b" ")) + struct.pack("<I", len(tris) if count is None else count)
-    for t in tris:
-        out += struct.pack("<3f", 0, 0, 0) + t.astype("<f4").tobytes() + b"\x00\x00"
-    return bytes(out)
+from .conftest import AUTH, binary_stl, box_triangles
 
 
 def _ascii_stl(tris) -> bytes:
@@ -41,16 +29,9 @@ def _ascii_stl(tris) -> bytes:
     return ("\n".join(lines + ["endsolid test"]) + "\n").encode()
 
 
-def _box(extents=(0.02, 0.03, 0.05)) -> np.ndarray:
-    import trimesh
-
-    m = trimesh.creation.box(extents=extents)
-    return m.vertices[m.faces]
-
-
 def corpus() -> list[tuple[str, bytes, dict, int, str]]:
     """(case, bytes, query parameters, expected status, words the message must contain)."""
-    box = _box()
+    box, huge = box_triangles(), box_triangles((5000, 5000, 5000))
     nan, inf = box.copy(), box.copy()
     nan[2, 1, 0] = np.nan
     inf[5, 0, 2] = -np.inf
@@ -65,13 +46,13 @@ def corpus() -> list[tuple[str, bytes, dict, int, str]]:
         b"property float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
     )
     return [
-        ("one degenerate triangle", _binary_stl([[[0.01, 0, 0]] * 3]), {}, 422, "enclose no volume"),
-        ("collinear triangle", _binary_stl([[[0, 0, 0], [1e-3, 0, 0], [2e-3, 0, 0]]]), {}, 422, "no volume"),
-        ("one open triangle", _binary_stl([[[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0]]]), {}, 422, "no volume"),
-        ("wrong scale: metres declared mm", _binary_stl(box), {"units": "mm"}, 422, "absurd size"),
-        ("wrong scale: 5000 units across", _binary_stl(_box((5000, 5000, 5000))), {}, 422, "no nasal airway"),
-        ("wrong scale: scale 1000", _binary_stl(box), {"units": "m", "scale": 1000}, 422, "absurd size"),
-        ("all vertices coincide", _binary_stl(np.zeros((12, 3, 3))), {}, 422, "coincide"),
+        ("one degenerate triangle", binary_stl([[[0.01, 0, 0]] * 3]), {}, 422, "enclose no volume"),
+        ("collinear triangle", binary_stl([[[0, 0, 0], [1e-3, 0, 0], [2e-3, 0, 0]]]), {}, 422, "no volume"),
+        ("one open triangle", binary_stl([[[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0]]]), {}, 422, "no volume"),
+        ("wrong scale: metres declared mm", binary_stl(box), {"units": "mm"}, 422, "absurd size"),
+        ("wrong scale: 5000 units across", binary_stl(huge), {}, 422, "no nasal airway"),
+        ("wrong scale: scale 1000", binary_stl(box), {"units": "m", "scale": 1000}, 422, "absurd size"),
+        ("all vertices coincide", binary_stl(np.zeros((12, 3, 3))), {}, 422, "coincide"),
         ("ASCII STL with NaN", _ascii_stl(nan), {}, 422, "NaN or infinite"),
         ("ASCII STL with -inf", _ascii_stl(inf), {}, 422, "NaN or infinite"),
         ("ASCII STL truncated", _ascii_stl(box)[:300], {}, 422, "no triangles"),
@@ -84,7 +65,7 @@ def corpus() -> list[tuple[str, bytes, dict, int, str]]:
         ),
         (
             "binary STL, ASCII-like header, cut",
-            _binary_stl(box, header=b"solid facet")[:-40],
+            binary_stl(box, header=b"solid facet")[:-40],
             {},
             422,
             "no triangles",
@@ -119,33 +100,14 @@ def corpus() -> list[tuple[str, bytes, dict, int, str]]:
     ]
 
 
-@pytest.fixture(scope="module")
-def upload_api(tmp_path_factory):
-    """The app with a token; refusals happen before anything is queued, so no worker is needed."""
-    from fastapi.testclient import TestClient
-    from swabsim.service.core.config import load_config
-    from swabsim.service.main import create_app
-    from swabsim.settings import Settings
-
-    data = tmp_path_factory.mktemp("uploads") / "data"
-    cfg = load_config(
-        Settings(data_dir=data),
-        database_url=f"sqlite:///{data / 'swabsim.db'}",
-        dask_scheduler=None,
-        api_token=TOKEN,
-    )
-    with TestClient(create_app(cfg, scheduler="tcp://127.0.0.1:9")) as c:
-        yield c
-
-
 def test_corpus_is_large_and_distinct():
     cases = corpus()
     assert len(cases) >= 20 and len({c[0] for c in cases}) == len(cases)
     assert len({c[1] for c in cases}) >= len(cases) - 2  # the wrong-scale cases share their bytes
 
 
-def test_every_malformed_upload_is_refused_with_a_message(upload_api):
-    c = upload_api
+def test_every_malformed_upload_is_refused_with_a_message(offline_app):
+    c = offline_app
     before = c.get("/api/v1/anatomies").json()
     data_dir = c.app.state.swabsim.config.data_dir
     stored_before = (
@@ -180,8 +142,8 @@ def test_every_malformed_upload_is_refused_with_a_message(upload_api):
     assert not uploads.exists() or not [p for p in uploads.rglob("*") if p.is_file()]
 
 
-def test_upload_without_the_token_is_refused_and_stores_nothing(upload_api):
-    c = upload_api
-    r = c.post("/api/v1/anatomies", params={"name": "sneaky"}, content=_binary_stl(_box()))
+def test_upload_without_the_token_is_refused_and_stores_nothing(offline_app):
+    c = offline_app
+    r = c.post("/api/v1/anatomies", params={"name": "sneaky"}, content=binary_stl(box_triangles()))
     assert r.status_code == 401
     assert c.get("/api/v1/jobs").json()["total"] == 0

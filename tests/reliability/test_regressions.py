@@ -2,30 +2,7 @@
 
 from __future__ import annotations
 
-import secrets
-
-import pytest
-
-TOKEN = secrets.token_urlsafe(24)
-
-
-@pytest.fixture(scope="module")
-def offline_app(tmp_path_factory):
-    """The app with a token and no reachable scheduler (nothing runs)."""
-    from fastapi.testclient import TestClient
-    from swabsim.service.core.config import load_config
-    from swabsim.service.main import create_app
-    from swabsim.settings import Settings
-
-    data = tmp_path_factory.mktemp("regressions") / "data"
-    cfg = load_config(
-        Settings(data_dir=data),
-        database_url=f"sqlite:///{data / 'swabsim.db'}",
-        dask_scheduler=None,
-        api_token=TOKEN,
-    )
-    with TestClient(create_app(cfg, scheduler="tcp://127.0.0.1:9")) as c:
-        yield c
+from .conftest import AUTH, binary_stl, box_triangles
 
 
 def test_undecodable_json_body_is_a_422_with_a_message(offline_app):
@@ -37,7 +14,7 @@ def test_undecodable_json_body_is_a_422_with_a_message(offline_app):
         r = c.post(
             path,
             content=b"\xff\xfe{",
-            headers={"Content-Type": "application/json", "Authorization": f"Bearer {TOKEN}"},
+            headers={"Content-Type": "application/json", **AUTH},
         )
         assert r.status_code == 422, (path, r.status_code, r.text)
         assert r.json()["message"].startswith("body: not valid JSON"), r.json()
@@ -49,44 +26,24 @@ def test_undecodable_json_body_is_a_422_with_a_message(offline_app):
     assert c.get("/api/v1/jobs/0123").status_code == 404
 
 
-def _binary_stl(tris) -> bytes:
-    import struct
-
-    import numpy as np
-
-    tris = np.asarray(tris, np.float32).reshape(-1, 3, 3)
-    out = bytearray(b"swabsim test".ljust(80, b" ")) + struct.pack("<I", len(tris))
-    for t in tris:
-        out += struct.pack("<3f", 0, 0, 0) + t.astype("<f4").tobytes() + b"\x00\x00"
-    return bytes(out)
-
-
 def test_mesh_of_the_wrong_scale_is_refused_at_upload(offline_app):
     """Found by the bad-upload corpus (test_bad_uploads): a valid mesh of an absurd size (a 5 cm box
     declared in mm, a 5000-unit box, scale 1000) was queued (202) and only its import job failed; the
     import's units rule now runs at upload, so it is a 422 naming ``units`` and nothing is stored."""
-    import trimesh
-
-    box = trimesh.creation.box(extents=(0.02, 0.03, 0.05))
-    huge = trimesh.creation.box(extents=(5000, 5000, 5000))
+    box = binary_stl(box_triangles())
+    huge = binary_stl(box_triangles((5000, 5000, 5000)))
     c = offline_app
-    auth = {"Authorization": f"Bearer {TOKEN}"}
     for params, data, words in (
-        ({"units": "mm"}, _binary_stl(box.vertices[box.faces]), "absurd size"),
-        ({"units": "m", "scale": 1000}, _binary_stl(box.vertices[box.faces]), "absurd size"),
-        ({}, _binary_stl(huge.vertices[huge.faces]), "no nasal airway"),
+        ({"units": "mm"}, box, "absurd size"),
+        ({"units": "m", "scale": 1000}, box, "absurd size"),
+        ({}, huge, "no nasal airway"),
     ):
-        r = c.post("/api/v1/anatomies", params={"name": "scaled", **params}, content=data, headers=auth)
+        r = c.post("/api/v1/anatomies", params={"name": "scaled", **params}, content=data, headers=AUTH)
         assert r.status_code == 422, (params, r.status_code, r.text)
         body = r.json()
         assert body["message"].startswith("units:") and words in body["message"], body
         assert body["detail"][0]["loc"] == ["query", "units"]
     assert c.get("/api/v1/jobs").json()["total"] == 0
     # the same box in its real units is accepted and queued
-    r = c.post(
-        "/api/v1/anatomies",
-        params={"name": "scaled"},
-        content=_binary_stl(box.vertices[box.faces]),
-        headers=auth,
-    )
+    r = c.post("/api/v1/anatomies", params={"name": "scaled"}, content=box, headers=AUTH)
     assert r.status_code == 202 and r.json()["kind"] == "import", r.text
