@@ -27,7 +27,6 @@ import os
 import random
 import signal
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -40,27 +39,19 @@ from reliability_harness import (
     TERMINAL,
     diff_results,
     fetch_result,
+    log_stderr,
+    make_workdir,
     mixed_jobs,
+    prepare_workdir,
+    print_report,
     start_api,
-    start_scheduler,
-    start_worker,
+    start_cluster,
+    submit_jobs,
     worker_pids,
 )
 from swabsim.service.db import get_engine
 
 __all__ = ["ok", "run"]
-
-
-def _wait_workers(scheduler: str, n: int, timeout: float = 180.0) -> None:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        try:
-            if len(worker_pids(scheduler)) >= n:
-                return
-        except Exception:
-            pass
-        time.sleep(0.5)
-    raise RuntimeError(f"fewer than {n} dask workers joined within {timeout} s")
 
 
 def _records(url: str, ids: list[str]) -> dict[str, dict] | None:
@@ -90,18 +81,6 @@ def _store_terminal(engine, ids: list[str]) -> bool:
 
 def _all_terminal(st: dict | None, ids: list[str]) -> bool:
     return st is not None and len(st) == len(ids) and all(j["state"] in TERMINAL for j in st.values())
-
-
-def _submit(url: str, token: str | None, jobs) -> list[str]:
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
-    ids = []
-    with httpx.Client(base_url=url, headers=headers, timeout=30) as c:
-        for kind, body in jobs:
-            r = c.post(f"/api/v1/jobs/{kind}", json=body)
-            if r.status_code != 202:
-                raise RuntimeError(f"submit {kind} {body}: {r.status_code} {r.text}")
-            ids.append(r.json()["id"])
-    return ids
 
 
 def _wait_terminal(get_url, ids, timeout: float) -> dict:
@@ -135,29 +114,23 @@ def run(
     ``window_s``: the faults happen at uniformly random (seeded) moments in the first ``window_s``
     seconds after the resubmission; default 80 % of the undisturbed run's duration, so that they
     land while jobs run on any machine. A fault finding every job terminal is skipped (counted)."""
-    workdir = Path(workdir)
-    data, logs = workdir / "data", workdir / "logs"
-    data.mkdir(parents=True, exist_ok=True)
-    logs.mkdir(parents=True, exist_ok=True)
+    data, logs, env = prepare_workdir(workdir)  # the service's own cache: the same for both runs
     jobs = mixed_jobs(n_jobs, seed)
     rng = random.Random(seed)
-    # the service's own cache folder: propagators computed once, by this code, for both runs
-    env = {"SWABSIM_CACHE_DIR": str(workdir / "cache")}
     procs = []
     api = None
     report: dict = {"jobs": n_jobs, "seed": seed, "workers": n_workers, "allowed_failures": allowed_failures}
     try:
-        sched, addr = start_scheduler(logs, data, allowed_failures=allowed_failures, env=env)
-        procs.append(sched)
-        workers = [start_worker(logs, data, addr, f"worker-{i}", env=env) for i in range(n_workers)]
-        procs += workers
-        _wait_workers(addr, n_workers)
+        sched, addr, workers = start_cluster(
+            logs, data, n_workers, env=env, allowed_failures=allowed_failures, wait=True
+        )
+        procs += [sched, *workers]
         api, url = start_api(logs, data, scheduler=addr, token=token, env=env)
         port = int(url.rsplit(":", 1)[1])
 
         # 1. undisturbed
         t0 = time.perf_counter()
-        ref_ids = _submit(url, token, jobs)
+        ref_ids = submit_jobs(url, token, jobs)
         ref_st = _wait_terminal(lambda: url, ref_ids, timeout)
         report["undisturbed_s"] = round(time.perf_counter() - t0, 1)
         report["undisturbed_states"] = dict(collections.Counter(j["state"] for j in ref_st.values()))
@@ -171,7 +144,7 @@ def run(
         # undisturbed run took (the API restarts in the background, so worker kills go on while
         # it is down)
         t0 = time.perf_counter()
-        ids = _submit(url, token, jobs)
+        ids = submit_jobs(url, token, jobs)
         window = window_s if window_s is not None else max(3.0, 0.8 * report["undisturbed_s"])
         events = sorted(
             [(rng.uniform(0.3, window), "worker") for _ in range(worker_kills)]
@@ -331,7 +304,7 @@ def main(argv=None) -> int:
     ap.add_argument("--allowed-failures", type=int, default=20, help="distributed.scheduler.allowed-failures")
     ap.add_argument("--workdir", default=None, help="data folder and logs (default: a temporary folder)")
     args = ap.parse_args(argv)
-    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="swabsim-faults-"))
+    workdir = make_workdir(args.workdir, "swabsim-faults-")
     rep = run(
         workdir,
         n_jobs=args.jobs,
@@ -341,12 +314,9 @@ def main(argv=None) -> int:
         n_workers=args.workers,
         window_s=args.window,
         allowed_failures=args.allowed_failures,
-        log=lambda m: print(m, file=sys.stderr, flush=True),
+        log=log_stderr,
     )
-    rep["workdir"] = str(workdir)
-    rep["ok"] = ok(rep)
-    print(json.dumps(rep, indent=1))
-    return 0 if rep["ok"] else 1
+    return print_report(rep, workdir, ok)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ import random
 import secrets
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -40,7 +39,18 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from reliability_harness import BENT_TUBE_END, TERMINAL, start_api, start_scheduler, start_worker
+from reliability_harness import (
+    BENT_TUBE_END,
+    TERMINAL,
+    auth_headers,
+    log_stderr,
+    make_workdir,
+    prepare_workdir,
+    print_report,
+    start_api,
+    start_cluster,
+    submit_jobs,
+)
 
 __all__ = ["percentile", "run", "run_load"]
 
@@ -89,7 +99,7 @@ async def run_load(
     drain_timeout: float = 300.0,
 ) -> dict:
     """Drive the load against ``url``; returns the figures (see the module docstring)."""
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    headers = auth_headers(token)
     get_busy: list[float] = []
     get_all: list[float] = []
     post_lat: list[float] = []
@@ -206,19 +216,14 @@ def run(
     processes, as in docker-compose.yml; ``database_url``: the job store, default SQLite in the
     data folder), drive the load, read ``/metrics``, stop the server, and check its log (and the
     workers') for the token."""
-    workdir = Path(workdir)
-    data, logs = workdir / "data", workdir / "logs"
-    data.mkdir(parents=True, exist_ok=True)
-    logs.mkdir(parents=True, exist_ok=True)
+    data, logs, env = prepare_workdir(workdir)
     token = secrets.token_urlsafe(32)
-    env = {"SWABSIM_CACHE_DIR": str(workdir / "cache"), "SWABSIM_DATABASE_URL": database_url or ""}
+    env["SWABSIM_DATABASE_URL"] = database_url or ""
     others = []
     try:
         if external:
-            sched, addr = start_scheduler(logs, data, env=env)
-            others = [sched] + [
-                start_worker(logs, data, addr, f"worker-{i}", env=env) for i in range(n_workers)
-            ]
+            sched, addr, workers = start_cluster(logs, data, n_workers, env=env)
+            others = [sched, *workers]
             api, url = start_api(logs, data, scheduler=addr, token=token, env=env)
         else:
             api, url = start_api(logs, data, workers=n_workers, token=token, env=env)
@@ -228,11 +233,9 @@ def run(
         raise
     try:
         # warm the workers (first simulation in a process loads the compiled kernels)
-        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=120) as c:
-            ids = [
-                c.post("/api/v1/jobs/simulate", json=job_body(random.Random(i))).json()["id"]
-                for i in range(2 * n_workers)
-            ]
+        warm = [("simulate", job_body(random.Random(i))) for i in range(2 * n_workers)]
+        ids = submit_jobs(url, token, warm, timeout=120)
+        with httpx.Client(base_url=url, headers=auth_headers(token), timeout=120) as c:
             for jid in ids:
                 while c.get(f"/api/v1/jobs/{jid}").json()["state"] not in TERMINAL:
                     time.sleep(0.1)
@@ -246,7 +249,7 @@ def run(
             c.post(
                 "/api/v1/jobs/simulate",
                 json={**job_body(random.Random(0)), "anatomy": token[:60]},
-                headers={"Authorization": f"Bearer {token}"},
+                headers=auth_headers(token),
             )
         rep["store_jobs_before_load"] = len(ids)
         rep["metrics"] = _metrics(url)
@@ -314,7 +317,7 @@ def main(argv=None) -> int:
         )
         print(json.dumps(rep, indent=1))
         return 0 if rep["errors"] == 0 else 1
-    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="swabsim-load-"))
+    workdir = make_workdir(args.workdir, "swabsim-load-")
     rep = run(
         workdir,
         clients=args.clients,
@@ -324,12 +327,9 @@ def main(argv=None) -> int:
         seed=args.seed,
         external=args.external,
         database_url=args.database_url,
-        log=lambda m: print(m, file=sys.stderr, flush=True),
+        log=log_stderr,
     )
-    rep["workdir"] = str(workdir)
-    rep["ok"] = ok(rep)
-    print(json.dumps(rep, indent=1))
-    return 0 if rep["ok"] else 1
+    return print_report(rep, workdir, ok)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Process harness shared by the reliability scripts (``scripts/load_test.py``,
-``scripts/fault_injection.py``) and their bounded versions in ``tests/reliability/``: a Dask
-scheduler, ``dask worker`` processes and ``swabsim serve`` started as separate processes on
-loopback, each in its own process group with its log in a file, and the job bodies and result
+``scripts/fault_injection.py``) and their bounded versions in ``tests/reliability/``: a run's
+folders (data, logs, cache), a Dask scheduler, ``dask worker`` processes and ``swabsim serve``
+started as separate processes on loopback, each in its own process group with its log in a file,
+the clients' job submission, the JSON report a script prints, and the job bodies and result
 comparison used to check that a disturbed run equals an undisturbed one.
 
 Not a library: nothing in ``swabsim`` imports it.
@@ -10,11 +11,13 @@ Not a library: nothing in ``swabsim`` imports it.
 from __future__ import annotations
 
 import io
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,15 +28,23 @@ __all__ = [
     "BENT_TUBE_END",
     "TERMINAL",
     "Proc",
+    "auth_headers",
     "diff_results",
     "fetch_result",
     "free_port",
+    "log_stderr",
+    "make_workdir",
     "mixed_jobs",
     "normalise_arrays",
     "normalise_summary",
+    "prepare_workdir",
+    "print_report",
     "start_api",
+    "start_cluster",
     "start_scheduler",
     "start_worker",
+    "submit_jobs",
+    "wait_workers",
     "worker_pids",
 ]
 
@@ -41,6 +52,42 @@ TERMINAL = ("succeeded", "failed", "cancelled")
 #: the bent tube's target-ellipse centre (its nostril centre is the origin)
 BENT_TUBE_END = [0.07968329839687371, 0.0, 0.010490505249950155]
 BIN = Path(sys.executable).parent
+
+
+# --- a run's folders and report ------------------------------------------------------------------
+
+
+def make_workdir(path: str | None, prefix: str) -> Path:
+    """``path``, or a new temporary folder named ``prefix...`` when it is None."""
+    return Path(path or tempfile.mkdtemp(prefix=prefix))
+
+
+def prepare_workdir(workdir: Path) -> tuple[Path, Path, dict]:
+    """Make ``workdir``'s ``data`` and ``logs`` folders. Returns them and the environment of the
+    processes started for the run: the service's own cache folder, ``workdir/cache``, so that its
+    propagators are computed once, by this code, for the whole run."""
+    workdir = Path(workdir)
+    data, logs = workdir / "data", workdir / "logs"
+    data.mkdir(parents=True, exist_ok=True)
+    logs.mkdir(parents=True, exist_ok=True)
+    return data, logs, {"SWABSIM_CACHE_DIR": str(workdir / "cache")}
+
+
+def log_stderr(message: str) -> None:
+    """A script's progress lines: on stderr, so that stdout is the JSON report alone."""
+    print(message, file=sys.stderr, flush=True)
+
+
+def print_report(rep: dict, workdir: Path, ok) -> int:
+    """Print ``rep`` (with its ``workdir`` and the verdict ``ok(rep)``) as one JSON document;
+    returns the script's exit code (1 if the checks failed)."""
+    rep["workdir"] = str(workdir)
+    rep["ok"] = ok(rep)
+    print(json.dumps(rep, indent=1))
+    return 0 if rep["ok"] else 1
+
+
+# --- the processes --------------------------------------------------------------------------------
 
 
 def free_port() -> int:
@@ -263,6 +310,68 @@ def worker_pids(scheduler: str) -> dict[str, int]:
 
     with Client(scheduler, timeout="10s", set_as_default=False) as c:
         return c.run(os.getpid)
+
+
+def wait_workers(scheduler: str, n: int, timeout: float = 180.0) -> None:
+    """Return once ``n`` workers have joined ``scheduler``."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        try:
+            if len(worker_pids(scheduler)) >= n:
+                return
+        except Exception:
+            pass
+        time.sleep(0.5)
+    raise RuntimeError(f"fewer than {n} dask workers joined within {timeout} s")
+
+
+def start_cluster(
+    logs: Path,
+    data_dir: Path,
+    n_workers: int,
+    *,
+    env: dict | None = None,
+    allowed_failures: int = 20,
+    wait: bool = False,
+) -> tuple[Proc, str, list[Proc]]:
+    """:func:`start_scheduler` and ``n_workers`` :func:`start_worker` named ``worker-0``, ...;
+    with ``wait``, returns once they have all joined. Returns (scheduler, its address, workers);
+    if anything fails, what was started is killed."""
+    started: list[Proc] = []
+    try:
+        sched, addr = start_scheduler(logs, data_dir, allowed_failures=allowed_failures, env=env)
+        started.append(sched)
+        workers = []
+        for i in range(n_workers):
+            workers.append(start_worker(logs, data_dir, addr, f"worker-{i}", env=env))
+            started.append(workers[-1])
+        if wait:
+            wait_workers(addr, n_workers)
+    except BaseException:
+        for p in reversed(started):
+            p.kill()
+        raise
+    return sched, addr, workers
+
+
+# --- the clients ----------------------------------------------------------------------------------
+
+
+def auth_headers(token: str | None) -> dict:
+    """The bearer-token header of a client (none without a token)."""
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def submit_jobs(url: str, token: str | None, jobs, timeout: float = 30.0) -> list[str]:
+    """POST each (kind, body) of ``jobs`` in turn; their ids. Any answer but 202 raises."""
+    ids = []
+    with httpx.Client(base_url=url, headers=auth_headers(token), timeout=timeout) as c:
+        for kind, body in jobs:
+            r = c.post(f"/api/v1/jobs/{kind}", json=body)
+            if r.status_code != 202:
+                raise RuntimeError(f"submit {kind} {body}: {r.status_code} {r.text}")
+            ids.append(r.json()["id"])
+    return ids
 
 
 # --- the jobs -------------------------------------------------------------------------------------
