@@ -137,3 +137,51 @@ def test_bad_inputs_name_the_field(tube):
         simulate([0, 0, 0], [0.1, 0, 0], float("inf"), field=fld, target=target)
     with pytest.raises(ValueError, match="^contact_scheme:"):
         ContactParams(scheme="semi")
+
+
+def test_contact_solve_is_a_full_complementarity_problem():
+    """A point that is clear of tissue by itself but pushed in by another contact's force joins the
+    solve: at the solution every point either carries f = lam * (end-of-step depth) > 0 or has f = 0
+    and a non-positive end-of-step depth."""
+    from swabsim.physics._kernels import _solve_active
+
+    lam = 6283.0
+    # two points coupled through the beam: a force at one moves the other the opposite way
+    C = np.array([[1e-3, -8e-4, 0.0], [-8e-4, 1e-3, 0.0], [0.0, 0.0, 2e-3]])
+    rhs = np.array([1e-3, -2e-4, -1e-3])  # point 1 is predicted clear without the other contacts
+    f = _solve_active(C, rhs, lam, 3)
+    end_depth = rhs - C @ f
+    assert f[1] > 0  # pushed in by point 0's contact force
+    for k in range(3):
+        if f[k] > 0:
+            assert f[k] == pytest.approx(lam * end_depth[k], rel=1e-9)
+        else:
+            assert f[k] == 0 and end_depth[k] <= 1e-15
+    assert f[2] == 0
+    # the old solve (only points with rhs > 0) left point 1 out and let it end 0.35 mm deep
+    only0 = lam * rhs[0] / (1 + lam * C[0, 0])
+    assert rhs[1] - C[1, 0] * only0 > 3e-4
+
+
+@pytest.mark.parametrize("dt", [1e-3, 2e-3])
+def test_stiff_tissue_stable_over_a_wide_spread_of_angles(dt):
+    """Bent tube, 15 angles from -12 to +16 deg, starts at the mouth and 20 mm in, f_a 0.08 and
+    0.5 N, lambda 6283 and 1e5 N/m: no run stores more than 1e-2 J (they store ~1e-3 J). Before the
+    full complementarity solve, runs here reached 5-47 J."""
+    from swabsim.physics import verify
+
+    field, tgt, _ = verify._bent_tube_case()
+    angles = np.arange(-12, 17, 2)
+    worst = 0.0
+    for sx in (0.0, 0.02):
+        start = np.array([sx, 0.0, 0.0])
+        ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles])
+        starts = np.repeat(start[None], len(ends), axis=0)
+        for fa in (0.08, 0.5):
+            for lam in (6283.0, 1e5):
+                r = simulate_batch(starts, ends, np.full(len(ends), fa), field=field, target=tgt, dt=dt,
+                                   contact=ContactParams(stiffness=lam), time_limit=1.0)
+                assert not r.diverged.any()
+                assert (r.contact_steps > 0).sum() >= len(ends) - 2
+                worst = max(worst, float(np.max(r.max_strain_energy_J)))
+    assert worst < 1e-2, worst

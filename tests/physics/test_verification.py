@@ -70,7 +70,7 @@ def test_wall_push_comes_to_rest_with_normal_force_f_a():
 
 def test_stable_over_lambda_and_dt_in_bent_tube():
     rows = verify.stability()
-    assert len(rows) == 25
+    assert len(rows) == 28  # lambda 1-1e5 N/m (7 values) x dt 0.1, 0.5, 1, 2 ms
     _assert_rows(rows)
     assert max(r["model"] for r in rows) < 1e-2
 

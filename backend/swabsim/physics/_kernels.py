@@ -10,35 +10,71 @@ __all__ = ["contact_forces"]
 
 
 @numba.njit(cache=True)
+def _solve_on(C, rhs, lam, active, f):
+    """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere."""
+    idx = np.nonzero(active)[0]
+    na = idx.size
+    f[:] = 0.0
+    if na == 0:
+        return
+    A = np.empty((na, na))
+    b = np.empty(na)
+    for a in range(na):
+        b[a] = lam * rhs[idx[a]]
+        for c in range(na):
+            A[a, c] = lam * C[idx[a], idx[c]]
+        A[a, a] += 1.0
+    x = np.linalg.solve(A, b)
+    for a in range(na):
+        f[idx[a]] = x[a]
+
+
+@numba.njit(cache=True)
 def _solve_active(C, rhs, lam, m):
-    """Active-set solution of (I + lam C) f = lam rhs with f >= 0 (m x m, m small)."""
+    """Normal forces f of the contact complementarity problem: for every point k either
+    f_k = lam (rhs_k - (C f)_k) > 0 (in contact at the end of the step) or f_k = 0 and
+    rhs_k - (C f)_k <= 0 (clear of tissue at the end of the step, counting the push of the other
+    contacts). (I / lam + C) is symmetric positive definite, so the solution is unique.
+
+    Block principal pivoting (points enter when the other contacts push them into tissue, leave when
+    their force would pull); projected Gauss-Seidel finishes the rare case that cycles."""
     active = np.zeros(m, np.bool_)
     for k in range(m):
         active[k] = rhs[k] > 0.0
     f = np.zeros(m)
-    for _it in range(m + 1):
-        idx = np.nonzero(active)[0]
-        na = idx.size
-        f[:] = 0.0
-        if na == 0:
+    tol = 1e-12
+    for _it in range(3 * m + 3):
+        _solve_on(C, rhs, lam, active, f)
+        changed = False
+        for k in range(m):
+            if active[k]:
+                if f[k] < 0.0:
+                    active[k] = False
+                    changed = True
+            else:
+                g = rhs[k]
+                for l in range(m):
+                    g -= C[k, l] * f[l]
+                if g > tol * (abs(rhs[k]) + 1e-9):
+                    active[k] = True
+                    changed = True
+        if not changed:
             return f
-        A = np.empty((na, na))
-        b = np.empty(na)
-        for a in range(na):
-            b[a] = lam * rhs[idx[a]]
-            for c in range(na):
-                A[a, c] = lam * C[idx[a], idx[c]]
-            A[a, a] += 1.0
-        x = np.linalg.solve(A, b)
-        neg = False
-        for a in range(na):
-            if x[a] < 0.0:
-                active[idx[a]] = False
-                neg = True
-        if not neg:
-            for a in range(na):
-                f[idx[a]] = x[a]
-            return f
+    # projected Gauss-Seidel on (I / lam + C) f = rhs, f >= 0, from the last iterate
+    for k in range(m):
+        f[k] = max(f[k], 0.0)
+    for _sweep in range(500):
+        delta = 0.0
+        for k in range(m):
+            r = rhs[k]
+            for l in range(m):
+                if l != k:
+                    r -= C[k, l] * f[l]
+            new = max(r / (1.0 / lam + C[k, k]), 0.0)
+            delta = max(delta, abs(new - f[k]))
+            f[k] = new
+        if delta <= 1e-14:
+            break
     return f
 
 
@@ -329,7 +365,7 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
                         vfree[0, p, c] = vfreef[3 * p + c]
                     pred = depth[0, p] - (dpos[0, p, 0] * nl[0, p, 0] + dpos[0, p, 1] * nl[0, p, 1]
                                           + dpos[0, p, 2] * nl[0, p, 2])
-                    cand[0, p] = depth[0, p] > 0.0 or (implicit and pred > 0.0)
+                    cand[0, p] = depth[0, p] > 0.0 or (implicit and (pred > 0.0 or depth[0, p] > -margin))
                     anyc = anyc or cand[0, p]
                 if anyc:
                     contact_forces(implicit, lam, mu, depth, nl, dpos, vnow, vfree, W, V, cand, out)

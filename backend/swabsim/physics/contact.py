@@ -10,11 +10,15 @@ Two schemes:
 ``explicit`` (the paper's): forces from the state at t, held over the step. Only marginally stable
 at dt = 1 ms for stiff tissue (the normal spring against the swab's stiff axial modes).
 
-``implicit`` (default): the normal forces are solved so that they equal lambda times the penetration
-at the END of the step, predicted linearly through the precomputed step response
-(W = G beta_q G^T: displacement of the sample points per unit point force held over dt). For the
-active points a: (I + lambda C) f = lambda d_pred with C_kl = n_k . W_kl n_l, solved as a small
-complementarity problem (active set, f >= 0). Friction uses the predicted end-of-step tangential
+``implicit`` (default): the normal forces are solved so that they equal lambda times the
+penetration at the END of the step, predicted linearly through the precomputed step response
+(W = G beta_q G^T: displacement of the sample points per unit point force held over dt). Over every
+point near tissue this is a linear complementarity problem: with C_kl = n_k . W_kl n_l and d_pred the
+end-of-step depth of a free step, f >= 0, g = d_pred - C f, and for each point either f_k = lambda g_k
+or f_k = 0 and g_k <= 0. A point that is clear of tissue by its own motion but pushed in by the other
+contacts therefore joins the solve. (Solving only for the points with d_pred > 0 let a swab in a tube
+bounce between two walls one contact at a time and gain energy: 5-47 J in the bent tube at dt = 1-2 ms,
+measured.) Friction uses the predicted end-of-step tangential
 velocity and is capped at |v_t| / c_kk (c_kk = t . V_kk t, the velocity response per unit force), so
 it can remove, but never reverse, a tangential velocity within a step. The normal forces are then
 re-solved with the friction force included in the prediction.

@@ -177,13 +177,13 @@ def stability(cases=None, angles_deg=(-8, -4, 0, 4, 8, 12), time_limit: float = 
     """Implicit contact in the bent tube: no divergence, bounded energy, for each (lambda, dt) case.
 
     The insertions start 20 mm inside the tube, pushed hard (0.2 N) at a spread of angles, so every
-    run is in contact with the wall and the bend within the first 0.1 s. Measured envelope: every
-    lambda in 1-1e5 N/m for dt <= 1 ms; at dt = 2 ms up to lambda = 1e3 N/m. At dt = 2 ms and lambda
-    >= 6283 N/m the end-of-step penalty meets bending modes with w dt near 2 pi and some runs reach
-    ~1 J (not yet solved; see the issue notes)."""
+    run is in contact with the wall and the bend within the first 0.1 s. Default cases: every lambda
+    in 1-1e5 N/m at dt = 0.1, 0.5, 1 and 2 ms. (Before the contact solve became a full
+    complementarity problem -- points that the other contacts push into tissue join the solve --
+    runs at dt = 2 ms and lambda >= 6283 N/m reached 1-14 J, and a wider spread of angles failed
+    at 1 ms too: a swab bouncing between two walls, one contact at a time.)"""
     if cases is None:
-        cases = [(lam, dt) for lam in (1.0, 10.0, 100.0, 1e3, 6283.0, 1e4, 1e5) for dt in (1e-4, 5e-4, 1e-3)]
-        cases += [(lam, 2e-3) for lam in (1.0, 10.0, 100.0, 1e3)]
+        cases = [(lam, dt) for lam in (1.0, 10.0, 100.0, 1e3, 6283.0, 1e4, 1e5) for dt in (1e-4, 5e-4, 1e-3, 2e-3)]
     field, tgt, c = _bent_tube_case()
     start = np.array([0.02, 0.0, 0.0])
     ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles_deg])
