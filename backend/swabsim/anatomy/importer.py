@@ -227,7 +227,7 @@ def _repair(v: np.ndarray, f: np.ndarray, keep_largest: bool) -> tuple[np.ndarra
     rep: dict = {}
     extent = float((v.max(axis=0) - v.min(axis=0)).max())
     q = np.round(v / (extent * 1e-9))
-    _, first, inv = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    _, first, inv, _ = meshops.unique_rows(q)
     rep["merged_vertices"] = int(len(v) - len(first))
     v = v[first]
     f = inv.ravel()[f]
@@ -236,7 +236,7 @@ def _repair(v: np.ndarray, f: np.ndarray, keep_largest: bool) -> tuple[np.ndarra
     degenerate = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
     rep["degenerate_faces"] = int(degenerate.sum())
     f = f[~degenerate]
-    _, keep = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    _, keep, _, _ = meshops.unique_rows(np.sort(f, axis=1))
     rep["duplicate_faces"] = int(len(f) - len(keep))
     f = f[np.sort(keep)]
     if len(f) == 0:
@@ -268,7 +268,7 @@ def _repair(v: np.ndarray, f: np.ndarray, keep_largest: bool) -> tuple[np.ndarra
 
 def _edges_check(f: np.ndarray) -> None:
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
+    _, _, _, counts = meshops.unique_rows(e)
     n_bad = int((counts > 2).sum())
     if n_bad:
         raise ImportRefused(
@@ -465,8 +465,8 @@ def _to_frame(marks: dict, rot: np.ndarray, origin: np.ndarray) -> dict:
 
 def _float32_surface(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     v32 = v.astype(np.float32)
-    uniq, inv = np.unique(v32, axis=0, return_inverse=True)
-    f = inv.ravel()[f]
+    uniq, _, inv, _ = meshops.unique_rows(v32)
+    f = inv[f]
     ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
     return meshops.canonical(uniq.astype(np.float64), f[ok])
 

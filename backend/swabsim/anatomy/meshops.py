@@ -85,6 +85,29 @@ def loft(
     return v, f
 
 
+def unique_rows(a: np.ndarray):
+    """``np.unique(a, axis=0, return_index=True, return_inverse=True, return_counts=True)`` for a 2-D
+    array: the same rows in the same lexicographic order, the first occurrence of each, by a stable
+    lexsort (several times faster on large meshes). Floats: -0.0 is read as 0.0. Returns
+    (rows, first, inverse, counts)."""
+    a = np.asarray(a)
+    if a.dtype.kind == "f":
+        a = a + 0.0
+    if len(a) == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return a, z, z, z
+    order = np.lexsort(a.T[::-1])
+    s = a[order]
+    new = np.empty(len(s), dtype=bool)
+    new[0] = True
+    new[1:] = (s[1:] != s[:-1]).any(axis=1)
+    starts = np.flatnonzero(new)
+    inv = np.empty(len(a), dtype=np.int64)
+    inv[order] = np.cumsum(new) - 1
+    counts = np.diff(np.r_[starts, len(s)])
+    return s[starts], order[starts], inv, counts
+
+
 def signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
@@ -195,8 +218,7 @@ def boundary_loops(f: np.ndarray) -> list[np.ndarray]:
     consistent orientation). Raises ValueError if the boundary is not a set of simple loops."""
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     key = np.sort(e, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
+    _, _, inv, counts = unique_rows(key)
     single = counts[inv] == 1
     be = e[single]  # directed as in their face
     if len(be) == 0:
@@ -362,8 +384,7 @@ class PseudoNormals:
         # edge normals: sum of the two incident face normals; edges (0-1, 1-2, 2-0) of every face
         e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
         key = np.sort(e, axis=1)
-        _, inv = np.unique(key, axis=0, return_inverse=True)
-        inv = inv.ravel()
+        _, _, inv, _ = unique_rows(key)
         en = np.zeros((inv.max() + 1, 3))
         np.add.at(en, inv, np.concatenate([fn, fn, fn]))
         en /= np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300)

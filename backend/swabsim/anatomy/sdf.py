@@ -18,6 +18,9 @@ Build (:func:`build_sdf`), for a closed outward-oriented tissue surface:
    ``focus`` (the airway), the outer skin of the tissue block, far from any airway surface, keeps the
    propagated values (no swab gets there).
 
+The loops over triangles and nodes (the shell scan, the propagation, the band sweeps) are compiled
+(:mod:`swabsim.anatomy._sdf_kernels`, numba), with exact float64 closest points throughout.
+
 Query (:class:`GridField`): nodes store the distance and the unit normal (the gradient of the exact
 distance: the direction from the node's closest surface point, or the pseudonormal on the
 surface); a query interpolates all four trilinearly and normalises, so the normal is continuous
@@ -29,7 +32,6 @@ the clamped point: positive, continuous, and never a contact for a swab thinner 
 
 from __future__ import annotations
 
-import itertools
 import logging
 import time
 
@@ -43,7 +45,7 @@ __all__ = ["SDF_VERSION", "GridField", "GridSpec", "build_sdf"]
 log = logging.getLogger(__name__)
 
 SWEEPS = 2
-SDF_VERSION = 2  # bump when the build algorithm changes (part of the cache key)
+SDF_VERSION = 3  # bump when the build algorithm changes (part of the cache key)
 
 
 class GridSpec(dict):
@@ -65,114 +67,31 @@ class GridSpec(dict):
         )
 
 
-def _expand(counts):
-    """For boxes with ``counts`` cells: (owner index, local cell index) of every cell."""
-    owner = np.repeat(np.arange(len(counts)), counts)
-    local = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-    return owner, local
-
-
-def _shell_candidates(tri, fn, ids, origin, shape, h, column):
-    """Candidate nodes (i, j, k) and triangle ids near triangles ``ids``.
-
-    column=False: every node of the bounding box grown by h (cheap for small triangles);
-    column=True: along the normal's dominant axis, only the nodes within h of the plane in each
-    column of the box (large triangles)."""
-    t = tri[ids]
-    lo = np.maximum(np.ceil((t.min(axis=1) - h - origin) / h).astype(np.int64), 0)
-    hi = np.minimum(np.floor((t.max(axis=1) + h - origin) / h).astype(np.int64), np.array(shape) - 1)
-    ext = np.maximum(hi - lo + 1, 0)
-    if not column:
-        owner, local = _expand(ext.prod(axis=1))
-        e, li = ext[owner], lo[owner]
-        ijk = np.stack(
-            [
-                li[:, 0] + local // (e[:, 1] * e[:, 2]),
-                li[:, 1] + (local // e[:, 2]) % e[:, 1],
-                li[:, 2] + local % e[:, 2],
-            ],
-            axis=1,
-        )
-        return ijk, ids[owner]
-    n = fn[ids]
-    dom = np.argmax(np.abs(n), axis=1)
-    ua = (dom + 1) % 3
-    wa = (dom + 2) % 3
-    r = np.arange(len(ids))
-    eu, ew = ext[r, ua], ext[r, wa]
-    owner, local = _expand(eu * ew)
-    iu = lo[r, ua][owner] + local // ew[owner]
-    iw = lo[r, wa][owner] + local % ew[owner]
-    d_ax, u_ax, w_ax = dom[owner], ua[owner], wa[owner]
-    nn = n[owner]
-    a0 = t[owner, 0]
-    pu = origin[u_ax] + h * iu
-    pw = origin[w_ax] + h * iw
-    rr = np.arange(len(owner))
-    nd = nn[rr, d_ax]
-    # plane: n . (p - a0) = 0 -> coordinate along the dominant axis
-    xd = a0[rr, d_ax] - (nn[rr, u_ax] * (pu - a0[rr, u_ax]) + nn[rr, w_ax] * (pw - a0[rr, w_ax])) / nd
-    half = h / np.abs(nd)
-    k0 = np.ceil((xd - half - origin[d_ax]) / h).astype(np.int64)
-    span = 5  # 2 h / |n_d| <= 2 sqrt(3) h: at most 4 nodes
-    kk = k0[:, None] + np.arange(span)[None, :]
-    ok = (
-        (kk * h + origin[d_ax][:, None] <= (xd + half)[:, None])
-        & (kk >= 0)
-        & (kk < np.array(shape)[d_ax][:, None])
-    )
-    sel_row, sel_col = np.nonzero(ok)
-    ijk = np.empty((len(sel_row), 3), dtype=np.int64)
-    rows = np.arange(len(sel_row))
-    ijk[rows, d_ax[sel_row]] = kk[sel_row, sel_col]
-    ijk[rows, u_ax[sel_row]] = iu[sel_row]
-    ijk[rows, w_ax[sel_row]] = iw[sel_row]
-    return ijk, ids[owner][sel_row]
-
-
-def _shell(v, f, origin, shape, h, max_pairs=1_000_000):
+def _shell(v, f, origin, shape, h):
     """Exact closest points for every node within ``h`` of the surface. Returns flat node ids (S,),
-    distances (S,), closest points (S, 3), face ids (S,) and closest-feature region codes (S,)."""
-    tri = v[f]
+    distances (S,), closest points (S, 3), face ids (S,) and closest-feature region codes (S,).
+
+    The compiled scan (:func:`swabsim.anatomy._sdf_kernels.shell_scan`) finds each node's nearest
+    triangle; the closest point and its feature are then computed for those pairs only."""
+    from ._sdf_kernels import shell_scan
+
+    tri = np.ascontiguousarray(v[f], dtype=np.float64)
     a_all, b_all, c_all = tri[:, 0], tri[:, 1], tri[:, 2]
     fn = np.cross(b_all - a_all, c_all - a_all)
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-    ext = np.floor((tri.max(axis=1) + h) / h) - np.ceil((tri.min(axis=1) - h) / h) + 1
-    counts = np.maximum(ext, 0).prod(axis=1)
-    big = counts > 200
-    nyz = shape[1] * shape[2]
-    parts = []
-    for column in (False, True):
-        ids_all = np.flatnonzero(big == column)
-        if len(ids_all) == 0:
-            continue
-        # batches of about max_pairs candidates
-        cost = np.where(
-            column, 5 * (ext[ids_all, :].prod(axis=1) / ext[ids_all].min(axis=1)), counts[ids_all]
-        )
-        cum = np.cumsum(cost)
-        edges = np.searchsorted(cum, np.arange(0, cum[-1] + max_pairs, max_pairs), side="left")
-        edges = np.unique(np.r_[0, edges, len(ids_all)])
-        for s0, s1 in itertools.pairwise(edges):
-            ijk, tid = _shell_candidates(tri, fn, ids_all[s0:s1], origin, shape, h, column)
-            p = origin + h * ijk
-            keep = np.abs(np.einsum("ij,ij->i", p - a_all[tid], fn[tid])) <= h  # near the plane only
-            p, tid, ijk = p[keep], tid[keep], ijk[keep]
-            q, region = meshops.closest_on_triangles(p, a_all[tid], b_all[tid], c_all[tid], single=True)
-            d = np.sqrt(((p - q) ** 2).sum(axis=1))
-            ok = d <= h
-            node = ijk[ok, 0] * nyz + ijk[ok, 1] * shape[2] + ijk[ok, 2]
-            parts.append((node, d[ok], q[ok], tid[ok], region[ok]))
-    node = np.concatenate([x[0] for x in parts])
-    d = np.concatenate([x[1] for x in parts])
-    q = np.concatenate([x[2] for x in parts])
-    tid = np.concatenate([x[3] for x in parts])
-    region = np.concatenate([x[4] for x in parts])
-    order = np.argsort(node + d / (2.0 * h))  # by node, then distance (d <= h)
-    node = node[order]
-    first = np.r_[True, node[1:] != node[:-1]]
-    sel = order[first]
-    return node[first], d[sel], q[sel], tid[sel], region[sel]
+    n_nodes = int(np.prod(shape))
+    best_d = np.full(n_nodes, np.inf)
+    best_t = np.full(n_nodes, -1, dtype=np.int32)
+    shell_scan(tri, np.ascontiguousarray(fn), np.asarray(origin, np.float64), np.asarray(shape, np.int64), float(h),
+               best_d, best_t)
+    del best_d
+    node = np.flatnonzero(best_t >= 0)
+    tid = best_t[node]
+    del best_t
+    p = _node_points(node, origin, shape, h)
+    q, region = meshops.closest_on_triangles(p, a_all[tid], b_all[tid], c_all[tid])  # float64: slivers
+    d = np.sqrt(((p - q) ** 2).sum(axis=1))
+    return node, d, q, tid, region
 
 
 def _node_points(ids, origin, shape, h):
@@ -197,30 +116,6 @@ def _shifted(a, axis, step):
     return out
 
 
-def _nearest_of(pts, cand, tris):
-    """Exact nearest of candidate triangles (M, K) for points (M, 3): (distance, closest point, tri).
-
-    Each distinct candidate of a row is evaluated once; the rest are masked."""
-    m, k = cand.shape
-    cand = np.sort(cand, axis=1)
-    uniq = np.ones((m, k), dtype=bool)
-    uniq[:, 1:] = cand[:, 1:] != cand[:, :-1]
-    row, col = np.nonzero(uniq)
-    t = cand[row, col]
-    a, b, c = tris
-    q, _ = meshops.closest_on_triangles(pts[row], a[t], b[t], c[t], single=True)
-    d2 = np.full((m, k), np.inf)
-    d2[row, col] = ((pts[row] - q) ** 2).sum(axis=1)
-    best_col = np.argmin(d2, axis=1)
-    rows = np.arange(m)
-    qs = np.empty((m, 3))
-    flat = np.full((m, k), -1, dtype=np.int64)
-    flat[row, col] = np.arange(len(row))
-    pick = flat[rows, best_col]
-    qs[:] = q[pick]
-    return np.sqrt(d2[rows, best_col]), qs, cand[rows, best_col]
-
-
 def build_sdf(
     v: np.ndarray, f: np.ndarray, spec: GridSpec | None = None, focus: np.ndarray | None = None
 ) -> dict:
@@ -232,6 +127,8 @@ def build_sdf(
     whose nearest surface lies more than ``spec['focus_radius']`` from every focus point (the outer
     skin of the head) keep the propagated distance (an upper bound, within about 0.1 mm) instead of
     the exact sweeps. None: exact everywhere in the band."""
+    from ._sdf_kernels import propagate, refine_band
+
     spec = spec or GridSpec()
     t0 = time.perf_counter()
     h = spec["voxel"]
@@ -292,22 +189,17 @@ def build_sdf(
     values[s_node] = s_sign * s_dist
     flat_labels = labels.ravel()
     flat_shell = shell.ravel()
-    tris = (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
+    tri = np.ascontiguousarray(v[f], dtype=np.float64)
     best_tri = np.full(n_nodes, -1, dtype=np.int32)
     best_tri[s_node] = s_tri
-    off = ~flat_shell
-    pts_all_ids = np.flatnonzero(off)
-    # far nodes: propagated closest point
-    q_prop = s_q[near_sid[pts_all_ids]]
-    p_prop = _node_points(pts_all_ids, origin, shape, h)
-    d_prop = np.sqrt(((p_prop - q_prop) ** 2).sum(axis=1))
-    inband = d_prop <= spec["band"] + h
-    far_ids = pts_all_ids[~inband]
-    sign = region_sign[flat_labels[far_ids]]
-    values[far_ids] = sign * d_prop[~inband]
-    normals[far_ids] = (sign / d_prop[~inband])[:, None] * (p_prop[~inband] - q_prop[~inband])
-    band_ids = pts_all_ids[inband]
-    near_tri = s_tri[near_sid].astype(np.int32).reshape(shape)
+    # every node off the shell: the propagated closest point (far nodes keep it)
+    inband = np.zeros(n_nodes, dtype=bool)
+    propagate(flat_shell, near_sid, s_q, region_sign, flat_labels, origin.astype(np.float64),
+              np.asarray(shape, np.int64), float(h), float(spec["band"] + h), values, normals, inband)
+    band_ids = np.flatnonzero(inband)
+    del inband
+    near_tri = s_tri[near_sid].astype(np.int32)
+    del near_sid
     if focus is not None and len(band_ids):
         from scipy.spatial import cKDTree
 
@@ -315,54 +207,17 @@ def build_sdf(
         relevant = np.zeros(len(f), dtype=bool)
         for probe in (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]], (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3.0):
             relevant |= np.isfinite(tree.query(probe, distance_upper_bound=spec["focus_radius"])[0])
-        keep = relevant[near_tri.reshape(-1)[band_ids]]
-        skipped = band_ids[~keep]
-        values[skipped] = region_sign[flat_labels[skipped]] * d_prop[inband][~keep]
-        normals[skipped] = (region_sign[flat_labels[skipped]] / d_prop[inband][~keep])[:, None] * (
-            p_prop[inband][~keep] - q_prop[inband][~keep]
-        )
-        band_ids = band_ids[keep]
-    del q_prop, p_prop, d_prop, near_sid
-    neighbours = [(ax, st) for ax in range(3) for st in (1, -1)]
-    nyz = shape[1] * shape[2]
-    strides = {0: nyz, 1: shape[2], 2: 1}
-    ijk_band = np.stack(np.unravel_index(band_ids, shape), axis=1)
-
-    def neighbour_ids(ids, ijk, ax, st):
-        j = ijk[:, ax] + st
-        ok = (j >= 0) & (j < shape[ax])
-        return np.where(ok, ids + st * strides[ax], ids)
-
-    flat_near_tri = near_tri.reshape(-1)
+        band_ids = band_ids[relevant[near_tri[band_ids]]]  # the others keep the propagated values
     band_count = len(band_ids)  # refined exactly
     for sweep in range(SWEEPS):
-        source = flat_near_tri if sweep == 0 else best_tri
-        chunk = 400_000
+        source = near_tri if sweep == 0 else best_tri
         new_best = np.empty(len(band_ids), dtype=np.int32)
         todo = np.ones(len(band_ids), dtype=bool)
-        for c0 in range(0, len(band_ids), chunk):
-            ids = band_ids[c0 : c0 + chunk]
-            ijk = ijk_band[c0 : c0 + chunk]
-            cols = [source[ids]] + [source[neighbour_ids(ids, ijk, ax, st)] for ax, st in neighbours]
-            cand = np.stack(cols, axis=1).astype(np.int64)
-            if sweep > 0:  # nodes whose neighbours all agree with them have nothing new to try
-                same = (cand == cand[:, :1]).all(axis=1)
-                todo[c0 : c0 + chunk] = ~same
-                new_best[c0 : c0 + chunk] = cand[:, 0]
-                ids, cand = ids[~same], cand[~same]
-                if len(ids) == 0:
-                    continue
-                rows = np.flatnonzero(~same) + c0
-            else:
-                rows = np.arange(c0, c0 + len(ids))
-            pts = _node_points(ids, origin, shape, h)
-            d, q, t = _nearest_of(pts, cand, tris)
-            sign = region_sign[flat_labels[ids]]
-            values[ids] = sign * d
-            normals[ids] = (sign / d)[:, None] * (pts - q)  # off the shell, d >= h > 0
-            new_best[rows] = t
+        sign = region_sign[flat_labels[band_ids]]
+        refine_band(band_ids, source, np.asarray(shape, np.int64), origin.astype(np.float64), float(h), tri,
+                    sign, values, normals, new_best, sweep > 0, todo)
         best_tri[band_ids] = new_best
-        band_ids, ijk_band = band_ids[todo], ijk_band[todo]  # the next sweep: only where something changed
+        band_ids = band_ids[todo]  # the next sweep: only where something changed
         if len(band_ids) == 0:
             break
     t3 = time.perf_counter()

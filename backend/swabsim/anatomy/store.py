@@ -63,8 +63,11 @@ def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     mesh = trimesh.load(str(path), file_type="stl", force="mesh", process=False)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
-    uniq, inv = np.unique(v, axis=0, return_inverse=True)
-    return uniq, inv.ravel()[f]
+    from .meshops import unique_rows
+
+    uniq, _, inv, _ = unique_rows(v)
+    return uniq, inv[f]
+
 
 
 def _sha256_file(path: Path) -> str:
