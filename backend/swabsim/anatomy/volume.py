@@ -391,13 +391,17 @@ def close_septal_leaks(mask: np.ndarray, axes: dict, max_area_mm2: float = LEAK_
 
 
 def _largest(mask: np.ndarray) -> tuple[np.ndarray, dict]:
-    lab, n = ndimage.label(mask, structure=np.ones((3, 3, 3), bool))
-    if n == 0:
+    """The largest 26-connected piece (labelled within the mask's bounding box only)."""
+    if not mask.any():
         raise ImportRefused("label: the mask is empty")
+    box = ndimage.find_objects(mask.astype(np.uint8))[0]
+    lab, n = ndimage.label(mask[box], structure=np.ones((3, 3, 3), bool))
     counts = np.bincount(lab.ravel())
     counts[0] = 0
     big = int(np.argmax(counts))
-    return lab == big, {"pieces": int(n), "dropped_voxels": int(mask.sum() - counts[big])}
+    out = np.zeros_like(mask, dtype=bool)
+    out[box] = lab == big
+    return out, {"pieces": int(n), "dropped_voxels": int(mask.sum() - counts[big])}
 
 
 def anatomical_axes(vol: LabelVolume) -> dict:
@@ -468,9 +472,11 @@ def _separate_coincident(v, f, info):
     """Distinct vertices at one position (pinches of marching cubes, where two sheets of air touch
     at a voxel corner) are moved 1e-4 voxel apart along their own normals, so that the importer's
     vertex merge does not join the sheets into a non-manifold edge."""
+    from . import meshops
+
     q = np.round(v * 1e6)
-    _, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
-    dup = np.flatnonzero(cnt[inv.ravel()] > 1)
+    _, _, inv, cnt = meshops.unique_rows(q)
+    dup = np.flatnonzero(cnt[inv] > 1)
     info["separated_pinch_vertices"] = int(len(dup))
     if len(dup) == 0:
         return v
@@ -491,13 +497,16 @@ def _decimate(v, f, budget, info):
     if meshops.signed_volume(v, f) < 0:
         f = f[:, ::-1]
     man = meshops.to_manifold(v, f)
-    tol = 0.05
-    while man.num_tri() > budget and tol < 1.0:
-        man = man.simplify(tol)
-        tol *= 1.5
-    v2, f2 = meshops.from_manifold(man)
+    # one simplification of the full mesh at a tolerance guessed from the face ratio (about 0.17
+    # voxel halves a marching-cubes surface), raised by 25 % until the budget is met
+    tol = float(np.clip(0.17 * (len(f) / (1.7 * budget)) ** 0.5, 0.02, 1.0))
+    out = man.simplify(tol)
+    while out.num_tri() > budget and tol < 1.0:
+        tol *= 1.25
+        out = man.simplify(tol)
+    v2, f2 = meshops.from_manifold(out)
     info["decimate_s"] = round(time.perf_counter() - t0, 2)
-    info["decimate_tolerance_vox"] = round(tol / 1.5, 3)
+    info["decimate_tolerance_vox"] = round(tol, 3)
     return v2, f2
 
 

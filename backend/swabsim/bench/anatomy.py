@@ -5,6 +5,11 @@
 - ``clearance_query_ms`` (goal 10 ms): the median time of the rigid-line clearance
   (:func:`swabsim.anatomy.clearance.clearance`) over random lines from the nostril ellipse to the
   target ellipse of the phantom (seed 0), fields loaded beforehand. 200 lines; ``--quick``: 20.
+- ``real_import_s`` (goal 60 s): ``swabsim anatomy import`` of the real CBCT airway
+  (``../shared/anatomy/cbct_upper_airway_label.nii.gz`` beside the repository), wall clock of the
+  command in a fresh process with empty data and cache folders (read, leaks, landmarks, surface,
+  pipeline, tissue and grid). ``--quick``: ``--no-fields`` (no grid). NaN, with the reason, when the
+  case is absent.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ import time
 
 from . import row
 
-__all__ = ["clearance_query_ms", "sdf_build_s"]
+__all__ = ["clearance_query_ms", "real_import_s", "sdf_build_s"]
 
 
 @row("sdf_build_s", unit="s", goal=60.0)
@@ -78,4 +83,37 @@ def clearance_query_ms(quick: bool) -> dict:
         "max_ms": times[-1],
         "lines": n,
         "feasible_lines": feasible,
+    }
+
+
+@row("real_import_s", unit="s", goal=60.0)
+def real_import_s(quick: bool) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    case = Path(__file__).resolve().parents[3].parent / "shared" / "anatomy" / "cbct_upper_airway_label.nii.gz"
+    if not case.is_file():
+        return {"value": float("nan"), "skipped": f"the real CBCT case is absent ({case})"}
+    with tempfile.TemporaryDirectory(prefix="swabsim-bench-real-") as tmp:
+        env = dict(os.environ, SWABSIM_DATA_DIR=str(Path(tmp) / "data"), SWABSIM_CACHE_DIR=str(Path(tmp) / "cache"))
+        cmd = [sys.executable, "-m", "swabsim", "anatomy", "import", str(case), "--name", "real_bench", "--json"]
+        if quick:
+            cmd.append("--no-fields")
+        t0 = time.perf_counter()
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - t0
+    rep = json.loads(out.stdout)
+    vol = rep["metadata"]["source"]["volume"]
+    return {
+        "value": wall,
+        "read_s": vol["read_s"],
+        "tissue_s": round(rep["report"].get("tissue_s", float("nan")), 2),
+        "grid_s": round(rep["report"].get("grid_s", float("nan")), 2),
+        "pipeline_total_s": round(rep["report"]["total_s"], 2),
+        "faces": rep["report"]["faces"],
+        "with_grid": not quick,
     }
