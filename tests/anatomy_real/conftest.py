@@ -35,12 +35,34 @@ def real_path():
 
 
 @pytest.fixture(scope="session")
-def real_import(real_path):
-    """(ImportResult, (wall s, CPU s)): the case imported without the collision grid (built on first
-    use). The CPU time is the process's own: on a shared 2-core machine the wall time also counts the
-    other jobs."""
-    from swabsim.anatomy.importer import import_mesh
+def real_surface(real_path):
+    """The reader's output: (SurfaceInput in LPS mm, the volume's landmarks in LPS mm, (wall s, CPU s))."""
+    from swabsim.anatomy.importer import read_surface
 
     t0, c0 = time.perf_counter(), time.process_time()
-    res = import_mesh(real_path, "cbct_real", build_fields=False)
-    return res, (time.perf_counter() - t0, time.process_time() - c0)
+    surf = read_surface(real_path, reader_options={"side": "right"})
+    marks = surf.source.pop("landmarks")
+    return surf, marks, (time.perf_counter() - t0, time.process_time() - c0)
+
+
+@pytest.fixture(scope="session")
+def real_import(real_surface):
+    """(ImportResult, (wall s, CPU s)): the case imported without the collision grid (built on first
+    use), as ``import_mesh`` does (read, then the pipeline). The CPU time is the process's own: on a
+    shared 2-core machine the wall time also counts the other jobs."""
+    from swabsim.anatomy.importer import import_surface
+
+    surf, marks, (wall0, cpu0) = real_surface
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = import_surface(surf, "cbct_real", landmarks=marks, build_fields=False)
+    return res, (wall0 + time.perf_counter() - t0, cpu0 + time.process_time() - c0)
+
+
+@pytest.fixture(scope="session")
+def real_anatomy(real_import):
+    """The imported case with its grid field loaded (built once per machine, then cached)."""
+    from swabsim.anatomy import get_anatomy
+
+    a = get_anatomy(real_import[0].name)
+    a.field("grid")
+    return a

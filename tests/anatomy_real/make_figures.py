@@ -44,16 +44,17 @@ def main() -> None:
     # 1. nostrils, axial
     fig, a = plt.subplots(1, 1, figsize=(6, 5))
     k = 137
-    show(a, mask[140:220, 50:110, k], closed[140:220, 50:110, k], [140, 220, 50, 110], f"axial k = {k} (i: right -> left, j: front -> back)")
+    show(a, mask[140:220, 50:110, k], closed[140:220, 50:110, k], [140, 220, 50, 110], f"axial k = {k}: the openings under the vestibules (i: right -> left, j: front -> back)")
     t = np.linspace(0, 2 * np.pi, 60)
-    for key, hk in (("nostril", "nostril_right"), ("other_nostril", "nostril_left")):
-        e = marks[key]
+    openings = rep["nostril_openings"]
+    for key, hk in (("right", "nostril_right"), ("left", "nostril_left")):
+        e = openings[key]
         c = ijk(e["center"])
         pts = c + np.outer(np.cos(t), np.asarray(e["axes"][0]) * e["semi_axes"][0] / 0.5) + np.outer(
             np.sin(t), np.asarray(e["axes"][1]) * e["semi_axes"][1] / 0.5
         )
         a.plot(pts[:, 0], pts[:, 1], "c-", lw=1.2)
-        a.plot(c[0], c[1], "c+", ms=10, label=f"estimated {key}")
+        a.plot(c[0], c[1], "c+", ms=10, label=f"estimated {key} opening")
         h = hand[hk]["ijk"]
         a.plot(h[0], h[1], "yx", ms=9, mew=2, label=f"hand {hk}")
     a.legend(fontsize=6, loc="upper right")
@@ -96,12 +97,35 @@ def main() -> None:
     a.arrow(tc[1], tc[2], nv[1], nv[2], color="m", width=0.5)
     ht = hand["target_right"]["ijk"]
     a.plot(ht[1], ht[2], "yx", ms=10, mew=2, label="hand target")
-    for key in ("nostril",):
-        c = ijk(marks[key]["center"])
-        a.plot(c[1], c[2], "c+", ms=12, mew=2, label="estimated nostril centre")
+    c = ijk(marks["nostril"]["center"])
+    a.plot(c[1], c[2], "c+", ms=12, mew=2, label="nostril ellipse centre (top of the vestibule)")
+    a0 = np.asarray(marks["nostril"]["axes"][0]) * marks["nostril"]["semi_axes"][0] / 0.5
+    a.plot([c[1] - a0[1], c[1] + a0[1]], [c[2] - a0[2], c[2] + a0[2]], "c-", lw=2, label="its section (long axis)")
+    oc = ijk(openings["right"]["center"])
+    a.plot(oc[1], oc[2], "g+", ms=12, mew=2, label="the opening under the vestibule")
     a.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(OUT / "real_sagittal.png", dpi=100)
+    plt.close(fig)
+
+    # 4. the insertion ellipse: the coronal section at the top of the right vestibule
+    e = marks["nostril"]
+    c = ijk(e["center"])
+    j = int(round(c[1]))
+    fig, a = plt.subplots(1, 1, figsize=(6, 6))
+    show(a, mask[140:215, j, 120:190], closed[140:215, j, 120:190], [140, 215, 120, 190],
+         f"coronal j = {j} ({(j - 50) * 0.5:.1f} mm behind the tip): the nostril ellipse")
+    pts = c + np.outer(np.cos(t), np.asarray(e["axes"][0]) * e["semi_axes"][0] / 0.5) + np.outer(
+        np.sin(t), np.asarray(e["axes"][1]) * e["semi_axes"][1] / 0.5
+    )
+    a.plot(pts[:, 0], pts[:, 2], "c-", lw=1.5, label="nostril ellipse (right)")
+    a.plot(c[0], c[2], "c+", ms=12, mew=2)
+    a.axhline((fl["intercept_mm"] + fl["slope"] * (j - 50) * 0.5) / 0.5, color="y", lw=1, label="nasal floor")
+    a.legend(fontsize=7, loc="upper right")
+    a.set_xlabel("i (voxel, 0.5 mm; patient right -> left)")
+    a.set_ylabel("k (up)")
+    fig.tight_layout()
+    fig.savefig(OUT / "real_nostril_ellipse.png", dpi=110)
     plt.close(fig)
     print("wrote", sorted(p.name for p in OUT.glob("real_*.png")))
 

@@ -78,8 +78,11 @@ def test_landmarks_match_the_hand_checked_set(real_import):
     hand = json.loads(HAND.read_text())
     lps = lambda ijk: 0.5 * np.asarray(ijk, float)  # noqa: E731 - the case's affine
     errs = {}
-    errs["nostril_right_mm"] = np.linalg.norm(_to_lps(meta, meta["nostril"]["center"]) - lps(hand["nostril_right"]["ijk"]))
-    errs["nostril_left_mm"] = np.linalg.norm(_to_lps(meta, meta["other_nostril"]["center"]) - lps(hand["nostril_left"]["ijk"]))
+    # the openings on the underside of the vestibules (the insertion ellipses are the coronal sections
+    # at the top of the vestibules: test_real_insertion.py)
+    openings = meta["source"]["volume"]["landmarks"]["nostril_openings"]
+    errs["nostril_right_mm"] = np.linalg.norm(np.asarray(openings["right"]["center"]) - lps(hand["nostril_right"]["ijk"]))
+    errs["nostril_left_mm"] = np.linalg.norm(np.asarray(openings["left"]["center"]) - lps(hand["nostril_left"]["ijk"]))
     errs["target_mm"] = np.linalg.norm(_to_lps(meta, meta["target"]["center"]) - lps(hand["target_right"]["ijk"]))
     # septum plane: hand gap centres fitted by i = a + b j + c k
     g = np.array(hand["septum_gap_centres"]["ijk"], float)
@@ -209,7 +212,11 @@ def test_left_side_landmarks(real_path):
     right = json.loads((HAND).read_text())
     s = read_volume(real_path, side="left")
     m = s.source["landmarks"]
-    assert np.linalg.norm(np.asarray(m["nostril"]["center"]) - 0.5 * np.asarray(right["nostril_left"]["ijk"])) <= 3.0
+    opening = s.source["volume"]["landmarks"]["nostril_openings"]["left"]
+    assert np.linalg.norm(np.asarray(opening["center"]) - 0.5 * np.asarray(right["nostril_left"]["ijk"])) <= 3.0
+    # the left insertion ellipse: the coronal section at the top of the left vestibule, facing back
+    assert m["nostril"]["normal"][1] > 0.99  # posterior (+P)
+    assert m["nostril"]["center"][0] > m["septum_plane"]["point"][0]  # on the patient's left (+L)
     assert m["septum_plane"]["normal"][0] > 0.9  # from the septum toward the patient's left (+L)
     assert 60.0 <= s.source["volume"]["landmarks"]["target_behind_tip_mm"] <= 100.0
     assert s.source["volume"]["landmarks"]["target_sinus_voxels_within_3mm"] == 0

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from . import meshops
 
-__all__ = ["OVERRIDABLE", "LandmarkError", "ellipse_from_outline", "estimate", "ray_last_hit"]
+__all__ = ["OVERRIDABLE", "LandmarkError", "ellipse_from_outline", "estimate", "floor_line", "ray_last_hit"]
 
 OVERRIDABLE = ("nostril", "other_nostril", "target", "palate_plane", "septum_plane", "columella", "ala")
 MM = 1e-3
@@ -403,3 +403,30 @@ def estimate(
         if k in overrides:
             notes.append(f"{k}: given by the landmarks file")
     return {"rotation": rot, "origin": origin, "landmarks": marks, "outlets": outlets, "notes": notes}
+
+
+def _chord_midpoint(e: dict, z0: float) -> np.ndarray:
+    """The middle of the ellipse's chord at height z0 (clinical frame): the point of that chord
+    nearest the centre in the ellipse's own metric; on the rim if the ellipse does not reach z0."""
+    c = np.asarray(e["center"], float)
+    a0, a1 = (np.asarray(x, float) for x in e["axes"])
+    s0, s1 = (float(x) for x in e["semi_axes"])
+    den = a0[2] ** 2 * s0**2 + a1[2] ** 2 * s1**2
+    if den < 1e-30:  # a horizontal ellipse: every point is at its centre's height
+        return c
+    lam = (z0 - c[2]) / den
+    u, w = lam * a0[2] * s0**2, lam * a1[2] * s1**2
+    r = float(np.hypot(u / s0, w / s1))
+    if r > 1.0:
+        u, w = u / r, w / r
+    return c + u * a0 + w * a1
+
+
+def floor_line(metadata: dict, above_floor: float = 2e-3) -> tuple[list[float], list[float]]:
+    """The floor line of an anatomy (clinical frame, m): parallel to the palate, ``above_floor`` over
+    the nasal floor (the palate plane), from the middle of the nostril ellipse's chord at that height
+    to the middle of the target ellipse's chord at that height (clamped to the ellipses' rims): the
+    line a clinician follows along the floor of the nose. Returns (start, end)."""
+    z0 = float(np.asarray(metadata["palate_plane"]["point"], float) @ np.asarray(metadata["palate_plane"]["normal"], float))
+    z0 += float(above_floor)
+    return _chord_midpoint(metadata["nostril"], z0).tolist(), _chord_midpoint(metadata["target"], z0).tolist()

@@ -8,9 +8,20 @@ the orientation) and returned in patient LPS mm, as landmark overrides for the i
   maxillary sinuses and lateral ethmoid cells), or more than ``SINUS_ABOVE_FLOOR_MM`` above the nasal
   floor (frontal, upper ethmoid and sphenoid); they stay free space in the surface, but no landmark
   uses them and the target is checked to be outside them;
-- nostrils: the openings on the underside of the vestibule: the lowest air of the anterior 35 mm, per
-  side of the septum, sectioned ``NOSTRIL_ABOVE_MM`` above its lowest voxel; the ellipse by the area
-  moments of the section; the normal points up, into the nose;
+- nostril openings: the openings on the underside of the vestibule: the lowest air of the anterior
+  35 mm, per side of the septum, sectioned ``NOSTRIL_ABOVE_MM`` above its lowest voxel, fitted by the
+  area moments of the section (normal up, into the nose). They are reported (``nostril_openings``),
+  not used as the insertion ellipse: a real nostril opens downward, 7-9 mm below the nasal floor, and
+  no straight swab from there runs along the floor;
+- nostril ellipses (the insertion start S, ``nostril`` and ``other_nostril``): the coronal section,
+  normal to the clinical +x (posterior, along the palate, in the septum plane), at the top of the
+  vestibule, i.e. the first section behind the nose tip whose air rises more than
+  ``VESTIBULE_ROOF_MM`` above the nasal floor (where the vestibule opens into the cavity above it).
+  Its piece of air that reaches the floor (within ``FLOOR_BAND_MM``) is fitted by its area moments;
+  the normal is posterior. The importer puts the frame's origin at its centre and cuts the tissue at
+  that coronal plane, so everything in front of it (the nose tip, the lower vestibule, the nostril
+  opening's front part) is free air: as if the clinician lifted the nose tip to insert along the
+  floor. The swab starts inside the vestibule, aimed back along the floor, with its shaft in free air;
 - palate: a line through the floor (the lowest air within ``FLOOR_LATERAL_MM`` of the septum) of both
   passages from 25 to 55 mm behind the nose tip; its normal is superior;
 - target: from the modelled passage at 40 mm depth and 6 mm above the floor, along the palate line
@@ -31,6 +42,9 @@ NOSTRIL_ABOVE_MM = 1.5
 FLOOR_LATERAL_MM = 8.0
 TARGET_ABOVE_FLOOR_MM = 6.0
 TARGET_SEMI_AXES_MM = (5.0, 4.0)
+VESTIBULE_ROOF_MM = 10.0
+VESTIBULE_SEARCH_MM = (2.0, 35.0)
+FLOOR_BAND_MM = 3.0
 
 
 def _unit(v):
@@ -144,20 +158,10 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
             "area_mm2": float(len(pts) * sp * sp),
             "_ijk": [float(c[0]), float(c[1]), float(ksl)],
         }
-    other = "left" if side == "right" else "right"
-    if side not in nostrils:
-        raise ImportRefused(f"nostril: no {side} nostril found in the volume; pass it with --landmarks")
-    for which in nostrils:
-        e = nostrils[which]
-        a1 = np.asarray(e["axes"][1])
-        marks["nostril" if which == side else "other_nostril"] = {
-            "center": e["center"],
-            "normal": e["normal"],
-            "semi_axes": e["semi_axes"],
-            "axes": [e["axes"][0], a1.tolist()],
-        }
-    report["nostrils_ijk"] = {k: v["_ijk"] for k, v in nostrils.items()}
-    report["nostril_area_mm2"] = {k: round(v["area_mm2"], 1) for k, v in nostrils.items()}
+    report["nostril_openings"] = {
+        k: {key: v[key] for key in ("center", "normal", "semi_axes", "axes", "area_mm2")} for k, v in nostrils.items()
+    }
+    report["nostril_openings_ijk"] = {k: v["_ijk"] for k, v in nostrils.items()}
 
     # septum plane (normal from the septum toward the modelled side)
     d_ref, k_ref = 30.0, floor_at(30.0) * si_sign / sp + si_sign * 10.0 / sp
@@ -178,6 +182,52 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
     if n_pal[2] < 0:
         n_pal = -n_pal
     marks["palate_plane"] = {"point": p_pal.tolist(), "normal": n_pal.tolist()}
+
+    # nostril ellipses: the coronal section at the top of the vestibule (see the module docstring)
+    sides_m = np.moveaxis(sides, perm, (0, 1, 2)) if sides is not None else None
+    p_pal_idx = np.array([mid_p, j_p, floor_at(40.0) * si_sign / sp])
+    sep_idx = _unit([1.0, -coef[1], -coef[2]])
+    along_idx = _unit([0.0, sgn * 1.0, si_sign * slope])
+    x_idx = _unit(along_idx - (along_idx @ sep_idx) * sep_idx)  # posterior, in the septum plane
+    z_idx = _unit(np.cross(along_idx, sep_idx))
+    if z_idx[2] * si_sign < 0:
+        z_idx = -z_idx
+    y_idx = np.cross(z_idx, x_idx)
+    if vec_lps(y_idx)[0] > 0:  # +y is the patient's right (-L), whatever the handedness of the index axes
+        y_idx = -y_idx
+    t0 = (tip - p_pal_idx[1]) / x_idx[1]
+    origin_idx = p_pal_idx + t0 * x_idx  # on the palate plane, at the nose tip's depth
+    report["nostril_openings_note"] = (
+        "the openings on the underside of the vestibules (axial sections 1.5 mm above their lowest air); "
+        "the nostril ellipses are the coronal sections at the top of the vestibules"
+    )
+    tops = {}
+    for which, s in (("right", -1), ("left", 1)):
+        if which not in nostrils:
+            continue
+        e = _vestibule_top(m, sides_m, sinus_mask, s, lr_sign, coef, origin_idx, x_idx, y_idx, z_idx, sp)
+        if e is None:
+            continue
+        q = e.pop("_idx")
+        e["center"] = to_lps(q).tolist()
+        e["normal"] = vec_lps(x_idx).tolist()
+        e["axes"] = [vec_lps(d).tolist() for d in e.pop("_axes_idx")]
+        tops[which] = e
+    if side not in tops:
+        raise ImportRefused(
+            f"nostril: no coronal section of the {side} vestibule found (the passage never rises "
+            f"{VESTIBULE_ROOF_MM:g} mm above the floor within {VESTIBULE_SEARCH_MM[1]:g} mm of the tip); "
+            "pass the nostril with --landmarks"
+        )
+    for which, e in tops.items():
+        marks["nostril" if which == side else "other_nostril"] = {
+            k: e[k] for k in ("center", "normal", "semi_axes", "axes")
+        }
+    report["nostril_ellipses"] = {
+        k: {key: v[key] for key in ("behind_tip_mm", "area_mm2", "center_above_floor_mm", "height_range_mm",
+                                     "semi_axes")}
+        for k, v in tops.items()
+    }
 
     # target: along the floor line, behind the choanae, the first air -> tissue crossing
     s = -1 if side == "right" else 1
@@ -227,3 +277,73 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
     report["septum_midplane_vox"] = [float(x) for x in coef]
     report["floor"] = {"slope": float(slope), "intercept_mm": float(icpt)}
     return marks, report
+
+
+def _vestibule_top(m, sides_m, sinus_mask, s, lr_sign, coef, origin_idx, x_idx, y_idx, z_idx, sp):
+    """The coronal section (normal ``x_idx``, the clinical +x) of one side at the top of its vestibule.
+
+    Sections every 0.5 mm behind the nose tip (``origin_idx``: the palate plane at the tip's depth);
+    the first whose air (that side, no sinus) rises more than ``VESTIBULE_ROOF_MM`` above the floor is
+    where the vestibule opens into the cavity. Its piece of air that reaches the floor band (within
+    ``FLOOR_BAND_MM`` of the floor; else its largest piece) is fitted by area moments. Index space is
+    taken as isotropic (voxel ``sp`` mm), as in the rest of this module. None if no section qualifies."""
+    half_w, lo_h, hi_h = 25.0, -20.0, 45.0
+    us = np.arange(-half_w, half_w + 1e-9, sp)
+    vs = np.arange(lo_h, hi_h + 1e-9, sp)
+    U, V = np.meshgrid(us, vs, indexing="ij")
+    # centre the window on this side of the septum (its mid-plane at the tip's depth, shifted 8 mm)
+    shift = s * lr_sign * 8.0  # mm along +lr index (lr_sign: +1 if +lr is the patient's left)
+    base = origin_idx + np.array([shift / sp, 0.0, 0.0])
+    base = base - ((base - origin_idx) @ x_idx) * x_idx  # stay in the plane through origin_idx
+    shape = np.array(m.shape)
+
+    def section(d):
+        c = base + (d / sp) * x_idx
+        p = c[None, None, :] + (U[..., None] / sp) * y_idx + (V[..., None] / sp) * z_idx
+        q = np.rint(p).astype(np.int64)
+        ok = ((q >= 0) & (q < shape)).all(axis=-1)
+        out = np.zeros(U.shape, bool)
+        qi = q[ok]
+        air = m[qi[:, 0], qi[:, 1], qi[:, 2]] & ~sinus_mask[qi[:, 0], qi[:, 1], qi[:, 2]]
+        if sides_m is not None:
+            air &= sides_m[qi[:, 0], qi[:, 1], qi[:, 2]] == s
+        else:
+            mid = coef[0] + coef[1] * qi[:, 1] + coef[2] * qi[:, 2]
+            air &= (s * (qi[:, 0] - mid) * lr_sign) > 0
+        out[ok] = air
+        return out, c
+
+    for d in np.arange(VESTIBULE_SEARCH_MM[0], VESTIBULE_SEARCH_MM[1] + 1e-9, 0.5):
+        sec, c = section(d)
+        if sec.sum() < 10 or V[sec].max() <= VESTIBULE_ROOF_MM:
+            continue
+        lab, n = ndimage.label(sec)
+        areas = np.bincount(lab.ravel())[1:]
+        band = np.unique(lab[sec & (np.abs(V) <= FLOOR_BAND_MM)])
+        band = band[band > 0]
+        pick = band[np.argmax(areas[band - 1])] if len(band) else 1 + int(np.argmax(areas))
+        piece = lab == pick
+        pts = np.stack([U[piece], V[piece]], 1)
+        cen = pts.mean(0)
+        cov = np.cov((pts - cen).T) + np.eye(2) * sp * sp / 12.0
+        lam, vec = np.linalg.eigh(cov)
+        order = np.argsort(-np.abs(vec[1]))  # axes[0]: the in-plane direction nearest superior
+        semi = 2.0 * np.sqrt(lam[order])
+        dirs = []
+        for q_, col in enumerate(order):
+            d_idx = vec[0, col] * y_idx + vec[1, col] * z_idx
+            if q_ == 0 and d_idx @ z_idx < 0:
+                d_idx = -d_idx
+            if q_ == 1 and d_idx @ y_idx < 0:  # +y: the patient's right
+                d_idx = -d_idx
+            dirs.append(d_idx)
+        return {
+            "_idx": c + (cen[0] / sp) * y_idx + (cen[1] / sp) * z_idx,
+            "_axes_idx": dirs,
+            "semi_axes": [float(x) for x in semi],
+            "behind_tip_mm": float(d),
+            "area_mm2": float(piece.sum() * sp * sp),
+            "center_above_floor_mm": round(float(cen[1]), 2),
+            "height_range_mm": [float(V[piece].min()), float(V[piece].max())],
+        }
+    return None
