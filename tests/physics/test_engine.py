@@ -38,6 +38,46 @@ def test_batched_equals_single_to_1e_9(tube):
             assert abs(getattr(r, key) - ref) <= 1e-9 * max(abs(ref), 1e-300), (i, key)
 
 
+def test_single_equals_batched_bitwise_on_the_phantom_for_any_batch_size():
+    """24 insertions (not a multiple of the BLAS chunk), 7 s on the shipped phantom: the single runs
+    give exactly the batch's numbers. (With one BLAS product over the whole batch, a last-bit
+    difference grew into a different arrival step: 939 vs 931 steps, measured.)"""
+    a = get_anatomy("phantom")
+    field, target = a.field(), a.target()
+    rng = np.random.default_rng(1)
+    s, e = a.nostril.sample(rng, 24), a.target_ellipse.sample(rng, 24)
+    f = rng.uniform(0.005, 0.2, 24)
+    rb = simulate_batch(s, e, f, field=field, target=target, time_limit=7.0)
+    assert rb.reached.sum() >= 12 and (rb.contact_steps > 0).sum() >= 12
+    for i in (0, 5, 11, 17, 23):
+        r = simulate(s[i], e[i], f[i], field=field, target=target, time_limit=7.0, record_trace=False)
+        assert r.steps == rb.steps[i]
+        assert r.objective == rb.objective[i] and r.max_contact_force_N == rb.max_contact_force_N[i]
+
+
+def test_own_product_fallback_is_batch_independent(tube, monkeypatch):
+    """Where BLAS fails the start-up determinism check the engine uses its compiled row product:
+    single == batched exactly there too."""
+    from swabsim.physics import simulate as sim_mod  # noqa: F401
+    import sys
+
+    mod = sys.modules["swabsim.physics.simulate"]
+    monkeypatch.setattr(mod, "_chunk_product_is_deterministic", lambda PhiT: False)
+    eng = mod.Engine()
+    assert eng.own_product
+    a, field, target = tube
+    s, e = _lines(a, 5, seed=7)
+    f = np.full(5, 0.1)
+    rb = eng.run(s, e, f, field, target, time_limit=1.0)
+    for i in range(5):
+        r = eng.run(s[i:i + 1], e[i:i + 1], f[i:i + 1], field, target, time_limit=1.0)
+        assert r.steps[0] == rb.steps[i] and r.objective[0] == rb.objective[i]
+    # and it agrees with the BLAS chunk path to rounding
+    ref = mod.Engine().run(s, e, f, field, target, time_limit=1.0)
+    assert (ref.contact_steps > 0).sum() >= 3
+    np.testing.assert_allclose(rb.mean_strain_energy_J, ref.mean_strain_energy_J, rtol=1e-6)
+
+
 def test_paper_explicit_scheme_blows_up_where_implicit_is_stable(tube):
     a, field, target = tube
     s, e = _lines(a, 16, seed=2)

@@ -144,7 +144,11 @@ def test_constrained_optimum_lies_on_the_ellipse(monkeypatch):
     best = res.best.best
     assert best.reached
     np.testing.assert_allclose(best.params, [1.0, 0.0, 0.0, 0.0], atol=5e-3)
-    assert np.hypot(*best.params[:2]) <= 1.0 + 1e-6
+    # COBYLA's x may end within its constraint tolerance outside the disk (measured 5.4e-5 with
+    # scipy 1.17.1); the simulated line is its projection, on or inside the rim
+    assert np.hypot(*best.params[:2]) <= 1.0 + 1e-3
+    a = get_anatomy("bent_tube")
+    assert np.hypot(*a.nostril.coords(np.asarray(best.start))) <= 1.0 + 1e-9
     assert any(not ev.feasible for ev in res.history) or best.feasible
 
 

@@ -199,10 +199,65 @@ def _csr_dot(indptr, indices, data, x, out):
         out[r] = acc
 
 
+#: rows per matrix product of the free step
+CHUNK = 4
+
+
+@numba.njit(cache=True)
+def row_product(z, PhiT, out):
+    """out = z @ PhiT for one row, each element summed over i in order (deterministic fallback)."""
+    n, m = PhiT.shape
+    for j in range(m):
+        out[j] = 0.0
+    for i in range(n):
+        zi = z[i]
+        for j in range(m):
+            out[j] = out[j] + zi * PhiT[i, j]
+
+
+@numba.njit(cache=True)
+def chunk_product(chunk, PhiT):
+    """(CHUNK, n) @ (n, n) through BLAS (one fixed shape for every call)."""
+    return np.dot(chunk, PhiT)
+
+
+@numba.njit(cache=True)
+def free_step(Z, PhiT, alive, Zfree, own_product):
+    """Zfree[b] = Z[b] @ PhiT for the alive rows.
+
+    A row's result must not depend on the batch it is in (single and batched runs must agree, and
+    contact dynamics amplify a last-bit difference into a different arrival step: measured, 931 vs
+    939 steps). BLAS rounds a row differently with the shape of the product (its small-matrix path,
+    edge kernels), so the rows go through products of one fixed shape, CHUNK rows (zero-padded);
+    the engine checks at start-up that a row's result there is independent of its position and of
+    the other rows, and otherwise uses the compiled row_product (own_product)."""
+    B, n2 = Z.shape
+    if own_product:
+        for b in range(B):
+            if alive[b]:
+                row_product(Z[b], PhiT, Zfree[b])
+        return
+    idx = np.empty(CHUNK, np.int64)
+    chunk = np.zeros((CHUNK, n2))
+    k = 0
+    for b in range(B + 1):
+        if b < B and alive[b]:
+            idx[k] = b
+            chunk[k] = Z[b]
+            k += 1
+        if k == CHUNK or (b == B and k > 0):
+            for r in range(k, CHUNK):
+                chunk[r, :] = 0.0
+            res = chunk_product(chunk, PhiT)
+            for r in range(k):
+                Zfree[idx[r]] = res[r]
+            k = 0
+
+
 @numba.njit(cache=True)
 def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par, diverge_energy,
              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-             world, Zfree, need, U_out, U_max):
+             world, Zfree, need, U_out, U_max, own_product):
     """First half of a step for every alive row: positions, arrival and divergence checks, energy
     accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
     points may be within reach of tissue (field query needed). Returns the number of rows to query.
@@ -282,24 +337,8 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps,
                 need[b] = True
                 nneed += 1
                 break
-    # free step for the alive rows (one matrix product when all rows are alive)
-    n_alive = 0
-    for b in range(B):
-        if alive[b]:
-            n_alive += 1
-    # BLAS rounds a row differently depending on which kernel handles it (gemv for one row, edge
-    # kernels for a remainder of rows). Padding the product to a multiple of 8 rows makes every row's
-    # result bitwise independent of the batch (measured): single and batched runs agree exactly.
-    if n_alive == B and B % 8 == 0:
-        Zfree[:, :] = np.dot(Z, PhiT)
-    elif n_alive > 0:
-        idx = np.nonzero(alive)[0]
-        sub = np.zeros((((n_alive + 7) // 8) * 8, Z.shape[1]))
-        for a in range(n_alive):
-            sub[a] = Z[idx[a]]
-        res = np.dot(sub, PhiT)
-        for a in range(n_alive):
-            Zfree[idx[a]] = res[a]
+    # free step for the alive rows, CHUNK rows per product (see free_step)
+    free_step(Z, PhiT, alive, Zfree, own_product)
     for b in range(B):
         if alive[b]:
             for j in range(Z.shape[1]):

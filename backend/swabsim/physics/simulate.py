@@ -181,6 +181,7 @@ class Engine:
         self.V = np.ascontiguousarray(V)
         # bound of a sample point's displacement per unit of the largest |dq| (for query skipping)
         self._move_gain = float(np.abs(Gf).sum(axis=1).max()) + 1.0
+        self.own_product = not _chunk_product_is_deterministic(self.PhiT)
         self.lam = self.contact.spring(self.swab.area)
         self.radius = self.swab.radius
         self.X0 = np.zeros((self.P, 3))
@@ -290,7 +291,8 @@ class Engine:
         for step in range(max_steps + 1):
             nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
                              alive, step, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move, self.radius,
-                             QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now, U_max)
+                             QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now, U_max,
+                             self.own_product)
             if generic_target and step > 0:
                 hit = alive & np.asarray(target.reached(final_tip), bool)
                 if hit.any():  # step_pre already counted this step's energy: take it back
@@ -355,6 +357,31 @@ class Engine:
                 sample_x=self.model.sample_x.copy(), node_sample_index=self.model.node_sample_index.copy(),
             ))
         return out
+
+
+def _chunk_product_is_deterministic(PhiT: np.ndarray, trials: int = 4) -> bool:
+    """Does a row's product through the fixed-shape BLAS chunk depend only on the row (not on its
+    position in the chunk or on the other rows)? Checked once per engine on random data."""
+    from ._kernels import CHUNK, chunk_product
+
+    rng = np.random.default_rng(0)
+    n = PhiT.shape[0]
+    with threadpool_limits(limits=1, user_api="blas"):
+        for _ in range(trials):
+            x = rng.standard_normal(n)
+            ref = None
+            for pos in range(CHUNK):
+                chunk = rng.standard_normal((CHUNK, n))
+                chunk[pos] = x
+                if pos == 1:
+                    chunk[:] = 0.0
+                    chunk[pos] = x
+                r = chunk_product(chunk, PhiT)[pos]
+                if ref is None:
+                    ref = r
+                elif not np.array_equal(r, ref):
+                    return False
+    return True
 
 
 def _csr(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
