@@ -10,6 +10,32 @@ __all__ = ["contact_forces"]
 
 
 @numba.njit(cache=True)
+def _chol_solve(A, b, n):
+    """Solve A x = b in place (x in b) for a small symmetric positive definite A (Cholesky)."""
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        d = np.sqrt(d)
+        A[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / d
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * b[k]
+        b[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * b[k]
+        b[i] = s / A[i, i]
+
+
+@numba.njit(cache=True)
 def _solve_on(C, rhs, lam, active, f):
     """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere."""
     idx = np.nonzero(active)[0]
@@ -24,9 +50,9 @@ def _solve_on(C, rhs, lam, active, f):
         for c in range(na):
             A[a, c] = lam * C[idx[a], idx[c]]
         A[a, a] += 1.0
-    x = np.linalg.solve(A, b)
+    _chol_solve(A, b, na)
     for a in range(na):
-        f[idx[a]] = x[a]
+        f[idx[a]] = b[a]
 
 
 @numba.njit(cache=True)
@@ -79,6 +105,59 @@ def _solve_active(C, rhs, lam, m):
 
 
 @numba.njit(cache=True)
+def _lcp_near(W, ids, n, dpred, lam, inS, m):
+    """Normal forces (m,) over the m near points: the complementarity problem of _solve_active, solved
+    on a working set inS (points predicted to penetrate) that grows while the solution pushes another
+    near point into tissue. The result equals the solve over all m points; building C only for the
+    working set keeps the cost at |S|^2 + m |active| instead of m^2."""
+    f = np.zeros(m)
+    for _round in range(m + 1):
+        S = np.nonzero(inS)[0]
+        ms = S.size
+        f[:] = 0.0
+        if ms == 0:
+            return f
+        C = np.empty((ms, ms))
+        for a in range(ms):
+            pk = 3 * ids[S[a]]
+            for c2 in range(a, ms):
+                pl = 3 * ids[S[c2]]
+                s = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        s += n[S[a], c] * W[pk + c, pl + d] * n[S[c2], d]
+                C[a, c2] = s
+                C[c2, a] = s
+        rhs = np.empty(ms)
+        for a in range(ms):
+            rhs[a] = dpred[S[a]]
+        fS = _solve_active(C, rhs, lam, ms)
+        for a in range(ms):
+            f[S[a]] = fS[a]
+        added = False
+        for k in range(m):
+            if inS[k]:
+                continue
+            pk = 3 * ids[k]
+            g = dpred[k]
+            for a in range(ms):
+                if fS[a] <= 0.0:
+                    continue
+                pl = 3 * ids[S[a]]
+                s = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        s += n[k, c] * W[pk + c, pl + d] * n[S[a], d]
+                g -= s * fS[a]
+            if g > 0.0:
+                inS[k] = True
+                added = True
+        if not added:
+            return f
+    return f
+
+
+@numba.njit(cache=True)
 def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out):
     """Point forces (local frame) for rows of a batch.
 
@@ -113,22 +192,15 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
                     out[b, p, c] = fn * n[k, c] - (mu * fn * vt[c] / sp if sp > 1e-12 else 0.0)
                 nact[b] += 1
             continue
-        # implicit: compliance C_kl = n_k . W_kl n_l and predicted end-of-step depth
-        C = np.empty((m, m))
-        for k in range(m):
-            pk = 3 * ids[k]
-            for l in range(m):
-                pl = 3 * ids[l]
-                s = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        s += n[k, c] * W[pk + c, pl + d] * n[l, d]
-                C[k, l] = s
+        # implicit: predicted end-of-step depth of a free step, then the complementarity problem
         dpred = np.empty(m)
         for k in range(m):
             p = ids[k]
             dpred[k] = depth[b, p] - (dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2])
-        fn = _solve_active(C, dpred, lam, m)
+        inS = np.zeros(m, np.bool_)
+        for k in range(m):
+            inS[k] = dpred[k] > 0.0
+        fn = _lcp_near(W, ids, n, dpred, lam, inS, m)
         ff = np.zeros((m, 3))
         anyf = False
         for k in range(m):
@@ -161,17 +233,21 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
                 if ckk > 0.0:
                     fmag = min(fmag, sp / ckk)
                 ff[k] = -fmag * t
-            # re-solve the normal forces with friction's displacement in the prediction
+            # re-solve the normal forces with friction's displacement in the prediction (every near
+            # point: friction can push a point into tissue too)
             for k in range(m):
                 pk = 3 * ids[k]
                 s = 0.0
                 for l in range(m):
+                    if ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0:
+                        continue
                     pl = 3 * ids[l]
                     for c in range(3):
                         for d in range(3):
                             s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
                 dpred[k] -= s
-            fn = _solve_active(C, dpred, lam, m)
+                inS[k] = inS[k] or dpred[k] > 0.0
+            fn = _lcp_near(W, ids, n, dpred, lam, inS, m)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]
