@@ -1,0 +1,84 @@
+"""The real CBCT airway in the engine and the studies (issue 9): what is robust today.
+
+No straight line from the nostril ellipse clears a 1 mm swab on this case (test_real_insertion.py),
+and the engine expels a swab jammed in a slit narrower than itself (docs/real_anatomy.md, "End to
+end"). So these tests assert what holds whatever the outcome of an insertion: the swab starts inside
+and advances into the nose, the runs are complete and deterministic, the studies run on the anatomy
+with its provenance, and the optimiser never reports worse than its start. The arrival along the
+floor line is an expected failure until the engine keeps a jammed swab in place.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+MM = 1e-3
+
+
+@pytest.fixture(scope="module")
+def floor_run(real_anatomy):
+    from swabsim.anatomy.landmarks import floor_line
+    from swabsim.physics.simulate import simulate
+
+    start, end = floor_line(real_anatomy.metadata)
+    res = simulate(start, end, 0.08, field=real_anatomy.field("grid"), target=real_anatomy.target())
+    return start, end, res
+
+
+def test_floor_line_simulation_enters_the_nose(floor_run):
+    start, end, res = floor_run
+    nodes = res.trace.nodes
+    assert not res.diverged
+    assert res.steps == 7000 or res.reached  # the full 7 s unless it arrives
+    # the tip leaves the nostril ellipse and advances at least 10 mm along the line into the nose
+    # (measured: to 14-15 mm, the valve, where the 2 mm swab meets the 1.5-2 mm passage)
+    u = (np.asarray(end) - np.asarray(start)) / np.linalg.norm(np.asarray(end) - np.asarray(start))
+    advance = (nodes[:, -1] - np.asarray(start)) @ u
+    assert advance.max() >= 10 * MM, advance.max()
+    assert res.max_contact_force_N > 0.0  # the passage is narrower than the swab
+
+
+@pytest.mark.xfail(
+    reason="the engine expels a swab jammed in a slit narrower than itself (energy grows to 10-200x the "
+    "work of the push; docs/real_anatomy.md, End to end); no straight line clears this cavity",
+    strict=False,
+)
+def test_floor_line_reaches(floor_run):
+    assert floor_run[2].reached
+
+
+def _on_disk(e, pts, tol=1e-9):
+    c, (a0, a1), (s0, s1) = np.asarray(e["center"]), np.asarray(e["axes"]), e["semi_axes"]
+    q = np.asarray(pts) - c
+    n = np.cross(a0, a1)
+    return (np.abs(q @ n) <= 1e-9) & (((q @ a0) / s0) ** 2 + ((q @ a1) / s1) ** 2 <= 1 + tol)
+
+
+def test_optimize_runs_on_the_real_case_and_never_reports_worse_than_its_start(real_anatomy):
+    from swabsim.studies.optimize import optimize
+
+    meta = real_anatomy.metadata
+    res = optimize(anatomy=real_anatomy.name, force=0.08, starts=1, seed=0, max_evaluations=12)
+    first = res.history[0]
+    assert 1 <= res.evaluations <= 12
+    assert res.best.best.objective <= first.objective
+    assert all(e.force_N == 0.08 for e in res.history)
+    assert _on_disk(meta["nostril"], [e.start for e in res.history]).all()  # every simulated line is physical
+    assert _on_disk(meta["target"], [e.end for e in res.history]).all()
+    if not any(e.reached for e in res.history):  # today's outcome: a flat landscape at the penalty
+        assert res.best.best.objective == 1000.0
+
+
+def test_a_small_sweep_runs_on_the_real_case(real_anatomy):
+    from swabsim.studies.sweep import sweep
+
+    meta = real_anatomy.metadata
+    res = sweep(anatomy=real_anatomy.name, samples=8, seed=0)
+    summary = res.to_json()
+    assert summary["samples"] == 8 and 0.0 <= summary["success_rate"] <= 1.0
+    assert summary["diverged"] == 0
+    assert _on_disk(meta["nostril"], res.lines["starts"]).all()
+    assert _on_disk(meta["target"], res.lines["ends"]).all()
+    f = np.asarray(res.lines["forces"])
+    assert ((f >= 0.001) & (f <= 0.2)).all()
