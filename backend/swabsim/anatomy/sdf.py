@@ -271,6 +271,15 @@ class GridField:
     def bounds(self) -> np.ndarray:
         return np.stack([self.origin, self.origin + self.spacing * (np.array(self.shape) - 1)])
 
+    def kernel_spec(self):
+        """For the engine's compiled loop: (kind, parameters, node table); the same trilinear kernel
+        as :meth:`query` (swabsim.physics._kernels.field_query)."""
+        from ..physics._kernels import FIELD_GRID
+
+        _, ny, nz = self.shape
+        par = np.concatenate([self._origin_scaled, self._qmax, [self._inv_h, ny, nz, self.spacing]])
+        return FIELD_GRID, par, self._table
+
     _CHUNK = 4096  # points per pass: keeps the temporaries in cache for big batches
 
     def query(self, points):

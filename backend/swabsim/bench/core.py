@@ -46,12 +46,14 @@ def single_vs_bare(quick: bool) -> dict:
     t0 = time.perf_counter()
     r = simulate(s[best], e[best], 0.004, field=field, target=target, time_limit=T, record_trace=False)
     sim_s = time.perf_counter() - t0
-    z = np.zeros((1, 2 * eng.nq))
-    z[0, 0] = 1.0
+    # the bare products: one fixed, well-scaled state (a propagated state decays into subnormal
+    # numbers over thousands of steps, which made the same product 2.5x slower: measured)
+    z = np.random.default_rng(0).standard_normal((1, 2 * eng.nq))
+    out = np.empty_like(z)
     PhiT = eng.PhiT
     t0 = time.perf_counter()
     for _ in range(r.steps):
-        z = z @ PhiT
+        np.dot(z, PhiT, out=out)
     bare_s = time.perf_counter() - t0
     return {"value": sim_s / bare_s, "simulation_s": sim_s, "bare_products_s": bare_s, "steps": r.steps,
             "contact_steps": r.contact_steps, "anatomy": name, "us_per_step": 1e6 * sim_s / r.steps}

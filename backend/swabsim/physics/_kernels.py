@@ -275,8 +275,14 @@ def _csr_dot(indptr, indices, data, x, out):
         out[r] = acc
 
 
+#: bound on a field's gradient for the query skipping: distance(now) >= distance(queried) - LIPSCHITZ
+#: |displacement since|. Exact distances have 1; the trilinear interpolant of distance samples
+#: has |df/dx_k| <= 1 per axis, so at most sqrt(3), and the clamped box extension adds at most 1;
+#: the narrowing tube's radial distance has sqrt(1 + r'^2) <= 1.07.
+LIPSCHITZ = 2.0
+
 #: rows per matrix product of the free step
-CHUNK = 4
+CHUNK = 2
 
 
 @numba.njit(cache=True)
@@ -333,10 +339,11 @@ def free_step(Z, PhiT, alive, Zfree, own_product):
 @numba.njit(cache=True)
 def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par, diverge_energy,
              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-             world, Zfree, need, U_out, U_max, own_product):
+             world, Zfree, need, needp, U_out, U_max, own_product):
     """First half of a step for every alive row: positions, arrival and divergence checks, energy
     accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
-    points may be within reach of tissue (field query needed). Returns the number of rows to query.
+    points may be within reach of tissue (field query needed: needp (B, P) per point, need (B,) per
+row). Returns the number of points to query.
 
     G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data). t_mode: 0 none, 1 ellipse patch,
     2 plane; t_par its parameters (see Engine._target_spec)."""
@@ -353,6 +360,8 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps,
     nneed = 0
     for b in range(B):
         need[b] = False
+        for p in range(P):
+            needp[b, p] = False
         if not alive[b]:
             continue
         q = Z[b, :nq]
@@ -409,10 +418,10 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps,
             dx = world[b, p, 0] - qpos[b, p, 0]
             dy = world[b, p, 1] - qpos[b, p, 1]
             dz = world[b, p, 2] - qpos[b, p, 2]
-            if qdist[b, p] - np.sqrt(dx * dx + dy * dy + dz * dz) - radius < margin:
+            if qdist[b, p] - LIPSCHITZ * np.sqrt(dx * dx + dy * dy + dz * dz) - radius < margin:
+                needp[b, p] = True
                 need[b] = True
                 nneed += 1
-                break
     # free step for the alive rows, CHUNK rows per product (see free_step)
     free_step(Z, PhiT, alive, Zfree, own_product)
     for b in range(B):
@@ -423,11 +432,12 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps,
 
 
 @numba.njit(cache=True)
-def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, world,
+def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, needp, world,
               dist, nrm_world, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
               force_local, in_contact, ftot):
-    """Second half of a step: contact forces for the queried rows (dist (nneed, P), nrm_world
-    (nneed, P, 3) in the order of ``need``), added to Zfree; statistics; Z <- Zfree for alive rows."""
+    """Second half of a step: contact forces from the queried points (dist (B, P), nrm_world (B, P, 3),
+    valid where needp; a point not queried is provably more than the margin clear of tissue), added
+    to Zfree; statistics; Z <- Zfree for alive rows."""
     B = Z.shape[0]
     P = world.shape[1]
     nq = Z.shape[1] // 2
@@ -442,7 +452,6 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
     vfree = np.empty((1, P, 3))
     cand = np.zeros((1, P), np.bool_)
     out = np.zeros((1, P, 3))
-    k = 0
     for b in range(B):
         ftot[b] = 0.0
         for p in range(P):
@@ -453,15 +462,15 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
         if not alive[b]:
             continue
         if need[b]:
-            row = k
-            k += 1
             margin = buffer + 2.0 * move[b]
             near = False
             for p in range(P):
-                qdist[b, p] = dist[row, p]
+                if not needp[b, p]:
+                    continue
+                qdist[b, p] = dist[b, p]
                 for c in range(3):
                     qpos[b, p, c] = world[b, p, c]
-                if radius - dist[row, p] > -margin:
+                if radius - dist[b, p] > -margin:
                     near = True
             if near:
                 for j in range(nq):
@@ -471,10 +480,14 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
                 _csr_dot(G[0], G[1], G[2], Zfree[b, nq:], vfreef)
                 anyc = False
                 for p in range(P):
-                    depth[0, p] = radius - dist[row, p]
+                    if not needp[b, p]:
+                        depth[0, p] = -np.inf
+                        cand[0, p] = False
+                        continue
+                    depth[0, p] = radius - dist[b, p]
                     for c in range(3):
-                        nl[0, p, c] = (nrm_world[row, p, 0] * R[b, c, 0] + nrm_world[row, p, 1] * R[b, c, 1]
-                                       + nrm_world[row, p, 2] * R[b, c, 2])
+                        nl[0, p, c] = (nrm_world[b, p, 0] * R[b, c, 0] + nrm_world[b, p, 1] * R[b, c, 1]
+                                       + nrm_world[b, p, 2] * R[b, c, 2])
                         dpos[0, p, c] = dposf[3 * p + c]
                         vnow[0, p, c] = vnowf[3 * p + c]
                         vfree[0, p, c] = vfreef[3 * p + c]
@@ -521,7 +534,35 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
 
 
 @numba.njit(cache=True)
-def bent_tube_query(points, a0, a1, centre, a2, a3, bend_radius, bend_angle, radius, far, dist, normal):
+def _face_distance(px, y, z, R, dist, normal, i):
+    """Distance from (px < 0, y, z) to the tissue of the face plane x = 0 outside an entrance
+    circle of radius R centred at y = z = 0, and the unit normal pointing away from it."""
+    r = np.sqrt(y * y + z * z)
+    gap = max(R - r, 0.0)
+    d = np.sqrt(px * px + gap * gap)
+    dist[i] = d
+    if r > 1e-12:
+        gx, gy, gz = px, -gap * y / r, -gap * z / r
+    else:
+        gx, gy, gz = px, -gap, 0.0
+    g = np.sqrt(gx * gx + gy * gy + gz * gz)
+    if g > 0.0:
+        normal[i, 0], normal[i, 1], normal[i, 2] = gx / g, gy / g, gz / g
+    else:
+        normal[i, 0], normal[i, 1], normal[i, 2] = -1.0, 0.0, 0.0
+
+
+@numba.njit(cache=True)
+def _face_distance_many(px, y, z, R):
+    dist = np.empty(px.size)
+    normal = np.empty((px.size, 3))
+    for i in range(px.size):
+        _face_distance(px[i], y[i], z[i], R, dist, normal, i)
+    return dist, normal
+
+
+@numba.njit(cache=True)
+def bent_tube_query(points, a0, a1, centre, a2, a3, bend_radius, bend_angle, radius, dist, normal):
     """Distance field of the bent tube (see fields.BentTubeField); writes dist (P,), normal (P, 3)."""
     for i in range(points.shape[0]):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
@@ -551,7 +592,12 @@ def bent_tube_query(points, a0, a1, centre, a2, a3, bend_radius, bend_angle, rad
             normal[i, 0], normal[i, 1], normal[i, 2] = -rx / rho, -ry / rho, -rz / rho
         else:
             normal[i, 0], normal[i, 1], normal[i, 2] = 0.0, 0.0, 1.0
-        dist[i] = far if px < 0.0 else radius - rho
+        if px < 0.0:
+            # in front of the head (x < 0) the nearest tissue is the face x = 0 outside the
+            # entrance: a true distance (1-Lipschitz, as the engine's query skipping needs)
+            _face_distance(px, py - a0[1], pz - a0[2], radius, dist, normal, i)
+        else:
+            dist[i] = radius - rho
 
 
 @numba.njit(cache=True)
@@ -588,3 +634,73 @@ def grid_query(points, table, origin_scaled, inv_h, qmax, ny, nz, spacing, dist,
             normal[i, 0], normal[i, 1], normal[i, 2] = acc1 / gn, acc2 / gn, acc3 / gn
         o0, o1, o2 = q0 - c0, q1 - c1, q2 - c2
         dist[i] = acc0 + spacing * np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+
+
+#: compiled collision fields for the fused loop (see CollisionField.kernel_spec)
+FIELD_GRID = 1
+FIELD_BENT_TUBE = 2
+
+
+@numba.njit(cache=True)
+def field_query(kind, fpar, table, points, dist, normal):
+    """The compiled field of ``kind`` (parameters fpar, node table) at points -> dist, normal."""
+    if kind == FIELD_GRID:
+        # fpar: origin_scaled (3), qmax (3), inv_h, ny, nz, spacing
+        grid_query(points, table, fpar[0:3], fpar[6], fpar[3:6], int(fpar[7]), int(fpar[8]), fpar[9],
+                   dist, normal)
+    else:
+        # fpar: a0, a1, centre, a2, a3 (3 each), bend_radius, bend_angle, radius
+        bent_tube_query(points, fpar[0:3], fpar[3:6], fpar[6:9], fpar[9:12], fpar[12:15], fpar[15], fpar[16],
+                        fpar[17], dist, normal)
+
+
+@numba.njit(cache=True)
+def run_steps(step0, step1, fkind, fpar, ftable,
+              Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, max_steps, dt, t_mode, t_par, diverge_energy,
+              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
+              world, Zfree, need, needp, dist, nrm, U_out, U_max, own_product,
+              implicit, lam, mu, W, V, betaGT, move_gain, fsum, fmax, csteps, onsets, icprev,
+              force_local, in_contact, ftot):
+    """Steps step0 .. step1 - 1 of Algorithm 1 for a compiled field and target: exactly the Python
+    loop of Engine._run (step_pre, field query of the rows that need it, step_post), without the
+    interpreter between them. Returns (next step, finished)."""
+    B, P = world.shape[0], world.shape[1]
+    for step in range(step0, step1):
+        nneed = step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par,
+                         diverge_energy, qpos, qdist, move, radius, buffer, energy, steps, reached, diverged,
+                         t_reach, tip_out, world, Zfree, need, needp, U_out, U_max, own_product)
+        any_alive = False
+        for b in range(B):
+            if alive[b]:
+                any_alive = True
+                break
+        if step == max_steps or not any_alive:
+            return step, True
+        if nneed > 0:
+            pts = np.empty((nneed, 3))
+            r = 0
+            for b in range(B):
+                if need[b]:
+                    for p in range(P):
+                        if needp[b, p]:
+                            pts[r, 0] = world[b, p, 0]
+                            pts[r, 1] = world[b, p, 1]
+                            pts[r, 2] = world[b, p, 2]
+                            r += 1
+            dflat = np.empty(nneed)
+            nflat = np.empty((nneed, 3))
+            field_query(fkind, fpar, ftable, pts, dflat, nflat)
+            r = 0
+            for b in range(B):
+                if need[b]:
+                    for p in range(P):
+                        if needp[b, p]:
+                            dist[b, p] = dflat[r]
+                            nrm[b, p, 0] = nflat[r, 0]
+                            nrm[b, p, 1] = nflat[r, 1]
+                            nrm[b, p, 2] = nflat[r, 2]
+                            r += 1
+        step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, needp, world,
+                  dist, nrm, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
+                  force_local, in_contact, ftot)
+    return step1, False

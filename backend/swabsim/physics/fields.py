@@ -27,8 +27,6 @@ __all__ = [
     "PlaneTarget",
 ]
 
-FAR = 1.0  # metres: "no tissue anywhere near" for analytic fields
-
 
 @runtime_checkable
 class CollisionField(Protocol):
@@ -82,7 +80,10 @@ class BentTubeField:
 
     Centreline (in the x-z plane): straight along +x from the entrance (origin) for ``straight``
     metres, then a circular arc of ``bend_radius`` turning by ``bend_angle`` rad towards +z, then
-    straight for ``exit_length``. For ``x < 0`` (outside the "head") there is no tissue.
+    straight for ``exit_length``. For ``x < 0`` (in front of the "head") there is no tissue; the
+    distance there is the true distance to the face x = 0 outside the entrance, so the field stays
+    1-Lipschitz (a constant "far" value there let the engine's query skipping miss a tip entering
+    the head from in front of it).
     """
 
     radius: float = 4e-3
@@ -122,6 +123,14 @@ class BentTubeField:
         d2 = ((cands - p[None]) ** 2).sum(-1)
         return cands[np.argmin(d2, axis=0), np.arange(len(p))]
 
+    def kernel_spec(self):
+        """For the engine's compiled loop: (kind, parameters, table); see _kernels.field_query."""
+        from ._kernels import FIELD_BENT_TUBE
+
+        a0, a1, centre, a2, a3 = self._pieces
+        par = np.concatenate([a0, a1, centre, a2, a3, [self.bend_radius, self.bend_angle, self.radius]])
+        return FIELD_BENT_TUBE, par, None
+
     def query(self, points):
         from ._kernels import bent_tube_query  # compiled; same geometry as closest_centreline
 
@@ -129,7 +138,7 @@ class BentTubeField:
         dist = np.empty(len(p))
         normal = np.empty((len(p), 3))
         a0, a1, centre, a2, a3 = self._pieces
-        bent_tube_query(p, a0, a1, centre, a2, a3, self.bend_radius, self.bend_angle, self.radius, FAR,
+        bent_tube_query(p, a0, a1, centre, a2, a3, self.bend_radius, self.bend_angle, self.radius,
                         dist, normal)
         return dist, normal
 
@@ -138,7 +147,8 @@ class BentTubeField:
 class NarrowTubeField:
     """Straight tube along +x whose radius narrows from ``radius`` to ``throat`` over
     ``[narrow_start, narrow_start + narrow_length]`` (a cosine profile) and widens back after.
-    No tissue for ``x < 0``. Distances are the radial gap (accurate for gentle tapers)."""
+    No tissue for ``x < 0`` (distance to the face there, as in BentTubeField). Distances are the radial
+    gap (accurate for gentle tapers; gradient at most 1.07)."""
 
     radius: float = 4e-3
     throat: float = 1.6e-3
@@ -170,7 +180,15 @@ class NarrowTubeField:
         grad = np.stack([self._dradius(p[:, 0]), -y / safe, -z / safe], axis=1)
         grad[rho <= 1e-12, 1:] = (0.0, 1.0)
         grad /= np.linalg.norm(grad, axis=1, keepdims=True)
-        dist = np.where(p[:, 0] < 0.0, FAR, dist)
+        front = p[:, 0] < 0.0
+        if front.any():  # in front of the head: the true distance to the face (see _face_distance)
+            from ._kernels import _face_distance_many
+
+            df, nf = _face_distance_many(np.ascontiguousarray(p[front, 0]), np.ascontiguousarray(y[front]),
+                                         np.ascontiguousarray(z[front]), float(self.radius))
+            dist = np.where(front, 0.0, dist)
+            dist[front] = df
+            grad[front] = nf
         return dist, grad
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .beam import BeamModel, SwabParams
-from ._kernels import step_post, step_pre
+from ._kernels import run_steps, step_post, step_pre
 from .contact import QUERY_BUFFER, ContactParams
 from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
@@ -279,51 +279,86 @@ class Engine:
         move = np.zeros(B)
         world = np.zeros((B, P, 3))
         need = np.zeros(B, bool)
+        needp = np.zeros((B, P), bool)
+        dist = np.zeros((B, P))
+        nrm = np.zeros((B, P, 3))
         force_local = np.zeros((B, P, 3))
         in_contact = np.zeros((B, P), bool)
         ftot = np.zeros(B)
         U_now = np.zeros(B)
         U_max = np.zeros(B)
-        no_dist, no_nrm = np.zeros((0, P)), np.zeros((0, P, 3))
         frames: list[tuple] = []
         nodes_idx = self.model.node_sample_index
         k = self._csr
-        for step in range(max_steps + 1):
-            nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
-                             alive, step, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move, self.radius,
-                             QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world, Zfree, need, U_now, U_max,
-                             self.own_product)
-            if generic_target and step > 0:
-                hit = alive & np.asarray(target.reached(final_tip), bool)
-                if hit.any():  # step_pre already counted this step's energy: take it back
-                    energy[hit] -= dt * U_now[hit]
-                    steps[hit] -= 1
-                    reached[hit] = True
-                    t_reach[hit] = step * dt
-                    alive[hit] = False
-                    nneed = int((need & alive).sum())
-                    need &= alive
-            if step == max_steps or not alive.any():
-                break
-            if nneed:
-                pts = world[need].reshape(-1, 3)
-                dist, nrm = field.query(pts)
-                dist = np.ascontiguousarray(dist, dtype=float).reshape(nneed, P)
-                nrm = np.ascontiguousarray(nrm, dtype=float).reshape(nneed, P, 3)
-            else:
-                dist, nrm = no_dist, no_nrm
-            step_post(implicit, self.lam, self.contact.friction, self.radius, QUERY_BUFFER, Z, Zfree, k["G"], R,
-                      self.W, self.V, self.betaGT, alive, need, world, dist, nrm, qpos, qdist, move,
-                      self._move_gain, fsum, fmax, csteps, onsets, icprev, dt, force_local, in_contact, ftot)
-            if record_trace and step % stride == 0:
-                rows = np.nonzero(alive)[0]
-                frames.append((step * dt, rows, world[rows][:, nodes_idx], in_contact[rows].copy(),
-                               np.einsum("bpc,bcd->bpd", force_local[rows], R[rows]),
-                               U_now[rows].copy(), ftot[rows].copy()))
-            if progress is not None and step % 250 == 0:
+        def record(step):
+            rows = np.nonzero(alive)[0]
+            frames.append((step * dt, rows, world[rows][:, nodes_idx], in_contact[rows].copy(),
+                           np.einsum("bpc,bcd->bpd", force_local[rows], R[rows]),
+                           U_now[rows].copy(), ftot[rows].copy()))
+
+        def checkpoint(step):  # every 250 steps: progress and stop requests
+            if progress is not None:
                 progress(step / max_steps)
-            if should_stop is not None and step % 250 == 0 and should_stop():
+            if should_stop is not None and should_stop():
                 raise InterruptedError("simulation stopped by request")
+
+        spec = None if generic_target or field is None else _kernel_spec(field)
+        if spec is not None:
+            # the same steps without the interpreter between them (compiled field and target), in
+            # segments that end where a trace frame or a checkpoint is due
+            fkind, fpar, ftable = spec
+            step = 0
+            while True:
+                if record_trace:
+                    seg_end = -(-step // stride) * stride + 1
+                else:
+                    seg_end = step + 250
+                seg_end = min(seg_end, max_steps + 1)
+                nxt, done = run_steps(
+                    step, seg_end, fkind, fpar, ftable, Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"],
+                    k["Kk"], self.X0, R, b0, alive, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist,
+                    move, self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world,
+                    Zfree, need, needp, dist, nrm, U_now, U_max, self.own_product, implicit, self.lam, self.contact.friction,
+                    self.W, self.V, self.betaGT, self._move_gain, fsum, fmax, csteps, onsets, icprev,
+                    force_local, in_contact, ftot)
+                if done:
+                    break
+                if record_trace and (nxt - 1) % stride == 0:
+                    record(nxt - 1)
+                first = -(-step // 250) * 250
+                if first < nxt:
+                    checkpoint(first)
+                step = nxt
+        else:
+            for step in range(max_steps + 1):
+                nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
+                                 alive, step, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move,
+                                 self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip,
+                                 world, Zfree, need, needp, U_now, U_max, self.own_product)
+                if generic_target and step > 0:
+                    hit = alive & np.asarray(target.reached(final_tip), bool)
+                    if hit.any():  # step_pre already counted this step's energy: take it back
+                        energy[hit] -= dt * U_now[hit]
+                        steps[hit] -= 1
+                        reached[hit] = True
+                        t_reach[hit] = step * dt
+                        alive[hit] = False
+                        need &= alive
+                        needp &= alive[:, None]
+                        nneed = int(needp.sum())
+                if step == max_steps or not alive.any():
+                    break
+                if nneed:
+                    d, n = field.query(world[needp])
+                    dist[needp] = np.asarray(d, dtype=float).reshape(nneed)
+                    nrm[needp] = np.asarray(n, dtype=float).reshape(nneed, 3)
+                step_post(implicit, self.lam, self.contact.friction, self.radius, QUERY_BUFFER, Z, Zfree, k["G"],
+                          R, self.W, self.V, self.betaGT, alive, need, needp, world, dist, nrm, qpos, qdist, move,
+                          self._move_gain, fsum, fmax, csteps, onsets, icprev, dt, force_local, in_contact, ftot)
+                if record_trace and step % stride == 0:
+                    record(step)
+                if step % 250 == 0:
+                    checkpoint(step)
         n_contact_steps, n_onsets = csteps, onsets
 
         T = np.where(reached, t_reach, np.maximum(steps, 1) * dt)
@@ -357,6 +392,20 @@ class Engine:
                 sample_x=self.model.sample_x.copy(), node_sample_index=self.model.node_sample_index.copy(),
             ))
         return out
+
+
+def _kernel_spec(field) -> tuple[int, np.ndarray, np.ndarray] | None:
+    """(kind, parameters, node table) of a field the compiled loop can query itself, or None
+    (then the engine calls ``field.query`` from Python every step; same results, slower)."""
+    fn = getattr(field, "kernel_spec", None)
+    if fn is None:
+        return None
+    spec = fn()
+    if spec is None:
+        return None
+    kind, par, table = spec
+    return (int(kind), np.ascontiguousarray(par, dtype=np.float64),
+            np.ascontiguousarray(table if table is not None else np.zeros((1, 4)), dtype=np.float32))
 
 
 def _chunk_product_is_deterministic(PhiT: np.ndarray, trials: int = 4) -> bool:
