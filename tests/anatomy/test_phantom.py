@@ -56,6 +56,32 @@ def test_regenerating_gives_the_shipped_files(default):
     assert again.stl == default.stl and again.metadata == default.metadata
 
 
+def test_generator_does_not_depend_on_numpy_cpu_dispatch(default):
+    """numpy's AVX-512 (SVML) power / exp / arctan2 differ from libm in the last bit; the generator
+    uses libm, so a run with those SIMD targets disabled gives the same bytes (the shipped
+    valve_area_m2 once differed in its last digit for this reason)."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import hashlib; from swabsim.anatomy.phantom import generate_phantom, metadata_json as m; "
+        "p = generate_phantom({'septal_deviation': 0.003}); d = generate_phantom(); "
+        "print(hashlib.sha256(d.stl).hexdigest(), hashlib.sha256(m(d.metadata).encode()).hexdigest(), "
+        "hashlib.sha256(p.stl + m(p.metadata).encode()).hexdigest())"
+    )
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    dev = generate_phantom({"septal_deviation": 0.003})
+    here = [
+        hashlib.sha256(default.stl).hexdigest(),
+        hashlib.sha256(metadata_json(default.metadata).encode()).hexdigest(),
+        hashlib.sha256(dev.stl + metadata_json(dev.metadata).encode()).hexdigest(),
+    ]
+    assert out.stdout.split() == here
+
+
 def test_airway_is_one_watertight_piece(airway):
     v, f = airway
     mesh = trimesh.Trimesh(v, f, process=False)

@@ -29,6 +29,7 @@ turbinates), ``valve_width`` and ``scale`` (everything, about the nostril centre
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -197,6 +198,33 @@ def metadata_json(meta: dict) -> str:
 
 
 # ----------------------------------------------------------------------------------------------
+# CPU-independent elementary functions
+#
+# numpy dispatches float64 ``power``, ``exp``, ``log`` and ``arctan2`` to SIMD (SVML) loops on CPUs with
+# AVX-512, which differ from the C library's results in the last bit for about 5 % of the arguments
+# (measured with numpy 2.4.6: ``NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"`` gives the
+# libm values). The generator's output must not depend on the CPU it runs on, so these go through the
+# C library (``math``), element by element; numpy's exact special cases (square, square root) are kept.
+# This is what numpy itself computes on a CPU without AVX-512, so the shipped files are unchanged.
+
+_libm_pow = np.frompyfunc(math.pow, 2, 1)
+_libm_exp = np.frompyfunc(math.exp, 1, 1)
+
+
+def _pow(a, e: float) -> np.ndarray:
+    """``a ** e`` for a >= 0 (array or scalar) and a scalar exponent, as the C library gives it."""
+    e = float(e)
+    a = np.asarray(a, dtype=float)
+    if e in (0.0, 0.5, 1.0, 2.0, -1.0):  # numpy's exact fast paths: the same on every CPU
+        return a**e
+    return np.asarray(_libm_pow(a, e), dtype=float)
+
+
+def _exp(a) -> np.ndarray:
+    return np.asarray(_libm_exp(np.asarray(a, dtype=float)), dtype=float)
+
+
+# ----------------------------------------------------------------------------------------------
 # cross-sections
 
 
@@ -287,7 +315,7 @@ class _Passage:
         ) ** 2
         return (
             p.septal_deviation
-            * np.exp(-r2 / (2 * p.septal_deviation_spread**2))
+            * _exp(-r2 / (2 * p.septal_deviation_spread**2))
             * _smoothstep(x, 3 * MM, 9 * MM)
         )
 
@@ -300,7 +328,7 @@ class _Passage:
         widths, n = self._w(x), float(self._n(x))
         s = -np.cos(np.linspace(0.0, np.pi, levels))
         z = zb + 0.5 * (s + 1.0) * (zt - zb)
-        g = np.clip(1.0 - np.abs(s) ** n, 0.0, 1.0) ** (1.0 / n)
+        g = _pow(np.clip(1.0 - _pow(np.abs(s), n), 0.0, 1.0), 1.0 / n)
         w = np.interp(s, _KNOTS, widths)
         d = sign * self.deviation(x, z)
         d = np.minimum(d, w - 0.4 * MM)  # a deviation never inverts the passage
@@ -410,7 +438,7 @@ def _turbinate_mesh(
     """Closed solid: tilted elliptic sections along x, tapering (about the lateral root) to poles."""
     p = pa.p
     centre, u, v, a, b = _turbinate_placement(t, swelling)
-    th = np.arctan2(b * v[0], a * u[0])  # the section's lateral-most point
+    th = math.atan2(float(b * v[0]), float(a * u[0]))  # the section's lateral-most point
     root = centre + 0.85 * (a * np.cos(th) * u + b * np.sin(th) * v)  # just inside it: buried in the wall
     x0, x1 = t.x0 - swelling, t.x1 + swelling
     k = 48
@@ -424,7 +452,7 @@ def _turbinate_mesh(
         if i == 0 or i == nr:
             pts = root[None, :]
         else:
-            f = (1.0 - abs(q) ** 2.5) ** (1.0 / 2.5)
+            f = math.pow(1.0 - math.pow(abs(float(q)), 2.5), 1.0 / 2.5)
             pts = root + f * (ring2d - root)
         m, h = pts[:, 0], pts[:, 1]
         y = pa.y_septum + m
@@ -440,7 +468,7 @@ def _superellipsoid(center, semi, power: float, subdivisions: int = 5) -> tuple[
     ico = trimesh.creation.icosphere(subdivisions=subdivisions)
     d = np.asarray(ico.vertices, dtype=float)
     semi = np.asarray(semi, float)
-    r = 1.0 / ((np.abs(d / semi) ** power).sum(axis=1) ** (1.0 / power))
+    r = 1.0 / _pow(_pow(np.abs(d / semi), power).sum(axis=1), 1.0 / power)
     v = np.asarray(center, float) + d * r[:, None]
     f = np.asarray(ico.faces, dtype=np.int64)
     if meshops.signed_volume(v, f) < 0:
@@ -465,8 +493,8 @@ def _nasopharynx(pa: _Passage):
 def _np_surface_x(pa: _Passage, y, z) -> np.ndarray:
     """x of the posterior nasopharyngeal wall at (y, z) (the superellipsoid's back face)."""
     (xc, yc, zc), (ax, ay, az) = _nasopharynx(pa)
-    q = np.abs((np.asarray(y) - yc) / ay) ** _NP_POWER + np.abs((np.asarray(z) - zc) / az) ** _NP_POWER
-    return xc + ax * np.clip(1.0 - q, 0.0, None) ** (1.0 / _NP_POWER)
+    q = _pow(np.abs((np.asarray(y) - yc) / ay), _NP_POWER) + _pow(np.abs((np.asarray(z) - zc) / az), _NP_POWER)
+    return xc + ax * _pow(np.clip(1.0 - q, 0.0, None), 1.0 / _NP_POWER)
 
 
 # ----------------------------------------------------------------------------------------------
