@@ -96,7 +96,8 @@ def test_the_same_surface_as_an_stl_imports_through_the_mesh_path(real_surface, 
     meta = res.metadata
     assert meta["source"]["format"] == "stl" and not meta["source"]["units_guessed"]
     assert meta["repair"]["filled_openings"] == ref["repair"]["filled_openings"] >= 1
-    assert len(meta["outlets"]) == len(ref["outlets"]) and any(o["outward"][2] < -0.9 for o in meta["outlets"])
+    assert len(meta["outlets"]) == len(ref["outlets"])
+    assert any(o["outward"][2] < -0.9 for o in meta["outlets"])
     np.testing.assert_allclose(meta["transform"]["rotation"], ref["transform"]["rotation"], atol=1e-9)
     np.testing.assert_allclose(meta["transform"]["origin"], ref["transform"]["origin"], atol=1e-9)
     for key in ("nostril", "other_nostril", "target"):

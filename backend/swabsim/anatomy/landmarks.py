@@ -427,6 +427,6 @@ def floor_line(metadata: dict, above_floor: float = 2e-3) -> tuple[list[float], 
     the nasal floor (the palate plane), from the middle of the nostril ellipse's chord at that height
     to the middle of the target ellipse's chord at that height (clamped to the ellipses' rims): the
     line a clinician follows along the floor of the nose. Returns (start, end)."""
-    z0 = float(np.asarray(metadata["palate_plane"]["point"], float) @ np.asarray(metadata["palate_plane"]["normal"], float))
-    z0 += float(above_floor)
+    pal = metadata["palate_plane"]
+    z0 = float(np.asarray(pal["point"], float) @ np.asarray(pal["normal"], float)) + float(above_floor)
     return _chord_midpoint(metadata["nostril"], z0).tolist(), _chord_midpoint(metadata["target"], z0).tolist()

@@ -82,8 +82,8 @@ def _shell(v, f, origin, shape, h):
     n_nodes = int(np.prod(shape))
     best_d = np.full(n_nodes, np.inf)
     best_t = np.full(n_nodes, -1, dtype=np.int32)
-    shell_scan(tri, np.ascontiguousarray(fn), np.asarray(origin, np.float64), np.asarray(shape, np.int64), float(h),
-               best_d, best_t)
+    shell_scan(tri, np.ascontiguousarray(fn), np.asarray(origin, np.float64), np.asarray(shape, np.int64),
+               float(h), best_d, best_t)
     del best_d
     node = np.flatnonzero(best_t >= 0)
     tid = best_t[node]

@@ -158,9 +158,8 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
             "area_mm2": float(len(pts) * sp * sp),
             "_ijk": [float(c[0]), float(c[1]), float(ksl)],
         }
-    report["nostril_openings"] = {
-        k: {key: v[key] for key in ("center", "normal", "semi_axes", "axes", "area_mm2")} for k, v in nostrils.items()
-    }
+    keys = ("center", "normal", "semi_axes", "axes", "area_mm2")
+    report["nostril_openings"] = {k: {key: v[key] for key in keys} for k, v in nostrils.items()}
     report["nostril_openings_ijk"] = {k: v["_ijk"] for k, v in nostrils.items()}
 
     # septum plane (normal from the septum toward the modelled side)
