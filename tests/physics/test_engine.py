@@ -288,3 +288,51 @@ def test_compiled_loop_equals_the_python_loop():
         t2 = simulate(s[0], e[0], f[0], field=PythonOnly(field), target=target, time_limit=1.0).trace
         for key in ("t", "nodes", "forces", "energy", "contact"):
             np.testing.assert_array_equal(getattr(t1, key), getattr(t2, key))
+
+
+class _Slit:
+    """Air |y| <= h between two planar walls for x >= 0 (tissue |y| > h), free air in front of it;
+    exact signed distance (1-Lipschitz)."""
+
+    def __init__(self, width):
+        self.h = width / 2
+
+    def query(self, points):
+        p = np.asarray(points, float)
+        x, y = p[:, 0], p[:, 1]
+        sy = np.where(y >= 0, 1.0, -1.0)
+        gap = np.maximum(self.h - np.abs(y), 0.0)
+        d = self.h - np.abs(y)
+        n = np.zeros((len(p), 3))
+        n[:, 1] = -sy
+        front = x < 0
+        df = np.sqrt(x**2 + gap**2)
+        d[front] = df[front]
+        nf = np.stack([x, -sy * gap, np.zeros_like(x)], 1) / np.maximum(df, 1e-300)[:, None]
+        n[front] = nf[front]
+        return d, n
+
+
+@pytest.mark.parametrize("angle_deg, dt", [(3, 1e-3), (8, 1e-3), (8, 2e-3)])
+def test_swab_jammed_in_a_slit_narrower_than_itself_stays_calm(angle_deg, dt):
+    """A 1.9 mm slit, the tip starting 2 mm inside it (squeezed 0.05 mm by each wall), pushed at
+    0.08 N a few degrees off the slit's axis for 3 s. Both walls act on each squeezed sphere (the
+    probe across the sphere finds the second wall), and the material damping absorbs what the held
+    contact forces put into the unresolved bending modes. Measured: at most 1.0e-5 J stored (the
+    initial squeeze holds 7.9e-6 J per sphere and wall), no backward slip over 0.3 mm. Without the
+    material damping the same runs reach 1.6e-3 to 3.2e-3 J (as on the real CBCT case, where the
+    swab was then thrown out of the nose)."""
+    t = np.radians(angle_deg)
+    end = [0.1 * np.cos(t), 0.1 * np.sin(t), 0.0]
+    runs = {}
+    for bk in (0.0, SwabParams().stiffness_damping):
+        r = simulate([0.002, 0, 0], end, 0.08, field=_Slit(1.9e-3), target=None, dt=dt, time_limit=3.0,
+                     trace_every=0.01, swab=SwabParams(stiffness_damping=bk))
+        base = r.trace.nodes[:, 0, 0] - r.trace.nodes[0, 0, 0]
+        runs[bk] = (r.max_strain_energy_J, (np.maximum.accumulate(base) - base).max(), r.contact_steps / r.steps)
+    U, back, in_contact = runs[SwabParams().stiffness_damping]
+    assert in_contact > 0.9  # jammed: in contact the whole time
+    assert U < 3e-5 and back < 0.5e-3, runs
+    assert SwabParams().stiffness_damping == 5e-5
+    if dt == 1e-3:
+        assert runs[0.0][0] > 1e-3  # the failure this guards against

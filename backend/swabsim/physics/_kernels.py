@@ -158,13 +158,15 @@ def _lcp_near(W, ids, n, dpred, lam, inS, m):
 
 
 @numba.njit(cache=True)
-def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out):
+def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt):
     """Point forces (local frame) for rows of a batch.
 
     depth (B, P) current penetration; nrm (B, P, 3) local outward normals; dpos (B, P, 3) free-step
     displacement; vnow, vfree (B, P, 3) point velocities now / after a free step; W, V (3P, 3P)
     displacement / velocity response per unit point force held over the step; cand (B, P) bool.
-    Writes out (B, P, 3) and returns the number of active contacts per row."""
+    The P slots are contact constraints: slot s belongs to sample point pt[s] (a point may carry two,
+    one per wall of a slit). Writes out (B, P, 3) per slot and returns the number of active contacts
+    per row."""
     B, P = depth.shape
     nact = np.zeros(B, np.int64)
     for b in range(B):
@@ -177,8 +179,10 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
         if m == 0:
             continue
         n = np.empty((m, 3))
+        pid = np.empty(m, np.int64)
         for k in range(m):
             n[k] = nrm[b, ids[k]]
+            pid[k] = pt[ids[k]]
         if not implicit:
             for k in range(m):
                 p = ids[k]
@@ -200,7 +204,7 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
         inS = np.zeros(m, np.bool_)
         for k in range(m):
             inS[k] = dpred[k] > 0.0
-        fn = _lcp_near(W, ids, n, dpred, lam, inS, m)
+        fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
         ff = np.zeros((m, 3))
         anyf = False
         for k in range(m):
@@ -210,12 +214,12 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
             for k in range(m):
                 if fn[k] <= 0.0:
                     continue
-                pk = 3 * ids[k]
+                pk = 3 * pid[k]
                 v = vfree[b, ids[k]].copy()
                 for l in range(m):
                     if fn[l] <= 0.0:
                         continue
-                    pl = 3 * ids[l]
+                    pl = 3 * pid[l]
                     for c in range(3):
                         for d in range(3):
                             v[c] += V[pk + c, pl + d] * fn[l] * n[l, d]
@@ -236,18 +240,18 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
             # re-solve the normal forces with friction's displacement in the prediction (every near
             # point: friction can push a point into tissue too)
             for k in range(m):
-                pk = 3 * ids[k]
+                pk = 3 * pid[k]
                 s = 0.0
                 for l in range(m):
                     if ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0:
                         continue
-                    pl = 3 * ids[l]
+                    pl = 3 * pid[l]
                     for c in range(3):
                         for d in range(3):
                             s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
                 dpred[k] -= s
                 inS[k] = inS[k] or dpred[k] > 0.0
-            fn = _lcp_near(W, ids, n, dpred, lam, inS, m)
+            fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]
@@ -433,11 +437,15 @@ row). Returns the number of points to query.
 
 @numba.njit(cache=True)
 def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, needp, world,
-              dist, nrm_world, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
+              dist, nrm_world, probep, dist2, nrm2_world, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
               force_local, in_contact, ftot):
     """Second half of a step: contact forces from the queried points (dist (B, P), nrm_world (B, P, 3),
     valid where needp; a point not queried is provably more than the margin clear of tissue), added
-    to Zfree; statistics; Z <- Zfree for alive rows."""
+    to Zfree; statistics; Z <- Zfree for alive rows.
+
+    Where probep, the far side of a point's sphere (world + r n) was queried too (dist2, nrm2_world):
+    a second constraint of depth -dist2 along that probe's normal, the opposite wall of a passage
+    narrower than the swab (see probe_mask)."""
     B = Z.shape[0]
     P = world.shape[1]
     nq = Z.shape[1] // 2
@@ -445,13 +453,18 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
     vnowf = np.empty(3 * P)
     vfreef = np.empty(3 * P)
     dq = np.empty(nq)
-    depth = np.empty((1, P))
-    nl = np.empty((1, P, 3))
-    dpos = np.empty((1, P, 3))
-    vnow = np.empty((1, P, 3))
-    vfree = np.empty((1, P, 3))
-    cand = np.zeros((1, P), np.bool_)
-    out = np.zeros((1, P, 3))
+    S2 = 2 * P  # constraint slots: p (nearest wall) and P + p (the wall across, from the probe)
+    depth = np.empty((1, S2))
+    nl = np.empty((1, S2, 3))
+    dpos = np.empty((1, S2, 3))
+    vnow = np.empty((1, S2, 3))
+    vfree = np.empty((1, S2, 3))
+    cand = np.zeros((1, S2), np.bool_)
+    out = np.zeros((1, S2, 3))
+    pt = np.empty(S2, np.int64)
+    for p in range(P):
+        pt[p] = p
+        pt[P + p] = p
     for b in range(B):
         ftot[b] = 0.0
         for p in range(P):
@@ -479,30 +492,46 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
                 _csr_dot(G[0], G[1], G[2], Z[b, nq:], vnowf)
                 _csr_dot(G[0], G[1], G[2], Zfree[b, nq:], vfreef)
                 anyc = False
-                for p in range(P):
-                    if not needp[b, p]:
-                        depth[0, p] = -np.inf
-                        cand[0, p] = False
+                for sl in range(S2):
+                    p = pt[sl]
+                    if sl < P:
+                        ok = needp[b, p]
+                        dd = radius - dist[b, p] if ok else -np.inf
+                    else:
+                        ok = probep[b, p]
+                        dd = -dist2[b, p] if ok else -np.inf
+                    if not ok:
+                        depth[0, sl] = -np.inf
+                        cand[0, sl] = False
                         continue
-                    depth[0, p] = radius - dist[b, p]
+                    depth[0, sl] = dd
                     for c in range(3):
-                        nl[0, p, c] = (nrm_world[b, p, 0] * R[b, c, 0] + nrm_world[b, p, 1] * R[b, c, 1]
-                                       + nrm_world[b, p, 2] * R[b, c, 2])
-                        dpos[0, p, c] = dposf[3 * p + c]
-                        vnow[0, p, c] = vnowf[3 * p + c]
-                        vfree[0, p, c] = vfreef[3 * p + c]
-                    pred = depth[0, p] - (dpos[0, p, 0] * nl[0, p, 0] + dpos[0, p, 1] * nl[0, p, 1]
-                                          + dpos[0, p, 2] * nl[0, p, 2])
-                    cand[0, p] = depth[0, p] > 0.0 or (implicit and (pred > 0.0 or depth[0, p] > -margin))
-                    anyc = anyc or cand[0, p]
+                        if sl < P:
+                            nl[0, sl, c] = (nrm_world[b, p, 0] * R[b, c, 0] + nrm_world[b, p, 1] * R[b, c, 1]
+                                            + nrm_world[b, p, 2] * R[b, c, 2])
+                        else:
+                            nl[0, sl, c] = (nrm2_world[b, p, 0] * R[b, c, 0] + nrm2_world[b, p, 1] * R[b, c, 1]
+                                            + nrm2_world[b, p, 2] * R[b, c, 2])
+                        dpos[0, sl, c] = dposf[3 * p + c]
+                        vnow[0, sl, c] = vnowf[3 * p + c]
+                        vfree[0, sl, c] = vfreef[3 * p + c]
+                    pred = depth[0, sl] - (dpos[0, sl, 0] * nl[0, sl, 0] + dpos[0, sl, 1] * nl[0, sl, 1]
+                                           + dpos[0, sl, 2] * nl[0, sl, 2])
+                    cand[0, sl] = depth[0, sl] > 0.0 or (implicit and (pred > 0.0 or depth[0, sl] > -margin))
+                    anyc = anyc or cand[0, sl]
                 if anyc:
-                    contact_forces(implicit, lam, mu, depth, nl, dpos, vnow, vfree, W, V, cand, out)
+                    contact_forces(implicit, lam, mu, depth, nl, dpos, vnow, vfree, W, V, cand, out, pt)
                     for p in range(P):
-                        fx, fy, fz = out[0, p, 0], out[0, p, 1], out[0, p, 2]
-                        if fx == 0.0 and fy == 0.0 and fz == 0.0:
+                        fx = out[0, p, 0] + out[0, P + p, 0]
+                        fy = out[0, p, 1] + out[0, P + p, 1]
+                        fz = out[0, p, 2] + out[0, P + p, 2]
+                        mag = 0.0
+                        for sl in (p, P + p):
+                            mag += np.sqrt(out[0, sl, 0] ** 2 + out[0, sl, 1] ** 2 + out[0, sl, 2] ** 2)
+                        if mag == 0.0:
                             continue
                         in_contact[b, p] = True
-                        ftot[b] += np.sqrt(fx * fx + fy * fy + fz * fz)
+                        ftot[b] += mag
                         force_local[b, p, 0] = fx
                         force_local[b, p, 1] = fy
                         force_local[b, p, 2] = fz
@@ -655,10 +684,36 @@ def field_query(kind, fpar, table, points, dist, normal):
 
 
 @numba.njit(cache=True)
+def probe_mask(world, dist, nrm, needp, need, alive, move, radius, buffer, probep, probe_pts):
+    """Which points also query the far side of their sphere, world + r n (n the nearest wall's
+    normal): those near tissue (depth > -margin). A sphere squeezed into a passage narrower than
+    the swab touches both walls, but the distance field names only the nearer one, and which one it
+    is flips as the centre crosses the passage's mid-plane: with one constraint the force jumps by
+    2 lambda (r - w/2) there, and the held-force step pumped energy into the swab until it was
+    expelled (measured on a 1.9 mm slit and the real CBCT case). The probe finds the other wall.
+    Writes probep (B, P) and the probe points (in the order of the mask); returns their number."""
+    B, P = needp.shape
+    k = 0
+    for b in range(B):
+        for p in range(P):
+            probep[b, p] = False
+        if not (alive[b] and need[b]):
+            continue
+        margin = buffer + 2.0 * move[b]
+        for p in range(P):
+            if needp[b, p] and radius - dist[b, p] > -margin:
+                probep[b, p] = True
+                for c in range(3):
+                    probe_pts[k, c] = world[b, p, c] + radius * nrm[b, p, c]
+                k += 1
+    return k
+
+
+@numba.njit(cache=True)
 def run_steps(step0, step1, fkind, fpar, ftable,
               Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, max_steps, dt, t_mode, t_par, diverge_energy,
               qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-              world, Zfree, need, needp, dist, nrm, U_out, U_max, own_product,
+              world, Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_out, U_max, own_product,
               implicit, lam, mu, W, V, betaGT, move_gain, fsum, fmax, csteps, onsets, icprev,
               force_local, in_contact, ftot):
     """Steps step0 .. step1 - 1 of Algorithm 1 for a compiled field and target: exactly the Python
@@ -700,7 +755,21 @@ def run_steps(step0, step1, fkind, fpar, ftable,
                             nrm[b, p, 1] = nflat[r, 1]
                             nrm[b, p, 2] = nflat[r, 2]
                             r += 1
-        step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, needp, world,
-                  dist, nrm, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
+        npr = probe_mask(world, dist, nrm, needp, need, alive, move, radius, buffer, probep, probe_pts)
+        if npr > 0:
+            d2 = np.empty(npr)
+            n2 = np.empty((npr, 3))
+            field_query(fkind, fpar, ftable, probe_pts[:npr], d2, n2)
+            r = 0
+            for b in range(B):
+                for p in range(P):
+                    if probep[b, p]:
+                        dist2[b, p] = d2[r]
+                        nrm2[b, p, 0] = n2[r, 0]
+                        nrm2[b, p, 1] = n2[r, 1]
+                        nrm2[b, p, 2] = n2[r, 2]
+                        r += 1
+        step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT,
+                  alive, need, needp, world, dist, nrm, probep, dist2, nrm2, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
                   force_local, in_contact, ftot)
     return step1, False

@@ -23,6 +23,15 @@ How this relates to the paper (eq. 5-7), and where it deviates (correct physics)
   on the right of eq. 1-3 is a sign typo (it would pump energy in), and its l alpha / 6 x0-s coupling
   is dropped: rigid translation is resisted by alpha_x only, so free insertion tends exactly to
   x0' = f_a / alpha_x.
+- Material damping (not in the paper): beta_K K on the deformation rates (Kelvin-Voigt, Rayleigh
+  stiffness-proportional), beta_K = 5e-5 s by default (SwabParams.stiffness_damping; 0 gives the
+  paper's damping exactly). Damping ratio beta_K omega / 2: 0.0043 at the first bending mode
+  (170 rad/s; a loss factor of 0.009, polystyrene's is about 0.01-0.03), critical for modes above
+  40,000 rad/s, which a 1 ms step cannot resolve. Without it, contact forces held over a step pump
+  those barely damped (alpha gives them damping ratios below 1e-5) modes: a swab jammed at the valve of
+  the real CBCT airway at 0.08 N gained 2e-2 J, 17x the work of the push, and was thrown out of the
+  nose; with 1e-5 s or more it stays jammed storing 7e-6 J (measured). The verification runs that
+  compare with undamped analytic results set it to 0.
 - K: K-bar is the paper's Lambda-bar; its -AE/l entry in the x0 row is the grasp reaction of its
   Newton-form base equation, which in the Lagrangian form is carried by M_0s instead.
 - U = 1/2 kappa^T K kappa. The paper's eq. 13 Q has a factor 1/2 in Q_s but not in Q_v, Q_w, so
@@ -55,6 +64,7 @@ class SwabParams:
     damping: float = 1e-2  #: alpha, N s/m^2 (per unit length, on deformation rates)
     base_friction: float = 0.8  #: alpha_x, N s/m
     grasp_mass: float = 0.0  #: extra mass moving with the grasp, kg
+    stiffness_damping: float = 5e-5  #: beta_K, s: material (Kelvin-Voigt) damping beta_K K (not in the paper)
     nodes: int = 31  #: FEM nodes N (>= 5)
 
     def __post_init__(self):
@@ -64,7 +74,7 @@ class SwabParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {v}")
-        for name in ("damping", "base_friction", "grasp_mass"):
+        for name in ("damping", "base_friction", "grasp_mass", "stiffness_damping"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v}")
@@ -189,6 +199,7 @@ class BeamModel:
         coupling[-1] = rhoA * l / 2.0
         M[0, s_dofs] = coupling
         M[s_dofs, 0] = coupling
+        D[1:, 1:] += p.stiffness_damping * K[1:, 1:]
         D[0, 0] = p.base_friction
         for name, val in (("M", M), ("D", D), ("K", K)):
             val.setflags(write=False)

@@ -22,7 +22,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .beam import BeamModel, SwabParams
-from ._kernels import run_steps, step_post, step_pre
+from ._kernels import probe_mask, run_steps, step_post, step_pre
 from .contact import QUERY_BUFFER, ContactParams
 from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
@@ -282,6 +282,10 @@ class Engine:
         needp = np.zeros((B, P), bool)
         dist = np.zeros((B, P))
         nrm = np.zeros((B, P, 3))
+        probep = np.zeros((B, P), bool)
+        dist2 = np.zeros((B, P))
+        nrm2 = np.zeros((B, P, 3))
+        probe_pts = np.zeros((B * P, 3))
         force_local = np.zeros((B, P, 3))
         in_contact = np.zeros((B, P), bool)
         ftot = np.zeros(B)
@@ -318,7 +322,8 @@ class Engine:
                     step, seg_end, fkind, fpar, ftable, Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"],
                     k["Kk"], self.X0, R, b0, alive, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist,
                     move, self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world,
-                    Zfree, need, needp, dist, nrm, U_now, U_max, self.own_product, implicit, self.lam, self.contact.friction,
+                    Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_now, U_max, self.own_product,
+                    implicit, self.lam, self.contact.friction,
                     self.W, self.V, self.betaGT, self._move_gain, fsum, fmax, csteps, onsets, icprev,
                     force_local, in_contact, ftot)
                 if done:
@@ -352,8 +357,15 @@ class Engine:
                     d, n = field.query(world[needp])
                     dist[needp] = np.asarray(d, dtype=float).reshape(nneed)
                     nrm[needp] = np.asarray(n, dtype=float).reshape(nneed, 3)
+                npr = probe_mask(world, dist, nrm, needp, need, alive, move, self.radius, QUERY_BUFFER, probep,
+                                 probe_pts)
+                if npr:
+                    d, n = field.query(probe_pts[:npr])
+                    dist2[probep] = np.asarray(d, dtype=float).reshape(npr)
+                    nrm2[probep] = np.asarray(n, dtype=float).reshape(npr, 3)
                 step_post(implicit, self.lam, self.contact.friction, self.radius, QUERY_BUFFER, Z, Zfree, k["G"],
-                          R, self.W, self.V, self.betaGT, alive, need, needp, world, dist, nrm, qpos, qdist, move,
+                          R, self.W, self.V, self.betaGT, alive, need, needp, world, dist, nrm, probep, dist2, nrm2,
+                          qpos, qdist, move,
                           self._move_gain, fsum, fmax, csteps, onsets, icprev, dt, force_local, in_contact, ftot)
                 if record_trace and step % stride == 0:
                     record(step)

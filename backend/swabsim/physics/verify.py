@@ -83,8 +83,10 @@ def integrator_vs_ivp(nodes: int = 5, t_end: float = 1.0, load: float = 1e-3, rt
     so an implicit method must resolve the oscillations anyway (Radau at rtol 1e-10 took 216 s for
     0.1 s); an explicit one needs ~33,000 steps per second for stability, over which its own global
     error at rtol 1e-10 is 4e-7 (measured). At rtol 1e-12 the reference is good to ~5e-9, which is
-    what a 1e-8 acceptance needs. The loads are transverse so the axial block stays exactly at rest."""
-    p = SwabParams(nodes=nodes)
+    what a 1e-8 acceptance needs. The loads are transverse so the axial block stays exactly at rest.
+    Without the material damping (stiffness_damping = 0): it makes the top modes decay at up to 1e6 /s,
+    which an explicit reference cannot follow (the propagator handles it exactly either way)."""
+    p = SwabParams(nodes=nodes, stiffness_damping=0.0)
     m = BeamModel(p)
     A, Bm = continuous_system(m)
     n = m.nq
@@ -111,7 +113,7 @@ def integrator_vs_ivp(nodes: int = 5, t_end: float = 1.0, load: float = 1e-3, rt
 
 def energy_conservation(nodes: int = 31, steps: int = 10_000) -> list[dict]:
     """Zero damping, no force: T + U conserved over ``steps`` exact steps."""
-    p = SwabParams(nodes=nodes, damping=0.0, base_friction=0.0)
+    p = SwabParams(nodes=nodes, damping=0.0, base_friction=0.0, stiffness_damping=0.0)
     m = BeamModel(p)
     prop = propagator(p, 1e-3)
     n = m.nq
