@@ -56,15 +56,17 @@ def test_single_equals_batched_bitwise_on_the_phantom_for_any_batch_size():
 
 
 def test_own_product_fallback_is_batch_independent(tube, monkeypatch):
-    """Where BLAS fails the start-up determinism check the engine uses its compiled row product:
-    single == batched exactly there too."""
+    """Where BLAS fails the start-up determinism check the engine uses its compiled row product
+    (or fixed 2-row products): single == batched exactly there too."""
     from swabsim.physics import simulate as sim_mod  # noqa: F401
     import sys
 
     mod = sys.modules["swabsim.physics.simulate"]
-    monkeypatch.setattr(mod, "_chunk_product_is_deterministic", lambda PhiT: False)
+    from swabsim.physics._kernels import PRODUCT_FIXED, PRODUCT_OWN
+
+    monkeypatch.setattr(mod, "_product_mode", lambda PhiT: PRODUCT_OWN)
     eng = mod.Engine()
-    assert eng.own_product
+    assert eng.product_mode == PRODUCT_OWN
     a, field, target = tube
     s, e = _lines(a, 5, seed=7)
     f = np.full(5, 0.1)
@@ -73,6 +75,7 @@ def test_own_product_fallback_is_batch_independent(tube, monkeypatch):
         r = eng.run(s[i:i + 1], e[i:i + 1], f[i:i + 1], field, target, time_limit=1.0)
         assert r.steps[0] == rb.steps[i] and r.objective[0] == rb.objective[i]
     # and it agrees with the BLAS chunk path to rounding
+    monkeypatch.setattr(mod, "_product_mode", lambda PhiT: PRODUCT_FIXED)
     ref = mod.Engine().run(s, e, f, field, target, time_limit=1.0)
     assert (ref.contact_steps > 0).sum() >= 3
     np.testing.assert_allclose(rb.mean_strain_energy_J, ref.mean_strain_energy_J, rtol=1e-6)

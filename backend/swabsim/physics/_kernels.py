@@ -285,8 +285,15 @@ def _csr_dot(indptr, indices, data, x, out):
 #: the narrowing tube's radial distance has sqrt(1 + r'^2) <= 1.07.
 LIPSCHITZ = 2.0
 
-#: rows per matrix product of the free step
-CHUNK = 2
+#: rows per BLAS product of the free step: CHUNK_MAX per product, tails padded to at least CHUNK_MIN
+#: (products of 2-8 rows give every row bitwise the same result here; checked at start-up)
+CHUNK_MIN = 2
+CHUNK_MAX = 8
+
+#: free_step modes
+PRODUCT_OWN = 0  #: compiled row-by-row product
+PRODUCT_FIXED = 1  #: BLAS, every product exactly CHUNK_MIN rows
+PRODUCT_CHUNKS = 2  #: BLAS, CHUNK_MAX-row products and a CHUNK_MIN..CHUNK_MAX-row tail
 
 
 @numba.njit(cache=True)
@@ -303,38 +310,40 @@ def row_product(z, PhiT, out):
 
 @numba.njit(cache=True)
 def chunk_product(chunk, PhiT):
-    """(CHUNK, n) @ (n, n) through BLAS (one fixed shape for every call)."""
+    """(rows, n) @ (n, n) through BLAS."""
     return np.dot(chunk, PhiT)
 
 
 @numba.njit(cache=True)
-def free_step(Z, PhiT, alive, Zfree, own_product):
+def free_step(Z, PhiT, alive, Zfree, mode):
     """Zfree[b] = Z[b] @ PhiT for the alive rows.
 
     A row's result must not depend on the batch it is in (single and batched runs must agree, and
     contact dynamics amplify a last-bit difference into a different arrival step: measured, 931 vs
     939 steps). BLAS rounds a row differently with the shape of the product (its small-matrix path,
-    edge kernels), so the rows go through products of one fixed shape, CHUNK rows (zero-padded);
-    the engine checks at start-up that a row's result there is independent of its position and of
-    the other rows, and otherwise uses the compiled row_product (own_product)."""
+    edge kernels), so the rows go through products of shapes that give a row the same result
+    whatever its position and neighbours (mode, chosen by the engine's start-up check; see
+    PRODUCT_*)."""
     B, n2 = Z.shape
-    if own_product:
+    if mode == PRODUCT_OWN:
         for b in range(B):
             if alive[b]:
                 row_product(Z[b], PhiT, Zfree[b])
         return
-    idx = np.empty(CHUNK, np.int64)
-    chunk = np.zeros((CHUNK, n2))
+    cmax = CHUNK_MIN if mode == PRODUCT_FIXED else CHUNK_MAX
+    idx = np.empty(cmax, np.int64)
+    chunk = np.zeros((cmax, n2))
     k = 0
     for b in range(B + 1):
         if b < B and alive[b]:
             idx[k] = b
             chunk[k] = Z[b]
             k += 1
-        if k == CHUNK or (b == B and k > 0):
-            for r in range(k, CHUNK):
+        if k == cmax or (b == B and k > 0):
+            rows = max(k, CHUNK_MIN)
+            for r in range(k, rows):
                 chunk[r, :] = 0.0
-            res = chunk_product(chunk, PhiT)
+            res = chunk_product(chunk[:rows], PhiT)
             for r in range(k):
                 Zfree[idx[r]] = res[r]
             k = 0
@@ -343,7 +352,7 @@ def free_step(Z, PhiT, alive, Zfree, own_product):
 @numba.njit(cache=True)
 def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par, diverge_energy,
              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-             world, Zfree, need, needp, U_out, U_max, own_product):
+             world, Zfree, need, needp, U_out, U_max, product_mode):
     """First half of a step for every alive row: positions, arrival and divergence checks, energy
     accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
     points may be within reach of tissue (field query needed: needp (B, P) per point, need (B,) per
@@ -427,7 +436,7 @@ row). Returns the number of points to query.
                 need[b] = True
                 nneed += 1
     # free step for the alive rows, CHUNK rows per product (see free_step)
-    free_step(Z, PhiT, alive, Zfree, own_product)
+    free_step(Z, PhiT, alive, Zfree, product_mode)
     for b in range(B):
         if alive[b]:
             for j in range(Z.shape[1]):
@@ -713,7 +722,7 @@ def probe_mask(world, dist, nrm, needp, need, alive, move, radius, buffer, probe
 def run_steps(step0, step1, fkind, fpar, ftable,
               Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, max_steps, dt, t_mode, t_par, diverge_energy,
               qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-              world, Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_out, U_max, own_product,
+              world, Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_out, U_max, product_mode,
               implicit, lam, mu, W, V, betaGT, move_gain, fsum, fmax, csteps, onsets, icprev,
               force_local, in_contact, ftot):
     """Steps step0 .. step1 - 1 of Algorithm 1 for a compiled field and target: exactly the Python
@@ -723,7 +732,7 @@ def run_steps(step0, step1, fkind, fpar, ftable,
     for step in range(step0, step1):
         nneed = step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par,
                          diverge_energy, qpos, qdist, move, radius, buffer, energy, steps, reached, diverged,
-                         t_reach, tip_out, world, Zfree, need, needp, U_out, U_max, own_product)
+                         t_reach, tip_out, world, Zfree, need, needp, U_out, U_max, product_mode)
         any_alive = False
         for b in range(B):
             if alive[b]:

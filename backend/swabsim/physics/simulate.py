@@ -181,7 +181,7 @@ class Engine:
         self.V = np.ascontiguousarray(V)
         # bound of a sample point's displacement per unit of the largest |dq| (for query skipping)
         self._move_gain = float(np.abs(Gf).sum(axis=1).max()) + 1.0
-        self.own_product = not _chunk_product_is_deterministic(self.PhiT)
+        self.product_mode = _product_mode(self.PhiT)
         self.lam = self.contact.spring(self.swab.area)
         self.radius = self.swab.radius
         self.X0 = np.zeros((self.P, 3))
@@ -322,7 +322,7 @@ class Engine:
                     step, seg_end, fkind, fpar, ftable, Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"],
                     k["Kk"], self.X0, R, b0, alive, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist,
                     move, self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world,
-                    Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_now, U_max, self.own_product,
+                    Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_now, U_max, self.product_mode,
                     implicit, self.lam, self.contact.friction,
                     self.W, self.V, self.betaGT, self._move_gain, fsum, fmax, csteps, onsets, icprev,
                     force_local, in_contact, ftot)
@@ -339,7 +339,7 @@ class Engine:
                 nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
                                  alive, step, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move,
                                  self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip,
-                                 world, Zfree, need, needp, U_now, U_max, self.own_product)
+                                 world, Zfree, need, needp, U_now, U_max, self.product_mode)
                 if generic_target and step > 0:
                     hit = alive & np.asarray(target.reached(final_tip), bool)
                     if hit.any():  # step_pre already counted this step's energy: take it back
@@ -420,29 +420,37 @@ def _kernel_spec(field) -> tuple[int, np.ndarray, np.ndarray] | None:
             np.ascontiguousarray(table if table is not None else np.zeros((1, 4)), dtype=np.float32))
 
 
-def _chunk_product_is_deterministic(PhiT: np.ndarray, trials: int = 4) -> bool:
-    """Does a row's product through the fixed-shape BLAS chunk depend only on the row (not on its
-    position in the chunk or on the other rows)? Checked once per engine on random data."""
-    from ._kernels import CHUNK, chunk_product
+def _product_mode(PhiT: np.ndarray, trials: int = 3) -> int:
+    """How the free step may use BLAS so that a row's result depends on the row alone (see
+    _kernels.free_step): products of CHUNK_MIN..CHUNK_MAX rows if they all give a row the same bits
+    whatever its position and neighbours, else products of exactly CHUNK_MIN rows if those do, else
+    the compiled row product. Checked once per engine on random data."""
+    from ._kernels import CHUNK_MAX, CHUNK_MIN, PRODUCT_CHUNKS, PRODUCT_FIXED, PRODUCT_OWN, chunk_product
 
     rng = np.random.default_rng(0)
     n = PhiT.shape[0]
-    with threadpool_limits(limits=1, user_api="blas"):
+
+    def same(sizes) -> bool:
         for _ in range(trials):
             x = rng.standard_normal(n)
             ref = None
-            for pos in range(CHUNK):
-                chunk = rng.standard_normal((CHUNK, n))
-                chunk[pos] = x
-                if pos == 1:
-                    chunk[:] = 0.0
+            for rows in sizes:
+                for pos in range(rows):
+                    chunk = rng.standard_normal((rows, n)) if pos % 2 else np.zeros((rows, n))
                     chunk[pos] = x
-                r = chunk_product(chunk, PhiT)[pos]
-                if ref is None:
-                    ref = r
-                elif not np.array_equal(r, ref):
-                    return False
-    return True
+                    r = chunk_product(chunk, PhiT)[pos]
+                    if ref is None:
+                        ref = r
+                    elif not np.array_equal(r, ref):
+                        return False
+        return True
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        if same(range(CHUNK_MIN, CHUNK_MAX + 1)):
+            return PRODUCT_CHUNKS
+        if same([CHUNK_MIN]):
+            return PRODUCT_FIXED
+    return PRODUCT_OWN
 
 
 def _csr(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
