@@ -156,10 +156,14 @@ def wall_push(f_a: float = 0.08, scheme: str = "implicit") -> list[dict]:
     late = fx[tr.t >= 1.5]
     before = fx[(tr.t >= 1.0) & (tr.t < 1.5)]
     rows = [_row("wall push: total normal force at rest / f_a", 1.0, late[-1] / f_a, 1e-2)]
-    grow = (late.max() - late.min()) / max(before.max() - before.min(), 1e-300)
-    rows.append({"quantity": "wall push: force spread last 0.5 s / previous 0.5 s", "analytic": 0.0,
-                 "model": float(grow), "rel_error": float(grow), "tolerance": 1.0,
-                 "passed": bool(grow <= 1.0 and np.isfinite(fx).all())})
+    spread = float(late.max() - late.min())
+    grow = spread / max(before.max() - before.min(), 1e-300)
+    rows.append({"quantity": "wall push: force spread last 0.5 s / previous 0.5 s (or at rounding level)",
+                 "analytic": 0.0, "model": float(grow), "rel_error": float(grow), "tolerance": 1.0,
+                 "passed": bool((grow <= 1.0 or spread <= 1e-9 * f_a) and np.isfinite(fx).all())})
+    rows.append({"quantity": "wall push: force spread over the last 0.5 s (N)", "analytic": 0.0,
+                 "model": spread, "rel_error": spread / f_a, "tolerance": 1e-6,
+                 "passed": bool(spread <= 1e-6 * f_a)})
     return rows
 
 
