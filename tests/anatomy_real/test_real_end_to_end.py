@@ -1,11 +1,13 @@
 """The real CBCT airway in the engine and the studies (issue 9): what is robust today.
 
-No straight line from the nostril ellipse clears a 1 mm swab on this case (test_real_insertion.py),
-and the engine expels a swab jammed in a slit narrower than itself (docs/real_anatomy.md, "End to
-end"). So these tests assert what holds whatever the outcome of an insertion: the swab starts inside
-and advances into the nose, the runs are complete and deterministic, the studies run on the anatomy
-with its provenance, and the optimiser never reports worse than its start. The arrival along the
-floor line is an expected failure until the engine keeps a jammed swab in place.
+No straight line from the nostril ellipse clears a 1 mm swab on this case (test_real_insertion.py):
+the passage at the valve is narrower than the swab, and every insertion jams there, 14-16 mm in
+(docs/real_anatomy.md, "End to end"). So these tests assert what holds whatever the outcome: the swab
+advances into the nose and stays there (before the engine's second contact constraint and material
+damping, commit 1cc9380, it gained far more strain energy than the push supplied and was thrown back
+out), the runs are complete, the studies run on the case with physical lines, and the optimiser
+never reports worse than its start. The arrival along the floor line is an expected failure: this
+segmented cavity does not let a 2 mm swab through stationary tissue.
 """
 
 from __future__ import annotations
@@ -37,11 +39,17 @@ def test_floor_line_simulation_enters_the_nose(floor_run):
     advance = (nodes[:, -1] - np.asarray(start)) @ u
     assert advance.max() >= 10 * MM, advance.max()
     assert res.max_contact_force_N > 0.0  # the passage is narrower than the swab
+    # jammed, it stays in the nose: once 10 mm in, the tip never comes back out of the nostril
+    inside = np.flatnonzero(advance >= 10 * MM)[0]
+    assert advance[inside:].min() > 0.0, advance[inside:].min()
+    # and its strain energy never exceeds the work the push has done (f_a times the base travel)
+    travel = np.maximum.accumulate((nodes[:, 0] - nodes[0, 0]) @ u)
+    assert (res.trace.energy <= 0.08 * np.maximum(travel, 0.0) + 1e-9).all(), res.trace.energy.max()
 
 
 @pytest.mark.xfail(
-    reason="the engine expels a swab jammed in a slit narrower than itself (energy grows to 10-200x the "
-    "work of the push; docs/real_anatomy.md, End to end); no straight line clears this cavity",
+    reason="the 2 mm swab jams at the valve, where the passage is 1.5-2 mm wide; no straight line clears "
+    "this cavity and the stationary tissue does not let it through at 0.08 N (docs/real_anatomy.md)",
     strict=False,
 )
 def test_floor_line_reaches(floor_run):
