@@ -84,5 +84,10 @@ def batched_vs_single(quick: bool) -> dict:
     batch_steps = rb.steps.mean()
     single_steps = rb.steps[:n_single].mean()
     ratio = (batch_per / batch_steps) / (single_per / single_steps)
+    # the batch shares only the interpreter and BLAS-chunk overheads: every row still needs its own
+    # kinematics, queries and contact solve, so the ratio is bounded below by their share of a
+    # single step
     return {"value": ratio, "batch_size": B, "batch_per_insertion_s": batch_per, "single_per_insertion_s": single_per,
-            "per_step_normalised": True, "max_rel_diff_single_vs_batched": worst, "anatomy": name}
+            "per_step_normalised": True, "max_rel_diff_single_vs_batched": worst, "anatomy": name,
+            "batch_us_per_row_step": 1e6 * batch_per / batch_steps,
+            "single_us_per_step": 1e6 * single_per / single_steps}

@@ -358,7 +358,7 @@ def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps,
     points may be within reach of tissue (field query needed: needp (B, P) per point, need (B,) per
 row). Returns the number of points to query.
 
-    G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data). t_mode: 0 none, 1 ellipse patch,
+    G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data); Wq is the increment form (see Engine). t_mode: 0 none, 1 ellipse patch,
     2 plane; t_par its parameters (see Engine._target_spec)."""
     B = Z.shape[0]
     nq = Z.shape[1] // 2
@@ -383,7 +383,11 @@ row). Returns the number of points to query.
         _csr_dot(Sw[0], Sw[1], Sw[2], q, sw)
         for r in range(nQ):
             s2[r] = sv[r] * sv[r] + sw[r] * sw[r]
+        # foreshortening h(x_p) = 1/2 int_0^x_p (v'^2 + w'^2): Wq holds the increments between
+        # consecutive sample points (at most 6 terms each), summed along the swab
         _csr_dot(Wq[0], Wq[1], Wq[2], s2, h)
+        for p in range(1, P):
+            h[p] += h[p - 1]
         for p in range(P):
             lx = X0[p, 0] + disp[3 * p] - h[p]
             ly = X0[p, 1] + disp[3 * p + 1]

@@ -189,7 +189,11 @@ class Engine:
         Sv, Sw, Wq = m.slope_maps
         self._SvT, self._SwT, self._WqT = (np.ascontiguousarray(a.T) for a in (Sv, Sw, Wq))
         self._KkT = np.ascontiguousarray(m.K_kappa)
-        self._csr = {name: _csr(mat) for name, mat in (("G", Gf), ("Sv", Sv), ("Sw", Sw), ("Wq", Wq),
+        # the foreshortening weights as increments between consecutive sample points (sorted along
+        # the swab): 270 terms instead of 2790 at N = 31; the kernel sums them up
+        assert np.all(np.diff(m.sample_x) > 0)
+        Wq_inc = np.diff(Wq, axis=0, prepend=np.zeros((1, Wq.shape[1])))
+        self._csr = {name: _csr(mat) for name, mat in (("G", Gf), ("Sv", Sv), ("Sw", Sw), ("Wq", Wq_inc),
                                                         ("Kk", m.K_kappa))}
 
     @staticmethod
