@@ -47,13 +47,15 @@ def test_floor_line_simulation_enters_the_nose(floor_run):
     assert (res.trace.energy <= 0.08 * np.maximum(travel, 0.0) + 1e-9).all(), res.trace.energy.max()
 
 
-@pytest.mark.xfail(
-    reason="the 2 mm swab jams at the valve, where the passage is 1.5-2 mm wide; no straight line clears "
-    "this cavity and the stationary tissue does not let it through at 0.08 N (docs/real_anatomy.md)",
-    strict=False,
-)
-def test_floor_line_reaches(floor_run):
-    assert floor_run[2].reached
+def test_floor_line_jams_at_the_valve_and_does_not_reach(floor_run):
+    """The measured outcome (docs/real_anatomy.md): the 2 mm swab jams at the valve, where the
+    passage is 1.5-2 mm wide; no straight line clears this cavity and the stationary tissue does not
+    let it through at 0.08 N. If a model change lets it through, this test says so."""
+    res = floor_run[2]
+    assert not res.reached and res.objective == 1000.0
+    tip = np.asarray(res.final_tip)
+    assert 12e-3 <= tip[0] <= 17e-3, tip  # measured 14.7 mm in (the valve)
+    assert res.max_contact_force_N < 1.0  # wedged, not thrown about (measured 0.31 N)
 
 
 def _on_disk(e, pts, tol=1e-9):
