@@ -23,6 +23,11 @@ velocity and is capped at |v_t| / c_kk (c_kk = t . V_kk t, the velocity response
 it can remove, but never reverse, a tangential velocity within a step. The normal forces are then
 re-solved with the friction force included in the prediction.
 
+Passages narrower than the swab: a sphere squeezed between two walls touches both, but the field
+names only the nearer one, whose side flips as the centre crosses the passage's mid-plane. Every
+sphere near tissue therefore also queries the far side of itself (centre + r n); tissue there is a
+second constraint on the same point along that probe's normal (see _kernels.probe_mask).
+
 The per-row solve is compiled (:mod:`._kernels`); queries of the field are skipped for points whose
 distance lower bound (last queried distance minus displacement since, the field being 1-Lipschitz)
 keeps them clear of tissue, which does not change the result.
