@@ -40,7 +40,15 @@ from scipy.interpolate import PchipInterpolator
 from . import meshops
 from .tissue import TissueOptions
 
-__all__ = ["GENERATOR_VERSION", "Phantom", "PhantomParams", "generate_phantom", "metadata_json"]
+__all__ = [
+    "GENERATOR_VERSION",
+    "SHIPPED_VARIANTS",
+    "Phantom",
+    "PhantomParams",
+    "generate_phantom",
+    "generate_shipped",
+    "metadata_json",
+]
 
 GENERATOR_VERSION = 1
 MM = 1e-3
@@ -73,7 +81,7 @@ class PhantomParams(BaseModel):
     inferior_turbinate_start: float = Field(20 * MM, ge=15 * MM, le=35 * MM)
     inferior_turbinate_end: float = Field(65 * MM, ge=45 * MM, le=75 * MM)
     inferior_turbinate_floor_gap: float = Field(
-        9 * MM, ge=5 * MM, le=14 * MM, description="Lower edge of the inferior turbinate above the floor."
+        9 * MM, ge=1 * MM, le=14 * MM, description="Lower edge of the inferior turbinate above the floor."
     )
     middle_turbinate_start: float = Field(32 * MM, ge=20 * MM, le=45 * MM)
     middle_turbinate_end: float = Field(70 * MM, ge=50 * MM, le=76 * MM)
@@ -493,7 +501,8 @@ def _nasopharynx(pa: _Passage):
 def _np_surface_x(pa: _Passage, y, z) -> np.ndarray:
     """x of the posterior nasopharyngeal wall at (y, z) (the superellipsoid's back face)."""
     (xc, yc, zc), (ax, ay, az) = _nasopharynx(pa)
-    q = _pow(np.abs((np.asarray(y) - yc) / ay), _NP_POWER) + _pow(np.abs((np.asarray(z) - zc) / az), _NP_POWER)
+    q = _pow(np.abs((np.asarray(y) - yc) / ay), _NP_POWER)
+    q = q + _pow(np.abs((np.asarray(z) - zc) / az), _NP_POWER)
     return xc + ax * _pow(np.clip(1.0 - q, 0.0, None), 1.0 / _NP_POWER)
 
 
@@ -620,6 +629,35 @@ def generate_phantom(params: PhantomParams | dict | None = None, name: str = "ph
         "mesh_sha256": hashlib.sha256(stl).hexdigest(),
     }
     return Phantom(v, f, metadata, stl)
+
+
+# The phantoms shipped in ``meshes/`` (``<name>.stl`` + ``<name>.json``): name -> the parameters that
+# differ from the defaults, and why. ``generate_shipped(name)`` regenerates them byte for byte.
+SHIPPED_VARIANTS: dict[str, tuple[dict, str]] = {
+    "phantom": ({}, ""),
+    "phantom_narrow": (
+        {"inferior_turbinate_floor_gap": 1 * MM},
+        "inferior turbinate 1 mm above the floor (congested): the floor route is the channel between "
+        "it and the septum, and no straight line from the nostril to the target clears a 1 mm swab",
+    ),
+}
+
+
+def generate_shipped(name: str) -> Phantom:
+    """The shipped phantom ``name`` (a key of :data:`SHIPPED_VARIANTS`), as in ``meshes/``."""
+    if name not in SHIPPED_VARIANTS:
+        raise ValueError(f"name: {name!r} is not a shipped phantom ({', '.join(SHIPPED_VARIANTS)})")
+    changes, why = SHIPPED_VARIANTS[name]
+    ph = generate_phantom(PhantomParams(**changes), name=name)
+    if changes:
+        import json
+
+        meta = dict(ph.metadata)
+        meta["provenance"] = (
+            f"{meta['provenance']}, variant {name}: {json.dumps(changes, sort_keys=True)} ({why})"
+        )
+        ph = Phantom(ph.vertices, ph.faces, meta, ph.stl)
+    return ph
 
 
 def _float32_exact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ into place), so a failed build or import stores nothing.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -43,7 +44,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
-_SHIPPED = ("phantom",)
+_SHIPPED = ("phantom", "phantom_narrow")  # meshes/<name>.stl + <name>.json (phantom.SHIPPED_VARIANTS)
 TISSUE_VERSION = 1
 
 
@@ -144,16 +145,16 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
     return anatomy
 
 
-def _phantom() -> Anatomy:
+def _phantom(name: str = "phantom") -> Anatomy:
     folder = shipped_dir()
-    stl, js = folder / "phantom.stl", folder / "phantom.json"
+    stl, js = folder / f"{name}.stl", folder / f"{name}.json"
     if stl.exists() and js.exists():
         meta = json.loads(js.read_text())
         return anatomy_from_files(meta, stl)
     # an installed package without the source tree: regenerate (deterministic) into the cache
-    from .phantom import generate_phantom
+    from .phantom import generate_shipped
 
-    ph = generate_phantom()
+    ph = generate_shipped(name)
     path = get_settings().resolved_cache_dir / "phantom" / f"{ph.metadata['mesh_sha256'][:32]}.stl"
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -189,8 +190,8 @@ def _stored(name: str):
 
 
 def mesh_anatomies() -> dict:
-    """name -> zero-argument constructor: the shipped phantom, then the stored ones."""
-    out = {"phantom": _phantom}
+    """name -> zero-argument constructor: the shipped phantoms, then the stored ones."""
+    out = {name: functools.partial(_phantom, name) for name in _SHIPPED}
     for name in stored_names():
         if name not in out:
             out[name] = _stored(name)
