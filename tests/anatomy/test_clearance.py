@@ -89,3 +89,19 @@ def test_bad_input(phantom, kwargs, field):
     args = {"start": (0.0, 0.0, 0.0), "end": (0.09, 0.0, 0.0), **kwargs}
     with pytest.raises(ValueError, match=field):
         clearance(phantom, args.pop("start"), args.pop("end"), **args)
+
+
+def test_package_level_clearance_stays_a_function_after_its_submodule_is_imported():
+    """``swabsim.anatomy.clearance`` is the API function; importing the submodule of the same name
+    (as the CLI and the bench do) used to rebind it to the module ("'module' object is not
+    callable" in whichever test ran later)."""
+    import importlib
+
+    import swabsim.anatomy as pkg
+
+    importlib.import_module("swabsim.anatomy.clearance")
+    from swabsim.anatomy import clearance as fn
+
+    assert callable(fn) and pkg.clearance is fn
+    r = fn("bent_tube", [0.0, 0.0, 0.0], [0.03, 0.0, 0.0])
+    assert r["clearance_m"] > 0

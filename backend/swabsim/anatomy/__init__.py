@@ -35,10 +35,19 @@ def build_phantom(params, name: str, **options):
     return _impl(params, name=name, **options)
 
 
-def clearance(anatomy, start, end, **options) -> dict:
-    """Rigid-line clearance; see :func:`swabsim.anatomy.clearance.clearance`."""
+def _clearance_api(anatomy, start, end, **options) -> dict:
+    """Rigid-line clearance; see :func:`swabsim.anatomy.clearance.clearance`. ``anatomy``: an
+    Anatomy or its name."""
     from .clearance import clearance as _impl
 
     if isinstance(anatomy, str):
         anatomy = get_anatomy(anatomy)
     return _impl(anatomy, start, end, **options)
+
+
+# The submodule of the same name is light (numpy only): load it now, then bind the function. Loaded
+# later, its import would rebind swabsim.anatomy.clearance to the module and break this API.
+from . import clearance as _clearance_module  # noqa: E402
+
+clearance = _clearance_api
+clearance.__name__ = clearance.__qualname__ = "clearance"
