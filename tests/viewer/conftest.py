@@ -187,7 +187,18 @@ class Tab:
 
             def arrived() -> bool:
                 return abs(float(h.value) - want) <= 1e-9 * max(1.0, abs(want))
-        wait_until(arrived, 30, what=f"{label!r} = {value!r} on the server")
+        # on a loaded machine a server push (the inputs the last action changed) can still reach the
+        # browser after the fill and put the old text back: type it again until it arrives
+        for attempt in range(6):
+            try:
+                wait_until(arrived, 5, what=f"{label!r} = {value!r} on the server")
+                return
+            except AssertionError:
+                if attempt == 5:
+                    raise
+                box.fill(value)
+                box.press("Enter")
+                box.blur()
 
     def button(self, label: str):
         return self.page.get_by_role("button", name=label, exact=True)
