@@ -156,7 +156,8 @@ def test_floor_and_centre_lines_touch(narrow):
 def test_the_channel_along_the_floor_holds_the_swab(narrow):
     """A curved route exists: at every depth along the inferior turbinate some point of the medial
     floor channel lies more than the swab radius (with 0.3 mm to spare) from tissue (measured: the
-    narrowest, 1.47 mm, at x = 40-44 mm, 2.3 mm from the septum and 1.7 mm above the floor)."""
+    largest inscribed circle is narrowest at x = 40-44 mm, radius 1.63 mm, its centre 2.2-2.3 mm from
+    the septum and 1.8-1.9 mm above the floor)."""
     ex = narrow.field("exact")
     ys = np.arange(-6.4, -2.0, 0.1) * MM
     zs = np.arange(-6.2, -2.0, 0.1) * MM
