@@ -723,6 +723,21 @@ def probe_mask(world, dist, nrm, needp, need, alive, move, radius, buffer, probe
 
 
 @numba.njit(cache=True)
+def _scatter(mask, d, n, dist, nrm):
+    """dist[mask] = d, nrm[mask] = n, in row-major order of the (B, P) mask (as numpy's dist[mask])."""
+    B, P = mask.shape
+    r = 0
+    for b in range(B):
+        for p in range(P):
+            if mask[b, p]:
+                dist[b, p] = d[r]
+                nrm[b, p, 0] = n[r, 0]
+                nrm[b, p, 1] = n[r, 1]
+                nrm[b, p, 2] = n[r, 2]
+                r += 1
+
+
+@numba.njit(cache=True)
 def run_steps(step0, step1, fkind, fpar, ftable,
               Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, max_steps, dt, t_mode, t_par, diverge_energy,
               qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
@@ -758,30 +773,13 @@ def run_steps(step0, step1, fkind, fpar, ftable,
             dflat = np.empty(nneed)
             nflat = np.empty((nneed, 3))
             field_query(fkind, fpar, ftable, pts, dflat, nflat)
-            r = 0
-            for b in range(B):
-                if need[b]:
-                    for p in range(P):
-                        if needp[b, p]:
-                            dist[b, p] = dflat[r]
-                            nrm[b, p, 0] = nflat[r, 0]
-                            nrm[b, p, 1] = nflat[r, 1]
-                            nrm[b, p, 2] = nflat[r, 2]
-                            r += 1
+            _scatter(needp, dflat, nflat, dist, nrm)
         npr = probe_mask(world, dist, nrm, needp, need, alive, move, radius, buffer, probep, probe_pts)
         if npr > 0:
             d2 = np.empty(npr)
             n2 = np.empty((npr, 3))
             field_query(fkind, fpar, ftable, probe_pts[:npr], d2, n2)
-            r = 0
-            for b in range(B):
-                for p in range(P):
-                    if probep[b, p]:
-                        dist2[b, p] = d2[r]
-                        nrm2[b, p, 0] = n2[r, 0]
-                        nrm2[b, p, 1] = n2[r, 1]
-                        nrm2[b, p, 2] = n2[r, 2]
-                        r += 1
+            _scatter(probep, d2, n2, dist2, nrm2)
         step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT,
                   alive, need, needp, world, dist, nrm, probep, dist2, nrm2, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
                   force_local, in_contact, ftot)
