@@ -29,8 +29,8 @@ sphere near tissue therefore also queries the far side of itself (centre + r n);
 second constraint on the same point along that probe's normal (see _kernels.probe_mask).
 
 The per-row solve is compiled (:mod:`._kernels`); queries of the field are skipped for points whose
-distance lower bound (last queried distance minus displacement since, the field being 1-Lipschitz)
-keeps them clear of tissue, which does not change the result.
+distance lower bound (last queried distance minus twice the displacement since; see fields.py) keeps
+them clear of tissue, which does not change the result.
 """
 
 from __future__ import annotations

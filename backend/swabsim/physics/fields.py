@@ -3,7 +3,12 @@
 A :class:`CollisionField` answers, for a batch of points, the signed distance to the tissue surface
 (positive in air, negative inside tissue) and the outward unit normal (the gradient of that distance,
 pointing from tissue into air). The engine turns it into a penetration depth ``r - distance`` for a
-swab sphere of radius ``r``. Far from any tissue a field may return a large positive distance.
+swab sphere of radius ``r``. The engine skips queries of points that provably stay clear, using
+distance(now) >= distance(queried) - 2 |moved|: a field's distance must not grow faster than twice
+the distance moved (true distances: 1; trilinear grids: at most sqrt 3), and must not jump (a
+constant "far" value beyond some plane would hide the tissue behind it). Fields the compiled loop can
+query itself offer ``kernel_spec()`` (see ``_kernels.field_query``); any other field is called from
+Python each step, with the same results.
 
 Frame: whatever frame the anatomy uses (metres). The analytic fields here are for tests, benchmarks
 and ``--anatomy halfspace|bent_tube|narrow_tube``; mesh-based fields live in :mod:`swabsim.anatomy`.
