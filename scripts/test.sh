@@ -11,4 +11,7 @@ python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -r requirements.lock
 .venv/bin/python -m pip install -q --no-deps -e .
+# compile the engine's kernels once: a cold compile holds the GIL for 10-20 s in whichever service
+# worker first runs a job (its cancel monitor would stall); afterwards every process loads the cache
+.venv/bin/swabsim warmup
 exec .venv/bin/python -m pytest "$@"

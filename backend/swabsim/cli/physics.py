@@ -39,6 +39,16 @@ def register(sub) -> None:
     v.add_argument("--only", action="append", default=None, metavar="CHECK", help="run only these checks")
     v.set_defaults(func=_verify)
 
+    w = sub.add_parser("warmup", help="compile the engine's kernels into numba's on-disk cache (10-20 s once)")
+    w.set_defaults(func=_warmup)
+
+
+def _warmup(args) -> int:
+    from ..physics.warmup import warmup
+
+    print(f"engine kernels ready ({warmup():.1f} s)")
+    return 0
+
 
 def _simulate(args) -> int:
     from ..studies.params import SimulateParams

@@ -69,6 +69,11 @@ def serve(
     # uvicorn re-raises SIGTERM after its graceful shutdown: make that an exception so `finally` runs
     previous = signal.signal(signal.SIGTERM, _raise_exit)
     try:
+        # compile (or load) the engine's kernels before the workers start, so that no worker compiles
+        # them itself while holding the GIL on its first job (10-20 s cold; well under 1 s cached)
+        from ..physics.warmup import warmup
+
+        log.info("engine kernels ready", extra={"seconds": round(warmup(), 2)})
         if scheduler is None:
             from distributed import LocalCluster
 
