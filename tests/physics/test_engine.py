@@ -357,3 +357,19 @@ def test_warmup_command_compiles_every_engine_path():
     hits, misses = map(int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                            timeout=600, check=True).stdout.split()[-2:])
     assert hits >= 1 and misses == 0, (hits, misses)  # loaded from the cache, not compiled
+
+
+def test_sphere_squeezed_in_a_slit_is_pushed_by_both_walls():
+    """The probe across a sphere near tissue finds the wall behind it: a swab tip squeezed into a
+    1.9 mm slit (0.05 mm into each wall when centred) is held by two opposing forces, so the total
+    force magnitude is large (measured 0.80 N over the two spheres in contact) while the net
+    transverse force nearly cancels (measured 0.025 N). With the nearer wall alone the tip's force
+    would be one-sided: net ~ total."""
+    r = simulate([0.004, 2e-5, 0.0], [0.1, 2e-5, 0.0], 0.01, field=_Slit(1.9e-3), target=None, time_limit=0.3,
+                 trace_every=0.001)
+    tr = r.trace
+    total = tr.contact_force[-1]
+    net = abs(tr.forces[-1, :, 1].sum())
+    assert total > 0.6, total  # 2 lambda (r - w/2) = 0.63 N on the tip sphere alone
+    assert net < 0.1 * total, (net, total)
+    assert abs(tr.nodes[-1, -1, 1]) < 0.05e-3  # the tip stays between the walls

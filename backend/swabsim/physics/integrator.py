@@ -61,7 +61,7 @@ def _compute(model: BeamModel, dt: float) -> dict[str, np.ndarray]:
     There the undamped generator is nearly skew-symmetric (exactly so for w0 = 0), so the matrix
     exponential is well conditioned. In the raw coordinates positions, velocities and forces differ
     in scale by up to omega_max ~ 1e6 and expm loses accuracy. Measured at N = 31, zero damping, over
-    10,000 steps: energy drift 1.5e-7 raw, 6.4e-9 with matrix balancing, 5.1e-10 in energy coordinates;
+    10,000 steps: energy drift 1.5e-7 raw, 6.4e-9 with matrix balancing, 5.1e-10 in energy coordinates (2.2e-10 when measured again on 2026-12-14);
     propagation over 1 s with dt = 10 ms vs 1 ms (N = 5): 2e-7 raw, 6e-11 balanced, 3e-12 here."""
     A, B = continuous_system(model)
     n2, n = B.shape

@@ -4,7 +4,6 @@ ellipses, rigid-line clearance, and upload-and-import (which runs the import pip
 from __future__ import annotations
 
 import hashlib
-import inspect
 import logging
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -186,9 +185,7 @@ def _clearance_function():
         from .... import anatomy as pkg
     except ImportError:  # pragma: no cover
         return None
-    fn = getattr(pkg, "clearance", None)
-    if inspect.ismodule(fn):  # the submodule swabsim.anatomy.clearance shadows the wrapper once imported
-        fn = getattr(fn, "clearance", None)
+    fn = getattr(pkg, "clearance", None)  # the package keeps it bound to the function (see its __init__)
     return fn if callable(fn) else None
 
 
