@@ -70,8 +70,10 @@ def _default(name: str, field) -> str:
     if field.default_factory is not None:
         return FACTORY_DEFAULTS[name]
     # the documented defaults, whatever SWABSIM_* variables this process happens to have
-    placeholder = Settings.model_construct(**{n: f.default for n, f in Settings.model_fields.items()
-                                              if f.default_factory is None}, data_dir=Path("<data_dir>"))
+    placeholder = Settings.model_construct(
+        **{n: f.default for n, f in Settings.model_fields.items() if f.default_factory is None},
+        data_dir=Path("<data_dir>"),
+    )
     if field.default is None:
         resolved = getattr(placeholder, f"resolved_{name}", None)
         if resolved is not None:

@@ -40,7 +40,9 @@ class Settings(BaseSettings):
     api_token: str | None = Field(
         default=None, description="Bearer token required by every mutating endpoint when set."
     )
-    api_url: str = Field(default="http://127.0.0.1:8000", description="Where the CLI client and viewer find the API.")
+    api_url: str = Field(
+        default="http://127.0.0.1:8000", description="Where the CLI client and viewer find the API."
+    )
     cors_origins: str = Field(default="", description="Comma-separated allowed CORS origins (empty: none).")
     max_upload_bytes: int = Field(default=64 * 1024 * 1024, description="Largest accepted upload, bytes.")
     log_level: str = Field(default="INFO", description="Log level of the service and workers.")

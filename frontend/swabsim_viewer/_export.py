@@ -74,10 +74,15 @@ def trajectory_json(
             "contact_force_N": _floats(trace["contact_force"]),
             "strain_energy_J": _floats(trace["energy"]),
         },
-        "source": {"job_id": job_id, "engine": {k: summary.get(k) for k in ("field", "nodes", "dt", "time_limit")}},
+        "source": {
+            "job_id": job_id,
+            "engine": {k: summary.get(k) for k in ("field", "nodes", "dt", "time_limit")},
+        },
     }
     if path:
-        doc["clinical"] = {k: path.get(k) for k in ("pitch_deg", "yaw_deg", "offset_mm", "offset_fraction_to_ala")}
+        doc["clinical"] = {
+            k: path.get(k) for k in ("pitch_deg", "yaw_deg", "offset_mm", "offset_fraction_to_ala")
+        }
     return json.dumps(doc, indent=2).encode()
 
 
@@ -108,8 +113,14 @@ def playback_recording(
         scene = server.scene
         scene.set_up_direction("+z")
         if mesh is not None:
-            scene.add_mesh_simple("/anatomy/mesh", to_scene(mesh[0]), np.asarray(mesh[1], np.uint32),
-                                  color=(230, 170, 160), opacity=0.3, side="double")
+            scene.add_mesh_simple(
+                "/anatomy/mesh",
+                to_scene(mesh[0]),
+                np.asarray(mesh[1], np.uint32),
+                color=(230, 170, 160),
+                opacity=0.3,
+                side="double",
+            )
         for name, colour in (("nostril", (40, 120, 255)), ("target", (255, 140, 0))):
             key = "target" if name == "target" else "nostril"
             rim = to_scene(ellipse_outline(metadata[key]))
@@ -123,11 +134,16 @@ def playback_recording(
             seg_val = 0.5 * (strain[f][1:] + strain[f][:-1])
             cols = colormap(seg_val, vmax)
             seg_cols = np.repeat(cols[:, None, :], 2, axis=1)
-            node_cols = np.where(contact[f][:, None], np.array([230, 20, 20], np.uint8), np.array([40, 40, 40], np.uint8))
+            node_cols = np.where(
+                contact[f][:, None], np.array([230, 20, 20], np.uint8), np.array([40, 40, 40], np.uint8)
+            )
             if swab is None:
-                swab = scene.add_line_segments("/swab/shaft", polyline_segments(pts), seg_cols,
-                                               thickness=3.0, thickness_units="screen")
-                dots = scene.add_point_cloud("/swab/nodes", pts, node_cols, point_size=1.2, point_shape="circle")
+                swab = scene.add_line_segments(
+                    "/swab/shaft", polyline_segments(pts), seg_cols, thickness=3.0, thickness_units="screen"
+                )
+                dots = scene.add_point_cloud(
+                    "/swab/nodes", pts, node_cols, point_size=1.2, point_shape="circle"
+                )
             else:
                 rec.insert_sleep(max(0.0, float(t[f] - t[previous])) / max(speed, 1e-6))
                 swab.points = polyline_segments(pts)

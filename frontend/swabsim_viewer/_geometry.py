@@ -118,8 +118,16 @@ def bending_strain(nodes, radius: float = SHAFT_RADIUS_M) -> np.ndarray:
 
 
 _RAMP = np.array(
-    [[49, 54, 149], [69, 117, 180], [116, 173, 209], [171, 217, 233], [254, 224, 144],
-     [253, 174, 97], [244, 109, 67], [215, 48, 39]],
+    [
+        [49, 54, 149],
+        [69, 117, 180],
+        [116, 173, 209],
+        [171, 217, 233],
+        [254, 224, 144],
+        [253, 174, 97],
+        [244, 109, 67],
+        [215, 48, 39],
+    ],
     dtype=float,
 )
 
@@ -197,7 +205,9 @@ def camera_pose(metadata: dict, distance_factor: float = 1.45) -> tuple[np.ndarr
     return position * MM, look * MM, up
 
 
-def decimate(vertices, faces, max_faces: int = 30_000, cell: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def decimate(
+    vertices, faces, max_faces: int = 30_000, cell: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """A lighter copy of a triangle mesh for display, by vertex clustering: vertices (V, 3) are merged
     per cubic cell (the mean of each cell), and faces (F, 3) that collapse are dropped. The cell
     starts at 1/400 of the mesh's size (or ``cell``) and grows until at most ``max_faces`` remain.

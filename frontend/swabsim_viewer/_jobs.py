@@ -89,7 +89,9 @@ class JobRunner:
                 self.cb.done(self.job_id, job)
             except Exception as exc:
                 log.exception("showing the result of %s", self.job_id)
-                self.cb.failed(f"{self.kind} {self.job_id[:8]} succeeded, but showing it failed: {api_message(exc)}")
+                self.cb.failed(
+                    f"{self.kind} {self.job_id[:8]} succeeded, but showing it failed: {api_message(exc)}"
+                )
         else:
             reason = job.get("error") or job.get("message") or job["state"]
             self.cb.failed(f"{self.kind} {self.job_id[:8]} {job['state']}: {reason}")

@@ -61,11 +61,20 @@ def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 
         )
     )
     fig.add_trace(
-        go.Scatter(x=[center[0]], y=[center[1]], mode="markers", marker=dict(color="red", size=9, symbol="x"),
-                   name="path", showlegend=False)
+        go.Scatter(
+            x=[center[0]],
+            y=[center[1]],
+            mode="markers",
+            marker=dict(color="red", size=9, symbol="x"),
+            name="path",
+            showlegend=False,
+        )
     )
-    titles = {"rotate_start": "rotate about the start", "rotate_end": "rotate about the end",
-              "translate": "translate the line"}
+    titles = {
+        "rotate_start": "rotate about the start",
+        "rotate_end": "rotate about the end",
+        "translate": "translate the line",
+    }
     fig.update_layout(title=dict(text=f"{titles.get(mode, mode)} ({unit})", font=dict(size=13)), **_LAYOUT)
     rot = mode.startswith("rotate")
     fig.update_xaxes(title_text=f"{'delta yaw' if rot else 'towards septum'} ({unit})")
@@ -81,15 +90,25 @@ def sweep_success_figure(bins: list[dict]):
     centres = [0.5 * (b["force_min_N"] + b["force_max_N"]) for b in bins]
     widths = [b["force_max_N"] - b["force_min_N"] for b in bins]
     rate = [b["success_rate"] for b in bins]
-    lo = [max(0.0, b["success_rate"] - (b.get("ci_low") if b.get("ci_low") is not None else b["success_rate"]))
-          for b in bins]
-    hi = [max(0.0, (b.get("ci_high") if b.get("ci_high") is not None else b["success_rate"]) - b["success_rate"])
-          for b in bins]
+    lo = [
+        max(0.0, b["success_rate"] - (b.get("ci_low") if b.get("ci_low") is not None else b["success_rate"]))
+        for b in bins
+    ]
+    hi = [
+        max(
+            0.0, (b.get("ci_high") if b.get("ci_high") is not None else b["success_rate"]) - b["success_rate"]
+        )
+        for b in bins
+    ]
     fig = go.Figure(
         go.Bar(
-            x=centres, y=rate, width=[0.9 * w for w in widths], marker_color="#2a7fbf",
+            x=centres,
+            y=rate,
+            width=[0.9 * w for w in widths],
+            marker_color="#2a7fbf",
             error_y=dict(type="data", symmetric=False, array=hi, arrayminus=lo, color="#333"),
-            text=[f"n={b['n']}" for b in bins], textposition="outside",
+            text=[f"n={b['n']}" for b in bins],
+            textposition="outside",
         )
     )
     fig.update_layout(title=dict(text="success rate by force (95% interval)", font=dict(size=13)), **_LAYOUT)
@@ -109,8 +128,17 @@ def sweep_force_box_figure(bins: list[dict]):
             continue
         name = f"{b['force_min_N']:.3f}-{b['force_max_N']:.3f}"
         fig.add_trace(
-            go.Box(name=name, x=[name], q1=[q[0]], median=[q[1]], q3=[q[2]], lowerfence=[w[0]], upperfence=[w[1]],
-                   marker_color="#d0702a", showlegend=False)
+            go.Box(
+                name=name,
+                x=[name],
+                q1=[q[0]],
+                median=[q[1]],
+                q3=[q[2]],
+                lowerfence=[w[0]],
+                upperfence=[w[1]],
+                marker_color="#d0702a",
+                showlegend=False,
+            )
         )
     fig.update_layout(title=dict(text="max contact force by force bin", font=dict(size=13)), **_LAYOUT)
     fig.update_xaxes(title_text="insertion force bin (N)")

@@ -187,9 +187,12 @@ class Session:
             )
             self.pitch = gui.add_number("Pitch (deg)", 0.0, step=0.1, hint="-89 to 89 deg")
             self.yaw = gui.add_number("Yaw (deg)", 0.0, step=0.1, hint="-89 to 89 deg")
-            self.offset = gui.add_number("Entry offset (mm)", 0.0, step=0.1,
-                                         hint="distance of S from the columella, 0 to 50 mm")
-            self.s_text = gui.add_text("S (mm)", "0, 0, 0", hint="start on the nostril ellipse: x, y, z in mm")
+            self.offset = gui.add_number(
+                "Entry offset (mm)", 0.0, step=0.1, hint="distance of S from the columella, 0 to 50 mm"
+            )
+            self.s_text = gui.add_text(
+                "S (mm)", "0, 0, 0", hint="start on the nostril ellipse: x, y, z in mm"
+            )
             self.e_text = gui.add_text("E (mm)", "0, 0, 0", hint="end on the target ellipse: x, y, z in mm")
             self.path_info = gui.add_html("")
             self.clearance_html = gui.add_html("")
@@ -215,7 +218,9 @@ class Session:
             h.on_update(self._on_toggles)
 
         with tabs.add_tab("Simulate"):
-            self.force = gui.add_slider("Force (N)", 0.001, 0.2, 0.001, 0.05, hint="insertion force, 0.001 to 0.2 N")
+            self.force = gui.add_slider(
+                "Force (N)", 0.001, 0.2, 0.001, 0.05, hint="insertion force, 0.001 to 0.2 N"
+            )
             self.time_limit = gui.add_number("Time limit (s)", 5.0, step=0.5, hint="0.1 to 60 s")
             self.run_btn = gui.add_button("Run", color="green", icon=None)
             self.sim_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -294,9 +299,12 @@ class Session:
                 self.show_spans = gui.add_checkbox("Show hulls", True)
             self.study_time = gui.add_number("Time limit per insertion (s)", 2.0, step=0.5)
         for handle, name, label in (
-            (self.pert_grid, "grid", "Grid"), (self.pert_deg, "span_deg", "Rotation span"),
-            (self.pert_mm, "span_mm", "Translation span"), (self.sweep_samples, "samples", "Samples"),
-            (self.sweep_bins, "bins", "Bins"), (self.spans_samples, "samples", "Samples"),
+            (self.pert_grid, "grid", "Grid"),
+            (self.pert_deg, "span_deg", "Rotation span"),
+            (self.pert_mm, "span_mm", "Translation span"),
+            (self.sweep_samples, "samples", "Samples"),
+            (self.sweep_bins, "bins", "Bins"),
+            (self.spans_samples, "samples", "Samples"),
             (self.study_time, "time_limit", "Time limit per insertion"),
         ):
             self._watch(handle, name, label)
@@ -343,7 +351,9 @@ class Session:
         else:
             self.anatomy_note.content = f"<small>{html.escape(str(meta.get('provenance', '')))}</small>"
         self._set_camera()
-        self.set_path(np.asarray(meta["nostril"]["center"], float), np.asarray(meta["target"]["center"], float))
+        self.set_path(
+            np.asarray(meta["nostril"]["center"], float), np.asarray(meta["target"]["center"], float)
+        )
         self.say(f"anatomy {name} loaded", "ok")
 
     def _set_camera(self) -> None:
@@ -386,54 +396,127 @@ class Session:
         for key, label, rgb in (("nostril", "S nostril", START_RGB), ("target", "E target", END_RGB)):
             ell = meta[key]
             rim = geo.to_scene(geo.ellipse_outline(ell))
-            self._node(f"/anatomy/{key}/rim", scene.add_line_segments(
-                f"/anatomy/{key}/rim", geo.polyline_segments(np.vstack([rim, rim[:1]])), rgb,
-                thickness=3.0, thickness_units="screen"))
+            self._node(
+                f"/anatomy/{key}/rim",
+                scene.add_line_segments(
+                    f"/anatomy/{key}/rim",
+                    geo.polyline_segments(np.vstack([rim, rim[:1]])),
+                    rgb,
+                    thickness=3.0,
+                    thickness_units="screen",
+                ),
+            )
             v, f = geo.ellipse_disk(ell)
-            self._node(f"/anatomy/{key}/disk", scene.add_mesh_simple(
-                f"/anatomy/{key}/disk", geo.to_scene(v), f.astype(np.uint32), color=rgb, opacity=0.35,
-                side="double", cast_shadow=False, receive_shadow=False))
+            self._node(
+                f"/anatomy/{key}/disk",
+                scene.add_mesh_simple(
+                    f"/anatomy/{key}/disk",
+                    geo.to_scene(v),
+                    f.astype(np.uint32),
+                    color=rgb,
+                    opacity=0.35,
+                    side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                ),
+            )
             up = np.asarray(meta.get("palate_plane", {}).get("normal", (0.0, 0.0, 1.0)), float)
             top = np.asarray(ell["center"], float) + up * (max(ell["semi_axes"]) + 4e-3)
-            self._node(f"/anatomy/{key}/label", scene.add_label(
-                f"/anatomy/{key}/label", label, position=tuple(geo.to_scene(top)), font_screen_scale=0.8,
-                anchor="bottom-center"))
+            self._node(
+                f"/anatomy/{key}/label",
+                scene.add_label(
+                    f"/anatomy/{key}/label",
+                    label,
+                    position=tuple(geo.to_scene(top)),
+                    font_screen_scale=0.8,
+                    anchor="bottom-center",
+                ),
+            )
         half = 0.55 * size
         for key, rgb in (("palate_plane", (90, 180, 90)), ("septum_plane", (150, 110, 210))):
             plane = meta.get(key)
             if not plane:
                 continue
             v, f = geo.plane_quad(plane["point"], plane["normal"], centre, half)
-            self._node(f"/anatomy/{key}", scene.add_mesh_simple(
-                f"/anatomy/{key}", geo.to_scene(v), f.astype(np.uint32), color=rgb, opacity=0.18,
-                side="double", cast_shadow=False, receive_shadow=False,
-                visible=(self.show_palate if key == "palate_plane" else self.show_septum).value))
+            self._node(
+                f"/anatomy/{key}",
+                scene.add_mesh_simple(
+                    f"/anatomy/{key}",
+                    geo.to_scene(v),
+                    f.astype(np.uint32),
+                    color=rgb,
+                    opacity=0.18,
+                    side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                    visible=(self.show_palate if key == "palate_plane" else self.show_septum).value,
+                ),
+            )
         # mm grid (10 mm sections, 1 mm... cells of 5 mm) on the palate plane, axes of 10 mm, a scale bar
         floor = np.asarray(meta.get("palate_plane", {}).get("point", centre), float)
         extent_mm = float(np.ceil(size * geo.MM / 10.0) * 10.0 + 20.0)
         grid_at = geo.to_scene([centre[0], centre[1], floor[2]])
-        self._node("/anatomy/grid", scene.add_grid(
-            "/anatomy/grid", extent_mm, extent_mm, plane="xy", cell_size=5.0, section_size=10.0,
-            position=tuple(grid_at), visible=self.show_grid.value, shadow_opacity=0.0))
-        self._node("/anatomy/axes", scene.add_frame(
-            "/anatomy/axes", axes_length=10.0, axes_radius=0.25, origin_radius=0.6,
-            position=tuple(geo.to_scene(s_c)), visible=self.show_grid.value))
+        self._node(
+            "/anatomy/grid",
+            scene.add_grid(
+                "/anatomy/grid",
+                extent_mm,
+                extent_mm,
+                plane="xy",
+                cell_size=5.0,
+                section_size=10.0,
+                position=tuple(grid_at),
+                visible=self.show_grid.value,
+                shadow_opacity=0.0,
+            ),
+        )
+        self._node(
+            "/anatomy/axes",
+            scene.add_frame(
+                "/anatomy/axes",
+                axes_length=10.0,
+                axes_radius=0.25,
+                origin_radius=0.6,
+                position=tuple(geo.to_scene(s_c)),
+                visible=self.show_grid.value,
+            ),
+        )
         bar0 = grid_at + np.array([-extent_mm / 2 + 5, -extent_mm / 2 + 5, 0.0], np.float32)
         bar = np.array([[bar0, bar0 + np.array([10.0, 0, 0], np.float32)]])
-        self._node("/anatomy/scalebar", scene.add_line_segments(
-            "/anatomy/scalebar", bar, (20, 20, 20), thickness=4.0, thickness_units="screen",
-            visible=self.show_grid.value))
-        self._node("/anatomy/scalebar_label", scene.add_label(
-            "/anatomy/scalebar_label", "10 mm",
-            position=tuple(bar0 + np.array([0, -3.0, 0], np.float32)), font_screen_scale=0.7,
-            visible=self.show_grid.value))
+        self._node(
+            "/anatomy/scalebar",
+            scene.add_line_segments(
+                "/anatomy/scalebar",
+                bar,
+                (20, 20, 20),
+                thickness=4.0,
+                thickness_units="screen",
+                visible=self.show_grid.value,
+            ),
+        )
+        self._node(
+            "/anatomy/scalebar_label",
+            scene.add_label(
+                "/anatomy/scalebar_label",
+                "10 mm",
+                position=tuple(bar0 + np.array([0, -3.0, 0], np.float32)),
+                font_screen_scale=0.7,
+                visible=self.show_grid.value,
+            ),
+        )
         # path markers and gizmos
         self._node("/path/S", scene.add_icosphere("/path/S", radius=0.7, color=START_RGB, cast_shadow=False))
         self._node("/path/E", scene.add_icosphere("/path/E", radius=0.7, color=END_RGB, cast_shadow=False))
         for which in ("S", "E"):
             g = scene.add_transform_controls(
-                f"/path/gizmo_{which}", scale=7.0, disable_rotations=True, disable_sliders=True, depth_test=False,
-                opacity=0.85, visible=self.show_gizmos.value)
+                f"/path/gizmo_{which}",
+                scale=7.0,
+                disable_rotations=True,
+                disable_sliders=True,
+                depth_test=False,
+                opacity=0.85,
+                visible=self.show_gizmos.value,
+            )
             g.on_update(functools.partial(self._on_gizmo, which))
             self._node(f"/path/gizmo_{which}", g)
 
@@ -457,15 +540,33 @@ class Session:
                 origin[axis] = at
                 segs = trimesh.intersections.mesh_plane(trimesh.Trimesh(v, f, process=False), normal, origin)
                 if len(segs):
-                    self._node("/anatomy/section", scene.add_line_segments(
-                        "/anatomy/section", geo.to_scene(segs), CUT_RGB, thickness=2.5, thickness_units="screen"))
+                    self._node(
+                        "/anatomy/section",
+                        scene.add_line_segments(
+                            "/anatomy/section",
+                            geo.to_scene(segs),
+                            CUT_RGB,
+                            thickness=2.5,
+                            thickness_units="screen",
+                        ),
+                    )
             except Exception as exc:  # the clipped mesh is still drawn
                 log.info("section: %s", exc)
         if keep.any():
-            self._node("/anatomy/mesh", scene.add_mesh_simple(
-                "/anatomy/mesh", geo.to_scene(v), f[keep].astype(np.uint32), color=MESH_RGB,
-                opacity=float(self.opacity.value), side="double", cast_shadow=False, receive_shadow=False,
-                visible=self.show_mesh.value))
+            self._node(
+                "/anatomy/mesh",
+                scene.add_mesh_simple(
+                    "/anatomy/mesh",
+                    geo.to_scene(v),
+                    f[keep].astype(np.uint32),
+                    color=MESH_RGB,
+                    opacity=float(self.opacity.value),
+                    side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                    visible=self.show_mesh.value,
+                ),
+            )
 
     @_guarded
     def _on_mesh_display(self, event) -> None:
@@ -544,8 +645,10 @@ class Session:
                 cols[(mid >= a) & (mid <= b)] = geo.CLEAR_RED
         h = self.nodes.get("/path/line")
         if h is None:
-            self._node("/path/line", scene.add_line_segments("/path/line", seg, cols, thickness=4.0,
-                                                             thickness_units="screen"))
+            self._node(
+                "/path/line",
+                scene.add_line_segments("/path/line", seg, cols, thickness=4.0, thickness_units="screen"),
+            )
         else:
             h.points, h.colors = seg, cols
         self.nodes["/path/S"].position = tuple(s_mm)
@@ -557,10 +660,14 @@ class Session:
             out = self.api.clearance(anatomy, start, end)
         except Exception as exc:
             if not self.closed:
-                self.clearance_html.content = f"<small>clearance unavailable: {html.escape(api_message(exc))}</small>"
+                self.clearance_html.content = (
+                    f"<small>clearance unavailable: {html.escape(api_message(exc))}</small>"
+                )
             return
         with self.lock:
-            current = anatomy == self.anatomy and np.allclose(start, self.start) and np.allclose(end, self.end)
+            current = (
+                anatomy == self.anatomy and np.allclose(start, self.start) and np.allclose(end, self.end)
+            )
             if current:
                 self.clearance = out
         if self.closed:
@@ -568,7 +675,9 @@ class Session:
         self._draw_path(start, end, out)
         c = out.get("clearance_m")
         rgb = geo.clearance_colour(c)
-        word = "clear" if c is not None and c >= 0.5e-3 else ("tight" if c is not None and c >= 0 else "blocked")
+        word = (
+            "clear" if c is not None and c >= 0.5e-3 else ("tight" if c is not None and c >= 0 else "blocked")
+        )
         intervals = out.get("contact_intervals_m") or []
         where = ", ".join(f"{a * 1e3:.1f}-{b * 1e3:.1f}" for a, b in intervals[:4])
         self.clearance_html.content = (
@@ -595,15 +704,20 @@ class Session:
             hits.append((not p["inside"], raw if not p["inside"] else p["distance"], key, p))
         hits = [h for h in hits if h[0] is False or h[1] < 1.6]
         if not hits:
-            self.say("the click missed both ellipses: click on S (blue, nostril) or E (orange, target)", "info")
+            self.say(
+                "the click missed both ellipses: click on S (blue, nostril) or E (orange, target)", "info"
+            )
             return
         hits.sort(key=lambda h: (h[0], h[1]))
         _, _, key, p = hits[0]
         point = np.asarray(p["point"], float)
         if key == "nostril":
             info = self.set_path(point, self.end)
-            self.say(f"S picked: pitch {info['pitch_deg']:.1f} deg, yaw {info['yaw_deg']:.1f} deg, "
-                     f"offset {info['offset_mm']:.1f} mm", "ok")
+            self.say(
+                f"S picked: pitch {info['pitch_deg']:.1f} deg, yaw {info['yaw_deg']:.1f} deg, "
+                f"offset {info['offset_mm']:.1f} mm",
+                "ok",
+            )
         else:
             info = self.set_path(self.start, point)
             self.say(f"E picked: pitch {info['pitch_deg']:.1f} deg, yaw {info['yaw_deg']:.1f} deg", "ok")
@@ -661,8 +775,12 @@ class Session:
             if np.linalg.norm(d) < 1e-9:
                 raise InputError("Entry offset: this anatomy has no columella-ala direction")
             start = col + off * d / np.linalg.norm(d)
-            info = self.api.resolve_path(self.anatomy, start, pitch_deg=float(self.path.get("pitch_deg", 0.0)),
-                                         yaw_deg=float(self.path.get("yaw_deg", 0.0)))
+            info = self.api.resolve_path(
+                self.anatomy,
+                start,
+                pitch_deg=float(self.path.get("pitch_deg", 0.0)),
+                yaw_deg=float(self.path.get("yaw_deg", 0.0)),
+            )
         except (InputError, ApiError):
             self._restore_inputs()
             raise
@@ -743,18 +861,26 @@ class Session:
         def ok(job_id: str, job: dict) -> None:
             try:
                 done(job_id, job)
-                status.content = (f"<small style='color:#17803a'>{kind} {job_id[:8]} succeeded "
-                                  f"in {job.get('run_s') or 0:.1f} s</small>")
+                status.content = (
+                    f"<small style='color:#17803a'>{kind} {job_id[:8]} succeeded "
+                    f"in {job.get('run_s') or 0:.1f} s</small>"
+                )
             finally:
                 finish()
 
         def failed(message: str) -> None:
             finish()
-            status.content = f"<div style='color:#c01818;font-size:0.85em'>&#9888; {html.escape(message)}</div>"
+            status.content = (
+                f"<div style='color:#c01818;font-size:0.85em'>&#9888; {html.escape(message)}</div>"
+            )
             self.say(message, "error")
 
-        runner = JobRunner(self.app.make_client(long=True), kind, params,
-                           JobCallbacks(progress=progress, done=ok, failed=failed))
+        runner = JobRunner(
+            self.app.make_client(long=True),
+            kind,
+            params,
+            JobCallbacks(progress=progress, done=ok, failed=failed),
+        )
         self.jobs[kind] = runner
         runner.start()
 
@@ -774,8 +900,15 @@ class Session:
         params = {**self._engine(tl), "start": list(self.start), "end": list(self.end), "force": force}
         path = dict(self.path)
         self._pause()
-        self._start_job("simulate", params, self.sim_progress, self.sim_status, self.run_btn, self.sim_cancel,
-                        done=lambda job_id, job: self._show_simulation(job_id, path))
+        self._start_job(
+            "simulate",
+            params,
+            self.sim_progress,
+            self.sim_status,
+            self.run_btn,
+            self.sim_cancel,
+            done=lambda job_id, job: self._show_simulation(job_id, path),
+        )
         self.say(f"simulating at {force:g} N", "busy")
 
     def _show_simulation(self, job_id: str, path: dict | None = None) -> None:
@@ -783,15 +916,28 @@ class Session:
         trace = self.api.trace(job_id)
         nodes = np.asarray(trace["nodes"], float)
         contact = np.asarray(trace.get("contact_nodes", np.zeros(nodes.shape[:2], bool)), bool)
-        sim = Simulation(job_id, summary, trace, geo.to_scene(nodes), contact, geo.bending_strain(nodes),
-                         geo.curvature(nodes), path)
+        sim = Simulation(
+            job_id,
+            summary,
+            trace,
+            geo.to_scene(nodes),
+            contact,
+            geo.bending_strain(nodes),
+            geo.curvature(nodes),
+            path,
+        )
         if "sample_x" in trace and "node_sample_index" in trace and "contact" in trace:
             # the contact samples lie between the nodes: place them by their material coordinate
             xs = np.asarray(trace["sample_x"], float)
             xn = xs[np.asarray(trace["node_sample_index"], int)]
-            sim.samples_mm = geo.to_scene(np.stack(
-                [np.stack([np.interp(xs, xn, nodes[f, :, k]) for k in range(3)], axis=-1)
-                 for f in range(len(nodes))]))
+            sim.samples_mm = geo.to_scene(
+                np.stack(
+                    [
+                        np.stack([np.interp(xs, xn, nodes[f, :, k]) for k in range(3)], axis=-1)
+                        for f in range(len(nodes))
+                    ]
+                )
+            )
             sim.sample_contact = np.asarray(trace["contact"], bool)
         with self.lock:
             self.sim = sim
@@ -816,11 +962,19 @@ class Session:
         if self.energy_plot is None:
             with self.plots:
                 self.energy_plot = gui.add_uplot(
-                    (t, energy_uj), uplot_series("t (s)", ("strain energy (uJ)", "#2a7fbf")),
-                    title="strain energy vs time", scales={"x": {"time": False, "auto": True}}, aspect=1.8)
+                    (t, energy_uj),
+                    uplot_series("t (s)", ("strain energy (uJ)", "#2a7fbf")),
+                    title="strain energy vs time",
+                    scales={"x": {"time": False, "auto": True}},
+                    aspect=1.8,
+                )
                 self.force_plot = gui.add_uplot(
-                    (t, cforce), uplot_series("t (s)", ("contact force (N)", "#d62828")),
-                    title="contact force vs time", scales={"x": {"time": False, "auto": True}}, aspect=1.8)
+                    (t, cforce),
+                    uplot_series("t (s)", ("contact force (N)", "#d62828")),
+                    title="contact force vs time",
+                    scales={"x": {"time": False, "auto": True}},
+                    aspect=1.8,
+                )
         else:
             self.energy_plot.data = (t, energy_uj)
             self.force_plot.data = (t, cforce)
@@ -845,16 +999,34 @@ class Session:
         else:
             values, vmax = sim.strain[f], float(np.percentile(sim.strain, 99)) or 1e-6
         seg_cols = np.repeat(geo.colormap(0.5 * (values[1:] + values[:-1]), vmax)[:, None, :], 2, axis=1)
-        node_cols = np.where(sim.contact[f][:, None], np.array([230, 20, 20], np.uint8),
-                             np.array([60, 60, 60], np.uint8))
+        node_cols = np.where(
+            sim.contact[f][:, None], np.array([230, 20, 20], np.uint8), np.array([60, 60, 60], np.uint8)
+        )
         scene = self.client.scene
         with self.client.atomic():
             shaft, dots = self.nodes.get("/swab/shaft"), self.nodes.get("/swab/nodes")
             if shaft is None:
-                self._node("/swab/shaft", scene.add_line_segments(
-                    "/swab/shaft", geo.polyline_segments(pts), seg_cols, thickness=5.0, thickness_units="screen"))
-                self._node("/swab/nodes", scene.add_point_cloud(
-                    "/swab/nodes", pts, node_cols, point_size=0.8, point_shape="circle", point_shading="flat"))
+                self._node(
+                    "/swab/shaft",
+                    scene.add_line_segments(
+                        "/swab/shaft",
+                        geo.polyline_segments(pts),
+                        seg_cols,
+                        thickness=5.0,
+                        thickness_units="screen",
+                    ),
+                )
+                self._node(
+                    "/swab/nodes",
+                    scene.add_point_cloud(
+                        "/swab/nodes",
+                        pts,
+                        node_cols,
+                        point_size=0.8,
+                        point_shape="circle",
+                        point_shading="flat",
+                    ),
+                )
             else:
                 shaft.points, shaft.colors = geo.polyline_segments(pts), seg_cols
                 dots.points, dots.colors = pts, node_cols
@@ -863,9 +1035,17 @@ class Session:
                 cpts = sim.samples_mm[f][hit] if hit.any() else sim.samples_mm[f][:1]
                 contacts = self.nodes.get("/swab/contacts")
                 if contacts is None:
-                    contacts = self._node("/swab/contacts", scene.add_point_cloud(
-                        "/swab/contacts", cpts, (235, 20, 20), point_size=1.4, point_shape="circle",
-                        point_shading="flat"))
+                    contacts = self._node(
+                        "/swab/contacts",
+                        scene.add_point_cloud(
+                            "/swab/contacts",
+                            cpts,
+                            (235, 20, 20),
+                            point_size=1.4,
+                            point_shape="circle",
+                            point_shading="flat",
+                        ),
+                    )
                 else:
                     contacts.points = cpts
                 contacts.visible = bool(hit.any())
@@ -940,8 +1120,15 @@ class Session:
         self._opt_live = []
         self.opt_plot.visible = True
         self.opt_plot.data = (np.array([0.0, 1.0]), np.array([np.nan, np.nan]))
-        self._start_job("optimize", params, self.opt_progress, self.opt_status, self.opt_btn, self.opt_cancel,
-                        done=self._show_optimum)
+        self._start_job(
+            "optimize",
+            params,
+            self.opt_progress,
+            self.opt_status,
+            self.opt_btn,
+            self.opt_cancel,
+            done=self._show_optimum,
+        )
         self.say(f"optimising at {force:g} N", "busy")
 
     def _opt_progress_message(self, message: str) -> None:
@@ -969,14 +1156,28 @@ class Session:
             self.opt_plot.data = (k, np.log10(np.where(np.isfinite(best), best, np.nan)))
         scene = self.client.scene
         s_mm, e_mm = geo.to_scene(opt.start), geo.to_scene(opt.end)
-        self._node("/optimum/line", scene.add_line_segments(
-            "/optimum/line", np.array([[s_mm, e_mm]]), OPT_RGB, thickness=3.0, thickness_units="screen"))
-        self._node("/optimum/S", scene.add_icosphere("/optimum/S", radius=0.6, color=OPT_RGB, position=tuple(s_mm)))
-        self._node("/optimum/E", scene.add_icosphere("/optimum/E", radius=0.6, color=OPT_RGB, position=tuple(e_mm)))
+        self._node(
+            "/optimum/line",
+            scene.add_line_segments(
+                "/optimum/line", np.array([[s_mm, e_mm]]), OPT_RGB, thickness=3.0, thickness_units="screen"
+            ),
+        )
+        self._node(
+            "/optimum/S", scene.add_icosphere("/optimum/S", radius=0.6, color=OPT_RGB, position=tuple(s_mm))
+        )
+        self._node(
+            "/optimum/E", scene.add_icosphere("/optimum/E", radius=0.6, color=OPT_RGB, position=tuple(e_mm))
+        )
         label = f"optimum: pitch {s['pitch_deg']:.1f} deg, yaw {s['yaw_deg']:.1f} deg, offset {s['offset_mm']:.1f} mm"
-        self._node("/optimum/label", scene.add_label(
-            "/optimum/label", label, position=tuple(0.5 * (s_mm + e_mm) + np.array([0, 0, 4.0], np.float32)),
-            font_screen_scale=0.75))
+        self._node(
+            "/optimum/label",
+            scene.add_label(
+                "/optimum/label",
+                label,
+                position=tuple(0.5 * (s_mm + e_mm) + np.array([0, 0, 4.0], np.float32)),
+                font_screen_scale=0.75,
+            ),
+        )
         self.opt_summary.content = (
             "<table class='swabsim-optimum' style='font-size:0.85em'>"
             f"<tr><td>pitch</td><td><b>{s['pitch_deg']:.2f} deg</b></td></tr>"
@@ -987,8 +1188,11 @@ class Session:
             f"<tr><td>evaluations</td><td>{s.get('evaluations')}</td></tr></table>"
         )
         self.use_opt.visible = True
-        self.say(f"optimum found ({s.get('evaluations')} evaluations): pitch {s['pitch_deg']:.1f} deg, "
-                 f"yaw {s['yaw_deg']:.1f} deg", "ok")
+        self.say(
+            f"optimum found ({s.get('evaluations')} evaluations): pitch {s['pitch_deg']:.1f} deg, "
+            f"yaw {s['yaw_deg']:.1f} deg",
+            "ok",
+        )
 
     @_guarded
     def _on_use_optimum(self, _event) -> None:
@@ -1008,13 +1212,18 @@ class Session:
             "span_mm": checked("span_mm", "Translation span", self.pert_mm.value),
             "center": {"start": list(self.start), "end": list(self.end)},
         }
-        self._start_job("perturb", params, self.pert_progress, self.pert_status, self.pert_btn,
-                        done=self._show_perturb)
+        self._start_job(
+            "perturb", params, self.pert_progress, self.pert_status, self.pert_btn, done=self._show_perturb
+        )
 
     def _show_perturb(self, job_id: str, job: dict) -> None:
         s = self.api.result(job_id)
         arrays = self.api.arrays(job_id)
-        self.studies["perturb"] = {"job_id": job_id, "summary": s, "figures": job.get("result", {}).get("figures", [])}
+        self.studies["perturb"] = {
+            "job_id": job_id,
+            "summary": s,
+            "figures": job.get("result", {}).get("figures", []),
+        }
         for h in self.pert_panels:
             h.remove()
         self.pert_panels = []
@@ -1022,8 +1231,14 @@ class Session:
         with self.pert_folder:
             for mode, info in s["modes"].items():
                 if plotly_available():
-                    fig = contour_figure(mode, arrays[f"{mode}_x"], arrays[f"{mode}_y"], arrays[f"{mode}_objective"],
-                                         arrays[f"{mode}_reached"], info.get("unit", ""))
+                    fig = contour_figure(
+                        mode,
+                        arrays[f"{mode}_x"],
+                        arrays[f"{mode}_y"],
+                        arrays[f"{mode}_objective"],
+                        arrays[f"{mode}_reached"],
+                        info.get("unit", ""),
+                    )
                     self.pert_panels.append(gui.add_plotly(fig, aspect=1.3))
                 else:
                     self.pert_panels.append(self._png_panel(job_id, f"contour_{mode}"))
@@ -1044,12 +1259,17 @@ class Session:
             "force_min": 0.001,
             "force_max": 0.2,
         }
-        self._start_job("sweep", params, self.sweep_progress, self.sweep_status, self.sweep_btn,
-                        done=self._show_sweep)
+        self._start_job(
+            "sweep", params, self.sweep_progress, self.sweep_status, self.sweep_btn, done=self._show_sweep
+        )
 
     def _show_sweep(self, job_id: str, job: dict) -> None:
         s = self.api.result(job_id)
-        self.studies["sweep"] = {"job_id": job_id, "summary": s, "figures": job.get("result", {}).get("figures", [])}
+        self.studies["sweep"] = {
+            "job_id": job_id,
+            "summary": s,
+            "figures": job.get("result", {}).get("figures", []),
+        }
         for h in self.sweep_panels:
             h.remove()
         self.sweep_panels = []
@@ -1059,11 +1279,17 @@ class Session:
                 self.sweep_panels.append(gui.add_plotly(sweep_success_figure(s["bins"]), aspect=1.3))
                 self.sweep_panels.append(gui.add_plotly(sweep_force_box_figure(s["bins"]), aspect=1.3))
             else:
-                self.sweep_panels += [self._png_panel(job_id, "success_rate"), self._png_panel(job_id, "contact_force")]
-            self.sweep_panels.append(gui.add_html(
-                f"<small>overall success {s['success_rate'] * 100:.0f} % of {s['samples']}; plateau "
-                f"{(s.get('plateau_success_rate') or 0) * 100:.0f} %; 90 % of plateau at "
-                f"{s.get('force_at_90pct_plateau_N') or float('nan'):.3f} N</small>"))
+                self.sweep_panels += [
+                    self._png_panel(job_id, "success_rate"),
+                    self._png_panel(job_id, "contact_force"),
+                ]
+            self.sweep_panels.append(
+                gui.add_html(
+                    f"<small>overall success {s['success_rate'] * 100:.0f} % of {s['samples']}; plateau "
+                    f"{(s.get('plateau_success_rate') or 0) * 100:.0f} %; 90 % of plateau at "
+                    f"{s.get('force_at_90pct_plateau_N') or float('nan'):.3f} N</small>"
+                )
+            )
         self.say(f"sweep {job_id[:8]}: {s['samples']} insertions", "ok")
 
     @_guarded
@@ -1076,14 +1302,19 @@ class Session:
         }
         if self.opt is not None:
             params["optimized"] = [{"start": list(self.opt.start), "end": list(self.opt.end)}]
-        self._start_job("spans", params, self.spans_progress, self.spans_status, self.spans_btn,
-                        done=self._show_spans)
+        self._start_job(
+            "spans", params, self.spans_progress, self.spans_status, self.spans_btn, done=self._show_spans
+        )
 
     def _show_spans(self, job_id: str, job: dict) -> None:
         import trimesh
 
         s = self.api.result(job_id)
-        self.studies["spans"] = {"job_id": job_id, "summary": s, "figures": job.get("result", {}).get("figures", [])}
+        self.studies["spans"] = {
+            "job_id": job_id,
+            "summary": s,
+            "figures": job.get("result", {}).get("figures", []),
+        }
         self._remove("/spans")
         scene = self.client.scene
         drawn = []
@@ -1091,11 +1322,22 @@ class Session:
             if not span.get("file"):
                 continue
             m = trimesh.load(io.BytesIO(self.api.file(job_id, span["file"])), file_type="stl", force="mesh")
-            colour = tuple(int(span.get("color", "#888888").lstrip("#")[i:i + 2], 16) for i in (0, 2, 4))
+            colour = tuple(int(span.get("color", "#888888").lstrip("#")[i : i + 2], 16) for i in (0, 2, 4))
             name = f"/spans/{span['name']}"
-            self._node(name, scene.add_mesh_simple(
-                name, geo.to_scene(m.vertices), np.asarray(m.faces, np.uint32), color=colour, opacity=0.3,
-                side="double", cast_shadow=False, receive_shadow=False, visible=self.show_spans.value))
+            self._node(
+                name,
+                scene.add_mesh_simple(
+                    name,
+                    geo.to_scene(m.vertices),
+                    np.asarray(m.faces, np.uint32),
+                    color=colour,
+                    opacity=0.3,
+                    side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                    visible=self.show_spans.value,
+                ),
+            )
             drawn.append(f"{span['name']} ({span['lines']} lines)")
         text = ", ".join(drawn) if drawn else "no successful insertions below the bounds: no hull"
         self.spans_status.content = f"<small>hulls: {html.escape(text)}</small>"
@@ -1120,10 +1362,21 @@ class Session:
         files: list[tuple[str, bytes]] = []
         if self.sim is not None:
             tr = self.sim.trace
-            files.append(("simulation_history.png", time_history_png(
-                tr["t"], tr["energy"], tr["contact_force"], f"{self.anatomy}, {self.sim.summary['force_N']:g} N")))
+            files.append(
+                (
+                    "simulation_history.png",
+                    time_history_png(
+                        tr["t"],
+                        tr["energy"],
+                        tr["contact_force"],
+                        f"{self.anatomy}, {self.sim.summary['force_N']:g} N",
+                    ),
+                )
+            )
         if self.opt is not None:
-            files.append(("optimize_history.png", objective_history_png(self.opt.objective, "objective history")))
+            files.append(
+                ("optimize_history.png", objective_history_png(self.opt.objective, "objective history"))
+            )
         for kind, st in self.studies.items():
             for name in st.get("figures", []):
                 files.append((f"{kind}_{name}.png", self.api.figure(st["job_id"], name)))
@@ -1142,8 +1395,10 @@ class Session:
         speed = float(self.speed.value.rstrip("x"))
         data = playback_recording(self.meta, sim.trace, self.mesh, speed=speed)
         self._download("swabsim_playback.viser", data)
-        self.exp_status.content = (f"<small>swabsim_playback.viser ({len(data):,} bytes; play it with "
-                                   "viser's static viewer, see docs/viewer.md)</small>")
+        self.exp_status.content = (
+            f"<small>swabsim_playback.viser ({len(data):,} bytes; play it with "
+            "viser's static viewer, see docs/viewer.md)</small>"
+        )
 
     # --------------------------------------------------------------------------------- helpers
     def _clear_results(self) -> None:

@@ -85,7 +85,9 @@ def parse_vec3_mm(label: str, text: str, bound_mm: float = 1000.0) -> tuple[floa
     return (out[0] / 1e3, out[1] / 1e3, out[2] / 1e3)
 
 
-def parse_list(label: str, text: str, low: float, high: float, unit: str = "", max_items: int = 8) -> list[float]:
+def parse_list(
+    label: str, text: str, low: float, high: float, unit: str = "", max_items: int = 8
+) -> list[float]:
     """A comma-separated list of numbers, each in [low, high]."""
     parts = [p for p in _SPLIT.split(str(text).strip()) if p]
     if not parts:

@@ -135,9 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
     p.add_argument("--anatomy", default="phantom", help="anatomy shown first (default phantom)")
     args = p.parse_args(argv)
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s %(message)s")
-    app = ViewerApp(args.api, host=args.host, port=args.port, token=settings.api_token,
-                    default_anatomy=args.anatomy, verbose=False)
+    logging.basicConfig(
+        level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s %(message)s"
+    )
+    app = ViewerApp(
+        args.api,
+        host=args.host,
+        port=args.port,
+        token=settings.api_token,
+        default_anatomy=args.anatomy,
+        verbose=False,
+    )
     log.info("swabsim viewer on %s (API %s)", app.url, args.api)
     stop = threading.Event()
 

@@ -68,6 +68,7 @@ def test_airway_is_one_watertight_piece(narrow_mesh):
 
 def test_turbinate_lower_edge_and_common_meatus(narrow_mesh):
     v, f = narrow_mesh
+
     def edge(x):
         """The lowest height at which the turbinate splits the modelled side's air in two."""
         return next(

@@ -1,6 +1,6 @@
 """Slice figures of the real CBCT case with the estimated and the hand-checked landmarks.
 
-    .venv/bin/python tests/anatomy_real/make_figures.py   ->  docs/figures/real_*.png
+.venv/bin/python tests/anatomy_real/make_figures.py   ->  docs/figures/real_*.png
 """
 
 from __future__ import annotations
@@ -26,7 +26,16 @@ def main() -> None:
     vol = load_volume(REAL)
     raw = mask_of(vol, 1)
     ax = anatomical_axes(vol)
-    axes = {"lr": 0, "ap": 1, "si": 2, "tip": 50, "ap_sign": 1, "sp": 0.5, "lr_sign": ax["lr_sign"], "si_sign": 1}
+    axes = {
+        "lr": 0,
+        "ap": 1,
+        "si": 2,
+        "tip": 50,
+        "ap_sign": 1,
+        "sp": 0.5,
+        "lr_sign": ax["lr_sign"],
+        "si_sign": 1,
+    }
     mask, sides, leaks = close_septal_leaks(raw, axes)
     marks, rep = volume_landmarks(mask, vol, axes, sides=sides, choana_mm=leaks["choanae_behind_tip_mm"])
     hand = json.loads((Path(__file__).with_name("hand_landmarks.json")).read_text())
@@ -44,14 +53,22 @@ def main() -> None:
     # 1. nostrils, axial
     fig, a = plt.subplots(1, 1, figsize=(6, 5))
     k = 137
-    show(a, mask[140:220, 50:110, k], closed[140:220, 50:110, k], [140, 220, 50, 110], f"axial k = {k}: the openings under the vestibules (i: right -> left, j: front -> back)")
+    show(
+        a,
+        mask[140:220, 50:110, k],
+        closed[140:220, 50:110, k],
+        [140, 220, 50, 110],
+        f"axial k = {k}: the openings under the vestibules (i: right -> left, j: front -> back)",
+    )
     t = np.linspace(0, 2 * np.pi, 60)
     openings = rep["nostril_openings"]
     for key, hk in (("right", "nostril_right"), ("left", "nostril_left")):
         e = openings[key]
         c = ijk(e["center"])
-        pts = c + np.outer(np.cos(t), np.asarray(e["axes"][0]) * e["semi_axes"][0] / 0.5) + np.outer(
-            np.sin(t), np.asarray(e["axes"][1]) * e["semi_axes"][1] / 0.5
+        pts = (
+            c
+            + np.outer(np.cos(t), np.asarray(e["axes"][0]) * e["semi_axes"][0] / 0.5)
+            + np.outer(np.sin(t), np.asarray(e["axes"][1]) * e["semi_axes"][1] / 0.5)
         )
         a.plot(pts[:, 0], pts[:, 1], "c-", lw=1.2)
         a.plot(c[0], c[1], "c+", ms=10, label=f"estimated {key} opening")
@@ -68,8 +85,13 @@ def main() -> None:
     coef = rep["septum_midplane_vox"]
     fig, axs = plt.subplots(1, 4, figsize=(16, 5))
     for a, j in zip(axs, (56, 80, 90, 125), strict=True):
-        show(a, mask[140:230, j, 130:240], closed[140:230, j, 130:240], [140, 230, 130, 240],
-             f"coronal j = {j} ({(j - 50) * 0.5:.0f} mm behind the tip); red: closed")
+        show(
+            a,
+            mask[140:230, j, 130:240],
+            closed[140:230, j, 130:240],
+            [140, 230, 130, 240],
+            f"coronal j = {j} ({(j - 50) * 0.5:.0f} mm behind the tip); red: closed",
+        )
         kk = np.arange(130, 240)
         a.plot(coef[0] + coef[1] * j + coef[2] * kk, kk, "c-", lw=1, label="estimated septum plane")
         for g in hand["septum_gap_centres"]["ijk"]:
@@ -83,12 +105,19 @@ def main() -> None:
     # 3. floor, palate, target, sagittal
     i = 172
     fig, a = plt.subplots(1, 1, figsize=(9, 6))
-    show(a, mask[i, 40:250, 20:240], closed[i, 40:250, 20:240], [40, 250, 20, 240],
-         f"sagittal i = {i} (right passage; j: front -> back, k: up)")
+    show(
+        a,
+        mask[i, 40:250, 20:240],
+        closed[i, 40:250, 20:240],
+        [40, 250, 20, 240],
+        f"sagittal i = {i} (right passage; j: front -> back, k: up)",
+    )
     fl = rep["floor"]
     jj = np.arange(50, 250)
     d = (jj - 50) * 0.5
-    a.plot(jj, (fl["intercept_mm"] + fl["slope"] * d) / 0.5, "c-", lw=1, label="estimated floor (palate line)")
+    a.plot(
+        jj, (fl["intercept_mm"] + fl["slope"] * d) / 0.5, "c-", lw=1, label="estimated floor (palate line)"
+    )
     fp = np.array(hand["floor_points"]["ijk"])
     a.plot(fp[:, 1], fp[:, 2], "yx", ms=7, mew=2, label="hand floor points")
     tc = ijk(marks["target"]["center"])
@@ -100,7 +129,13 @@ def main() -> None:
     c = ijk(marks["nostril"]["center"])
     a.plot(c[1], c[2], "c+", ms=12, mew=2, label="nostril ellipse centre (top of the vestibule)")
     a0 = np.asarray(marks["nostril"]["axes"][0]) * marks["nostril"]["semi_axes"][0] / 0.5
-    a.plot([c[1] - a0[1], c[1] + a0[1]], [c[2] - a0[2], c[2] + a0[2]], "c-", lw=2, label="its section (long axis)")
+    a.plot(
+        [c[1] - a0[1], c[1] + a0[1]],
+        [c[2] - a0[2], c[2] + a0[2]],
+        "c-",
+        lw=2,
+        label="its section (long axis)",
+    )
     oc = ijk(openings["right"]["center"])
     a.plot(oc[1], oc[2], "g+", ms=12, mew=2, label="the opening under the vestibule")
     a.legend(fontsize=7, loc="lower left")
@@ -113,10 +148,17 @@ def main() -> None:
     c = ijk(e["center"])
     j = int(round(c[1]))
     fig, a = plt.subplots(1, 1, figsize=(6, 6))
-    show(a, mask[140:215, j, 120:190], closed[140:215, j, 120:190], [140, 215, 120, 190],
-         f"coronal j = {j} ({(j - 50) * 0.5:.1f} mm behind the tip): the nostril ellipse")
-    pts = c + np.outer(np.cos(t), np.asarray(e["axes"][0]) * e["semi_axes"][0] / 0.5) + np.outer(
-        np.sin(t), np.asarray(e["axes"][1]) * e["semi_axes"][1] / 0.5
+    show(
+        a,
+        mask[140:215, j, 120:190],
+        closed[140:215, j, 120:190],
+        [140, 215, 120, 190],
+        f"coronal j = {j} ({(j - 50) * 0.5:.1f} mm behind the tip): the nostril ellipse",
+    )
+    pts = (
+        c
+        + np.outer(np.cos(t), np.asarray(e["axes"][0]) * e["semi_axes"][0] / 0.5)
+        + np.outer(np.sin(t), np.asarray(e["axes"][1]) * e["semi_axes"][1] / 0.5)
     )
     a.plot(pts[:, 0], pts[:, 2], "c-", lw=1.5, label="nostril ellipse (right)")
     a.plot(c[0], c[2], "c+", ms=12, mew=2)

@@ -63,7 +63,16 @@ def test_sides_are_separated_in_front_of_the_choanae(real_path):
     vol = load_volume(real_path)
     mask = mask_of(vol, 1)
     ax = anatomical_axes(vol)
-    axes = {"lr": 0, "ap": 1, "si": 2, "tip": 50, "ap_sign": 1, "sp": 0.5, "lr_sign": ax["lr_sign"], "si_sign": 1}
+    axes = {
+        "lr": 0,
+        "ap": 1,
+        "si": 2,
+        "tip": 50,
+        "ap_sign": 1,
+        "sp": 0.5,
+        "lr_sign": ax["lr_sign"],
+        "si_sign": 1,
+    }
     before = ndimage.label(mask[:, : 50 + 2 * 55, :], structure=np.ones((3, 3, 3)))[1]
     out, sides, rep = close_septal_leaks(mask, axes)
     wall = int(50 + 2 * rep["septum_wall_to_mm"]) - 1
@@ -81,9 +90,15 @@ def test_landmarks_match_the_hand_checked_set(real_import):
     # the openings on the underside of the vestibules (the insertion ellipses are the coronal sections
     # at the top of the vestibules: test_real_insertion.py)
     openings = meta["source"]["volume"]["landmarks"]["nostril_openings"]
-    errs["nostril_right_mm"] = np.linalg.norm(np.asarray(openings["right"]["center"]) - lps(hand["nostril_right"]["ijk"]))
-    errs["nostril_left_mm"] = np.linalg.norm(np.asarray(openings["left"]["center"]) - lps(hand["nostril_left"]["ijk"]))
-    errs["target_mm"] = np.linalg.norm(_to_lps(meta, meta["target"]["center"]) - lps(hand["target_right"]["ijk"]))
+    errs["nostril_right_mm"] = np.linalg.norm(
+        np.asarray(openings["right"]["center"]) - lps(hand["nostril_right"]["ijk"])
+    )
+    errs["nostril_left_mm"] = np.linalg.norm(
+        np.asarray(openings["left"]["center"]) - lps(hand["nostril_left"]["ijk"])
+    )
+    errs["target_mm"] = np.linalg.norm(
+        _to_lps(meta, meta["target"]["center"]) - lps(hand["target_right"]["ijk"])
+    )
     # septum plane: hand gap centres fitted by i = a + b j + c k
     g = np.array(hand["septum_gap_centres"]["ijk"], float)
     coef, *_ = np.linalg.lstsq(np.c_[np.ones(len(g)), g[:, 1], g[:, 2]], g[:, 0], rcond=None)
@@ -193,9 +208,17 @@ def test_nrrd_lps_and_ras_and_nifti_agree(tmp_path):
     a = _box()
     a[6, 7, 8] = 2
     _nifti(tmp_path / "a.nii", a)
-    lps = {"space": "left-posterior-superior", "space directions": np.diag([0.5, 0.5, 0.5]), "space origin": np.zeros(3)}
+    lps = {
+        "space": "left-posterior-superior",
+        "space directions": np.diag([0.5, 0.5, 0.5]),
+        "space origin": np.zeros(3),
+    }
     nrrd.write(str(tmp_path / "lps.nrrd"), a, lps)
-    ras = {"space": "right-anterior-superior", "space directions": np.diag([-0.5, -0.5, 0.5]), "space origin": np.zeros(3)}
+    ras = {
+        "space": "right-anterior-superior",
+        "space directions": np.diag([-0.5, -0.5, 0.5]),
+        "space origin": np.zeros(3),
+    }
     nrrd.write(str(tmp_path / "ras.nrrd"), a, ras)
     pts = []
     for name in ("a.nii", "lps.nrrd", "ras.nrrd"):
@@ -213,7 +236,9 @@ def test_left_side_landmarks(real_path):
     s = read_volume(real_path, side="left")
     m = s.source["landmarks"]
     opening = s.source["volume"]["landmarks"]["nostril_openings"]["left"]
-    assert np.linalg.norm(np.asarray(opening["center"]) - 0.5 * np.asarray(right["nostril_left"]["ijk"])) <= 3.0
+    assert (
+        np.linalg.norm(np.asarray(opening["center"]) - 0.5 * np.asarray(right["nostril_left"]["ijk"])) <= 3.0
+    )
     # the left insertion ellipse: the coronal section at the top of the left vestibule, facing back
     assert m["nostril"]["normal"][1] > 0.99  # posterior (+P)
     assert m["nostril"]["center"][0] > m["septum_plane"]["point"][0]  # on the patient's left (+L)
@@ -228,7 +253,19 @@ def test_cli_label_flag_refuses_an_absent_label(tmp_path):
 
     p = _nifti(tmp_path / "box.nii.gz", _box())
     r = subprocess.run(
-        [sys.executable, "-m", "swabsim", "anatomy", "import", str(p), "--name", "cli_bad", "--label", "7", "--no-fields"],
+        [
+            sys.executable,
+            "-m",
+            "swabsim",
+            "anatomy",
+            "import",
+            str(p),
+            "--name",
+            "cli_bad",
+            "--label",
+            "7",
+            "--no-fields",
+        ],
         capture_output=True,
         text=True,
         timeout=120,

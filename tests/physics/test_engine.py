@@ -72,7 +72,7 @@ def test_own_product_fallback_is_batch_independent(tube, monkeypatch):
     f = np.full(5, 0.1)
     rb = eng.run(s, e, f, field, target, time_limit=1.0)
     for i in range(5):
-        r = eng.run(s[i:i + 1], e[i:i + 1], f[i:i + 1], field, target, time_limit=1.0)
+        r = eng.run(s[i : i + 1], e[i : i + 1], f[i : i + 1], field, target, time_limit=1.0)
         assert r.steps[0] == rb.steps[i] and r.objective[0] == rb.objective[i]
     # and it agrees with the BLAS chunk path to rounding
     monkeypatch.setattr(mod, "_product_mode", lambda PhiT: PRODUCT_FIXED)
@@ -85,8 +85,9 @@ def test_paper_explicit_scheme_blows_up_where_implicit_is_stable(tube):
     a, field, target = tube
     s, e = _lines(a, 16, seed=2)
     f = np.full(16, 0.08)
-    explicit = simulate_batch(s, e, f, field=field, target=target, time_limit=1.5,
-                              contact=ContactParams(scheme="explicit"))
+    explicit = simulate_batch(
+        s, e, f, field=field, target=target, time_limit=1.5, contact=ContactParams(scheme="explicit")
+    )
     implicit = simulate_batch(s, e, f, field=field, target=target, time_limit=1.5)
     assert explicit.diverged.any()
     assert not implicit.diverged.any()
@@ -103,8 +104,14 @@ def test_unreached_insertion_gets_penalty_and_statistics(tube):
 
 def test_objective_is_time_averaged_strain_energy(tube):
     a, field, target = tube
-    r = simulate(a.nostril.center, np.asarray(a.target_ellipse.center) + [0, 0, -0.002], 0.08, field=field,
-                 target=target, trace_every=0.001)
+    r = simulate(
+        a.nostril.center,
+        np.asarray(a.target_ellipse.center) + [0, 0, -0.002],
+        0.08,
+        field=field,
+        target=target,
+        trace_every=0.001,
+    )
     assert r.reached
     # the trace samples U every step: its mean over the insertion is the objective (Algorithm 1)
     assert np.mean(r.trace.energy) == pytest.approx(r.objective, rel=1e-9)
@@ -164,9 +171,14 @@ def test_strain_energy_matches_quadratic_form():
         assert U[i] == pytest.approx(0.5 * k @ m.K_kappa @ k, rel=1e-12)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(nodes=4), "nodes"), (dict(length=-1.0), "length"), (dict(radius=float("nan")), "radius"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(nodes=4), "nodes"),
+        (dict(length=-1.0), "length"),
+        (dict(radius=float("nan")), "radius"),
+    ],
+)
 def test_bad_swab_parameters_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=f"^{field}:"):
         SwabParams(**kwargs)
@@ -222,8 +234,16 @@ def test_stiff_tissue_stable_over_a_wide_spread_of_angles(dt):
         starts = np.repeat(start[None], len(ends), axis=0)
         for fa in (0.08, 0.5):
             for lam in (6283.0, 1e5):
-                r = simulate_batch(starts, ends, np.full(len(ends), fa), field=field, target=tgt, dt=dt,
-                                   contact=ContactParams(stiffness=lam), time_limit=1.0)
+                r = simulate_batch(
+                    starts,
+                    ends,
+                    np.full(len(ends), fa),
+                    field=field,
+                    target=tgt,
+                    dt=dt,
+                    contact=ContactParams(stiffness=lam),
+                    time_limit=1.0,
+                )
                 assert not r.diverged.any()
                 assert (r.contact_steps > 0).sum() >= len(ends) - 2
                 worst = max(worst, float(np.max(r.max_strain_energy_J)))
@@ -329,10 +349,23 @@ def test_swab_jammed_in_a_slit_narrower_than_itself_stays_calm(angle_deg, dt):
     end = [0.1 * np.cos(t), 0.1 * np.sin(t), 0.0]
     runs = {}
     for bk in (0.0, SwabParams().stiffness_damping):
-        r = simulate([0.002, 0, 0], end, 0.08, field=_Slit(1.9e-3), target=None, dt=dt, time_limit=3.0,
-                     trace_every=0.01, swab=SwabParams(stiffness_damping=bk))
+        r = simulate(
+            [0.002, 0, 0],
+            end,
+            0.08,
+            field=_Slit(1.9e-3),
+            target=None,
+            dt=dt,
+            time_limit=3.0,
+            trace_every=0.01,
+            swab=SwabParams(stiffness_damping=bk),
+        )
         base = r.trace.nodes[:, 0, 0] - r.trace.nodes[0, 0, 0]
-        runs[bk] = (r.max_strain_energy_J, (np.maximum.accumulate(base) - base).max(), r.contact_steps / r.steps)
+        runs[bk] = (
+            r.max_strain_energy_J,
+            (np.maximum.accumulate(base) - base).max(),
+            r.contact_steps / r.steps,
+        )
     U, back, in_contact = runs[SwabParams().stiffness_damping]
     assert in_contact > 0.9  # jammed: in contact the whole time
     assert U < 3e-5 and back < 0.5e-3, runs
@@ -347,15 +380,25 @@ def test_warmup_command_compiles_every_engine_path():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-c", "import sys; from swabsim.cli import main; sys.exit(main())",
-                          "warmup"], capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", "import sys; from swabsim.cli import main; sys.exit(main())", "warmup"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0 and "engine kernels ready" in out.stdout, out.stderr
-    code = ("import numpy as np; from swabsim.physics import simulate; from swabsim.physics.verify import "
-            "_bent_tube_case; from swabsim.physics import _kernels as K; f, t, _ = _bent_tube_case(); "
-            "simulate(np.zeros(3), [0.07, 0, 0.01], 0.1, field=f, target=t, time_limit=0.02); "
-            "st = K.run_steps.stats; print(sum(st.cache_hits.values()), sum(st.cache_misses.values()))")
-    hits, misses = map(int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                           timeout=600, check=True).stdout.split()[-2:])
+    code = (
+        "import numpy as np; from swabsim.physics import simulate; from swabsim.physics.verify import "
+        "_bent_tube_case; from swabsim.physics import _kernels as K; f, t, _ = _bent_tube_case(); "
+        "simulate(np.zeros(3), [0.07, 0, 0.01], 0.1, field=f, target=t, time_limit=0.02); "
+        "st = K.run_steps.stats; print(sum(st.cache_hits.values()), sum(st.cache_misses.values()))"
+    )
+    hits, misses = map(
+        int,
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True
+        ).stdout.split()[-2:],
+    )
     assert hits >= 1 and misses == 0, (hits, misses)  # loaded from the cache, not compiled
 
 
@@ -365,8 +408,15 @@ def test_sphere_squeezed_in_a_slit_is_pushed_by_both_walls():
     force magnitude is large (measured 0.80 N over the two spheres in contact) while the net
     transverse force nearly cancels (measured 0.025 N). With the nearer wall alone the tip's force
     would be one-sided: net ~ total."""
-    r = simulate([0.004, 2e-5, 0.0], [0.1, 2e-5, 0.0], 0.01, field=_Slit(1.9e-3), target=None, time_limit=0.3,
-                 trace_every=0.001)
+    r = simulate(
+        [0.004, 2e-5, 0.0],
+        [0.1, 2e-5, 0.0],
+        0.01,
+        field=_Slit(1.9e-3),
+        target=None,
+        time_limit=0.3,
+        trace_every=0.001,
+    )
     tr = r.trace
     total = tr.contact_force[-1]
     net = abs(tr.forces[-1, :, 1].sum())

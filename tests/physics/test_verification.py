@@ -66,7 +66,9 @@ def test_wall_push_comes_to_rest_with_normal_force_f_a():
     rows = verify.wall_push(0.08)
     assert abs(rows[0]["model"] - 1.0) < 1e-2, rows[0]
     assert rows[1]["passed"], rows[1]
-    assert rows[2]["model"] < 1e-6 * 0.08, rows[2]  # at rest: the force does not oscillate (measured 4.5e-14 N)
+    assert rows[2]["model"] < 1e-6 * 0.08, rows[
+        2
+    ]  # at rest: the force does not oscillate (measured 4.5e-14 N)
 
 
 def test_stable_over_lambda_and_dt_in_bent_tube():

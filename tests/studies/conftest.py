@@ -27,8 +27,14 @@ def pytest_collection_modifyitems(config, items):
 def dask_client():
     from distributed import Client, LocalCluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           host="127.0.0.1", scheduler_kwargs={"dashboard": False})
+    cluster = LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        host="127.0.0.1",
+        scheduler_kwargs={"dashboard": False},
+    )
     client = Client(cluster)
     yield client
     client.close()

@@ -19,14 +19,35 @@ def _run(capsys, *argv):
 
 
 def test_sweep_json_and_out_folder(capsys, tmp_path):
-    rc, out, err = _run(capsys, "sweep", *FAST_ARGS, "--samples", "24", "--bins", "3", "--seed", "7",
-                        "--workers", "0", "--json", "--out", str(tmp_path))
+    rc, out, err = _run(
+        capsys,
+        "sweep",
+        *FAST_ARGS,
+        "--samples",
+        "24",
+        "--bins",
+        "3",
+        "--seed",
+        "7",
+        "--workers",
+        "0",
+        "--json",
+        "--out",
+        str(tmp_path),
+    )
     assert rc == 0, err
     doc = json.loads(out)
     assert len(doc["bins"]) == 3 and sum(b["n"] for b in doc["bins"]) == 24
     for b in doc["bins"]:
-        assert set(b) >= {"force_min_N", "force_max_N", "n", "success_rate", "ci_low", "ci_high",
-                          "contact_force_quartiles_N"}
+        assert set(b) >= {
+            "force_min_N",
+            "force_max_N",
+            "n",
+            "success_rate",
+            "ci_low",
+            "ci_high",
+            "contact_force_quartiles_N",
+        }
     prov = doc["provenance"]
     assert prov["seed"] == 7 and prov["params"]["samples"] == 24 and prov["anatomy"] == "bent_tube"
     assert len(prov["anatomy_sha256"]) == 64 and prov["anatomy_hash_source"] == "metadata"
@@ -40,26 +61,71 @@ def test_sweep_json_and_out_folder(capsys, tmp_path):
 
 def test_optimize_json_keys_then_perturb_and_spans_from_it(capsys, tmp_path):
     opt_dir = tmp_path / "opt"
-    rc, out, err = _run(capsys, "optimize", *FAST_ARGS, "--force", "0.08", "--max-evaluations", "12",
-                        "--workers", "0", "--json", "--out", str(opt_dir))
+    rc, out, err = _run(
+        capsys,
+        "optimize",
+        *FAST_ARGS,
+        "--force",
+        "0.08",
+        "--max-evaluations",
+        "12",
+        "--workers",
+        "0",
+        "--json",
+        "--out",
+        str(opt_dir),
+    )
     assert rc == 0, err
     doc = json.loads(out)
-    for key in ("reached", "objective", "mean_strain_energy_J", "start", "end", "pitch_deg", "yaw_deg",
-                "offset_mm", "evaluations"):
+    for key in (
+        "reached",
+        "objective",
+        "mean_strain_energy_J",
+        "start",
+        "end",
+        "pitch_deg",
+        "yaw_deg",
+        "offset_mm",
+        "evaluations",
+    ):
         assert key in doc
     assert doc["evaluations"] == len(np.load(opt_dir / "arrays.npz")["history_objective"])
     assert (opt_dir / "figures" / "history.png").exists()
 
-    rc, out, err = _run(capsys, "perturb", *FAST_ARGS, "--center-from", str(opt_dir / "summary.json"),
-                        "--grid", "3", "--modes", "rotate_start", "--workers", "0", "--json")
+    rc, out, err = _run(
+        capsys,
+        "perturb",
+        *FAST_ARGS,
+        "--center-from",
+        str(opt_dir / "summary.json"),
+        "--grid",
+        "3",
+        "--modes",
+        "rotate_start",
+        "--workers",
+        "0",
+        "--json",
+    )
     assert rc == 0, err
     pdoc = json.loads(out)
     assert pdoc["center"]["start"] == pytest.approx(doc["start"])
     assert pdoc["modes"]["rotate_start"]["grid"] == [3, 3]
 
-    rc, out, err = _run(capsys, "spans", *FAST_ARGS, "--samples", "16", "--thresholds", "0.2",
-                        "--optimized", str(opt_dir / "summary.json"), "--workers", "0", "--out",
-                        str(tmp_path / "spans"))
+    rc, out, err = _run(
+        capsys,
+        "spans",
+        *FAST_ARGS,
+        "--samples",
+        "16",
+        "--thresholds",
+        "0.2",
+        "--optimized",
+        str(opt_dir / "summary.json"),
+        "--workers",
+        "0",
+        "--out",
+        str(tmp_path / "spans"),
+    )
     assert rc == 0, err
     assert "span_optimized" in out
     assert (tmp_path / "spans" / "files" / "spans.glb").exists()
@@ -67,22 +133,39 @@ def test_optimize_json_keys_then_perturb_and_spans_from_it(capsys, tmp_path):
 
 
 def test_clinical_start_pitch_yaw_as_initial_path(capsys):
-    rc, out, err = _run(capsys, "optimize", *FAST_ARGS, "--start", "0,0,0", "--pitch", "7.5", "--yaw", "0",
-                        "--max-evaluations", "10", "--workers", "0", "--json")
+    rc, out, err = _run(
+        capsys,
+        "optimize",
+        *FAST_ARGS,
+        "--start",
+        "0,0,0",
+        "--pitch",
+        "7.5",
+        "--yaw",
+        "0",
+        "--max-evaluations",
+        "10",
+        "--workers",
+        "0",
+        "--json",
+    )
     assert rc == 0, err
     assert json.loads(out)["runs"][0]["x0"][:2] == pytest.approx([0.0, 0.0], abs=1e-12)
 
 
-@pytest.mark.parametrize("argv,field", [
-    (["sweep", "--samples", "0"], "samples"),
-    (["sweep", "--force-min", "0.1", "--force-max", "0.05"], "force_max"),
-    (["optimize", "--start", "1,2"], "start"),
-    (["optimize", "--end", "0,0,0.08"], "--start"),
-    (["optimize", "--starts", "1000"], "starts"),
-    (["perturb", "--modes", "twist"], "modes"),
-    (["spans", "--thresholds", "a,b"], "thresholds"),
-    (["optimize", "--start", "0,0.01,0", "--end", "0.0797,0,0.0105", "--max-evaluations", "10"], "start"),
-])
+@pytest.mark.parametrize(
+    "argv,field",
+    [
+        (["sweep", "--samples", "0"], "samples"),
+        (["sweep", "--force-min", "0.1", "--force-max", "0.05"], "force_max"),
+        (["optimize", "--start", "1,2"], "start"),
+        (["optimize", "--end", "0,0,0.08"], "--start"),
+        (["optimize", "--starts", "1000"], "starts"),
+        (["perturb", "--modes", "twist"], "modes"),
+        (["spans", "--thresholds", "a,b"], "thresholds"),
+        (["optimize", "--start", "0,0.01,0", "--end", "0.0797,0,0.0105", "--max-evaluations", "10"], "start"),
+    ],
+)
 def test_bad_input_exits_2_naming_the_field(capsys, argv, field):
     rc, out, err = _run(capsys, argv[0], *FAST_ARGS, "--workers", "0", *argv[1:])
     assert rc == 2
@@ -90,25 +173,52 @@ def test_bad_input_exits_2_naming_the_field(capsys, argv, field):
 
 
 def test_sweep_on_a_local_cluster(capsys):
-    rc, out, err = _run(capsys, "sweep", *FAST_ARGS, "--samples", "16", "--bins", "2", "--workers", "2", "--json")
+    rc, out, err = _run(
+        capsys, "sweep", *FAST_ARGS, "--samples", "16", "--bins", "2", "--workers", "2", "--json"
+    )
     assert rc == 0, err
     local = json.loads(out)
-    rc, out, err = _run(capsys, "sweep", *FAST_ARGS, "--samples", "16", "--bins", "2", "--workers", "0", "--json")
+    rc, out, err = _run(
+        capsys, "sweep", *FAST_ARGS, "--samples", "16", "--bins", "2", "--workers", "0", "--json"
+    )
     assert [b["successes"] for b in json.loads(out)["bins"]] == [b["successes"] for b in local["bins"]]
 
 
 def test_spans_from_a_sweep_folder_reuses_its_lines(capsys, tmp_path):
-    rc, out, err = _run(capsys, "sweep", *FAST_ARGS, "--samples", "20", "--bins", "2", "--seed", "3",
-                        "--workers", "0", "--out", str(tmp_path / "sw"))
+    rc, out, err = _run(
+        capsys,
+        "sweep",
+        *FAST_ARGS,
+        "--samples",
+        "20",
+        "--bins",
+        "2",
+        "--seed",
+        "3",
+        "--workers",
+        "0",
+        "--out",
+        str(tmp_path / "sw"),
+    )
     assert rc == 0, err
     arrays = np.load(tmp_path / "sw" / "arrays.npz")
-    rc, out, err = _run(capsys, "spans", "--from-sweep", str(tmp_path / "sw"), "--thresholds", "0.1,0.2",
-                        "--json", "--no-progress")
+    rc, out, err = _run(
+        capsys,
+        "spans",
+        "--from-sweep",
+        str(tmp_path / "sw"),
+        "--thresholds",
+        "0.1,0.2",
+        "--json",
+        "--no-progress",
+    )
     assert rc == 0, err
     doc = json.loads(out)
     f, ok = arrays["forces"], arrays["reached"]
     assert [s["lines"] for s in doc["spans"]] == [int((ok & (f <= 0.1)).sum()), int((ok & (f <= 0.2)).sum())]
     assert doc["provenance"]["from_sweep"]["provenance"]["seed"] == 3
     assert doc["provenance"]["params"]["nodes"] == 11
-    rc, out, err = _run(capsys, "spans", "--from-sweep", str(tmp_path / "sw"), "--nodes", "21", "--no-progress")
+    rc, out, err = _run(
+        capsys, "spans", "--from-sweep", str(tmp_path / "sw"), "--nodes", "21", "--no-progress"
+    )
     assert rc == 2 and "nodes" in err

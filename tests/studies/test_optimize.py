@@ -71,16 +71,37 @@ def test_optimum_improves_on_the_centre_line_and_is_reproducible(single_run):
     # the recorded objective is the engine's for that line
     opts = engine_options(OptimizeParams(**FAST))
     _, field, target, swab, contact = setup(opts)
-    again = simulate(best.start, best.end, 0.08, field=field, target=target, swab=swab, contact=contact,
-                     time_limit=FAST["time_limit"], record_trace=False)
+    again = simulate(
+        best.start,
+        best.end,
+        0.08,
+        field=field,
+        target=target,
+        swab=swab,
+        contact=contact,
+        time_limit=FAST["time_limit"],
+        record_trace=False,
+    )
     assert again.objective == pytest.approx(best.objective, rel=1e-9)
 
 
 def test_summary_keys_and_clinical_description(single_run):
     res, _ = single_run
     js = res.to_json()
-    for key in ("reached", "objective", "mean_strain_energy_J", "start", "end", "pitch_deg", "yaw_deg",
-                "offset_mm", "evaluations", "offset_fraction_to_ala", "table", "runs"):
+    for key in (
+        "reached",
+        "objective",
+        "mean_strain_energy_J",
+        "start",
+        "end",
+        "pitch_deg",
+        "yaw_deg",
+        "offset_mm",
+        "evaluations",
+        "offset_fraction_to_ala",
+        "table",
+        "runs",
+    ):
         assert key in js
     a = get_anatomy("bent_tube")
     d = describe_path(a, js["start"], js["end"])
@@ -88,7 +109,9 @@ def test_summary_keys_and_clinical_description(single_run):
     assert js["yaw_deg"] == pytest.approx(d["yaw_deg"], abs=1e-12)
     # bent tube: the target lies 7.5 deg above the nostril (the exit of a 15 deg bend)
     assert -5.0 < js["pitch_deg"] < 15.0
-    assert js["offset_mm"] == pytest.approx(np.linalg.norm(np.array(js["start"]) - [0, 2e-3, 0]) * 1e3, rel=1e-12)
+    assert js["offset_mm"] == pytest.approx(
+        np.linalg.norm(np.array(js["start"]) - [0, 2e-3, 0]) * 1e3, rel=1e-12
+    )
     arrays = res.arrays()
     assert arrays["history_params"].shape == (res.evaluations, 4)
     assert arrays["history_objective"].tolist() == [e.objective for e in res.history]
@@ -105,8 +128,12 @@ def _bowl(aim_s, aim_e):
         d2 = ((us - aim_s) ** 2).sum(-1) + ((ue - aim_e) ** 2).sum(-1)
         energy = 1e-6 * (1.0 + d2) * np.asarray(forces) / 0.08
         reached = d2 < 0.81
-        return {"objective": np.where(reached, energy, 1000.0), "reached": reached,
-                "mean_strain_energy_J": energy, "wall_time_s": np.asarray(0.0)}
+        return {
+            "objective": np.where(reached, energy, 1000.0),
+            "reached": reached,
+            "mean_strain_energy_J": energy,
+            "wall_time_s": np.asarray(0.0),
+        }
 
     return evaluate
 
@@ -139,8 +166,13 @@ def test_constrained_optimum_lies_on_the_ellipse(monkeypatch):
 
     # the unconstrained minimum is outside the nostril ellipse: COBYLA must stop on its rim
     monkeypatch.setattr(opt, "evaluate_lines", _bowl(np.array([1.4, 0.0]), np.array([0.0, 0.0])))
-    res = optimize(force=0.08, starts=1, max_evaluations=80, initial={"start": (0.0, 1e-3, 0.0),
-                   "end": tuple(get_anatomy("bent_tube").target_ellipse.center)}, **FAST)
+    res = optimize(
+        force=0.08,
+        starts=1,
+        max_evaluations=80,
+        initial={"start": (0.0, 1e-3, 0.0), "end": tuple(get_anatomy("bent_tube").target_ellipse.center)},
+        **FAST,
+    )
     best = res.best.best
     assert best.reached
     np.testing.assert_allclose(best.params, [1.0, 0.0, 0.0, 0.0], atol=5e-3)

@@ -41,8 +41,12 @@ def test_provenance_records_seed_params_and_versions():
 
 
 def test_write_output_layout(tmp_path):
-    out = JobOutput(summary={"x": float("nan"), "y": np.float64(2.0)}, arrays={"a": np.arange(3)},
-                    figures={"fig": b"\x89PNG..."}, files={"m.stl": b"solid"})
+    out = JobOutput(
+        summary={"x": float("nan"), "y": np.float64(2.0)},
+        arrays={"a": np.arange(3)},
+        figures={"fig": b"\x89PNG..."},
+        files={"m.stl": b"solid"},
+    )
     paths = write_output(out, tmp_path / "o")
     names = sorted(p.relative_to(tmp_path / "o").as_posix() for p in paths)
     assert names == ["arrays.npz", "figures/fig.png", "files/m.stl", "summary.json"]

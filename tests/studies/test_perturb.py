@@ -25,8 +25,12 @@ def anatomy():
 
 
 def _angles(anatomy, S, E):
-    d = np.array([[describe_path(anatomy, s, e)[k] for s, e in zip(S.reshape(-1, 3), E.reshape(-1, 3))]
-                  for k in ("pitch_deg", "yaw_deg")])
+    d = np.array(
+        [
+            [describe_path(anatomy, s, e)[k] for s, e in zip(S.reshape(-1, 3), E.reshape(-1, 3))]
+            for k in ("pitch_deg", "yaw_deg")
+        ]
+    )
     return d[0].reshape(S.shape[:2]), d[1].reshape(S.shape[:2])
 
 
@@ -76,20 +80,45 @@ def test_unknown_mode_is_refused(anatomy):
 
 
 def test_small_contour_run_matches_direct_simulation():
-    res = perturb(force=0.08, grid=4, modes=["rotate_start", "translate"], span_deg=2.0, span_mm=2.0,
-                  center=CENTER, **FAST)
+    res = perturb(
+        force=0.08,
+        grid=4,
+        modes=["rotate_start", "translate"],
+        span_deg=2.0,
+        span_mm=2.0,
+        center=CENTER,
+        **FAST,
+    )
     assert [g.mode for g in res.grids] == ["rotate_start", "translate"]
     g = res.grids[0]
     assert g.objective.shape == g.reached.shape == (4, 4)
     np.testing.assert_allclose(g.x, np.linspace(-2, 2, 4))
     _, field, target, swab, contact = setup(engine_options(PerturbParams(**FAST)))
-    centre = simulate(CENTER["start"], CENTER["end"], 0.08, field=field, target=target, swab=swab,
-                      contact=contact, time_limit=FAST["time_limit"], record_trace=False)
+    centre = simulate(
+        CENTER["start"],
+        CENTER["end"],
+        0.08,
+        field=field,
+        target=target,
+        swab=swab,
+        contact=contact,
+        time_limit=FAST["time_limit"],
+        record_trace=False,
+    )
     assert g.center_reached and centre.reached
     # a line's result does not depend on the batch it ran in
     assert g.center_objective == pytest.approx(centre.objective, rel=1e-9)
-    one = simulate(g.starts[3, 0], g.ends[3, 0], 0.08, field=field, target=target, swab=swab, contact=contact,
-                   time_limit=FAST["time_limit"], record_trace=False)
+    one = simulate(
+        g.starts[3, 0],
+        g.ends[3, 0],
+        0.08,
+        field=field,
+        target=target,
+        swab=swab,
+        contact=contact,
+        time_limit=FAST["time_limit"],
+        record_trace=False,
+    )
     assert bool(g.reached[3, 0]) == one.reached
     assert g.objective[3, 0] == pytest.approx(one.objective, rel=1e-9)
     js = res.to_json()
@@ -97,8 +126,9 @@ def test_small_contour_run_matches_direct_simulation():
     assert m["grid"] == [4, 4] and m["rise_radius"] == 1.0
     assert 0.0 <= m["reached_fraction"] <= 1.0
     assert m["objective_min_reached"] <= m["objective_max_reached"]
-    assert js["center"]["pitch_deg"] == pytest.approx(describe_path(get_anatomy("bent_tube"), CENTER["start"],
-                                                                    CENTER["end"])["pitch_deg"], abs=1e-12)
+    assert js["center"]["pitch_deg"] == pytest.approx(
+        describe_path(get_anatomy("bent_tube"), CENTER["start"], CENTER["end"])["pitch_deg"], abs=1e-12
+    )
 
 
 def test_perturb_job_output_has_contours():

@@ -28,14 +28,17 @@ def test_hull_of_one_line_is_a_thin_solid():
     assert dilated and mesh.is_watertight
     length = np.hypot(0.08, 0.01)
     # a capsule-like solid of radius ~pad around the segment (the icosphere is inscribed: a bit less)
-    assert 0.5 * np.pi * DEGENERATE_PAD_M**2 * length < mesh.volume < np.pi * DEGENERATE_PAD_M**2 * length * 1.1
+    assert (
+        0.5 * np.pi * DEGENERATE_PAD_M**2 * length < mesh.volume < np.pi * DEGENERATE_PAD_M**2 * length * 1.1
+    )
     assert hull_mesh(np.zeros((0, 3))) == (None, False)
 
 
 @pytest.fixture(scope="module")
 def small_spans():
-    return spans(samples=48, thresholds=[0.05, 0.2], force_min=0.001, force_max=0.2, seed=2,
-                 optimized=[CENTER], **FAST)
+    return spans(
+        samples=48, thresholds=[0.05, 0.2], force_min=0.001, force_max=0.2, seed=2, optimized=[CENTER], **FAST
+    )
 
 
 def test_spans_contain_exactly_the_reaching_lines(small_spans):
@@ -82,4 +85,6 @@ def test_spans_refuse_a_path_off_the_nostril():
     from swabsim.studies.paths import PathError
 
     with pytest.raises(PathError, match="start"):
-        spans(samples=4, thresholds=[0.1], optimized=[{"start": (0.0, 0.01, 0.0), "end": CENTER["end"]}], **FAST)
+        spans(
+            samples=4, thresholds=[0.1], optimized=[{"start": (0.0, 0.01, 0.0), "end": CENTER["end"]}], **FAST
+        )

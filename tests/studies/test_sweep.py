@@ -52,9 +52,13 @@ def test_bin_sweep_counts_and_quartiles():
     assert [b.n for b in bins] == [2, 4]  # 0.1 falls in the last (closed) bin
     assert [b.successes for b in bins] == [1, 3]
     assert bins[1].success_rate == pytest.approx(0.75)
-    assert bins[1].contact_force_quartiles_N == pytest.approx(np.percentile([0.3, 0.4, 0.5, 0.6], [25, 50, 75]))
+    assert bins[1].contact_force_quartiles_N == pytest.approx(
+        np.percentile([0.3, 0.4, 0.5, 0.6], [25, 50, 75])
+    )
     assert bins[1].contact_force_whiskers_N == pytest.approx([0.3, 0.6])
-    assert bins[1].contact_force_quartiles_reached_N == pytest.approx(np.percentile([0.3, 0.4, 0.6], [25, 50, 75]))
+    assert bins[1].contact_force_quartiles_reached_N == pytest.approx(
+        np.percentile([0.3, 0.4, 0.6], [25, 50, 75])
+    )
 
 
 def test_samples_are_uniform_in_the_ellipses_and_seeded():
@@ -83,8 +87,15 @@ def test_small_sweep_on_bent_tube(small_sweep):
     assert sum(b["successes"] for b in js["bins"]) == int(res.lines["reached"].sum())
     for b in js["bins"]:
         assert b["ci_low"] - 1e-12 <= b["success_rate"] <= b["ci_high"] + 1e-12
-        assert set(b) >= {"force_min_N", "force_max_N", "n", "success_rate", "ci_low", "ci_high",
-                          "contact_force_quartiles_N"}
+        assert set(b) >= {
+            "force_min_N",
+            "force_max_N",
+            "n",
+            "success_rate",
+            "ci_low",
+            "ci_high",
+            "contact_force_quartiles_N",
+        }
     # in 1.5 s, weak pushes do not get through the bend, strong ones do
     assert js["bins"][0]["success_rate"] <= 0.5
     assert js["bins"][-1]["success_rate"] >= 0.9
@@ -106,8 +117,9 @@ def test_sweep_on_dask_matches_in_process(small_sweep, dask_client):
     other = sweep(samples=64, bins=4, seed=5, chunk=16, client=dask_client, **FAST)
     assert np.array_equal(other.lines["reached"], small_sweep.lines["reached"])
     np.testing.assert_allclose(other.lines["objective"], small_sweep.lines["objective"], rtol=1e-9, atol=0)
-    np.testing.assert_allclose(other.lines["mean_contact_force_N"], small_sweep.lines["mean_contact_force_N"],
-                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(
+        other.lines["mean_contact_force_N"], small_sweep.lines["mean_contact_force_N"], rtol=1e-9, atol=1e-15
+    )
 
 
 def test_sweep_cancellation_in_process_and_on_dask(dask_client):

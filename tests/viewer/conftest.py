@@ -22,7 +22,12 @@ ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "artifacts" / "viewer"
 SCREENSHOTS = ROOT / "docs" / "screenshots"
 #: refresh docs/screenshots/ only when asked (SWABSIM_UPDATE_SCREENSHOTS=1)
-UPDATE_SCREENSHOTS = os.environ.get("SWABSIM_UPDATE_SCREENSHOTS", "").strip().lower() in ("1", "true", "yes", "on")
+UPDATE_SCREENSHOTS = os.environ.get("SWABSIM_UPDATE_SCREENSHOTS", "").strip().lower() in (
+    "1",
+    "true",
+    "yes",
+    "on",
+)
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     "--headless",
@@ -66,7 +71,9 @@ def api_url(tmp_path_factory):
     cmd = [sys.executable, "-c", "from swabsim.cli import main; raise SystemExit(main())"]
     proc = subprocess.Popen(
         cmd + ["serve", "--workers", "1", "--no-viewer", "--port", str(port)],
-        env=env, stdout=log, stderr=subprocess.STDOUT,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 120
@@ -144,8 +151,10 @@ class Tab:
     def field(self, label: str, nth: int = 0):
         """The input of the GUI row labelled ``label`` (viser's text inputs are not tied to their
         label element, so this goes through the row)."""
-        xpath = (f"//label[normalize-space()='{label}']"
-                 "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input")
+        xpath = (
+            f"//label[normalize-space()='{label}']"
+            "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input"
+        )
         return self.page.locator(f"xpath={xpath}").nth(nth)
 
     def handle(self, label: str, nth: int = 0):
@@ -153,8 +162,11 @@ class Tab:
         order, as :meth:`field` counts them)."""
         import viser
 
-        found = {id(h): h for h in vars(self.session).values()
-                 if isinstance(h, viser.GuiInputHandle) and h.label == label}
+        found = {
+            id(h): h
+            for h in vars(self.session).values()
+            if isinstance(h, viser.GuiInputHandle) and h.label == label
+        }
         handles = sorted(found.values(), key=lambda h: h.order)
         assert len(handles) > nth, f"no input #{nth} labelled {label!r} in the session"
         return handles[nth]
@@ -180,6 +192,7 @@ class Tab:
             wait_until(lambda: h.update_timestamp > before, 30, what=f"{label!r} = {value!r} sent")
             return
         if isinstance(h.value, str):
+
             def arrived() -> bool:
                 return h.value == value
         else:
@@ -187,6 +200,7 @@ class Tab:
 
             def arrived() -> bool:
                 return abs(float(h.value) - want) <= 1e-9 * max(1.0, abs(want))
+
         # on a loaded machine a server push (the inputs the last action changed) can still reach the
         # browser after the fill and put the old text back: type it again until it arrives
         for attempt in range(6):
@@ -260,8 +274,12 @@ def scene_stats(png: bytes, width: int = VIEWPORT["width"] - PANEL_WIDTH) -> dic
     colours = len(np.unique((img // 8).reshape(-1, 3), axis=0))
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     pink = (r > 180) & (r - b > 12) & (r - g > 8) & (g > 120)
-    return {"non_background": int(non_bg.sum()), "colours": colours, "pink": int(pink.sum()),
-            "fraction": float(non_bg.mean())}
+    return {
+        "non_background": int(non_bg.sum()),
+        "colours": colours,
+        "pink": int(pink.sum()),
+        "fraction": float(non_bg.mean()),
+    }
 
 
 def assert_scene_drawn(png: bytes, min_fraction: float = 0.03, min_colours: int = 40) -> dict:

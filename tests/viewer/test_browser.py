@@ -21,19 +21,28 @@ pytestmark = pytest.mark.browser
 
 def _in_ellipse(meta: dict, key: str, u: float, v: float) -> np.ndarray:
     e = meta[key]
-    return (np.asarray(e["center"], float) + u * e["semi_axes"][0] * np.asarray(e["axes"][0], float)
-            + v * e["semi_axes"][1] * np.asarray(e["axes"][1], float))
+    return (
+        np.asarray(e["center"], float)
+        + u * e["semi_axes"][0] * np.asarray(e["axes"][0], float)
+        + v * e["semi_axes"][1] * np.asarray(e["axes"][1], float)
+    )
 
 
 def _screen(tab, point_m) -> tuple[float, float]:
     cam = tab.session.client.camera
     # the camera the viewer set, as the browser reports it back
-    wait_until(lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.meta)[1], atol=1e-3), 30,
-               what="the camera")
+    wait_until(
+        lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.meta)[1], atol=1e-3),
+        30,
+        what="the camera",
+    )
     box = tab.page.locator("canvas").first.bounding_box()
-    uv = geo.project_to_screen(geo.to_scene(point_m)[None], cam.wxyz, cam.position, cam.fov,
-                               cam.image_width, cam.image_height)[0]
-    return box["x"] + uv[0] * box["width"] / cam.image_width, box["y"] + uv[1] * box["height"] / cam.image_height
+    uv = geo.project_to_screen(
+        geo.to_scene(point_m)[None], cam.wxyz, cam.position, cam.fov, cam.image_width, cam.image_height
+    )[0]
+    return box["x"] + uv[0] * box["width"] / cam.image_width, box["y"] + uv[1] * box[
+        "height"
+    ] / cam.image_height
 
 
 def _input_value(tab, label: str) -> float:
@@ -47,8 +56,16 @@ def test_page_loads_and_mesh_renders(open_tab):
     assert stats["pink"] > 2000, f"the tissue mesh is not visible: {stats}"
     s = tab.session
     assert s.mesh is not None and "/anatomy/mesh" in s.nodes
-    for name in ("/anatomy/nostril/rim", "/anatomy/target/rim", "/anatomy/palate_plane", "/anatomy/septum_plane",
-                 "/anatomy/grid", "/path/line", "/path/gizmo_S", "/path/gizmo_E"):
+    for name in (
+        "/anatomy/nostril/rim",
+        "/anatomy/target/rim",
+        "/anatomy/palate_plane",
+        "/anatomy/septum_plane",
+        "/anatomy/grid",
+        "/path/line",
+        "/path/gizmo_S",
+        "/path/gizmo_E",
+    ):
         assert name in s.nodes, name
     # the clearance of the default path arrives, colour-coded
     tab.page.locator(".swabsim-clearance").wait_for(timeout=30_000)
@@ -76,13 +93,18 @@ def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
     tab.page.mouse.click(*_screen(tab, want_s))
     wait_until(lambda: np.linalg.norm(s.start - want_s) < 0.6e-3, 30, what="S set by the click")
     assert any(m.startswith("S picked") for _, m in s.messages)
-    wait_until(lambda: abs(_input_value(tab, "Entry offset (mm)") - s.path["offset_mm"]) < 0.05, 30,
-               what=f"the offset input ({s.path['offset_mm']})")
+    wait_until(
+        lambda: abs(_input_value(tab, "Entry offset (mm)") - s.path["offset_mm"]) < 0.05,
+        30,
+        what=f"the offset input ({s.path['offset_mm']})",
+    )
     # target
     want_e = _in_ellipse(s.meta, "target", -0.4, 0.4)
     tab.page.mouse.click(*_screen(tab, want_e))
     wait_until(lambda: np.linalg.norm(s.end - want_e) < 0.6e-3, 30, what="E set by the click")
-    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.path["pitch_deg"]) < 0.05, 30, what="pitch input")
+    wait_until(
+        lambda: abs(_input_value(tab, "Pitch (deg)") - s.path["pitch_deg"]) < 0.05, 30, what="pitch input"
+    )
     assert abs(_input_value(tab, "Yaw (deg)") - s.path["yaw_deg"]) < 0.05
     assert (_input_value(tab, "Pitch (deg)"), _input_value(tab, "Yaw (deg)")) != (pitch0, yaw0)
     # the points lie on the ellipses (projected on the server) and the text inputs follow
@@ -154,10 +176,16 @@ def test_optimise_draws_the_optimum_path(open_tab):
     assert 5 <= len(s.opt.objective) <= 10
     assert_scene_drawn(tab.shot("05_optimum", docs="viewer_optimum"))
     tab.button("Use this path").click()
-    wait_until(lambda: np.allclose(s.start, s.opt.start, atol=1e-9) and np.allclose(s.end, s.opt.end, atol=1e-9),
-               20, what="the optimum used as the path")
-    wait_until(lambda: abs(_input_value(tab, "Pitch (deg)") - s.opt.summary["pitch_deg"]) < 0.05, 30,
-               what="pitch input")
+    wait_until(
+        lambda: np.allclose(s.start, s.opt.start, atol=1e-9) and np.allclose(s.end, s.opt.end, atol=1e-9),
+        20,
+        what="the optimum used as the path",
+    )
+    wait_until(
+        lambda: abs(_input_value(tab, "Pitch (deg)") - s.opt.summary["pitch_deg"]) < 0.05,
+        30,
+        what="pitch input",
+    )
 
 
 def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
@@ -167,8 +195,11 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     # out of range
     a.enter("Pitch (deg)", "120", accepted=False)
     a.page.get_by_text("Pitch: 120 deg is out of range (-89 to 89 deg)").first.wait_for(timeout=30_000)
-    wait_until(lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3), 30,
-               what="the pitch input restored")
+    wait_until(
+        lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3),
+        30,
+        what="the pitch input restored",
+    )
     # NaN in a coordinate
     a.enter("S (mm)", "nan, 0, 0", accepted=False)
     a.page.get_by_text("S x: NaN is not a number").first.wait_for(timeout=30_000)
@@ -178,8 +209,11 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     a.tab("Simulate")
     a.enter("Time limit (s)", "600", accepted=False)
     a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=30_000)
-    wait_until(lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0, 30,
-               what="the time limit restored")
+    wait_until(
+        lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0,
+        30,
+        what="the time limit restored",
+    )
     assert np.allclose(a.session.start, start_a) and np.allclose(a.session.end, end_a)
     assert any(level == "error" for level, _ in a.session.messages)
     a.shot("06_refused", docs="viewer_refused")
@@ -207,8 +241,14 @@ def test_studies_and_exports(open_tab, tmp_path):
     tab.enter("Bins", "3")
     tab.enter("Force bounds (N)", "0.1, 0.2")
     # each value was on the server before the next was typed, so none was dropped on the way
-    assert (s.pert_grid.value, s.study_time.value, s.sweep_samples.value, s.spans_samples.value,
-            s.sweep_bins.value, s.spans_thresholds.value) == (2, 1.2, 6, 8, 3, "0.1, 0.2")
+    assert (
+        s.pert_grid.value,
+        s.study_time.value,
+        s.sweep_samples.value,
+        s.spans_samples.value,
+        s.sweep_bins.value,
+        s.spans_thresholds.value,
+    ) == (2, 1.2, 6, 8, 3, "0.1, 0.2")
     tab.button("Run perturbation around the path").click()
     wait_until(lambda: "perturb" in s.studies and len(s.pert_panels) == 3, 120, what="the perturbation")
     tab.button("Run sweep").click()
@@ -236,5 +276,10 @@ def test_studies_and_exports(open_tab, tmp_path):
     dl.value.save_as(rec)
     assert rec.stat().st_size > 10_000
     tab.button("Figures (PNG)").click()
-    wait_until(lambda: "simulation_history.png" in s.last_export and "perturb_contour_translate.png" in s.last_export,
-               30, what="the figures")
+    wait_until(
+        lambda: (
+            "simulation_history.png" in s.last_export and "perturb_contour_translate.png" in s.last_export
+        ),
+        30,
+        what="the figures",
+    )

@@ -14,8 +14,11 @@ from .conftest import _free_port
 
 def test_module_entry_serves_and_stops(api_url):
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "swabsim_viewer", "--api", api_url, "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swabsim_viewer", "--api", api_url, "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         deadline = time.monotonic() + 60
         while True:

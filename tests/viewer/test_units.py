@@ -38,14 +38,22 @@ def test_accepted_values_come_back_clean():
     assert checked("grid", "Grid", 5.0) == 5 and isinstance(checked("grid", "Grid", 5.0), int)
     assert parse_vec3_mm("S", "1.5, 0 -2") == (0.0015, 0.0, -0.002)
     assert parse_list("Force bounds", "0.015, 0.025", 0.001, 1.0, "N") == [0.015, 0.025]
-    for bad, msg in [("nan, 0, 0", "S x: NaN is not a number"), ("1, 2", "give three coordinates"),
-                     ("0, inf, 0", "S y: infinity"), ("0, 0, 5000", "S z: 5000 mm is out of range")]:
+    for bad, msg in [
+        ("nan, 0, 0", "S x: NaN is not a number"),
+        ("1, 2", "give three coordinates"),
+        ("0, inf, 0", "S y: infinity"),
+        ("0, 0, 5000", "S z: 5000 mm is out of range"),
+    ]:
         with pytest.raises(InputError, match=msg):
             parse_vec3_mm("S", bad)
 
 
-ELLIPSE = {"center": [0.01, 0.0, 0.0], "normal": [1.0, 0.0, 0.0], "axes": [[0, 0, 1], [0, 1, 0]],
-           "semi_axes": [0.007, 0.0045]}
+ELLIPSE = {
+    "center": [0.01, 0.0, 0.0],
+    "normal": [1.0, 0.0, 0.0],
+    "axes": [[0, 0, 1], [0, 1, 0]],
+    "semi_axes": [0.007, 0.0045],
+}
 
 
 def test_ellipse_geometry():
@@ -75,27 +83,53 @@ def test_projection_matches_a_pinhole_camera():
     # camera at the origin looking down +x (OpenCV: z forward, y down): R columns = camera axes in world
     rot = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)  # x_cam = -y_w, y_cam = -z_w, z_cam = x_w
     w = math.sqrt(1 + np.trace(rot)) / 2
-    q = (w, (rot[2, 1] - rot[1, 2]) / (4 * w), (rot[0, 2] - rot[2, 0]) / (4 * w), (rot[1, 0] - rot[0, 1]) / (4 * w))
-    uv = geo.project_to_screen([[10, 0, 0], [10, -1, 0], [10, 0, 1]], q, (0, 0, 0), math.radians(90), 200, 100)
+    q = (
+        w,
+        (rot[2, 1] - rot[1, 2]) / (4 * w),
+        (rot[0, 2] - rot[2, 0]) / (4 * w),
+        (rot[1, 0] - rot[0, 1]) / (4 * w),
+    )
+    uv = geo.project_to_screen(
+        [[10, 0, 0], [10, -1, 0], [10, 0, 1]], q, (0, 0, 0), math.radians(90), 200, 100
+    )
     assert np.allclose(uv[0], (100, 50))
     assert np.allclose(uv[1], (105, 50))  # -y world is +x on screen (right)
     assert np.allclose(uv[2], (100, 45))  # +z world is up on screen
 
 
 def test_camera_pose_sees_both_ellipses_from_their_front():
-    meta = {"nostril": {"center": [0, 0, 0], "normal": [1, 0, 0]},
-            "target": {"center": [0.095, 0, 0], "normal": [-1, 0, 0]}, "palate_plane": {"normal": [0, 0, 1]}}
+    meta = {
+        "nostril": {"center": [0, 0, 0], "normal": [1, 0, 0]},
+        "target": {"center": [0.095, 0, 0], "normal": [-1, 0, 0]},
+        "palate_plane": {"normal": [0, 0, 1]},
+    }
     pos, look, up = geo.camera_pose(meta)
     assert np.allclose(look, [47.5, 0, 0]) and np.allclose(up, [0, 0, 1])
     assert pos[0] < 0 and pos[2] > 0  # anterior and above: in front of both ellipses' planes
 
 
 def test_trajectory_json_for_a_robot_controller():
-    summary = {"start": [0, 0, 0], "end": [0.09, 0.0, 0.0045], "force_N": 0.05, "reached": True,
-               "time_to_reach_s": 1.2, "max_contact_force_N": 0.07, "field": "grid", "nodes": 31}
+    summary = {
+        "start": [0, 0, 0],
+        "end": [0.09, 0.0, 0.0045],
+        "force_N": 0.05,
+        "reached": True,
+        "time_to_reach_s": 1.2,
+        "max_contact_force_N": 0.07,
+        "field": "grid",
+        "nodes": 31,
+    }
     trace = {"t": [0.0, 0.01, 0.02], "contact_force": [0.0, 0.01, 0.02], "energy": [0, 1e-6, 2e-6]}
-    doc = json.loads(trajectory_json("phantom", {"frame": "clinical"}, summary, trace,
-                                     {"pitch_deg": 2.86, "yaw_deg": 0.0, "offset_mm": 4.5}, "abc"))
+    doc = json.loads(
+        trajectory_json(
+            "phantom",
+            {"frame": "clinical"},
+            summary,
+            trace,
+            {"pitch_deg": 2.86, "yaw_deg": 0.0, "offset_mm": 4.5},
+            "abc",
+        )
+    )
     assert doc["schema"] == "swabsim.trajectory/1" and doc["units"]["force"] == "N"
     assert np.isclose(np.linalg.norm(doc["direction"]), 1.0)
     assert doc["insertion_length_m"] == pytest.approx(math.hypot(0.09, 0.0045))
@@ -104,8 +138,9 @@ def test_trajectory_json_for_a_robot_controller():
 
 
 def test_entry_point_help():
-    out = subprocess.run([sys.executable, "-m", "swabsim_viewer", "--help"], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "swabsim_viewer", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0
     assert "--api" in out.stdout and "--port" in out.stdout
 

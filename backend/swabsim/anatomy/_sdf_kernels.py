@@ -197,10 +197,18 @@ def refine_band(ids, source, shape, origin, h, tri, sign, values, normals, new_b
             if dup:
                 continue
             qx, qy, qz = closest_point(
-                px, py, pz,
-                tri[t, 0, 0], tri[t, 0, 1], tri[t, 0, 2],
-                tri[t, 1, 0], tri[t, 1, 1], tri[t, 1, 2],
-                tri[t, 2, 0], tri[t, 2, 1], tri[t, 2, 2],
+                px,
+                py,
+                pz,
+                tri[t, 0, 0],
+                tri[t, 0, 1],
+                tri[t, 0, 2],
+                tri[t, 1, 0],
+                tri[t, 1, 1],
+                tri[t, 1, 2],
+                tri[t, 2, 0],
+                tri[t, 2, 1],
+                tri[t, 2, 2],
             )
             d2 = (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
             if d2 < best:

@@ -82,8 +82,15 @@ def _shell(v, f, origin, shape, h):
     n_nodes = int(np.prod(shape))
     best_d = np.full(n_nodes, np.inf)
     best_t = np.full(n_nodes, -1, dtype=np.int32)
-    shell_scan(tri, np.ascontiguousarray(fn), np.asarray(origin, np.float64), np.asarray(shape, np.int64),
-               float(h), best_d, best_t)
+    shell_scan(
+        tri,
+        np.ascontiguousarray(fn),
+        np.asarray(origin, np.float64),
+        np.asarray(shape, np.int64),
+        float(h),
+        best_d,
+        best_t,
+    )
     del best_d
     node = np.flatnonzero(best_t >= 0)
     tid = best_t[node]
@@ -194,8 +201,20 @@ def build_sdf(
     best_tri[s_node] = s_tri
     # every node off the shell: the propagated closest point (far nodes keep it)
     inband = np.zeros(n_nodes, dtype=bool)
-    propagate(flat_shell, near_sid, s_q, region_sign, flat_labels, origin.astype(np.float64),
-              np.asarray(shape, np.int64), float(h), float(spec["band"] + h), values, normals, inband)
+    propagate(
+        flat_shell,
+        near_sid,
+        s_q,
+        region_sign,
+        flat_labels,
+        origin.astype(np.float64),
+        np.asarray(shape, np.int64),
+        float(h),
+        float(spec["band"] + h),
+        values,
+        normals,
+        inband,
+    )
     band_ids = np.flatnonzero(inband)
     del inband
     near_tri = s_tri[near_sid].astype(np.int32)
@@ -214,8 +233,20 @@ def build_sdf(
         new_best = np.empty(len(band_ids), dtype=np.int32)
         todo = np.ones(len(band_ids), dtype=bool)
         sign = region_sign[flat_labels[band_ids]]
-        refine_band(band_ids, source, np.asarray(shape, np.int64), origin.astype(np.float64), float(h), tri,
-                    sign, values, normals, new_best, sweep > 0, todo)
+        refine_band(
+            band_ids,
+            source,
+            np.asarray(shape, np.int64),
+            origin.astype(np.float64),
+            float(h),
+            tri,
+            sign,
+            values,
+            normals,
+            new_best,
+            sweep > 0,
+            todo,
+        )
         best_tri[band_ids] = new_best
         band_ids = band_ids[todo]  # the next sweep: only where something changed
         if len(band_ids) == 0:
@@ -298,7 +329,9 @@ class GridField:
         dist = np.empty(len(p))
         normal = np.empty((len(p), 3))
         _, ny, nz = self.shape
-        grid_query(p, self._table, self._origin_scaled, self._inv_h, self._qmax, ny, nz, self.spacing, dist, normal)
+        grid_query(
+            p, self._table, self._origin_scaled, self._inv_h, self._qmax, ny, nz, self.spacing, dist, normal
+        )
         return dist, normal
 
     def _query_numpy(self, p):

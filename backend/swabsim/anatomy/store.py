@@ -70,7 +70,6 @@ def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return uniq, inv[f]
 
 
-
 def _sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:

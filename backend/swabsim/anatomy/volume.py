@@ -82,18 +82,27 @@ def _nifti(path: Path) -> LabelVolume:
         hdr_dtype = img.get_data_dtype()
         shape = img.shape
     except Exception as exc:  # noqa: BLE001
-        raise ImportRefused(f"file: {path.name} is not a readable NIfTI image ({type(exc).__name__}: {exc})"[:300]) from None
+        raise ImportRefused(
+            f"file: {path.name} is not a readable NIfTI image ({type(exc).__name__}: {exc})"[:300]
+        ) from None
     _check_shape(path, shape)
     ras = np.asarray(img.affine, float)
     lps = np.diag([-1.0, -1.0, 1.0, 1.0]) @ ras
     try:
         data = np.asarray(img.dataobj)
     except Exception as exc:  # noqa: BLE001
-        raise ImportRefused(f"file: {path.name}: the image data cannot be read ({type(exc).__name__})") from None
+        raise ImportRefused(
+            f"file: {path.name}: the image data cannot be read ({type(exc).__name__})"
+        ) from None
     return LabelVolume(
         data,
         lps,
-        {"format": "nifti", "dtype": str(hdr_dtype), "orientation": "".join(nib.aff2axcodes(ras)), "world": "RAS"},
+        {
+            "format": "nifti",
+            "dtype": str(hdr_dtype),
+            "orientation": "".join(nib.aff2axcodes(ras)),
+            "world": "RAS",
+        },
     )
 
 
@@ -103,12 +112,16 @@ def _nrrd(path: Path) -> LabelVolume:
     try:
         hdr = nrrd.read_header(str(path))
     except Exception as exc:  # noqa: BLE001
-        raise ImportRefused(f"file: {path.name} is not a readable NRRD image ({type(exc).__name__}: {exc})"[:300]) from None
+        raise ImportRefused(
+            f"file: {path.name} is not a readable NRRD image ({type(exc).__name__}: {exc})"[:300]
+        ) from None
     _check_shape(path, tuple(int(s) for s in hdr.get("sizes", ())))
     try:
         data, hdr = nrrd.read(str(path))
     except Exception as exc:  # noqa: BLE001
-        raise ImportRefused(f"file: {path.name}: the NRRD data cannot be read ({type(exc).__name__})") from None
+        raise ImportRefused(
+            f"file: {path.name}: the NRRD data cannot be read ({type(exc).__name__})"
+        ) from None
     space = str(hdr.get("space", "left-posterior-superior")).lower()
     dirs = hdr.get("space directions")
     if dirs is None:
@@ -160,7 +173,9 @@ def load_volume(path) -> LabelVolume:
     while data.ndim > 3 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim != 3:
-        raise ImportRefused(f"file: {path.name} is a {data.ndim}-D image {data.shape}; a label volume must be 3-D")
+        raise ImportRefused(
+            f"file: {path.name} is a {data.ndim}-D image {data.shape}; a label volume must be 3-D"
+        )
     vol.data = data
     sp = vol.spacing
     if not np.isfinite(vol.ijk_to_lps).all() or not (
@@ -218,8 +233,16 @@ def mask_of(vol: LabelVolume, label="1", name: str = "") -> np.ndarray:
 # septal leaks
 
 
-def septum_midplane(mask: np.ndarray, lr_axis: int, ap_axis: int, si_axis: int, tip: int, ap_sign: int,
-                    sp: float, depth_mm=(5.0, 55.0)):
+def septum_midplane(
+    mask: np.ndarray,
+    lr_axis: int,
+    ap_axis: int,
+    si_axis: int,
+    tip: int,
+    ap_sign: int,
+    sp: float,
+    depth_mm=(5.0, 55.0),
+):
     """The septum's mid-plane as lr = a + b*ap + c*si (voxel units), from the valley between the passages.
 
     For each coronal slice from ``depth_mm[0]`` to ``depth_mm[1]`` behind the tip and each 4 mm band of
@@ -251,7 +274,10 @@ def septum_midplane(mask: np.ndarray, lr_axis: int, ap_axis: int, si_axis: int, 
             seg = ndimage.uniform_filter1d(prof[a : b + 1], 3)
             # the valley must have air on both sides
             i_min = int(np.argmin(seg))
-            if seg[:i_min].max(initial=0) > seg[i_min] + 1 and seg[i_min + 1 :].max(initial=0) > seg[i_min] + 1:
+            if (
+                seg[:i_min].max(initial=0) > seg[i_min] + 1
+                and seg[i_min + 1 :].max(initial=0) > seg[i_min] + 1
+            ):
                 zero = np.flatnonzero(seg == seg[i_min])
                 pts.append((a + zero.mean(), j, k0 + 0.5 * band))
     if len(pts) < 10:
@@ -269,8 +295,13 @@ def septum_midplane(mask: np.ndarray, lr_axis: int, ap_axis: int, si_axis: int, 
     return coef, int(n_lr)
 
 
-def close_septal_leaks(mask: np.ndarray, axes: dict, max_area_mm2: float = LEAK_MAX_MM2,
-                       marker_lateral_mm: float = 8.0, depth_limit_mm: float = 85.0):
+def close_septal_leaks(
+    mask: np.ndarray,
+    axes: dict,
+    max_area_mm2: float = LEAK_MAX_MM2,
+    marker_lateral_mm: float = 8.0,
+    depth_limit_mm: float = 85.0,
+):
     """Close the small connections of air through the septum (segmentation leaks) by morphology.
 
     ``axes``: {"lr", "ap", "si": array axes; "tip": ap index of the nose tip; "ap_sign": +1 if
@@ -314,7 +345,9 @@ def close_septal_leaks(mask: np.ndarray, axes: dict, max_area_mm2: float = LEAK_
     # the meeting surface: voxels of the right part with a left neighbour (26-connected), thickened
     # by the left voxels face-adjacent to it, so that a closed leak is a wall of about 1 mm
     meet = (lab == 1) & ndimage.binary_dilation(lab == 2, structure=np.ones((3, 3, 3), bool))
-    meet2 = meet | (ndimage.binary_dilation(meet, structure=ndimage.generate_binary_structure(3, 1)) & (lab == 2))
+    meet2 = meet | (
+        ndimage.binary_dilation(meet, structure=ndimage.generate_binary_structure(3, 1)) & (lab == 2)
+    )
     plab, n = ndimage.label(meet2, structure=np.ones((3, 3, 3), bool))
     closed, kept = [], []
     pieces = []
@@ -353,7 +386,7 @@ def close_septal_leaks(mask: np.ndarray, axes: dict, max_area_mm2: float = LEAK_
     choana = float(dsub[low].min()) - 6.0
     wall_to = choana - 2.0
     out = m.copy()
-    in_front = (dsub < wall_to)
+    in_front = dsub < wall_to
     for p in sorted(pieces, key=lambda d: d["behind_tip_mm"]):
         q = p.pop("q")
         if p["from_mm"] >= wall_to:
@@ -413,12 +446,19 @@ def anatomical_axes(vol: LabelVolume) -> dict:
         out[key] = ax
         out[key + "_sign"] = int(np.sign(rot[world, ax]))  # +1: index increases toward L / P / S
     if len({out["lr"], out["ap"], out["si"]}) != 3:
-        raise ImportRefused("file: the voxel axes are too oblique to tell left-right, front-back and up-down apart")
+        raise ImportRefused(
+            "file: the voxel axes are too oblique to tell left-right, front-back and up-down apart"
+        )
     return out
 
 
-def surface_of_mask(mask: np.ndarray, ijk_to_lps: np.ndarray, open_faces=(), face_budget: int = DEFAULT_FACE_BUDGET,
-                    smooth_iterations: int = 10) -> tuple[np.ndarray, np.ndarray, dict]:
+def surface_of_mask(
+    mask: np.ndarray,
+    ijk_to_lps: np.ndarray,
+    open_faces=(),
+    face_budget: int = DEFAULT_FACE_BUDGET,
+    smooth_iterations: int = 10,
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Marching cubes of the mask, Taubin smoothing, decimation to ``face_budget``, then each
     bounding-box face in ``open_faces`` ((axis, 'lo'|'hi')) cut open by a plane one voxel inside it
     (the importer keeps such an opening as a free outlet); vertices in LPS mm."""
@@ -514,8 +554,14 @@ def _decimate(v, f, budget, info):
 # the reader
 
 
-def read_volume(path, label="1", face_budget: int = DEFAULT_FACE_BUDGET, close_leaks: bool = True,
-                side: str = "right", **_options) -> SurfaceInput:
+def read_volume(
+    path,
+    label="1",
+    face_budget: int = DEFAULT_FACE_BUDGET,
+    close_leaks: bool = True,
+    side: str = "right",
+    **_options,
+) -> SurfaceInput:
     """Reader for the import pipeline: the label's surface in LPS mm, with the volume's landmarks."""
     from .volume_landmarks import volume_landmarks
 
@@ -537,8 +583,16 @@ def read_volume(path, label="1", face_budget: int = DEFAULT_FACE_BUDGET, close_l
     # the nose tip: the most anterior slice of air (anterior = decreasing P)
     a = ax["ap"]
     tip = int(lo[a] if ax["ap_sign"] > 0 else hi[a])
-    axes = {"lr": ax["lr"], "ap": a, "si": ax["si"], "tip": tip, "ap_sign": ax["ap_sign"], "sp": sp,
-            "lr_sign": ax["lr_sign"], "si_sign": ax["si_sign"]}
+    axes = {
+        "lr": ax["lr"],
+        "ap": a,
+        "si": ax["si"],
+        "tip": tip,
+        "ap_sign": ax["ap_sign"],
+        "sp": sp,
+        "lr_sign": ax["lr_sign"],
+        "si_sign": ax["si_sign"],
+    }
     sides = None
     if close_leaks:
         mask, sides, leaks = close_septal_leaks(mask, axes)
@@ -552,21 +606,31 @@ def read_volume(path, label="1", face_budget: int = DEFAULT_FACE_BUDGET, close_l
         for end, i in (("lo", lo[axis]), ("hi", hi[axis])):
             area = float(np.take(mask, i, axis=axis).sum()) * sp * sp
             if area >= CUT_MIN_MM2:
-                world = ("left-right", "front-back", "up-down")[
-                    [ax["lr"], ax["ap"], ax["si"]].index(axis)
-                ]
+                world = ("left-right", "front-back", "up-down")[[ax["lr"], ax["ap"], ax["si"]].index(axis)]
                 bottom = axis == ax["si"] and ((end == "lo") == (ax["si_sign"] > 0))
-                cuts.append({"axis": world, "end": "bottom" if bottom else end, "area_mm2": round(area, 1),
-                             "kept_open": bool(bottom)})
+                cuts.append(
+                    {
+                        "axis": world,
+                        "end": "bottom" if bottom else end,
+                        "area_mm2": round(area, 1),
+                        "kept_open": bool(bottom),
+                    }
+                )
                 if bottom:
                     open_faces.append((axis, end))
     rep["field_of_view_cuts"] = cuts
     marks, lm_report = volume_landmarks(
-        mask, vol, axes, side=side, sides=sides,
+        mask,
+        vol,
+        axes,
+        side=side,
+        sides=sides,
         choana_mm=rep["septal_leaks"]["choanae_behind_tip_mm"] if close_leaks else None,
     )
     rep["landmarks"] = lm_report
-    v, f, surf_info = surface_of_mask(mask, vol.ijk_to_lps, open_faces=tuple(open_faces), face_budget=face_budget)
+    v, f, surf_info = surface_of_mask(
+        mask, vol.ijk_to_lps, open_faces=tuple(open_faces), face_budget=face_budget
+    )
     rep["surface"] = surf_info
     rep["read_s"] = round(time.perf_counter() - t0, 2)
     src = dict(vol.source, units="mm", volume=rep, landmarks=marks, frame_of_file="patient LPS, mm")

@@ -223,8 +223,10 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
             k: e[k] for k in ("center", "normal", "semi_axes", "axes")
         }
     report["nostril_ellipses"] = {
-        k: {key: v[key] for key in ("behind_tip_mm", "area_mm2", "center_above_floor_mm", "height_range_mm",
-                                     "semi_axes")}
+        k: {
+            key: v[key]
+            for key in ("behind_tip_mm", "area_mm2", "center_above_floor_mm", "height_range_mm", "semi_axes")
+        }
         for k, v in tops.items()
     }
 
@@ -251,7 +253,9 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
             d = float(ds[n_ - 1])
             break
     if hit is None:
-        raise ImportRefused("target: no posterior nasopharyngeal wall behind the choanae along the floor line")
+        raise ImportRefused(
+            "target: no posterior nasopharyngeal wall behind the choanae along the floor line"
+        )
     report["target_behind_tip_mm"] = round(float(d), 1)
     lo = np.maximum(np.floor(hit).astype(int) - 8, 0)
     hi = np.minimum(np.floor(hit).astype(int) + 9, m.shape)

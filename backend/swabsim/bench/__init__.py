@@ -82,8 +82,16 @@ def run_benchmarks(quick: bool = False, only: list[str] | None = None, progress:
         meets = None
         if r.goal is not None:
             meets = value <= r.goal if r.better == "lower" else value >= r.goal
-        results.append({
-            "name": name, "value": value, "unit": r.unit, "goal": r.goal, "meets_goal": meets,
-            "quick": quick, "bench_wall_s": round(time.perf_counter() - t0, 3), **extra,
-        })
+        results.append(
+            {
+                "name": name,
+                "value": value,
+                "unit": r.unit,
+                "goal": r.goal,
+                "meets_goal": meets,
+                "quick": quick,
+                "bench_wall_s": round(time.perf_counter() - t0, 3),
+                **extra,
+            }
+        )
     return {"results": results, "machine": _machine()}

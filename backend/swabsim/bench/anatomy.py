@@ -99,10 +99,20 @@ def real_import_s(quick: bool) -> dict:
     if not case.is_file():
         return {"value": float("nan"), "skipped": f"the real CBCT case is absent ({case})"}
     with tempfile.TemporaryDirectory(prefix="swabsim-bench-real-") as tmp:
-        env = dict(os.environ, SWABSIM_DATA_DIR=str(Path(tmp) / "data"),
-                   SWABSIM_CACHE_DIR=str(Path(tmp) / "cache"))
-        cmd = [sys.executable, "-m", "swabsim", "anatomy", "import", str(case), "--name", "real_bench",
-               "--json"]
+        env = dict(
+            os.environ, SWABSIM_DATA_DIR=str(Path(tmp) / "data"), SWABSIM_CACHE_DIR=str(Path(tmp) / "cache")
+        )
+        cmd = [
+            sys.executable,
+            "-m",
+            "swabsim",
+            "anatomy",
+            "import",
+            str(case),
+            "--name",
+            "real_bench",
+            "--json",
+        ]
         if quick:
             cmd.append("--no-fields")
         t0 = time.perf_counter()

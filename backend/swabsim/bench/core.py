@@ -37,7 +37,9 @@ def single_vs_bare(quick: bool) -> dict:
     T = 1.0 if quick else 7.0
     best = None
     for i in range(len(s)):  # the first sampled line with contact for most of the run
-        r = simulate(s[i], e[i], 0.004, field=field, target=target, time_limit=min(T, 1.0), record_trace=False)
+        r = simulate(
+            s[i], e[i], 0.004, field=field, target=target, time_limit=min(T, 1.0), record_trace=False
+        )
         if r.contact_steps > 0.5 * r.steps:
             best = i
             break
@@ -55,8 +57,15 @@ def single_vs_bare(quick: bool) -> dict:
     for _ in range(r.steps):
         np.dot(z, PhiT, out=out)
     bare_s = time.perf_counter() - t0
-    return {"value": sim_s / bare_s, "simulation_s": sim_s, "bare_products_s": bare_s, "steps": r.steps,
-            "contact_steps": r.contact_steps, "anatomy": name, "us_per_step": 1e6 * sim_s / r.steps}
+    return {
+        "value": sim_s / bare_s,
+        "simulation_s": sim_s,
+        "bare_products_s": bare_s,
+        "steps": r.steps,
+        "contact_steps": r.contact_steps,
+        "anatomy": name,
+        "us_per_step": 1e6 * sim_s / r.steps,
+    }
 
 
 @row("batched_vs_single_per_insertion", "ratio", goal=0.1)
@@ -87,7 +96,14 @@ def batched_vs_single(quick: bool) -> dict:
     # the batch shares only the interpreter and BLAS-chunk overheads: every row still needs its own
     # kinematics, queries and contact solve, so the ratio is bounded below by their share of a
     # single step
-    return {"value": ratio, "batch_size": B, "batch_per_insertion_s": batch_per, "single_per_insertion_s": single_per,
-            "per_step_normalised": True, "max_rel_diff_single_vs_batched": worst, "anatomy": name,
-            "batch_us_per_row_step": 1e6 * batch_per / batch_steps,
-            "single_us_per_step": 1e6 * single_per / single_steps}
+    return {
+        "value": ratio,
+        "batch_size": B,
+        "batch_per_insertion_s": batch_per,
+        "single_per_insertion_s": single_per,
+        "per_step_normalised": True,
+        "max_rel_diff_single_vs_batched": worst,
+        "anatomy": name,
+        "batch_us_per_row_step": 1e6 * batch_per / batch_steps,
+        "single_us_per_step": 1e6 * single_per / single_steps,
+    }

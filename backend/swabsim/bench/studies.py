@@ -97,8 +97,14 @@ def _client():
         t0 = time.perf_counter()
         for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
             logging.getLogger(name).setLevel(logging.WARNING)
-        _State.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                      scheduler_kwargs={"dashboard": False}, silence_logs=logging.WARNING)
+        _State.cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False},
+            silence_logs=logging.WARNING,
+        )
         _State.client = Client(_State.cluster)
         # warm every worker (imports, anatomy, field, propagator, compiled kernels) outside the timings
         from ..studies.sweep import sweep
@@ -138,9 +144,15 @@ def _single() -> float:
 
 def _report(wall: float, n_sims: int, **extra) -> dict:
     single = _single()
-    return {"value": wall, "anatomy": _anatomy(), "single_simulation_s": single,
-            "ratio_to_single_simulation": wall / single, "simulations": n_sims,
-            "per_simulation_s": wall / max(n_sims, 1), **extra}
+    return {
+        "value": wall,
+        "anatomy": _anatomy(),
+        "single_simulation_s": single,
+        "ratio_to_single_simulation": wall / single,
+        "simulations": n_sims,
+        "per_simulation_s": wall / max(n_sims, 1),
+        **extra,
+    }
 
 
 @row("sweep_4000_s", "s", goal=90.0)
@@ -155,9 +167,15 @@ def sweep_4000_s(quick: bool) -> dict:
     wall = time.perf_counter() - t0
     _State.ran.add("sweep")
     js = res.to_json()
-    return _report(wall, n, workers=len(client.scheduler_info()["workers"]), success_rate=js["success_rate"],
-                   force_at_90pct_plateau_N=js["force_at_90pct_plateau_N"], engine_time_s=js["engine_time_s"],
-                   cluster_start_s=_State.cluster_start_s)
+    return _report(
+        wall,
+        n,
+        workers=len(client.scheduler_info()["workers"]),
+        success_rate=js["success_rate"],
+        force_at_90pct_plateau_N=js["force_at_90pct_plateau_N"],
+        engine_time_s=js["engine_time_s"],
+        cluster_start_s=_State.cluster_start_s,
+    )
 
 
 @row("optimize_s", "s", goal=30.0)
@@ -173,9 +191,16 @@ def optimize_s(quick: bool) -> dict:
     best = res.best
     _State.optimum = (best.best.start, best.best.end)
     run = res.runs[0]
-    return _report(wall, res.evaluations, status=run.status.value, objective=best.best.objective,
-                   reached=best.best.reached, pitch_deg=best.clinical["pitch_deg"], yaw_deg=best.clinical["yaw_deg"],
-                   offset_mm=best.clinical["offset_mm"])
+    return _report(
+        wall,
+        res.evaluations,
+        status=run.status.value,
+        objective=best.best.objective,
+        reached=best.best.reached,
+        pitch_deg=best.clinical["pitch_deg"],
+        yaw_deg=best.clinical["yaw_deg"],
+        offset_mm=best.clinical["offset_mm"],
+    )
 
 
 @row("contour_80x80_s", "s", goal=120.0)
@@ -195,13 +220,20 @@ def contour_80x80_s(quick: bool) -> dict:
         center_from = "ellipse centres"
     g = 8 if quick else 80
     t0 = time.perf_counter()
-    res = perturb(anatomy=_anatomy(), force=0.08, grid=g, modes=["rotate_start"], center=center, client=client)
+    res = perturb(
+        anatomy=_anatomy(), force=0.08, grid=g, modes=["rotate_start"], center=center, client=client
+    )
     wall = time.perf_counter() - t0
     _State.ran.add("contour")
     m = res.to_json()["modes"]["rotate_start"]
-    return _report(wall, g * g + 1, center=center_from, reached_fraction=m["reached_fraction"],
-                   max_log10_rise_within_1deg=m["max_log10_rise_within_radius"],
-                   workers=len(client.scheduler_info()["workers"]))
+    return _report(
+        wall,
+        g * g + 1,
+        center=center_from,
+        reached_fraction=m["reached_fraction"],
+        max_log10_rise_within_1deg=m["max_log10_rise_within_radius"],
+        workers=len(client.scheduler_info()["workers"]),
+    )
 
 
 @row("study_peak_memory_GB", "GB", goal=2.0)
@@ -212,5 +244,9 @@ def study_peak_memory_GB(quick: bool) -> dict:
         sweep_4000_s(quick)
         measured = ["sweep (run for this row)"]
     _State.sampler.sample()
-    return {"value": _State.sampler.peak / 1e9, "anatomy": _anatomy(), "rows_measured": measured,
-            "processes": "this process + its children (cluster workers)"}
+    return {
+        "value": _State.sampler.peak / 1e9,
+        "anatomy": _anatomy(),
+        "rows_measured": measured,
+        "processes": "this process + its children (cluster workers)",
+    }

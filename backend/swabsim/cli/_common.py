@@ -54,8 +54,10 @@ def format_validation_error(exc) -> str:
     ctx = e.get("ctx") or {}
     more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
     if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
         if ":" in msg.split(" ")[0]:
             return msg + more
-    limit = ", ".join(f"{k}={v}" for k, v in ctx.items() if k in ("ge", "gt", "le", "lt", "min_length", "max_length"))
+    limit = ", ".join(
+        f"{k}={v}" for k, v in ctx.items() if k in ("ge", "gt", "le", "lt", "min_length", "max_length")
+    )
     return f"{loc}: {msg}{f' [{limit}]' if limit else ''}{more}"

@@ -44,7 +44,9 @@ def register(sub) -> None:
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=_build)
 
-    q = asub.add_parser("import", help="import an airway surface mesh (STL, OBJ, PLY) or label volume (NIfTI, NRRD)")
+    q = asub.add_parser(
+        "import", help="import an airway surface mesh (STL, OBJ, PLY) or label volume (NIfTI, NRRD)"
+    )
     q.add_argument("file", help="the airway surface (the air, not the tissue)")
     q.add_argument("--name", required=True, help="name of the new anatomy")
     q.add_argument(

@@ -10,17 +10,34 @@ from ._common import CLIError, emit, parse_vec3
 
 __all__ = ["register"]
 
-SIM_KEYS = ("reached", "time_to_reach_s", "mean_strain_energy_J", "objective", "max_contact_force_N",
-            "mean_contact_force_N", "contact_count", "steps", "wall_time_s")
+SIM_KEYS = (
+    "reached",
+    "time_to_reach_s",
+    "mean_strain_energy_J",
+    "objective",
+    "max_contact_force_N",
+    "mean_contact_force_N",
+    "contact_count",
+    "steps",
+    "wall_time_s",
+)
 
 
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="simulate one insertion (Algorithm 1)")
-    p.add_argument("--anatomy", default="phantom", help="anatomy name (default phantom; `swabsim anatomy list`)")
-    p.add_argument("--start", required=True, metavar="X,Y,Z", help="tip start point on the nostril ellipse, m")
+    p.add_argument(
+        "--anatomy", default="phantom", help="anatomy name (default phantom; `swabsim anatomy list`)"
+    )
+    p.add_argument(
+        "--start", required=True, metavar="X,Y,Z", help="tip start point on the nostril ellipse, m"
+    )
     p.add_argument("--end", default=None, metavar="X,Y,Z", help="point on the target ellipse, m")
-    p.add_argument("--pitch", type=float, default=None, metavar="DEG", help="instead of --end: pitch to the palate")
-    p.add_argument("--yaw", type=float, default=None, metavar="DEG", help="instead of --end: yaw to the septum")
+    p.add_argument(
+        "--pitch", type=float, default=None, metavar="DEG", help="instead of --end: pitch to the palate"
+    )
+    p.add_argument(
+        "--yaw", type=float, default=None, metavar="DEG", help="instead of --end: yaw to the septum"
+    )
     p.add_argument("--force", type=float, required=True, help="insertion force f_a, N")
     p.add_argument("--time-limit", type=float, default=7.0, help="s (default 7)")
     p.add_argument("--nodes", type=int, default=31, help="FEM nodes N (default 31)")
@@ -28,8 +45,11 @@ def register(sub) -> None:
     p.add_argument("--dt", type=float, default=1e-3, help="time step, s (default 1e-3)")
     p.add_argument("--field", default=None, choices=["grid", "exact", "analytic"], help="collision field")
     p.add_argument("--contact-scheme", default="implicit", choices=["implicit", "explicit"])
-    p.add_argument("--no-path-check", action="store_true",
-                   help="allow a start off the nostril ellipse or an end off the target ellipse")
+    p.add_argument(
+        "--no-path-check",
+        action="store_true",
+        help="allow a start off the nostril ellipse or an end off the target ellipse",
+    )
     p.add_argument("--trace", default=None, metavar="FILE", help="write the playback trace (.json or .npz)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_simulate)
@@ -39,7 +59,9 @@ def register(sub) -> None:
     v.add_argument("--only", action="append", default=None, metavar="CHECK", help="run only these checks")
     v.set_defaults(func=_verify)
 
-    w = sub.add_parser("warmup", help="compile the engine's kernels into numba's on-disk cache (10-20 s once)")
+    w = sub.add_parser(
+        "warmup", help="compile the engine's kernels into numba's on-disk cache (10-20 s once)"
+    )
     w.set_defaults(func=_warmup)
 
 
@@ -59,9 +81,19 @@ def _simulate(args) -> int:
     if end is None and (args.pitch is None or args.yaw is None):
         raise CLIError("end: give --end X,Y,Z, or both --pitch and --yaw")
     params = SimulateParams(
-        anatomy=args.anatomy, start=start, end=end, pitch_deg=args.pitch, yaw_deg=args.yaw, force=args.force,
-        time_limit=args.time_limit, nodes=args.nodes, length=args.length, dt=args.dt, field=args.field,
-        contact_scheme=args.contact_scheme, check_path=not args.no_path_check,
+        anatomy=args.anatomy,
+        start=start,
+        end=end,
+        pitch_deg=args.pitch,
+        yaw_deg=args.yaw,
+        force=args.force,
+        time_limit=args.time_limit,
+        nodes=args.nodes,
+        length=args.length,
+        dt=args.dt,
+        field=args.field,
+        contact_scheme=args.contact_scheme,
+        check_path=not args.no_path_check,
     )
     from ..anatomy import get_anatomy
 
@@ -122,13 +154,21 @@ def _verify(args) -> int:
         for name in tqdm(names, desc="verify", file=sys.stderr, leave=False):
             rows += run_verification(only=[name])
     if args.json:
-        json.dump([{k: r[k] for k in ("quantity", "analytic", "model", "rel_error", "passed", "tolerance")}
-                   for r in rows], sys.stdout, indent=2)
+        json.dump(
+            [
+                {k: r[k] for k in ("quantity", "analytic", "model", "rel_error", "passed", "tolerance")}
+                for r in rows
+            ],
+            sys.stdout,
+            indent=2,
+        )
         sys.stdout.write("\n")
     else:
         w = max(len(r["quantity"]) for r in rows)
         print(f"{'quantity':{w}s} {'analytic':>13s} {'model':>13s} {'rel_error':>10s} {'tol':>8s} pass")
         for r in rows:
-            print(f"{r['quantity']:{w}s} {r['analytic']:13.6g} {r['model']:13.6g} {r['rel_error']:10.2e} "
-                  f"{r['tolerance']:8.0e} {'yes' if r['passed'] else 'NO'}")
+            print(
+                f"{r['quantity']:{w}s} {r['analytic']:13.6g} {r['model']:13.6g} {r['rel_error']:10.2e} "
+                f"{r['tolerance']:8.0e} {'yes' if r['passed'] else 'NO'}"
+            )
     return 0 if all(r["passed"] for r in rows) else 1

@@ -37,10 +37,17 @@ def _engine_flags(p) -> None:
     g.add_argument("--time-limit", type=float, default=None, help="time limit, s (default 7)")
     g.add_argument("--contact-scheme", default=None, choices=["implicit", "explicit"])
     r = p.add_argument_group("run")
-    r.add_argument("--workers", type=int, default=None, metavar="K",
-                   help="Dask LocalCluster processes (default SWABSIM_WORKERS or the cores; 0/1: in-process)")
+    r.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="K",
+        help="Dask LocalCluster processes (default SWABSIM_WORKERS or the cores; 0/1: in-process)",
+    )
     r.add_argument("--seed", type=int, default=None, help="random seed (default 0; recorded in the results)")
-    r.add_argument("--out", default=None, metavar="DIR", help="write summary.json, arrays.npz, figures/, files/")
+    r.add_argument(
+        "--out", default=None, metavar="DIR", help="write summary.json, arrays.npz, figures/, files/"
+    )
     r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     r.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
@@ -69,8 +76,12 @@ def register(sub) -> None:
     _path_flags(p, "first start (default: the ellipse centres)")
     g = p.add_argument_group("optimisation")
     g.add_argument("--force", type=float, default=None, help="fixed insertion force, N (default 0.08)")
-    g.add_argument("--forces", default=None, metavar="F1,F2,..",
-                   help=f"optimise once per force and tabulate ('paper' = {PAPER_FORCES})")
+    g.add_argument(
+        "--forces",
+        default=None,
+        metavar="F1,F2,..",
+        help=f"optimise once per force and tabulate ('paper' = {PAPER_FORCES})",
+    )
     g.add_argument("--starts", type=int, default=None, help="multi-start count k (seeded; default 1)")
     g.add_argument("--max-evaluations", type=int, default=None, help="per run (default 300)")
     g.add_argument("--rhobeg", type=float, default=None, help="initial step, in-disk units (default 0.3)")
@@ -91,11 +102,17 @@ def register(sub) -> None:
     _engine_flags(p)
     _path_flags(p, "centre (s*, e*) (default: optimise first)")
     g = p.add_argument_group("perturbation")
-    g.add_argument("--center-from", default=None, metavar="FILE",
-                   help="take (s*, e*) from an optimize summary.json (its best line, or --force's row)")
+    g.add_argument(
+        "--center-from",
+        default=None,
+        metavar="FILE",
+        help="take (s*, e*) from an optimize summary.json (its best line, or --force's row)",
+    )
     g.add_argument("--force", type=float, default=None, help="N (default 0.08)")
     g.add_argument("--grid", type=int, default=None, help="points per axis (default 80)")
-    g.add_argument("--modes", default=None, help="comma list of rotate_start,rotate_end,translate (default all)")
+    g.add_argument(
+        "--modes", default=None, help="comma list of rotate_start,rotate_end,translate (default all)"
+    )
     g.add_argument("--span-deg", type=float, default=None, help="rotation half-range, deg (default 3)")
     g.add_argument("--span-mm", type=float, default=None, help="translation half-range, mm (default 3)")
     p.set_defaults(func=_run, kind="perturb")
@@ -104,14 +121,25 @@ def register(sub) -> None:
     _engine_flags(p)
     g = p.add_argument_group("spans")
     g.add_argument("--samples", type=int, default=None, help="insertions (default 4000)")
-    g.add_argument("--thresholds", default=None, metavar="T1,T2,..", help="force bounds, N (default 0.015,0.025,0.05)")
+    g.add_argument(
+        "--thresholds", default=None, metavar="T1,T2,..", help="force bounds, N (default 0.015,0.025,0.05)"
+    )
     g.add_argument("--force-min", type=float, default=None, help="N (default 0.001)")
     g.add_argument("--force-max", type=float, default=None, help="N (default: the largest threshold)")
-    g.add_argument("--optimized", action="append", default=None, metavar="FILE",
-                   help="optimize summary.json whose optimum lines (every force of its table) get a hull")
-    g.add_argument("--from-sweep", default=None, metavar="DIR",
-                   help="use the lines of a finished `swabsim sweep --out DIR` (no new simulations; its "
-                        "anatomy, engine options and seed)")
+    g.add_argument(
+        "--optimized",
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="optimize summary.json whose optimum lines (every force of its table) get a hull",
+    )
+    g.add_argument(
+        "--from-sweep",
+        default=None,
+        metavar="DIR",
+        help="use the lines of a finished `swabsim sweep --out DIR` (no new simulations; its "
+        "anatomy, engine options and seed)",
+    )
     p.set_defaults(func=_run, kind="spans")
 
 
@@ -139,8 +167,11 @@ def _load_optimum_lines(path: str, field: str) -> list[dict]:
     except (OSError, ValueError) as exc:
         raise CLIError(f"{field}: cannot read {path!r} ({exc})") from None
     rows = doc.get("table") or ([doc] if "start" in doc else [])
-    lines = [{"start": tuple(r["start"]), "end": tuple(r["end"]), "force_N": r.get("force_N")}
-             for r in rows if r.get("start") is not None and r.get("end") is not None]
+    lines = [
+        {"start": tuple(r["start"]), "end": tuple(r["end"]), "force_N": r.get("force_N")}
+        for r in rows
+        if r.get("start") is not None and r.get("end") is not None
+    ]
     if not lines:
         raise CLIError(f"{field}: {path!r} is not an optimize summary (no start/end)")
     return lines
@@ -186,8 +217,11 @@ def _params(args) -> dict:
         if args.thresholds is not None:
             d["thresholds"] = _floats(args.thresholds, "thresholds")
         if args.optimized:
-            d["optimized"] = [{"start": ln["start"], "end": ln["end"]}
-                              for f in args.optimized for ln in _load_optimum_lines(f, "optimized")]
+            d["optimized"] = [
+                {"start": ln["start"], "end": ln["end"]}
+                for f in args.optimized
+                for ln in _load_optimum_lines(f, "optimized")
+            ]
     return d
 
 
@@ -212,53 +246,82 @@ def _client(workers: int | None):
     from distributed import Client, LocalCluster
 
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
-    for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core",
-                 "distributed.worker", "distributed.http.proxy", "distributed.diskutils"):
+    for name in (
+        "distributed",
+        "distributed.scheduler",
+        "distributed.nanny",
+        "distributed.core",
+        "distributed.worker",
+        "distributed.http.proxy",
+        "distributed.diskutils",
+    ):
         logging.getLogger(name).setLevel(quiet)
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      scheduler_kwargs={"dashboard": False}, silence_logs=quiet) as cluster, \
-            Client(cluster) as c:
+    with (
+        LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False},
+            silence_logs=quiet,
+        ) as cluster,
+        Client(cluster) as c,
+    ):
         yield c
 
 
 def _text(kind: str, s: dict) -> str:
     if kind == "optimize":
-        lines = [f"optimum at f_a = {s['force_N']:g} N: reached={s['reached']} objective={s['objective']:.4g} J "
-                 f"({s['evaluations']} evaluations)",
-                 f"  pitch {s['pitch_deg']:+.2f} deg (- = down), yaw {s['yaw_deg']:+.2f} deg (+ = to septum), "
-                 f"entry {s['offset_mm']:.2f} mm from the columella ({s['offset_fraction_to_ala']:.2f} of the way to "
-                 f"the ala)"]
+        lines = [
+            f"optimum at f_a = {s['force_N']:g} N: reached={s['reached']} objective={s['objective']:.4g} J "
+            f"({s['evaluations']} evaluations)",
+            f"  pitch {s['pitch_deg']:+.2f} deg (- = down), yaw {s['yaw_deg']:+.2f} deg (+ = to septum), "
+            f"entry {s['offset_mm']:.2f} mm from the columella ({s['offset_fraction_to_ala']:.2f} of the way to "
+            f"the ala)",
+        ]
         if len(s["table"]) > 1:
             lines.append("  force_N  reached  energy_J    pitch_deg  yaw_deg  offset_mm")
             for r in s["table"]:
-                lines.append(f"  {r['force_N']:<8.3g} {r['reached']!s:<8} {r['objective']:<11.4g} "
-                             f"{r['pitch_deg']:+9.2f} {r['yaw_deg']:+8.2f} {r['offset_mm']:9.2f}")
+                lines.append(
+                    f"  {r['force_N']:<8.3g} {r['reached']!s:<8} {r['objective']:<11.4g} "
+                    f"{r['pitch_deg']:+9.2f} {r['yaw_deg']:+8.2f} {r['offset_mm']:9.2f}"
+                )
         return "\n".join(lines)
     if kind == "sweep":
-        lines = [f"{s['samples']} insertions, success {s['success_rate']:.3f}; plateau "
-                 f"{s['plateau_success_rate']:.3f}, 90 % of it at f_a = {s['force_at_90pct_plateau_N']} N",
-                 "  force_N          n     success  95% CI (Wilson)   contact force q1/med/q3 (N)"]
+        lines = [
+            f"{s['samples']} insertions, success {s['success_rate']:.3f}; plateau "
+            f"{s['plateau_success_rate']:.3f}, 90 % of it at f_a = {s['force_at_90pct_plateau_N']} N",
+            "  force_N          n     success  95% CI (Wilson)   contact force q1/med/q3 (N)",
+        ]
         for b in s["bins"]:
             q = b["contact_force_quartiles_N"]
             qs = "/".join(f"{v:.3g}" for v in q) if q else "-"
             rate = "-" if b["success_rate"] is None else f"{b['success_rate']:.3f}"
-            lines.append(f"  {b['force_min_N']:.3f}-{b['force_max_N']:.3f}  {b['n']:<5} {rate:<8} "
-                         f"[{b['ci_low']:.3f}, {b['ci_high']:.3f}]    {qs}")
+            lines.append(
+                f"  {b['force_min_N']:.3f}-{b['force_max_N']:.3f}  {b['n']:<5} {rate:<8} "
+                f"[{b['ci_low']:.3f}, {b['ci_high']:.3f}]    {qs}"
+            )
         return "\n".join(lines)
     if kind == "perturb":
-        lines = [f"centre objective {next(iter(s['modes'].values()))['center_objective']:.4g} J at f_a = "
-                 f"{s['force_N']:g} N"]
+        lines = [
+            f"centre objective {next(iter(s['modes'].values()))['center_objective']:.4g} J at f_a = "
+            f"{s['force_N']:g} N"
+        ]
         for m, g in s["modes"].items():
             rise = g["max_log10_rise_within_radius"]
-            lines.append(f"  {m:<13} reached {g['reached_fraction']:.2f}; within {g['rise_radius']:g} {g['unit']}: "
-                         f"max rise {('%.2f' % rise) if rise is not None else '-'} decades, "
-                         f"{g['unreached_fraction_within_radius']:.2f} not reaching")
+            lines.append(
+                f"  {m:<13} reached {g['reached_fraction']:.2f}; within {g['rise_radius']:g} {g['unit']}: "
+                f"max rise {('%.2f' % rise) if rise is not None else '-'} decades, "
+                f"{g['unreached_fraction_within_radius']:.2f} not reaching"
+            )
         return "\n".join(lines)
     lines = [f"{s['samples']} insertions, {s['reached']} reached"]
     for sp in s["spans"]:
         vol = sp["volume_m3"]
-        lines.append(f"  {sp['name']:<16} {sp['lines']:>5} lines  volume "
-                     f"{(vol * 1e9) if vol is not None else float('nan'):.1f} mm^3")
+        lines.append(
+            f"  {sp['name']:<16} {sp['lines']:>5} lines  volume "
+            f"{(vol * 1e9) if vol is not None else float('nan'):.1f} mm^3"
+        )
     return "\n".join(lines)
 
 
@@ -274,8 +337,14 @@ def _run(args) -> int:
     if not args.no_progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=1000, file=sys.stderr, desc=args.kind, leave=False, mininterval=0.5,
-                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} {postfix}")
+        bar = tqdm(
+            total=1000,
+            file=sys.stderr,
+            desc=args.kind,
+            leave=False,
+            mininterval=0.5,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} {postfix}",
+        )
 
     def progress(fraction: float, message: str) -> None:
         if bar is not None:
@@ -303,13 +372,31 @@ def _spans_from_sweep(args) -> int:
     from ..studies.output import write_output
     from ..studies.spans import spans_from_sweep
 
-    given = [f for f in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed",
-                         "samples", "force_min", "force_max") if getattr(args, f) is not None]
+    given = [
+        f
+        for f in (
+            "anatomy",
+            "field",
+            "nodes",
+            "length",
+            "dt",
+            "time_limit",
+            "contact_scheme",
+            "seed",
+            "samples",
+            "force_min",
+            "force_max",
+        )
+        if getattr(args, f) is not None
+    ]
     if given:
         raise CLIError(f"from-sweep: the sweep fixes {', '.join(given)}; drop those flags")
     thresholds = _floats(args.thresholds, "thresholds") if args.thresholds is not None else None
-    optimized = [{"start": ln["start"], "end": ln["end"]}
-                 for f in (args.optimized or []) for ln in _load_optimum_lines(f, "optimized")]
+    optimized = [
+        {"start": ln["start"], "end": ln["end"]}
+        for f in (args.optimized or [])
+        for ln in _load_optimum_lines(f, "optimized")
+    ]
     out = spans_from_sweep(args.from_sweep, thresholds=thresholds, optimized=optimized)
     if args.out:
         written = write_output(out, args.out)

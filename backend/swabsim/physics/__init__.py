@@ -7,6 +7,18 @@ from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .simulate import BatchResult, Engine, SimResult, Trace, engine, simulate, simulate_batch
 
 __all__ = [
-    "SwabParams", "ContactParams", "BeamModel", "Engine", "engine", "simulate", "simulate_batch",
-    "SimResult", "BatchResult", "Trace", "CollisionField", "Target", "EllipseTarget", "PlaneTarget",
+    "SwabParams",
+    "ContactParams",
+    "BeamModel",
+    "Engine",
+    "engine",
+    "simulate",
+    "simulate_batch",
+    "SimResult",
+    "BatchResult",
+    "Trace",
+    "CollisionField",
+    "Target",
+    "EllipseTarget",
+    "PlaneTarget",
 ]

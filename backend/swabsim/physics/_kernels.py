@@ -200,7 +200,9 @@ def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand,
         dpred = np.empty(m)
         for k in range(m):
             p = ids[k]
-            dpred[k] = depth[b, p] - (dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2])
+            dpred[k] = depth[b, p] - (
+                dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2]
+            )
         inS = np.zeros(m, np.bool_)
         for k in range(m):
             inS[k] = dpred[k] > 0.0
@@ -350,16 +352,51 @@ def free_step(Z, PhiT, alive, Zfree, mode):
 
 
 @numba.njit(cache=True)
-def step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par, diverge_energy,
-             qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-             world, Zfree, need, needp, U_out, U_max, product_mode):
+def step_pre(
+    Z,
+    PhiT,
+    faB,
+    G,
+    Sv,
+    Sw,
+    Wq,
+    Kk,
+    X0,
+    R,
+    b0,
+    alive,
+    step,
+    max_steps,
+    dt,
+    t_mode,
+    t_par,
+    diverge_energy,
+    qpos,
+    qdist,
+    move,
+    radius,
+    buffer,
+    energy,
+    steps,
+    reached,
+    diverged,
+    t_reach,
+    tip_out,
+    world,
+    Zfree,
+    need,
+    needp,
+    U_out,
+    U_max,
+    product_mode,
+):
     """First half of a step for every alive row: positions, arrival and divergence checks, energy
-    accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
-    points may be within reach of tissue (field query needed: needp (B, P) per point, need (B,) per
-row). Returns the number of points to query.
+        accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
+        points may be within reach of tissue (field query needed: needp (B, P) per point, need (B,) per
+    row). Returns the number of points to query.
 
-    G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data); Wq is the increment form (see Engine). t_mode: 0 none, 1 ellipse patch,
-    2 plane; t_par its parameters (see Engine._target_spec)."""
+        G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data); Wq is the increment form (see Engine). t_mode: 0 none, 1 ellipse patch,
+        2 plane; t_par its parameters (see Engine._target_spec)."""
     B = Z.shape[0]
     nq = Z.shape[1] // 2
     P = X0.shape[0]
@@ -449,9 +486,42 @@ row). Returns the number of points to query.
 
 
 @numba.njit(cache=True)
-def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, alive, need, needp, world,
-              dist, nrm_world, probep, dist2, nrm2_world, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
-              force_local, in_contact, ftot):
+def step_post(
+    implicit,
+    lam,
+    mu,
+    radius,
+    buffer,
+    Z,
+    Zfree,
+    G,
+    R,
+    W,
+    V,
+    betaGT,
+    alive,
+    need,
+    needp,
+    world,
+    dist,
+    nrm_world,
+    probep,
+    dist2,
+    nrm2_world,
+    qpos,
+    qdist,
+    move,
+    move_gain,
+    fsum,
+    fmax,
+    csteps,
+    onsets,
+    icprev,
+    dt,
+    force_local,
+    in_contact,
+    ftot,
+):
     """Second half of a step: contact forces from the queried points (dist (B, P), nrm_world (B, P, 3),
     valid where needp; a point not queried is provably more than the margin clear of tissue), added
     to Zfree; statistics; Z <- Zfree for alive rows.
@@ -520,16 +590,25 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
                     depth[0, sl] = dd
                     for c in range(3):
                         if sl < P:
-                            nl[0, sl, c] = (nrm_world[b, p, 0] * R[b, c, 0] + nrm_world[b, p, 1] * R[b, c, 1]
-                                            + nrm_world[b, p, 2] * R[b, c, 2])
+                            nl[0, sl, c] = (
+                                nrm_world[b, p, 0] * R[b, c, 0]
+                                + nrm_world[b, p, 1] * R[b, c, 1]
+                                + nrm_world[b, p, 2] * R[b, c, 2]
+                            )
                         else:
-                            nl[0, sl, c] = (nrm2_world[b, p, 0] * R[b, c, 0] + nrm2_world[b, p, 1] * R[b, c, 1]
-                                            + nrm2_world[b, p, 2] * R[b, c, 2])
+                            nl[0, sl, c] = (
+                                nrm2_world[b, p, 0] * R[b, c, 0]
+                                + nrm2_world[b, p, 1] * R[b, c, 1]
+                                + nrm2_world[b, p, 2] * R[b, c, 2]
+                            )
                         dpos[0, sl, c] = dposf[3 * p + c]
                         vnow[0, sl, c] = vnowf[3 * p + c]
                         vfree[0, sl, c] = vfreef[3 * p + c]
-                    pred = depth[0, sl] - (dpos[0, sl, 0] * nl[0, sl, 0] + dpos[0, sl, 1] * nl[0, sl, 1]
-                                           + dpos[0, sl, 2] * nl[0, sl, 2])
+                    pred = depth[0, sl] - (
+                        dpos[0, sl, 0] * nl[0, sl, 0]
+                        + dpos[0, sl, 1] * nl[0, sl, 1]
+                        + dpos[0, sl, 2] * nl[0, sl, 2]
+                    )
                     cand[0, sl] = depth[0, sl] > 0.0 or (implicit and (pred > 0.0 or depth[0, sl] > -margin))
                     anyc = anyc or cand[0, sl]
                 if anyc:
@@ -549,8 +628,9 @@ def step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT, a
                         force_local[b, p, 1] = fy
                         force_local[b, p, 2] = fz
                         for j in range(Zfree.shape[1]):
-                            Zfree[b, j] += (betaGT[3 * p, j] * fx + betaGT[3 * p + 1, j] * fy
-                                            + betaGT[3 * p + 2, j] * fz)
+                            Zfree[b, j] += (
+                                betaGT[3 * p, j] * fx + betaGT[3 * p + 1, j] * fy + betaGT[3 * p + 2, j] * fz
+                            )
         # statistics and state update
         anyc_row = False
         for p in range(P):
@@ -614,7 +694,9 @@ def bent_tube_query(points, a0, a1, centre, a2, a3, bend_radius, bend_angle, rad
             a = a0 if seg == 0 else a2
             b = a1 if seg == 0 else a3
             abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-            t = ((px - a[0]) * abx + (py - a[1]) * aby + (pz - a[2]) * abz) / (abx * abx + aby * aby + abz * abz)
+            t = ((px - a[0]) * abx + (py - a[1]) * aby + (pz - a[2]) * abz) / (
+                abx * abx + aby * aby + abz * abz
+            )
             t = min(max(t, 0.0), 1.0)
             cx, cy, cz = a[0] + t * abx, a[1] + t * aby, a[2] + t * abz
             d2 = (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
@@ -688,12 +770,24 @@ def field_query(kind, fpar, table, points, dist, normal):
     """The compiled field of ``kind`` (parameters fpar, node table) at points -> dist, normal."""
     if kind == FIELD_GRID:
         # fpar: origin_scaled (3), qmax (3), inv_h, ny, nz, spacing
-        grid_query(points, table, fpar[0:3], fpar[6], fpar[3:6], int(fpar[7]), int(fpar[8]), fpar[9],
-                   dist, normal)
+        grid_query(
+            points, table, fpar[0:3], fpar[6], fpar[3:6], int(fpar[7]), int(fpar[8]), fpar[9], dist, normal
+        )
     else:
         # fpar: a0, a1, centre, a2, a3 (3 each), bend_radius, bend_angle, radius
-        bent_tube_query(points, fpar[0:3], fpar[3:6], fpar[6:9], fpar[9:12], fpar[12:15], fpar[15], fpar[16],
-                        fpar[17], dist, normal)
+        bent_tube_query(
+            points,
+            fpar[0:3],
+            fpar[3:6],
+            fpar[6:9],
+            fpar[9:12],
+            fpar[12:15],
+            fpar[15],
+            fpar[16],
+            fpar[17],
+            dist,
+            normal,
+        )
 
 
 @numba.njit(cache=True)
@@ -738,20 +832,112 @@ def _scatter(mask, d, n, dist, nrm):
 
 
 @numba.njit(cache=True)
-def run_steps(step0, step1, fkind, fpar, ftable,
-              Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, max_steps, dt, t_mode, t_par, diverge_energy,
-              qpos, qdist, move, radius, buffer, energy, steps, reached, diverged, t_reach, tip_out,
-              world, Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_out, U_max, product_mode,
-              implicit, lam, mu, W, V, betaGT, move_gain, fsum, fmax, csteps, onsets, icprev,
-              force_local, in_contact, ftot):
+def run_steps(
+    step0,
+    step1,
+    fkind,
+    fpar,
+    ftable,
+    Z,
+    PhiT,
+    faB,
+    G,
+    Sv,
+    Sw,
+    Wq,
+    Kk,
+    X0,
+    R,
+    b0,
+    alive,
+    max_steps,
+    dt,
+    t_mode,
+    t_par,
+    diverge_energy,
+    qpos,
+    qdist,
+    move,
+    radius,
+    buffer,
+    energy,
+    steps,
+    reached,
+    diverged,
+    t_reach,
+    tip_out,
+    world,
+    Zfree,
+    need,
+    needp,
+    dist,
+    nrm,
+    probep,
+    dist2,
+    nrm2,
+    probe_pts,
+    U_out,
+    U_max,
+    product_mode,
+    implicit,
+    lam,
+    mu,
+    W,
+    V,
+    betaGT,
+    move_gain,
+    fsum,
+    fmax,
+    csteps,
+    onsets,
+    icprev,
+    force_local,
+    in_contact,
+    ftot,
+):
     """Steps step0 .. step1 - 1 of Algorithm 1 for a compiled field and target: exactly the Python
     loop of Engine._run (step_pre, field query of the rows that need it, step_post), without the
     interpreter between them. Returns (next step, finished)."""
     B, P = world.shape[0], world.shape[1]
     for step in range(step0, step1):
-        nneed = step_pre(Z, PhiT, faB, G, Sv, Sw, Wq, Kk, X0, R, b0, alive, step, max_steps, dt, t_mode, t_par,
-                         diverge_energy, qpos, qdist, move, radius, buffer, energy, steps, reached, diverged,
-                         t_reach, tip_out, world, Zfree, need, needp, U_out, U_max, product_mode)
+        nneed = step_pre(
+            Z,
+            PhiT,
+            faB,
+            G,
+            Sv,
+            Sw,
+            Wq,
+            Kk,
+            X0,
+            R,
+            b0,
+            alive,
+            step,
+            max_steps,
+            dt,
+            t_mode,
+            t_par,
+            diverge_energy,
+            qpos,
+            qdist,
+            move,
+            radius,
+            buffer,
+            energy,
+            steps,
+            reached,
+            diverged,
+            t_reach,
+            tip_out,
+            world,
+            Zfree,
+            need,
+            needp,
+            U_out,
+            U_max,
+            product_mode,
+        )
         any_alive = False
         for b in range(B):
             if alive[b]:
@@ -780,7 +966,40 @@ def run_steps(step0, step1, fkind, fpar, ftable,
             n2 = np.empty((npr, 3))
             field_query(fkind, fpar, ftable, probe_pts[:npr], d2, n2)
             _scatter(probep, d2, n2, dist2, nrm2)
-        step_post(implicit, lam, mu, radius, buffer, Z, Zfree, G, R, W, V, betaGT,
-                  alive, need, needp, world, dist, nrm, probep, dist2, nrm2, qpos, qdist, move, move_gain, fsum, fmax, csteps, onsets, icprev, dt,
-                  force_local, in_contact, ftot)
+        step_post(
+            implicit,
+            lam,
+            mu,
+            radius,
+            buffer,
+            Z,
+            Zfree,
+            G,
+            R,
+            W,
+            V,
+            betaGT,
+            alive,
+            need,
+            needp,
+            world,
+            dist,
+            nrm,
+            probep,
+            dist2,
+            nrm2,
+            qpos,
+            qdist,
+            move,
+            move_gain,
+            fsum,
+            fmax,
+            csteps,
+            onsets,
+            icprev,
+            dt,
+            force_local,
+            in_contact,
+            ftot,
+        )
     return step1, False

@@ -99,27 +99,45 @@ def hermite(xi: np.ndarray, l: float) -> np.ndarray:
     """Hermite cubic shape functions at local x in [0, l]: (len(xi), 4) for (v_a, phi_a, v_b, phi_b)."""
     t = np.asarray(xi, dtype=float) / l
     return np.stack(
-        [1 - 3 * t**2 + 2 * t**3, l * (t - 2 * t**2 + t**3), 3 * t**2 - 2 * t**3, l * (-(t**2) + t**3)], axis=-1
+        [1 - 3 * t**2 + 2 * t**3, l * (t - 2 * t**2 + t**3), 3 * t**2 - 2 * t**3, l * (-(t**2) + t**3)],
+        axis=-1,
     )
 
 
 def hermite_d(xi: np.ndarray, l: float) -> np.ndarray:
     """d/dx of :func:`hermite`: (len(xi), 4)."""
     t = np.asarray(xi, dtype=float) / l
-    return np.stack([(-6 * t + 6 * t**2) / l, 1 - 4 * t + 3 * t**2, (6 * t - 6 * t**2) / l, -2 * t + 3 * t**2], axis=-1)
+    return np.stack(
+        [(-6 * t + 6 * t**2) / l, 1 - 4 * t + 3 * t**2, (6 * t - 6 * t**2) / l, -2 * t + 3 * t**2], axis=-1
+    )
 
 
 def _bending_k(l: float) -> np.ndarray:
-    return np.array(
-        [[12, 6 * l, -12, 6 * l], [6 * l, 4 * l**2, -6 * l, 2 * l**2],
-         [-12, -6 * l, 12, -6 * l], [6 * l, 2 * l**2, -6 * l, 4 * l**2]]
-    ) / l**3
+    return (
+        np.array(
+            [
+                [12, 6 * l, -12, 6 * l],
+                [6 * l, 4 * l**2, -6 * l, 2 * l**2],
+                [-12, -6 * l, 12, -6 * l],
+                [6 * l, 2 * l**2, -6 * l, 4 * l**2],
+            ]
+        )
+        / l**3
+    )
 
 
 def _bending_m(l: float) -> np.ndarray:
-    return l / 420.0 * np.array(
-        [[156, 22 * l, 54, -13 * l], [22 * l, 4 * l**2, 13 * l, -3 * l**2],
-         [54, 13 * l, 156, -22 * l], [-13 * l, -3 * l**2, -22 * l, 4 * l**2]]
+    return (
+        l
+        / 420.0
+        * np.array(
+            [
+                [156, 22 * l, 54, -13 * l],
+                [22 * l, 4 * l**2, 13 * l, -3 * l**2],
+                [54, 13 * l, 156, -22 * l],
+                [-13 * l, -3 * l**2, -22 * l, 4 * l**2],
+            ]
+        )
     )
 
 
@@ -251,12 +269,16 @@ class BeamModel:
 
     def _element_dofs(self, e: int) -> tuple[list, list, list]:
         """q-indices (or -1 for clamped) of (s_a, s_b), (v_a, phi_a, v_b, phi_b), (w...) of element e."""
+
         def idx(node, which):
             return -1 if node == 0 else self.dof(node, which)
 
         a, b = e, e + 1
-        return ([idx(a, S), idx(b, S)], [idx(a, V), idx(a, PHI), idx(b, V), idx(b, PHI)],
-                [idx(a, W), idx(a, THETA), idx(b, W), idx(b, THETA)])
+        return (
+            [idx(a, S), idx(b, S)],
+            [idx(a, V), idx(a, PHI), idx(b, V), idx(b, PHI)],
+            [idx(a, W), idx(a, THETA), idx(b, W), idx(b, THETA)],
+        )
 
     @cached_property
     def G(self) -> np.ndarray:

@@ -143,8 +143,9 @@ class BentTubeField:
         dist = np.empty(len(p))
         normal = np.empty((len(p), 3))
         a0, a1, centre, a2, a3 = self._pieces
-        bent_tube_query(p, a0, a1, centre, a2, a3, self.bend_radius, self.bend_angle, self.radius,
-                        dist, normal)
+        bent_tube_query(
+            p, a0, a1, centre, a2, a3, self.bend_radius, self.bend_angle, self.radius, dist, normal
+        )
         return dist, normal
 
 
@@ -189,8 +190,12 @@ class NarrowTubeField:
         if front.any():  # in front of the head: the true distance to the face (see _face_distance)
             from ._kernels import _face_distance_many
 
-            df, nf = _face_distance_many(np.ascontiguousarray(p[front, 0]), np.ascontiguousarray(y[front]),
-                                         np.ascontiguousarray(z[front]), float(self.radius))
+            df, nf = _face_distance_many(
+                np.ascontiguousarray(p[front, 0]),
+                np.ascontiguousarray(y[front]),
+                np.ascontiguousarray(z[front]),
+                float(self.radius),
+            )
             dist = np.where(front, 0.0, dist)
             dist[front] = df
             grad[front] = nf

@@ -158,7 +158,9 @@ class Engine:
 
     All per-step work is written for a batch; B = 1 is the single insertion."""
 
-    def __init__(self, swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3):
+    def __init__(
+        self, swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3
+    ):
         self.swab = swab or SwabParams()
         self.contact = contact or ContactParams()
         self.dt = float(dt)
@@ -193,8 +195,10 @@ class Engine:
         # the swab): 270 terms instead of 2790 at N = 31; the kernel sums them up
         assert np.all(np.diff(m.sample_x) > 0)
         Wq_inc = np.diff(Wq, axis=0, prepend=np.zeros((1, Wq.shape[1])))
-        self._csr = {name: _csr(mat) for name, mat in (("G", Gf), ("Sv", Sv), ("Sw", Sw), ("Wq", Wq_inc),
-                                                        ("Kk", m.K_kappa))}
+        self._csr = {
+            name: _csr(mat)
+            for name, mat in (("G", Gf), ("Sv", Sv), ("Sw", Sw), ("Wq", Wq_inc), ("Kk", m.K_kappa))
+        }
 
     @staticmethod
     def _target_spec(target) -> tuple[int, np.ndarray, bool]:
@@ -203,8 +207,14 @@ class Engine:
             return 0, np.zeros(1), False
         if isinstance(target, EllipseTarget):
             basis = target._basis
-            par = np.concatenate([np.asarray(target.center, float), basis.ravel(),
-                                  np.asarray(target.semi_axes, float), [float(target.tolerance)]])
+            par = np.concatenate(
+                [
+                    np.asarray(target.center, float),
+                    basis.ravel(),
+                    np.asarray(target.semi_axes, float),
+                    [float(target.tolerance)],
+                ]
+            )
             return 1, par, False
         if isinstance(target, PlaneTarget):
             n = np.asarray(target.normal, float)
@@ -242,11 +252,34 @@ class Engine:
         # the products are small (8k x 302 x 302): threaded BLAS only adds synchronisation, and on a busy
         # machine its spinning threads made a step 40x slower (measured 57 ms vs 1.4 ms)
         with threadpool_limits(limits=1, user_api="blas"):
-            return self._run(starts, ends, forces, field, target, time_limit, record_trace, trace_every,
-                             progress, should_stop, penalty)
+            return self._run(
+                starts,
+                ends,
+                forces,
+                field,
+                target,
+                time_limit,
+                record_trace,
+                trace_every,
+                progress,
+                should_stop,
+                penalty,
+            )
 
-    def _run(self, starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress,
-             should_stop, penalty) -> BatchResult:
+    def _run(
+        self,
+        starts,
+        ends,
+        forces,
+        field,
+        target,
+        time_limit,
+        record_trace,
+        trace_every,
+        progress,
+        should_stop,
+        penalty,
+    ) -> BatchResult:
         t_wall = time.perf_counter()
         starts = np.atleast_2d(np.asarray(starts, dtype=float))
         ends = np.atleast_2d(np.asarray(ends, dtype=float))
@@ -298,11 +331,20 @@ class Engine:
         frames: list[tuple] = []
         nodes_idx = self.model.node_sample_index
         k = self._csr
+
         def record(step):
             rows = np.nonzero(alive)[0]
-            frames.append((step * dt, rows, world[rows][:, nodes_idx], in_contact[rows].copy(),
-                           np.einsum("bpc,bcd->bpd", force_local[rows], R[rows]),
-                           U_now[rows].copy(), ftot[rows].copy()))
+            frames.append(
+                (
+                    step * dt,
+                    rows,
+                    world[rows][:, nodes_idx],
+                    in_contact[rows].copy(),
+                    np.einsum("bpc,bcd->bpd", force_local[rows], R[rows]),
+                    U_now[rows].copy(),
+                    ftot[rows].copy(),
+                )
+            )
 
         def checkpoint(step):  # every 250 steps: progress and stop requests
             if progress is not None:
@@ -323,13 +365,68 @@ class Engine:
                     seg_end = step + 250
                 seg_end = min(seg_end, max_steps + 1)
                 nxt, done = run_steps(
-                    step, seg_end, fkind, fpar, ftable, Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"],
-                    k["Kk"], self.X0, R, b0, alive, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist,
-                    move, self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip, world,
-                    Zfree, need, needp, dist, nrm, probep, dist2, nrm2, probe_pts, U_now, U_max, self.product_mode,
-                    implicit, self.lam, self.contact.friction,
-                    self.W, self.V, self.betaGT, self._move_gain, fsum, fmax, csteps, onsets, icprev,
-                    force_local, in_contact, ftot)
+                    step,
+                    seg_end,
+                    fkind,
+                    fpar,
+                    ftable,
+                    Z,
+                    self.PhiT,
+                    faB,
+                    k["G"],
+                    k["Sv"],
+                    k["Sw"],
+                    k["Wq"],
+                    k["Kk"],
+                    self.X0,
+                    R,
+                    b0,
+                    alive,
+                    max_steps,
+                    dt,
+                    t_mode,
+                    t_par,
+                    DIVERGED_ENERGY,
+                    qpos,
+                    qdist,
+                    move,
+                    self.radius,
+                    QUERY_BUFFER,
+                    energy,
+                    steps,
+                    reached,
+                    diverged,
+                    t_reach,
+                    final_tip,
+                    world,
+                    Zfree,
+                    need,
+                    needp,
+                    dist,
+                    nrm,
+                    probep,
+                    dist2,
+                    nrm2,
+                    probe_pts,
+                    U_now,
+                    U_max,
+                    self.product_mode,
+                    implicit,
+                    self.lam,
+                    self.contact.friction,
+                    self.W,
+                    self.V,
+                    self.betaGT,
+                    self._move_gain,
+                    fsum,
+                    fmax,
+                    csteps,
+                    onsets,
+                    icprev,
+                    force_local,
+                    in_contact,
+                    ftot,
+                )
                 if done:
                     break
                 if record_trace and (nxt - 1) % stride == 0:
@@ -340,10 +437,44 @@ class Engine:
                 step = nxt
         else:
             for step in range(max_steps + 1):
-                nneed = step_pre(Z, self.PhiT, faB, k["G"], k["Sv"], k["Sw"], k["Wq"], k["Kk"], self.X0, R, b0,
-                                 alive, step, max_steps, dt, t_mode, t_par, DIVERGED_ENERGY, qpos, qdist, move,
-                                 self.radius, QUERY_BUFFER, energy, steps, reached, diverged, t_reach, final_tip,
-                                 world, Zfree, need, needp, U_now, U_max, self.product_mode)
+                nneed = step_pre(
+                    Z,
+                    self.PhiT,
+                    faB,
+                    k["G"],
+                    k["Sv"],
+                    k["Sw"],
+                    k["Wq"],
+                    k["Kk"],
+                    self.X0,
+                    R,
+                    b0,
+                    alive,
+                    step,
+                    max_steps,
+                    dt,
+                    t_mode,
+                    t_par,
+                    DIVERGED_ENERGY,
+                    qpos,
+                    qdist,
+                    move,
+                    self.radius,
+                    QUERY_BUFFER,
+                    energy,
+                    steps,
+                    reached,
+                    diverged,
+                    t_reach,
+                    final_tip,
+                    world,
+                    Zfree,
+                    need,
+                    needp,
+                    U_now,
+                    U_max,
+                    self.product_mode,
+                )
                 if generic_target and step > 0:
                     hit = alive & np.asarray(target.reached(final_tip), bool)
                     if hit.any():  # step_pre already counted this step's energy: take it back
@@ -361,16 +492,49 @@ class Engine:
                     d, n = field.query(world[needp])
                     dist[needp] = np.asarray(d, dtype=float).reshape(nneed)
                     nrm[needp] = np.asarray(n, dtype=float).reshape(nneed, 3)
-                npr = probe_mask(world, dist, nrm, needp, need, alive, move, self.radius, QUERY_BUFFER, probep,
-                                 probe_pts)
+                npr = probe_mask(
+                    world, dist, nrm, needp, need, alive, move, self.radius, QUERY_BUFFER, probep, probe_pts
+                )
                 if npr:
                     d, n = field.query(probe_pts[:npr])
                     dist2[probep] = np.asarray(d, dtype=float).reshape(npr)
                     nrm2[probep] = np.asarray(n, dtype=float).reshape(npr, 3)
-                step_post(implicit, self.lam, self.contact.friction, self.radius, QUERY_BUFFER, Z, Zfree, k["G"],
-                          R, self.W, self.V, self.betaGT, alive, need, needp, world, dist, nrm, probep, dist2, nrm2,
-                          qpos, qdist, move,
-                          self._move_gain, fsum, fmax, csteps, onsets, icprev, dt, force_local, in_contact, ftot)
+                step_post(
+                    implicit,
+                    self.lam,
+                    self.contact.friction,
+                    self.radius,
+                    QUERY_BUFFER,
+                    Z,
+                    Zfree,
+                    k["G"],
+                    R,
+                    self.W,
+                    self.V,
+                    self.betaGT,
+                    alive,
+                    need,
+                    needp,
+                    world,
+                    dist,
+                    nrm,
+                    probep,
+                    dist2,
+                    nrm2,
+                    qpos,
+                    qdist,
+                    move,
+                    self._move_gain,
+                    fsum,
+                    fmax,
+                    csteps,
+                    onsets,
+                    icprev,
+                    dt,
+                    force_local,
+                    in_contact,
+                    ftot,
+                )
                 if record_trace and step % stride == 0:
                     record(step)
                 if step % 250 == 0:
@@ -384,11 +548,20 @@ class Engine:
         if progress is not None:
             progress(1.0)
         return BatchResult(
-            reached=reached, time_to_reach_s=t_reach, mean_strain_energy_J=mean_energy, objective=objective,
-            max_contact_force_N=fmax, mean_contact_force_N=fsum / T, contact_count=n_onsets,
+            reached=reached,
+            time_to_reach_s=t_reach,
+            mean_strain_energy_J=mean_energy,
+            objective=objective,
+            max_contact_force_N=fmax,
+            mean_contact_force_N=fsum / T,
+            contact_count=n_onsets,
             max_strain_energy_J=U_max,
-            contact_steps=n_contact_steps, steps=steps, diverged=diverged, final_tip=final_tip,
-            wall_time_s=time.perf_counter() - t_wall, traces=traces,
+            contact_steps=n_contact_steps,
+            steps=steps,
+            diverged=diverged,
+            final_tip=final_tip,
+            wall_time_s=time.perf_counter() - t_wall,
+            traces=traces,
         )
 
     def _traces(self, frames, B) -> list[Trace]:
@@ -401,12 +574,26 @@ class Engine:
                 if len(hit) == 0:
                     continue
                 r = hit[0]
-                ts.append(t), nodes.append(w[r]), cont.append(c[r]), fr.append(pw[r]), en.append(U[r]), cf.append(ft[r])
-            out.append(Trace(
-                t=np.asarray(ts), nodes=np.asarray(nodes).reshape(-1, N, 3), contact=np.asarray(cont).reshape(-1, self.P),
-                forces=np.asarray(fr).reshape(-1, self.P, 3), energy=np.asarray(en), contact_force=np.asarray(cf),
-                sample_x=self.model.sample_x.copy(), node_sample_index=self.model.node_sample_index.copy(),
-            ))
+                (
+                    ts.append(t),
+                    nodes.append(w[r]),
+                    cont.append(c[r]),
+                    fr.append(pw[r]),
+                    en.append(U[r]),
+                    cf.append(ft[r]),
+                )
+            out.append(
+                Trace(
+                    t=np.asarray(ts),
+                    nodes=np.asarray(nodes).reshape(-1, N, 3),
+                    contact=np.asarray(cont).reshape(-1, self.P),
+                    forces=np.asarray(fr).reshape(-1, self.P, 3),
+                    energy=np.asarray(en),
+                    contact_force=np.asarray(cf),
+                    sample_x=self.model.sample_x.copy(),
+                    node_sample_index=self.model.node_sample_index.copy(),
+                )
+            )
         return out
 
 
@@ -420,8 +607,11 @@ def _kernel_spec(field) -> tuple[int, np.ndarray, np.ndarray] | None:
     if spec is None:
         return None
     kind, par, table = spec
-    return (int(kind), np.ascontiguousarray(par, dtype=np.float64),
-            np.ascontiguousarray(table if table is not None else np.zeros((1, 4)), dtype=np.float32))
+    return (
+        int(kind),
+        np.ascontiguousarray(par, dtype=np.float64),
+        np.ascontiguousarray(table if table is not None else np.zeros((1, 4)), dtype=np.float32),
+    )
 
 
 def _product_mode(PhiT: np.ndarray, trials: int = 3) -> int:
@@ -478,24 +668,53 @@ def engine(swab: SwabParams | None = None, contact: ContactParams | None = None,
 
 
 def simulate_batch(
-    starts, ends, forces, *, field: CollisionField | None, target: Target | None,
-    swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3,
-    time_limit: float = 7.0, record_trace: bool = False, trace_every: float = 0.01,
-    progress: Callable[[float], None] | None = None, should_stop: Callable[[], bool] | None = None,
+    starts,
+    ends,
+    forces,
+    *,
+    field: CollisionField | None,
+    target: Target | None,
+    swab: SwabParams | None = None,
+    contact: ContactParams | None = None,
+    dt: float = 1e-3,
+    time_limit: float = 7.0,
+    record_trace: bool = False,
+    trace_every: float = 0.01,
+    progress: Callable[[float], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
     penalty: float = PENALTY,
 ) -> BatchResult:
     """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N."""
     return engine(swab, contact, dt).run(
-        starts, ends, forces, field, target, time_limit=time_limit, record_trace=record_trace,
-        trace_every=trace_every, progress=progress, should_stop=should_stop, penalty=penalty,
+        starts,
+        ends,
+        forces,
+        field,
+        target,
+        time_limit=time_limit,
+        record_trace=record_trace,
+        trace_every=trace_every,
+        progress=progress,
+        should_stop=should_stop,
+        penalty=penalty,
     )
 
 
 def simulate(
-    start, end, f_a: float, *, field: CollisionField | None, target: Target | None,
-    swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3,
-    time_limit: float = 7.0, record_trace: bool = True, trace_every: float = 0.01,
-    progress: Callable[[float], None] | None = None, should_stop: Callable[[], bool] | None = None,
+    start,
+    end,
+    f_a: float,
+    *,
+    field: CollisionField | None,
+    target: Target | None,
+    swab: SwabParams | None = None,
+    contact: ContactParams | None = None,
+    dt: float = 1e-3,
+    time_limit: float = 7.0,
+    record_trace: bool = True,
+    trace_every: float = 0.01,
+    progress: Callable[[float], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
     penalty: float = PENALTY,
 ) -> SimResult:
     """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)."""
@@ -504,17 +723,38 @@ def simulate(
     if not (np.isfinite(f_a) and f_a > 0):
         raise ValueError(f"force: must be finite and > 0, got {f_a}")
     res = simulate_batch(
-        start[None], end[None], np.array([f_a]), field=field, target=target, swab=swab, contact=contact,
-        dt=dt, time_limit=time_limit, record_trace=record_trace, trace_every=trace_every, progress=progress,
-        should_stop=should_stop, penalty=penalty,
+        start[None],
+        end[None],
+        np.array([f_a]),
+        field=field,
+        target=target,
+        swab=swab,
+        contact=contact,
+        dt=dt,
+        time_limit=time_limit,
+        record_trace=record_trace,
+        trace_every=trace_every,
+        progress=progress,
+        should_stop=should_stop,
+        penalty=penalty,
     )
     row = res.row(0)
     return SimResult(
-        reached=row["reached"], time_to_reach_s=row["time_to_reach_s"],
-        mean_strain_energy_J=row["mean_strain_energy_J"], objective=row["objective"],
-        max_contact_force_N=row["max_contact_force_N"], mean_contact_force_N=row["mean_contact_force_N"],
+        reached=row["reached"],
+        time_to_reach_s=row["time_to_reach_s"],
+        mean_strain_energy_J=row["mean_strain_energy_J"],
+        objective=row["objective"],
+        max_contact_force_N=row["max_contact_force_N"],
+        mean_contact_force_N=row["mean_contact_force_N"],
         max_strain_energy_J=row["max_strain_energy_J"],
-        contact_count=row["contact_count"], contact_steps=row["contact_steps"], steps=row["steps"],
-        wall_time_s=res.wall_time_s, diverged=row["diverged"], start=start.tolist(), end=end.tolist(),
-        force_N=float(f_a), final_tip=row["final_tip"], trace=res.traces[0] if res.traces else None,
+        contact_count=row["contact_count"],
+        contact_steps=row["contact_steps"],
+        steps=row["steps"],
+        wall_time_s=res.wall_time_s,
+        diverged=row["diverged"],
+        start=start.tolist(),
+        end=end.tolist(),
+        force_N=float(f_a),
+        final_tip=row["final_tip"],
+        trace=res.traces[0] if res.traces else None,
     )

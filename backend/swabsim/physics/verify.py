@@ -23,8 +23,14 @@ BETA_L = (1.8751040687, 4.6940911330, 7.8547574382)
 
 def _row(quantity, analytic, model, tol, rel=None):
     rel = abs(model - analytic) / abs(analytic) if rel is None else rel
-    return {"quantity": quantity, "analytic": float(analytic), "model": float(model),
-            "rel_error": float(rel), "tolerance": float(tol), "passed": bool(rel <= tol)}
+    return {
+        "quantity": quantity,
+        "analytic": float(analytic),
+        "model": float(model),
+        "rel_error": float(rel),
+        "tolerance": float(tol),
+        "passed": bool(rel <= tol),
+    }
 
 
 def frequencies(nodes: int = 31) -> list[dict]:
@@ -75,7 +81,9 @@ def energy_matrix_factor(nodes: int = 31) -> list[dict]:
     ]
 
 
-def integrator_vs_ivp(nodes: int = 5, t_end: float = 1.0, load: float = 1e-3, rtol: float = 1e-12) -> list[dict]:
+def integrator_vs_ivp(
+    nodes: int = 5, t_end: float = 1.0, load: float = 1e-3, rtol: float = 1e-12
+) -> list[dict]:
     """Exact propagation against scipy solve_ivp on the contact-free ODE: the swab starts bent by a
     static tip load and vibrates under a different constant tip load (Phi and beta both exercised).
 
@@ -103,12 +111,26 @@ def integrator_vs_ivp(nodes: int = 5, t_end: float = 1.0, load: float = 1e-3, rt
     for _ in range(int(round(t_end / dt))):
         z = prop.Phi @ z + prop.beta @ F
     bF = Bm @ F
-    sol = solve_ivp(lambda t, y: A @ y + bF, (0.0, t_end), z0, method="DOP853", rtol=rtol,
-                    atol=rtol * 1e-4 * np.abs(z0).max(), t_eval=[t_end])
+    sol = solve_ivp(
+        lambda t, y: A @ y + bF,
+        (0.0, t_end),
+        z0,
+        method="DOP853",
+        rtol=rtol,
+        atol=rtol * 1e-4 * np.abs(z0).max(),
+        t_eval=[t_end],
+    )
     ref = sol.y[:, -1]
     rel = np.linalg.norm(z - ref) / np.linalg.norm(ref)
-    return [_row(f"expm vs solve_ivp (DOP853, rtol {rtol:g}) relative state error after {t_end} s, N={nodes}",
-                 0.0, rel, 1e-8, rel=rel)]
+    return [
+        _row(
+            f"expm vs solve_ivp (DOP853, rtol {rtol:g}) relative state error after {t_end} s, N={nodes}",
+            0.0,
+            rel,
+            1e-8,
+            rel=rel,
+        )
+    ]
 
 
 def energy_conservation(nodes: int = 31, steps: int = 10_000) -> list[dict]:
@@ -149,8 +171,16 @@ def wall_push(f_a: float = 0.08, scheme: str = "implicit") -> list[dict]:
     """Tip-first against a flat wall: at rest the total normal force equals f_a; no growing
     oscillation (the force's spread over the last 0.5 s is smaller than over the 0.5 s before)."""
     field = HalfSpaceField(point=(0.02, 0.0, 0.0), normal=(-1.0, 0.0, 0.0))
-    res = simulate([0.0, 0.0, 0.0], [0.1, 0.0, 0.0], f_a, field=field, target=None, time_limit=2.0,
-                   contact=ContactParams(scheme=scheme), trace_every=0.001)
+    res = simulate(
+        [0.0, 0.0, 0.0],
+        [0.1, 0.0, 0.0],
+        f_a,
+        field=field,
+        target=None,
+        time_limit=2.0,
+        contact=ContactParams(scheme=scheme),
+        trace_every=0.001,
+    )
     tr = res.trace
     fx = -tr.forces[:, :, 0].sum(axis=1)  # normal force on the swab points along -x
     late = fx[tr.t >= 1.5]
@@ -158,12 +188,26 @@ def wall_push(f_a: float = 0.08, scheme: str = "implicit") -> list[dict]:
     rows = [_row("wall push: total normal force at rest / f_a", 1.0, late[-1] / f_a, 1e-2)]
     spread = float(late.max() - late.min())
     grow = spread / max(before.max() - before.min(), 1e-300)
-    rows.append({"quantity": "wall push: force spread last 0.5 s / previous 0.5 s (or at rounding level)",
-                 "analytic": 0.0, "model": float(grow), "rel_error": float(grow), "tolerance": 1.0,
-                 "passed": bool((grow <= 1.0 or spread <= 1e-9 * f_a) and np.isfinite(fx).all())})
-    rows.append({"quantity": "wall push: force spread over the last 0.5 s (N)", "analytic": 0.0,
-                 "model": spread, "rel_error": spread / f_a, "tolerance": 1e-6,
-                 "passed": bool(spread <= 1e-6 * f_a)})
+    rows.append(
+        {
+            "quantity": "wall push: force spread last 0.5 s / previous 0.5 s (or at rounding level)",
+            "analytic": 0.0,
+            "model": float(grow),
+            "rel_error": float(grow),
+            "tolerance": 1.0,
+            "passed": bool((grow <= 1.0 or spread <= 1e-9 * f_a) and np.isfinite(fx).all()),
+        }
+    )
+    rows.append(
+        {
+            "quantity": "wall push: force spread over the last 0.5 s (N)",
+            "analytic": 0.0,
+            "model": spread,
+            "rel_error": spread / f_a,
+            "tolerance": 1e-6,
+            "passed": bool(spread <= 1e-6 * f_a),
+        }
+    )
     return rows
 
 
@@ -178,8 +222,9 @@ def _bent_tube_case():
     return f, tgt, c
 
 
-def stability(cases=None, angles_deg=(-8, -4, 0, 4, 8, 12), time_limit: float = 0.4,
-              f_a: float = 0.2) -> list[dict]:
+def stability(
+    cases=None, angles_deg=(-8, -4, 0, 4, 8, 12), time_limit: float = 0.4, f_a: float = 0.2
+) -> list[dict]:
     """Implicit contact in the bent tube: no divergence, bounded energy, for each (lambda, dt) case.
 
     The insertions start 20 mm inside the tube, pushed hard (0.2 N) at a spread of angles, so every
@@ -189,22 +234,39 @@ def stability(cases=None, angles_deg=(-8, -4, 0, 4, 8, 12), time_limit: float = 
     runs at dt = 2 ms and lambda >= 6283 N/m reached 1-14 J, and a wider spread of angles failed
     at 1 ms too: a swab bouncing between two walls, one contact at a time.)"""
     if cases is None:
-        cases = [(lam, dt) for lam in (1.0, 10.0, 100.0, 1e3, 6283.0, 1e4, 1e5) for dt in (1e-4, 5e-4, 1e-3, 2e-3)]
+        cases = [
+            (lam, dt) for lam in (1.0, 10.0, 100.0, 1e3, 6283.0, 1e4, 1e5) for dt in (1e-4, 5e-4, 1e-3, 2e-3)
+        ]
     field, tgt, c = _bent_tube_case()
     start = np.array([0.02, 0.0, 0.0])
     ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles_deg])
     starts = np.repeat(start[None], len(ends), axis=0)
     rows = []
     for lam, dt in cases:
-        r = simulate_batch(starts, ends, np.full(len(ends), f_a), field=field, target=tgt,
-                           contact=ContactParams(stiffness=lam), dt=dt, time_limit=time_limit)
+        r = simulate_batch(
+            starts,
+            ends,
+            np.full(len(ends), f_a),
+            field=field,
+            target=tgt,
+            contact=ContactParams(stiffness=lam),
+            dt=dt,
+            time_limit=time_limit,
+        )
         ok = bool(np.isfinite(r.max_strain_energy_J).all() and not r.diverged.any())
         contact = bool((r.contact_steps > 0).sum() >= len(ends) - 2)  # (one line runs clear of the wall)
         worst = float(np.nanmax(r.max_strain_energy_J))
-        rows.append({"quantity": f"stability: max strain energy (J), lambda {lam:g} N/m, dt {dt * 1e3:g} ms, "
-                                 f"{len(angles_deg)} angles (>= {len(angles_deg) - 2} in contact)",
-                     "analytic": 0.0, "model": worst, "rel_error": worst, "tolerance": 1e-2,
-                     "passed": bool(ok and contact and worst <= 1e-2)})
+        rows.append(
+            {
+                "quantity": f"stability: max strain energy (J), lambda {lam:g} N/m, dt {dt * 1e3:g} ms, "
+                f"{len(angles_deg)} angles (>= {len(angles_deg) - 2} in contact)",
+                "analytic": 0.0,
+                "model": worst,
+                "rel_error": worst,
+                "tolerance": 1e-2,
+                "passed": bool(ok and contact and worst <= 1e-2),
+            }
+        )
     return rows
 
 
@@ -212,8 +274,16 @@ def convergence(f_a: float = 0.08) -> list[dict]:
     """A contact-making insertion in the bent tube: objective from N = 31 to 61 and dt 1 to 0.25 ms."""
     field, tgt, c = _bent_tube_case()
     end = c + np.array([0.0, 0.0, -0.002])
-    run = lambda N, dt: simulate([0, 0, 0], end, f_a, field=field, target=tgt, swab=SwabParams(nodes=N),  # noqa: E731
-                                 dt=dt, record_trace=False)
+    run = lambda N, dt: simulate(
+        [0, 0, 0],
+        end,
+        f_a,
+        field=field,
+        target=tgt,
+        swab=SwabParams(nodes=N),  # noqa: E731
+        dt=dt,
+        record_trace=False,
+    )
     base = run(31, 1e-3)
     rows = []
     for label, r in (("N 31 -> 61", run(61, 1e-3)), ("dt 1 -> 0.25 ms", run(31, 2.5e-4))):

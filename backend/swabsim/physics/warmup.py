@@ -36,7 +36,9 @@ class _TinyGrid:
         d, n = field.query(pts)
         self.table = np.concatenate([d[:, None], n], axis=1).astype(np.float32)
         origin = np.array([a[0] for a in ax])
-        self.par = np.concatenate([origin / h, np.array(shape, float) - 1.0 - 1e-9, [1.0 / h, shape[1], shape[2], h]])
+        self.par = np.concatenate(
+            [origin / h, np.array(shape, float) - 1.0 - 1e-9, [1.0 / h, shape[1], shape[2], h]]
+        )
 
     def kernel_spec(self):
         from ._kernels import FIELD_GRID
@@ -64,9 +66,17 @@ def warmup() -> float:
     start, end = np.zeros(3), np.array([0.07, 0.0, 0.01])
     for f in (field, _PythonOnly(field)):
         for scheme in ("implicit", "explicit"):
-            simulate(start, end, 0.1, field=f, target=target, time_limit=0.02, contact=ContactParams(scheme=scheme))
-        simulate_batch(np.stack([start] * 3), np.stack([end] * 3), np.full(3, 0.1), field=f, target=target,
-                       time_limit=0.02)
+            simulate(
+                start, end, 0.1, field=f, target=target, time_limit=0.02, contact=ContactParams(scheme=scheme)
+            )
+        simulate_batch(
+            np.stack([start] * 3),
+            np.stack([end] * 3),
+            np.full(3, 0.1),
+            field=f,
+            target=target,
+            time_limit=0.02,
+        )
     # the same loop on a distance grid (the kind mesh anatomies use): the kernel's own node table
     simulate(start, end, 0.1, field=_TinyGrid(field), target=target, time_limit=0.02)
     return time.perf_counter() - t0

@@ -10,8 +10,15 @@ import io
 
 import numpy as np
 
-__all__ = ["optimize_history", "optimize_force_table", "sweep_success", "sweep_contact", "perturb_contour",
-           "span_view", "png"]
+__all__ = [
+    "optimize_history",
+    "optimize_force_table",
+    "sweep_success",
+    "sweep_contact",
+    "perturb_contour",
+    "span_view",
+    "png",
+]
 
 DPI = 120
 
@@ -38,7 +45,9 @@ def optimize_history(res) -> bytes:
         idx = np.array([e.index for e in evs])
         obj = np.array([e.objective for e in evs])
         best = np.array([e.best_objective for e in evs])
-        (line,) = ax.plot(idx, best, lw=1.4, label=f"run {r} (f_a={evs[0].force_N:g} N)" if len(runs) <= 10 else None)
+        (line,) = ax.plot(
+            idx, best, lw=1.4, label=f"run {r} (f_a={evs[0].force_N:g} N)" if len(runs) <= 10 else None
+        )
         ax.scatter(idx, obj, s=6, color=line.get_color(), alpha=0.5)
     ax.set_yscale("log")
     ax.set_xlabel("evaluation")
@@ -78,8 +87,16 @@ def sweep_success(res) -> bytes:
     ch = np.array([b.ci_high for b in res.bins])
     mid = 0.5 * (lo + hi)
     ax.bar(mid, np.nan_to_num(rate), width=0.9 * (hi - lo), color="C0", alpha=0.8, label="success rate")
-    ax.errorbar(mid, np.nan_to_num(rate), yerr=[np.nan_to_num(rate) - cl, ch - np.nan_to_num(rate)], fmt="none",
-                ecolor="k", capsize=3, lw=1, label="Wilson 95 % interval")
+    ax.errorbar(
+        mid,
+        np.nan_to_num(rate),
+        yerr=[np.nan_to_num(rate) - cl, ch - np.nan_to_num(rate)],
+        fmt="none",
+        ecolor="k",
+        capsize=3,
+        lw=1,
+        label="Wilson 95 % interval",
+    )
     pl = res.plateau
     ax.axhline(pl["plateau_success_rate"], color="C1", ls="--", lw=1, label="plateau")
     f90 = pl.get("force_at_90pct_plateau_N")
@@ -134,8 +151,9 @@ def perturb_contour(grid) -> bytes:
     xl, yl = AXIS_LABELS[grid.mode]
     ax.set_xlabel(xl)
     ax.set_ylabel(yl)
-    ax.set_title(f"{grid.mode}: {int(grid.reached.sum())}/{grid.reached.size} reach (hatched: not reached)",
-                 fontsize=9)
+    ax.set_title(
+        f"{grid.mode}: {int(grid.reached.sum())}/{grid.reached.size} reach (hatched: not reached)", fontsize=9
+    )
     ax.legend(fontsize=8, loc="upper right")
     return png(fig)
 
@@ -189,8 +207,11 @@ def span_view(res, anatomy, view: str) -> bytes:
             poly = pv[h.vertices]
         except QhullError:
             poly = pv
-        label = f"f_a <= {s.force_max_N:g} N ({s.lines} lines)" if s.force_max_N is not None else \
-            f"optimised ({s.lines})"
+        label = (
+            f"f_a <= {s.force_max_N:g} N ({s.lines} lines)"
+            if s.force_max_N is not None
+            else f"optimised ({s.lines})"
+        )
         ax.fill(poly[:, 0], poly[:, 1], color=s.color, alpha=0.35, label=label)
         ax.plot(np.r_[poly[:, 0], poly[0, 0]], np.r_[poly[:, 1], poly[0, 1]], color=s.color, lw=1)
     ax.set_aspect("equal", adjustable="datalim")

@@ -45,8 +45,17 @@ from .parallel import (
 from .paths import describe_path, resolve_path
 from .runner import JobCancelled, JobOutput, kind
 
-__all__ = ["optimize", "Evaluation", "RunResult", "ForceOptimum", "OptimizeResult", "Status", "run_optimize",
-           "line_from_params", "params_from_line"]
+__all__ = [
+    "optimize",
+    "Evaluation",
+    "RunResult",
+    "ForceOptimum",
+    "OptimizeResult",
+    "Status",
+    "run_optimize",
+    "line_from_params",
+    "params_from_line",
+]
 
 
 class Status(str, enum.Enum):
@@ -126,13 +135,21 @@ class ForceOptimum:
     def to_json(self) -> dict:
         b = self.best
         return {
-            "force_N": self.force_N, "reached": b.reached, "objective": b.objective,
-            "mean_strain_energy_J": b.mean_strain_energy_J, "start": list(b.start), "end": list(b.end),
-            "params": list(b.params), "pitch_deg": self.clinical["pitch_deg"], "yaw_deg": self.clinical["yaw_deg"],
+            "force_N": self.force_N,
+            "reached": b.reached,
+            "objective": b.objective,
+            "mean_strain_energy_J": b.mean_strain_energy_J,
+            "start": list(b.start),
+            "end": list(b.end),
+            "params": list(b.params),
+            "pitch_deg": self.clinical["pitch_deg"],
+            "yaw_deg": self.clinical["yaw_deg"],
             "offset_mm": self.clinical["offset_mm"],
             "offset_fraction_to_ala": self.clinical["offset_fraction_to_ala"],
-            "length_m": self.clinical["length_m"], "evaluations": self.evaluations,
-            "best_run": b.run, "best_evaluation": b.index,
+            "length_m": self.clinical["length_m"],
+            "evaluations": self.evaluations,
+            "best_run": b.run,
+            "best_evaluation": b.index,
         }
 
 
@@ -161,12 +178,37 @@ class OptimizeResult:
         reached = [o for o in self.optima if o.best.reached]
         energies = [o.best.mean_strain_energy_J for o in reached]
         out = {
-            **{k: best[k] for k in ("reached", "objective", "mean_strain_energy_J", "start", "end", "pitch_deg",
-                                    "yaw_deg", "offset_mm", "offset_fraction_to_ala", "length_m", "force_N")},
+            **{
+                k: best[k]
+                for k in (
+                    "reached",
+                    "objective",
+                    "mean_strain_energy_J",
+                    "start",
+                    "end",
+                    "pitch_deg",
+                    "yaw_deg",
+                    "offset_mm",
+                    "offset_fraction_to_ala",
+                    "length_m",
+                    "force_N",
+                )
+            },
             "evaluations": self.evaluations,
-            "runs": [{"run": r.run, "force_N": r.force_N, "start_index": r.start_index, "x0": list(r.x0),
-                      "status": r.status.value, "message": r.message, "evaluations": r.evaluations,
-                      "objective": r.best.objective, "reached": r.best.reached} for r in self.runs],
+            "runs": [
+                {
+                    "run": r.run,
+                    "force_N": r.force_N,
+                    "start_index": r.start_index,
+                    "x0": list(r.x0),
+                    "status": r.status.value,
+                    "message": r.message,
+                    "evaluations": r.evaluations,
+                    "objective": r.best.objective,
+                    "reached": r.best.reached,
+                }
+                for r in self.runs
+            ],
             "table": [o.to_json() for o in self.optima],
             "wall_time_s": self.wall_time_s,
         }
@@ -203,6 +245,7 @@ class OptimizeResult:
 
 
 # -- parameterisation ------------------------------------------------------------------------------
+
 
 def _project(uv: np.ndarray) -> tuple[np.ndarray, bool]:
     r = float(np.hypot(*uv))
@@ -290,7 +333,10 @@ def _lockstep(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emi
     def thread_main(i):
         try:
             outcomes[i] = minimize(
-                objective_for(i), np.asarray(specs[i].x0, float), method="COBYLA", constraints=_CONSTRAINTS,
+                objective_for(i),
+                np.asarray(specs[i].x0, float),
+                method="COBYLA",
+                constraints=_CONSTRAINTS,
                 options={"rhobeg": p.rhobeg, "tol": p.tol, "maxiter": p.max_evaluations},
             )
         except _Abort:
@@ -303,7 +349,9 @@ def _lockstep(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emi
                 finished[i] = True
                 cond.notify_all()
 
-    threads = [threading.Thread(target=thread_main, args=(i,), daemon=True, name=f"cobyla-{i}") for i in range(n)]
+    threads = [
+        threading.Thread(target=thread_main, args=(i,), daemon=True, name=f"cobyla-{i}") for i in range(n)
+    ]
     for t in threads:
         t.start()
     try:
@@ -317,18 +365,32 @@ def _lockstep(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emi
             if should_stop():
                 raise JobCancelled("cancelled")
             lines = [line_from_params(anatomy, x) for _, x in batch]
-            res = evaluate_lines(opts, [s for s, _, _ in lines], [e for _, e, _ in lines],
-                                 [specs[i].force_N for i, _ in batch], should_stop=should_stop)
+            res = evaluate_lines(
+                opts,
+                [s for s, _, _ in lines],
+                [e for _, e, _ in lines],
+                [specs[i].force_N for i, _ in batch],
+                should_stop=should_stop,
+            )
             wall = float(res["wall_time_s"])
             values = {}
             for j, ((i, x), (s, e, feas)) in enumerate(zip(batch, lines)):
                 obj = float(res["objective"][j])
                 prev = per_run[i][-1].best_objective if per_run[i] else math.inf
                 ev = Evaluation(
-                    run=specs[i].run, index=counts[i], force_N=specs[i].force_N, params=tuple(map(float, x)),
-                    start=tuple(map(float, s)), end=tuple(map(float, e)), objective=obj,
-                    reached=bool(res["reached"][j]), mean_strain_energy_J=float(res["mean_strain_energy_J"][j]),
-                    feasible=feas, wall_time_s=wall, batch_size=len(batch), best_objective=min(prev, obj),
+                    run=specs[i].run,
+                    index=counts[i],
+                    force_N=specs[i].force_N,
+                    params=tuple(map(float, x)),
+                    start=tuple(map(float, s)),
+                    end=tuple(map(float, e)),
+                    objective=obj,
+                    reached=bool(res["reached"][j]),
+                    mean_strain_energy_J=float(res["mean_strain_energy_J"][j]),
+                    feasible=feas,
+                    wall_time_s=wall,
+                    batch_size=len(batch),
+                    best_objective=min(prev, obj),
                 )
                 counts[i] += 1
                 per_run[i].append(ev)
@@ -358,8 +420,18 @@ def _lockstep(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emi
         evs = per_run[i]
         best = min(evs, key=lambda ev: ev.objective)
         out = outcomes[i]
-        results.append(RunResult(run=spec.run, force_N=spec.force_N, start_index=spec.start_index, x0=spec.x0,
-                                 status=_status(out), message=str(out.message), evaluations=len(evs), best=best))
+        results.append(
+            RunResult(
+                run=spec.run,
+                force_N=spec.force_N,
+                start_index=spec.start_index,
+                x0=spec.x0,
+                status=_status(out),
+                message=str(out.message),
+                evaluations=len(evs),
+                best=best,
+            )
+        )
     return results, history
 
 
@@ -385,9 +457,16 @@ def _start_points(p: OptimizeParams, anatomy) -> list[tuple[float, float, float,
     return [tuple(float(v) for v in x) for x in pts]
 
 
-def optimize(params: OptimizeParams | dict | None = None, /, *, iter_callback: Callable[[Evaluation], None] | None = None,
-             client=None, cancelled: Callable[[], bool] | None = None,
-             progress: Callable[[float], None] | None = None, **fields) -> OptimizeResult:
+def optimize(
+    params: OptimizeParams | dict | None = None,
+    /,
+    *,
+    iter_callback: Callable[[Evaluation], None] | None = None,
+    client=None,
+    cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+    **fields,
+) -> OptimizeResult:
     """Optimise the insertion line with COBYLA (see the module docstring).
 
     ``params``: an :class:`~swabsim.studies.params.OptimizeParams` (or a dict, or its fields as keyword
@@ -407,8 +486,11 @@ def optimize(params: OptimizeParams | dict | None = None, /, *, iter_callback: C
     anatomy = setup(opts)[0]
     forces = list(p.forces) if p.forces else [p.force]
     x0s = _start_points(p, anatomy)
-    specs = [_RunSpec(run=fi * len(x0s) + j, force_N=float(f), start_index=j, x0=x0)
-             for fi, f in enumerate(forces) for j, x0 in enumerate(x0s)]
+    specs = [
+        _RunSpec(run=fi * len(x0s) + j, force_N=float(f), start_index=j, x0=x0)
+        for fi, f in enumerate(forces)
+        for j, x0 in enumerate(x0s)
+    ]
 
     def on_message(msg):
         if iter_callback is not None:
@@ -419,9 +501,15 @@ def optimize(params: OptimizeParams | dict | None = None, /, *, iter_callback: C
         if groups_n <= 1:
             c = None
         groups = [specs[g::groups_n] for g in range(groups_n)]
-        parts = map_tasks(_group_task, [(p, g) for g in groups], client=c, weights=[len(g) for g in groups],
-                          progress=progress, cancelled=cancelled,
-                          on_message=on_message if iter_callback is not None else None)
+        parts = map_tasks(
+            _group_task,
+            [(p, g) for g in groups],
+            client=c,
+            weights=[len(g) for g in groups],
+            progress=progress,
+            cancelled=cancelled,
+            on_message=on_message if iter_callback is not None else None,
+        )
     check_same_anatomy(opts, [h for _, _, h in parts])
     runs = sorted((r for rs, _, _ in parts for r in rs), key=lambda r: r.run)
     history = tuple(sorted((e for _, hs, _ in parts for e in hs), key=lambda e: (e.run, e.index)))
@@ -429,10 +517,21 @@ def optimize(params: OptimizeParams | dict | None = None, /, *, iter_callback: C
     for f in forces:
         mine = [r for r in runs if r.force_N == float(f)]
         best = min((r.best for r in mine), key=lambda ev: (ev.objective, ev.run, ev.index))
-        optima.append(ForceOptimum(force_N=float(f), best=best, clinical=describe_path(anatomy, best.start, best.end),
-                                   evaluations=sum(r.evaluations for r in mine)))
-    return OptimizeResult(params=p, optima=tuple(optima), runs=tuple(runs), history=history,
-                          wall_time_s=time.perf_counter() - t0)
+        optima.append(
+            ForceOptimum(
+                force_N=float(f),
+                best=best,
+                clinical=describe_path(anatomy, best.start, best.end),
+                evaluations=sum(r.evaluations for r in mine),
+            )
+        )
+    return OptimizeResult(
+        params=p,
+        optima=tuple(optima),
+        runs=tuple(runs),
+        history=history,
+        wall_time_s=time.perf_counter() - t0,
+    )
 
 
 @kind("optimize")

@@ -42,8 +42,17 @@ __all__ = [
 
 #: per-insertion arrays returned by :func:`evaluate_lines` / :func:`run_lines` (shape (B,))
 LINE_KEYS = (
-    "reached", "time_to_reach_s", "mean_strain_energy_J", "max_strain_energy_J", "objective",
-    "max_contact_force_N", "mean_contact_force_N", "contact_count", "contact_steps", "steps", "diverged",
+    "reached",
+    "time_to_reach_s",
+    "mean_strain_energy_J",
+    "max_strain_energy_J",
+    "objective",
+    "max_contact_force_N",
+    "mean_contact_force_N",
+    "contact_count",
+    "contact_steps",
+    "steps",
+    "diverged",
 )
 
 DEFAULT_CHUNK = 128
@@ -75,13 +84,20 @@ def check_same_anatomy(opts: EngineOptions, hashes) -> None:
     mine = anatomy_sha256(opts)
     other = sorted({str(h) for h in hashes} - {mine})
     if other:
-        raise RuntimeError(f"anatomy: {opts.anatomy!r} changed while the study ran (this process has "
-                           f"{mine[:12]}, a worker simulated {other[0][:12]}); run it again")
+        raise RuntimeError(
+            f"anatomy: {opts.anatomy!r} changed while the study ran (this process has "
+            f"{mine[:12]}, a worker simulated {other[0][:12]}); run it again"
+        )
 
 
-def evaluate_lines(opts: EngineOptions, starts, ends, forces,
-                   should_stop: Callable[[], bool] | None = None,
-                   progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
+def evaluate_lines(
+    opts: EngineOptions,
+    starts,
+    ends,
+    forces,
+    should_stop: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, np.ndarray]:
     """One batch of insertions: starts, ends (B, 3) m, forces (B,) N -> arrays (B,) of :data:`LINE_KEYS`
     plus ``final_tip`` (B, 3), ``wall_time_s`` (scalar array) and ``anatomy_sha256`` (str). Runs where it
     is called."""
@@ -92,8 +108,19 @@ def evaluate_lines(opts: EngineOptions, starts, ends, forces,
     ends = np.asarray(ends, float).reshape(-1, 3)
     forces = np.asarray(forces, float).reshape(-1)
     try:
-        res = simulate_batch(starts, ends, forces, field=field, target=target, swab=swab, contact=contact,
-                             dt=opts.dt, time_limit=opts.time_limit, progress=progress, should_stop=should_stop)
+        res = simulate_batch(
+            starts,
+            ends,
+            forces,
+            field=field,
+            target=target,
+            swab=swab,
+            contact=contact,
+            dt=opts.dt,
+            time_limit=opts.time_limit,
+            progress=progress,
+            should_stop=should_stop,
+        )
     except InterruptedError:
         raise JobCancelled("cancelled") from None
     out = {k: np.asarray(getattr(res, k)) for k in LINE_KEYS}
@@ -126,9 +153,16 @@ def dask_client(client) -> Iterator[Any]:
     yield client
 
 
-def map_tasks(fn: Callable, items: Sequence[tuple], *, client=None, weights: Sequence[float] | None = None,
-              progress: Callable[[float], None] | None = None, cancelled: Callable[[], bool] | None = None,
-              on_message: Callable[[Any], None] | None = None) -> list:
+def map_tasks(
+    fn: Callable,
+    items: Sequence[tuple],
+    *,
+    client=None,
+    weights: Sequence[float] | None = None,
+    progress: Callable[[float], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+    on_message: Callable[[Any], None] | None = None,
+) -> list:
     """``[fn(*item, should_stop=..., emit=..., progress=...) for item in items]``, in input order.
 
     In-process (``client=None``): tasks run one after the other; ``should_stop`` is ``cancelled``,
@@ -250,9 +284,17 @@ def _map_dask(c, fn, items, w, total, progress, cancelled, on_message) -> list:
     return results
 
 
-def run_lines(opts: EngineOptions, starts, ends, forces, *, client=None, chunk: int = DEFAULT_CHUNK,
-              progress: Callable[[float], None] | None = None,
-              cancelled: Callable[[], bool] | None = None) -> dict[str, np.ndarray]:
+def run_lines(
+    opts: EngineOptions,
+    starts,
+    ends,
+    forces,
+    *,
+    client=None,
+    chunk: int = DEFAULT_CHUNK,
+    progress: Callable[[float], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+) -> dict[str, np.ndarray]:
     """Many insertions in chunks of ``chunk`` (in-process or on the client's workers).
 
     Insertions are grouped by force before chunking (slow, low-force ones run together, fast ones
@@ -272,12 +314,18 @@ def run_lines(opts: EngineOptions, starts, ends, forces, *, client=None, chunk: 
     n_chunks = math.ceil(n / k)
     # balance chunk sizes (no tiny last chunk)
     bounds = np.linspace(0, n, n_chunks + 1).round().astype(int)
-    idx = [order[bounds[i]:bounds[i + 1]] for i in range(n_chunks)]
+    idx = [order[bounds[i] : bounds[i + 1]] for i in range(n_chunks)]
     items = [(opts, starts[ix], ends[ix], forces[ix]) for ix in idx]
 
     t0 = time.perf_counter()
-    parts = map_tasks(_eval_chunk, items, client=client, weights=[len(ix) for ix in idx],
-                      progress=progress, cancelled=cancelled)
+    parts = map_tasks(
+        _eval_chunk,
+        items,
+        client=client,
+        weights=[len(ix) for ix in idx],
+        progress=progress,
+        cancelled=cancelled,
+    )
     check_same_anatomy(opts, [p["anatomy_sha256"] for p in parts])
     out: dict[str, np.ndarray] = {}
     for key in LINE_KEYS + ("final_tip",):

@@ -54,16 +54,23 @@ class _Model(BaseModel):
 class EngineOptions(_Model):
     """Swab discretisation and integrator settings shared by every kind."""
 
-    anatomy: str = Field("phantom", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$",
-                         description="Anatomy name (see GET /api/v1/anatomies).")
+    anatomy: str = Field(
+        "phantom",
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_.-]+$",
+        description="Anatomy name (see GET /api/v1/anatomies).",
+    )
     field: Literal["grid", "exact", "analytic"] | None = Field(
-        None, description="Collision field; default: the anatomy's own (grid for meshes).")
+        None, description="Collision field; default: the anatomy's own (grid for meshes)."
+    )
     nodes: int = Field(31, ge=LIMITS.min_nodes, le=LIMITS.max_nodes, description="FEM nodes N.")
     length: float = Field(0.15, ge=0.02, le=0.5, description="Free swab length L, m.")
     dt: float = Field(1e-3, ge=1e-5, le=2e-3, description="Time step, s.")
     time_limit: float = Field(7.0, gt=0.0, le=LIMITS.max_time_limit_s, description="Time limit, s.")
     contact_scheme: Literal["implicit", "explicit"] = Field(
-        "implicit", description="implicit: stable linearised penalty (default); explicit: the paper's.")
+        "implicit", description="implicit: stable linearised penalty (default); explicit: the paper's."
+    )
 
 
 class PathSpec(_Model):
@@ -104,11 +111,17 @@ class OptimizeParams(EngineOptions):
     rhobeg: float = Field(0.3, gt=0.0, le=1.0, description="Initial COBYLA step, in-disk units.")
     initial: PathSpec | None = Field(None, description="Optional first start (else the ellipse centres).")
     forces: list[Annotated[float, Field(gt=0.0, le=LIMITS.max_force_N)]] | None = Field(
-        None, max_length=32, description="Optimise once per force and tabulate (overrides force).")
-    tol: float = Field(1e-3, gt=0.0, le=0.5,
-                       description="Final COBYLA trust-region radius (stopping accuracy), in-disk units.")
+        None, max_length=32, description="Optimise once per force and tabulate (overrides force)."
+    )
+    tol: float = Field(
+        1e-3,
+        gt=0.0,
+        le=0.5,
+        description="Final COBYLA trust-region radius (stopping accuracy), in-disk units.",
+    )
     log_objective: bool = Field(
-        True, description="COBYLA minimises log10(objective) (same minimiser, tames the 1000 penalty).")
+        True, description="COBYLA minimises log10(objective) (same minimiser, tames the 1000 penalty)."
+    )
 
 
 class SweepParams(EngineOptions):
@@ -130,7 +143,8 @@ class PerturbParams(EngineOptions):
     center: PathSpec | None = Field(None, description="(s*, e*); default: optimise first.")
     grid: int = Field(80, ge=2, le=LIMITS.max_grid, description="Points per axis (grid x grid).")
     modes: list[Literal["rotate_start", "rotate_end", "translate"]] = Field(
-        default_factory=lambda: ["rotate_start", "rotate_end", "translate"], min_length=1, max_length=3)
+        default_factory=lambda: ["rotate_start", "rotate_end", "translate"], min_length=1, max_length=3
+    )
     span_deg: float = Field(3.0, gt=0.0, le=30.0, description="Half-range of the rotations, deg.")
     span_mm: float = Field(3.0, gt=0.0, le=20.0, description="Half-range of the translation, mm.")
     seed: int = Field(0, ge=0, le=2**32 - 1)
@@ -139,14 +153,22 @@ class PerturbParams(EngineOptions):
 class SpansParams(EngineOptions):
     samples: int = Field(4000, ge=1, le=LIMITS.max_samples)
     thresholds: list[Annotated[float, Field(gt=0.0, le=LIMITS.max_force_N)]] = Field(
-        default_factory=lambda: [0.015, 0.025, 0.05], min_length=1, max_length=8,
-        description="Force upper bounds f_a <= t of the successful-trajectory hulls, N.")
-    optimized: list[PathSpec] = Field(default_factory=list, max_length=64,
-                                      description="Optimised paths whose hull is drawn too.")
+        default_factory=lambda: [0.015, 0.025, 0.05],
+        min_length=1,
+        max_length=8,
+        description="Force upper bounds f_a <= t of the successful-trajectory hulls, N.",
+    )
+    optimized: list[PathSpec] = Field(
+        default_factory=list, max_length=64, description="Optimised paths whose hull is drawn too."
+    )
     seed: int = Field(0, ge=0, le=2**32 - 1)
     force_min: float = Field(0.001, gt=0.0, le=LIMITS.max_force_N, description="Lowest sampled force, N.")
-    force_max: float | None = Field(None, gt=0.0, le=LIMITS.max_force_N,
-                                    description="Highest sampled force, N (default: the largest threshold).")
+    force_max: float | None = Field(
+        None,
+        gt=0.0,
+        le=LIMITS.max_force_N,
+        description="Highest sampled force, N (default: the largest threshold).",
+    )
 
     @model_validator(mode="after")
     def _force_range(self):

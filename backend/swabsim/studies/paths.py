@@ -94,13 +94,17 @@ def resolve_path(anatomy, spec, check: bool = True) -> tuple[np.ndarray, np.ndar
     if check:
         if not nostril.contains(start, tol=1e-6)[0]:
             uv = nostril.coords(start)
-            raise PathError(f"start: must lie on the nostril ellipse (in-disk radius {np.hypot(*uv):.3f} > 1, "
-                            f"or more than 1 mm off its plane)")
+            raise PathError(
+                f"start: must lie on the nostril ellipse (in-disk radius {np.hypot(*uv):.3f} > 1, "
+                f"or more than 1 mm off its plane)"
+            )
         if not target.contains(end, tol=1e-6)[0]:
             uv = target.coords(end)
             field = "end" if spec.end is not None else "pitch_deg"
-            raise PathError(f"{field}: the line must end on the target ellipse (in-disk radius "
-                            f"{np.hypot(*uv):.3f} > 1, or more than 1 mm off its plane)")
+            raise PathError(
+                f"{field}: the line must end on the target ellipse (in-disk radius "
+                f"{np.hypot(*uv):.3f} > 1, or more than 1 mm off its plane)"
+            )
     return start, end
 
 
@@ -115,7 +119,11 @@ def describe_path(anatomy, start, end) -> dict:
     span = ala - col
     frac = float(rel @ span / (span @ span)) if span @ span > 0 else float("nan")
     return {
-        "start": start.tolist(), "end": end.tolist(), "pitch_deg": pitch, "yaw_deg": yaw,
-        "offset_mm": float(np.linalg.norm(rel) * 1e3), "offset_fraction_to_ala": frac,
+        "start": start.tolist(),
+        "end": end.tolist(),
+        "pitch_deg": pitch,
+        "yaw_deg": yaw,
+        "offset_mm": float(np.linalg.norm(rel) * 1e3),
+        "offset_fraction_to_ala": frac,
         "length_m": float(np.linalg.norm(end - start)),
     }

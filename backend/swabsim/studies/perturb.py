@@ -34,7 +34,15 @@ from .parallel import engine_options, run_lines, setup
 from .paths import clinical_frame, describe_path, resolve_path
 from .runner import JobOutput, kind
 
-__all__ = ["perturb", "perturbation_lines", "PerturbResult", "ModeGrid", "run_perturb", "RISE_RADIUS", "AXIS_LABELS"]
+__all__ = [
+    "perturb",
+    "perturbation_lines",
+    "PerturbResult",
+    "ModeGrid",
+    "run_perturb",
+    "RISE_RADIUS",
+    "AXIS_LABELS",
+]
 
 RISE_RADIUS = {"rotate_start": 1.0, "rotate_end": 1.0, "translate": 2.0}
 AXIS_LABELS = {
@@ -60,14 +68,19 @@ def perturbation_lines(anatomy, start, end, mode: str, x, y) -> tuple[np.ndarray
     if mode in ("rotate_start", "rotate_end"):
         pitch0, yaw0 = frame.angles(d0)
         p, yw = np.deg2rad(pitch0 + Y), np.deg2rad(yaw0 + X)
-        d = (np.cos(p)[..., None] * (np.cos(yw)[..., None] * frame.posterior + np.sin(yw)[..., None] * frame.medial)
-             + np.sin(p)[..., None] * frame.up)
+        d = (
+            np.cos(p)[..., None]
+            * (np.cos(yw)[..., None] * frame.posterior + np.sin(yw)[..., None] * frame.medial)
+            + np.sin(p)[..., None] * frame.up
+        )
         if mode == "rotate_start":
             return np.broadcast_to(s0, d.shape).copy(), s0 + length * d
         nostril = anatomy.nostril
         c, n = np.asarray(nostril.center), np.asarray(nostril.normal)
         denom = d @ n
-        t = np.where(np.abs(denom) > 1e-9, ((e0 - c) @ n) / np.where(np.abs(denom) > 1e-9, denom, 1.0), length)
+        t = np.where(
+            np.abs(denom) > 1e-9, ((e0 - c) @ n) / np.where(np.abs(denom) > 1e-9, denom, 1.0), length
+        )
         return e0 - t[..., None] * d, np.broadcast_to(e0, d.shape).copy()
     if mode == "translate":
         h = _unit(frame.medial - (frame.medial @ d0) * d0)
@@ -107,11 +120,19 @@ class ModeGrid:
         best = None
         if ok.any():
             iy, ix = np.unravel_index(np.argmin(np.where(ok, self.objective, np.inf)), ok.shape)
-            best = {"x": float(self.x[ix]), "y": float(self.y[iy]), "objective": float(self.objective[iy, ix])}
+            best = {
+                "x": float(self.x[ix]),
+                "y": float(self.y[iy]),
+                "objective": float(self.objective[iy, ix]),
+            }
         return {
-            "mode": self.mode, "unit": self.unit, "grid": [len(self.y), len(self.x)],
-            "x_range": [float(self.x[0]), float(self.x[-1])], "y_range": [float(self.y[0]), float(self.y[-1])],
-            "center_objective": self.center_objective, "center_reached": self.center_reached,
+            "mode": self.mode,
+            "unit": self.unit,
+            "grid": [len(self.y), len(self.x)],
+            "x_range": [float(self.x[0]), float(self.x[-1])],
+            "y_range": [float(self.y[0]), float(self.y[-1])],
+            "center_objective": self.center_objective,
+            "center_reached": self.center_reached,
             "reached_fraction": float(ok.mean()),
             "objective_min_reached": float(self.objective[ok].min()) if ok.any() else None,
             "objective_max_reached": float(self.objective[ok].max()) if ok.any() else None,
@@ -136,8 +157,14 @@ class PerturbResult:
     def to_json(self) -> dict:
         return {
             "force_N": self.params.force,
-            "center": {"start": list(self.start), "end": list(self.end),
-                       **{k: self.clinical[k] for k in ("pitch_deg", "yaw_deg", "offset_mm", "offset_fraction_to_ala")}},
+            "center": {
+                "start": list(self.start),
+                "end": list(self.end),
+                **{
+                    k: self.clinical[k]
+                    for k in ("pitch_deg", "yaw_deg", "offset_mm", "offset_fraction_to_ala")
+                },
+            },
             "modes": {g.mode: g.summary() for g in self.grids},
             "center_optimization": self.center_optimization,
             "wall_time_s": self.wall_time_s,
@@ -152,8 +179,16 @@ class PerturbResult:
         return out
 
 
-def perturb(params: PerturbParams | dict | None = None, /, *, client=None, cancelled: Callable[[], bool] | None = None,
-            progress: Callable[[float], None] | None = None, chunk: int = 128, **fields) -> PerturbResult:
+def perturb(
+    params: PerturbParams | dict | None = None,
+    /,
+    *,
+    client=None,
+    cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+    chunk: int = 128,
+    **fields,
+) -> PerturbResult:
     """Objective grids about (s*, e*) (see the module docstring); fields as in :class:`PerturbParams`.
     Without ``center`` the optimum at ``force`` is found first (:func:`~swabsim.studies.optimize.optimize`
     with its defaults and this seed)."""
@@ -176,9 +211,20 @@ def perturb(params: PerturbParams | dict | None = None, /, *, client=None, cance
         from .optimize import optimize
 
         opt_share = 0.2
-        res = optimize(anatomy=p.anatomy, field=p.field, nodes=p.nodes, length=p.length, dt=p.dt,
-                       time_limit=p.time_limit, contact_scheme=p.contact_scheme, force=p.force, seed=p.seed,
-                       client=client, cancelled=cancelled, progress=lambda f: progress(opt_share * f))
+        res = optimize(
+            anatomy=p.anatomy,
+            field=p.field,
+            nodes=p.nodes,
+            length=p.length,
+            dt=p.dt,
+            time_limit=p.time_limit,
+            contact_scheme=p.contact_scheme,
+            force=p.force,
+            seed=p.seed,
+            client=client,
+            cancelled=cancelled,
+            progress=lambda f: progress(opt_share * f),
+        )
         center_opt = res.to_json()
         center_opt.pop("runs", None)
         s0, e0 = np.asarray(res.best.best.start), np.asarray(res.best.best.end)
@@ -194,8 +240,16 @@ def perturb(params: PerturbParams | dict | None = None, /, *, client=None, cance
         all_s.append(S.reshape(-1, 3))
         all_e.append(E.reshape(-1, 3))
     starts, ends = np.concatenate(all_s), np.concatenate(all_e)
-    lines = run_lines(opts, starts, ends, np.full(len(starts), p.force), client=client, chunk=chunk,
-                      cancelled=cancelled, progress=lambda f: progress(opt_share + (1 - opt_share) * f))
+    lines = run_lines(
+        opts,
+        starts,
+        ends,
+        np.full(len(starts), p.force),
+        client=client,
+        chunk=chunk,
+        cancelled=cancelled,
+        progress=lambda f: progress(opt_share + (1 - opt_share) * f),
+    )
     grids = []
     for i, m in enumerate(modes):
         sl = slice(1 + i * g * g, 1 + (i + 1) * g * g)
@@ -204,16 +258,32 @@ def perturb(params: PerturbParams | dict | None = None, /, *, client=None, cance
         def grid(key, _sl=sl):
             return lines[key][_sl].reshape(g, g)
 
-        grids.append(ModeGrid(
-            mode=m, x=x, y=y, unit="mm" if m == "translate" else "deg",
-            objective=grid("objective"), reached=grid("reached").astype(bool), energy=grid("mean_strain_energy_J"),
-            contact_force=grid("mean_contact_force_N"), starts=starts[sl].reshape(g, g, 3),
-            ends=ends[sl].reshape(g, g, 3), center_objective=float(lines["objective"][0]),
-            center_reached=bool(lines["reached"][0]),
-        ))
-    return PerturbResult(params=p, start=tuple(map(float, s0)), end=tuple(map(float, e0)),
-                         clinical=describe_path(anatomy, s0, e0), grids=tuple(grids), center_optimization=center_opt,
-                         wall_time_s=time.perf_counter() - t0, engine_time_s=float(lines["wall_time_s"]))
+        grids.append(
+            ModeGrid(
+                mode=m,
+                x=x,
+                y=y,
+                unit="mm" if m == "translate" else "deg",
+                objective=grid("objective"),
+                reached=grid("reached").astype(bool),
+                energy=grid("mean_strain_energy_J"),
+                contact_force=grid("mean_contact_force_N"),
+                starts=starts[sl].reshape(g, g, 3),
+                ends=ends[sl].reshape(g, g, 3),
+                center_objective=float(lines["objective"][0]),
+                center_reached=bool(lines["reached"][0]),
+            )
+        )
+    return PerturbResult(
+        params=p,
+        start=tuple(map(float, s0)),
+        end=tuple(map(float, e0)),
+        clinical=describe_path(anatomy, s0, e0),
+        grids=tuple(grids),
+        center_optimization=center_opt,
+        wall_time_s=time.perf_counter() - t0,
+        engine_time_s=float(lines["wall_time_s"]),
+    )
 
 
 @kind("perturb")

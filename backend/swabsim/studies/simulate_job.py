@@ -29,16 +29,34 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
     start, end = resolve_path(anatomy, p, check=p.check_path)
     try:
         res = simulate(
-            start, end, p.force, field=field, target=target, swab=swab, contact=contact, dt=p.dt,
-            time_limit=p.time_limit, record_trace=True, trace_every=p.trace_every,
-            progress=lambda f: progress(f, "simulating"), should_stop=cancelled,
+            start,
+            end,
+            p.force,
+            field=field,
+            target=target,
+            swab=swab,
+            contact=contact,
+            dt=p.dt,
+            time_limit=p.time_limit,
+            record_trace=True,
+            trace_every=p.trace_every,
+            progress=lambda f: progress(f, "simulating"),
+            should_stop=cancelled,
         )
     except InterruptedError:
         raise JobCancelled("simulate cancelled") from None
     summary = res.to_json()
     summary.update(describe_path(anatomy, start, end) if "columella" in anatomy.metadata else {})
-    summary.update({"anatomy": p.anatomy, "field": p.field or anatomy.default_field, "nodes": p.nodes,
-                    "dt": p.dt, "time_limit": p.time_limit, "contact_scheme": p.contact_scheme})
+    summary.update(
+        {
+            "anatomy": p.anatomy,
+            "field": p.field or anatomy.default_field,
+            "nodes": p.nodes,
+            "dt": p.dt,
+            "time_limit": p.time_limit,
+            "contact_scheme": p.contact_scheme,
+        }
+    )
     trace = res.trace
     return JobOutput(
         summary=summary,

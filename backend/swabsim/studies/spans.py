@@ -26,7 +26,18 @@ from .paths import resolve_path
 from .runner import JobOutput, kind
 from .sweep import sample_lines
 
-__all__ = ["spans", "build_spans", "spans_from_sweep", "spans_output", "hull_mesh", "SpansResult", "Span", "run_spans", "DEGENERATE_PAD_M", "SPAN_COLORS"]
+__all__ = [
+    "spans",
+    "build_spans",
+    "spans_from_sweep",
+    "spans_output",
+    "hull_mesh",
+    "SpansResult",
+    "Span",
+    "run_spans",
+    "DEGENERATE_PAD_M",
+    "SPAN_COLORS",
+]
 
 DEGENERATE_PAD_M = 0.25e-3
 SPAN_COLORS = ["#1f5fbf", "#e0b000", "#2a9d3a", "#8e44ad", "#17becf", "#7f7f7f", "#bcbd22", "#8c564b"]
@@ -65,7 +76,10 @@ class Span:
     def to_json(self) -> dict:
         m = self.mesh
         return {
-            "name": self.name, "force_max_N": self.force_max_N, "lines": self.lines, "dilated": self.dilated,
+            "name": self.name,
+            "force_max_N": self.force_max_N,
+            "lines": self.lines,
+            "dilated": self.dilated,
             "volume_m3": float(m.volume) if m is not None else None,
             "vertices": int(len(m.vertices)) if m is not None else 0,
             "faces": int(len(m.faces)) if m is not None else 0,
@@ -115,7 +129,7 @@ class SpansResult:
                 continue
             out[f"{s.name}.stl"] = s.mesh.export(file_type="stl")
             m = s.mesh.copy()
-            rgba = [int(s.color[i:i + 2], 16) for i in (1, 3, 5)] + [110]
+            rgba = [int(s.color[i : i + 2], 16) for i in (1, 3, 5)] + [110]
             m.visual.face_colors = np.tile(rgba, (len(m.faces), 1))
             scene.add_geometry(m, node_name=s.name, geom_name=s.name)
         if scene.geometry:
@@ -147,20 +161,50 @@ def build_spans(p: SpansParams, anatomy, lines: dict, *, wall_time_s: float = 0.
     for i, t in enumerate(sorted(set(p.thresholds))):
         m = ok & (forces <= t)
         mesh, dil = hull_mesh(np.concatenate([starts[m], ends[m]]))
-        out.append(Span(name=_threshold_name(t), force_max_N=float(t), lines=int(m.sum()), mesh=mesh, dilated=dil,
-                        color=SPAN_COLORS[i % len(SPAN_COLORS)]))
+        out.append(
+            Span(
+                name=_threshold_name(t),
+                force_max_N=float(t),
+                lines=int(m.sum()),
+                mesh=mesh,
+                dilated=dil,
+                color=SPAN_COLORS[i % len(SPAN_COLORS)],
+            )
+        )
     os_ = np.array([s for s, _ in opt_lines]).reshape(-1, 3)
     oe_ = np.array([e for _, e in opt_lines]).reshape(-1, 3)
     if len(opt_lines):
         mesh, dil = hull_mesh(np.concatenate([os_, oe_]))
-        out.append(Span(name="span_optimized", force_max_N=None, lines=len(opt_lines), mesh=mesh, dilated=dil,
-                        color=OPTIMIZED_COLOR))
-    return SpansResult(params=p, spans=tuple(out), lines=dict(lines), optimized_starts=os_, optimized_ends=oe_,
-                       wall_time_s=wall_time_s)
+        out.append(
+            Span(
+                name="span_optimized",
+                force_max_N=None,
+                lines=len(opt_lines),
+                mesh=mesh,
+                dilated=dil,
+                color=OPTIMIZED_COLOR,
+            )
+        )
+    return SpansResult(
+        params=p,
+        spans=tuple(out),
+        lines=dict(lines),
+        optimized_starts=os_,
+        optimized_ends=oe_,
+        wall_time_s=wall_time_s,
+    )
 
 
-def spans(params: SpansParams | dict | None = None, /, *, client=None, cancelled: Callable[[], bool] | None = None,
-          progress: Callable[[float], None] | None = None, chunk: int = 128, **fields) -> SpansResult:
+def spans(
+    params: SpansParams | dict | None = None,
+    /,
+    *,
+    client=None,
+    cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+    chunk: int = 128,
+    **fields,
+) -> SpansResult:
     """Hulls of successful lines per force bound, and of the optimised paths (see the module docstring)."""
     p = _coerce(params, fields)
     t0 = time.perf_counter()
@@ -170,7 +214,9 @@ def spans(params: SpansParams | dict | None = None, /, *, client=None, cancelled
         resolve_path(anatomy, spec)
     top = p.force_max if p.force_max is not None else max(p.thresholds)
     starts, ends, forces = sample_lines(anatomy, p.samples, p.force_min, top, p.seed)
-    lines = run_lines(opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled)
+    lines = run_lines(
+        opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled
+    )
     lines.update(starts=starts, ends=ends, forces=forces)
     return build_spans(p, anatomy, lines, wall_time_s=time.perf_counter() - t0)
 
@@ -182,7 +228,10 @@ def spans_output(res: SpansResult, anatomy, p: SpansParams, **provenance_extra) 
 
     summary = res.to_json()
     summary["provenance"] = provenance("spans", p, anatomy, **provenance_extra)
-    figs = {"span_top": figures.span_view(res, anatomy, "top"), "span_side": figures.span_view(res, anatomy, "side")}
+    figs = {
+        "span_top": figures.span_view(res, anatomy, "top"),
+        "span_side": figures.span_view(res, anatomy, "side"),
+    }
     return JobOutput(summary=summary, arrays=res.arrays(), figures=figs, files=res.files())
 
 
@@ -203,7 +252,10 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
     if prov.get("kind") != "sweep":
         raise ValueError(f"from_sweep: {str(folder)!r} is not a sweep output (kind {prov.get('kind')!r})")
     sp = prov["params"]
-    fields = {k: sp[k] for k in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed")}
+    fields = {
+        k: sp[k]
+        for k in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed")
+    }
     fields["samples"] = int(sp["samples"])
     fields["force_min"], fields["force_max"] = float(sp["force_min"]), float(sp["force_max"])
     if thresholds is not None:
@@ -215,8 +267,20 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
 
     if prov.get("anatomy_sha256") not in (None, anatomy_hash(anatomy)[0]):
         raise ValueError(f"from_sweep: the sweep ran on a different {p.anatomy!r} (anatomy hash differs)")
-    lines = {k: arrays[k] for k in arrays.files if k in ("starts", "ends", "forces", "reached", "objective",
-                                                           "mean_strain_energy_J", "mean_contact_force_N")}
+    lines = {
+        k: arrays[k]
+        for k in arrays.files
+        if k
+        in (
+            "starts",
+            "ends",
+            "forces",
+            "reached",
+            "objective",
+            "mean_strain_energy_J",
+            "mean_contact_force_N",
+        )
+    }
     lines["wall_time_s"] = np.asarray(0.0)
     res = build_spans(p, anatomy, lines)
     return spans_output(res, anatomy, p, from_sweep={"folder": str(folder), "provenance": prov})

@@ -30,8 +30,16 @@ from .params import SweepParams
 from .parallel import engine_options, run_lines, setup
 from .runner import JobOutput, kind
 
-__all__ = ["sweep", "SweepResult", "SweepBin", "wilson_interval", "plateau_force", "sample_lines", "run_sweep",
-           "bin_sweep"]
+__all__ = [
+    "sweep",
+    "SweepResult",
+    "SweepBin",
+    "wilson_interval",
+    "plateau_force",
+    "sample_lines",
+    "run_sweep",
+    "bin_sweep",
+]
 
 Z95 = 1.959963984540054  #: two-sided 95 % normal quantile
 
@@ -52,7 +60,9 @@ def wilson_interval(k, n, z: float = Z95) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def plateau_force(forces, success, fraction: float = 0.9, upper_quarter: tuple[float, float] | None = None) -> dict:
+def plateau_force(
+    forces, success, fraction: float = 0.9, upper_quarter: tuple[float, float] | None = None
+) -> dict:
     """Isotonic fit of 0/1 ``success`` against ``forces``; the plateau (pooled rate over the upper
     quarter of the force range, or of ``upper_quarter=(lo, hi)``) and the lowest force where the fit
     reaches ``fraction`` of it (None if the plateau is 0)."""
@@ -66,10 +76,14 @@ def plateau_force(forces, success, fraction: float = 0.9, upper_quarter: tuple[f
     lo, hi = upper_quarter if upper_quarter is not None else (f[0] + 0.75 * (f[-1] - f[0]), f[-1])
     top = (f >= lo) & (f <= hi)
     plateau = float(y[top].mean()) if top.any() else float(fit[-1])
-    out = {"plateau_success_rate": plateau, "plateau_force_range_N": [float(lo), float(hi)],
-           "plateau_n": int(top.sum()), "force_at_90pct_plateau_N": None,
-           "fraction_of_plateau": fraction,
-           "plateau_method": "isotonic fit of the 0/1 outcomes; plateau = pooled rate over the upper quarter"}
+    out = {
+        "plateau_success_rate": plateau,
+        "plateau_force_range_N": [float(lo), float(hi)],
+        "plateau_n": int(top.sum()),
+        "force_at_90pct_plateau_N": None,
+        "fraction_of_plateau": fraction,
+        "plateau_method": "isotonic fit of the 0/1 outcomes; plateau = pooled rate over the upper quarter",
+    }
     if plateau > 0:
         hit = np.nonzero(fit >= fraction * plateau - 1e-12)[0]
         if len(hit):
@@ -134,7 +148,9 @@ class SweepResult:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.lines.items() if np.ndim(v) > 0}
         out["bin_edges_N"] = np.array([b.force_min_N for b in self.bins] + [self.bins[-1].force_max_N])
-        out["bin_success_rate"] = np.array([np.nan if b.success_rate is None else b.success_rate for b in self.bins])
+        out["bin_success_rate"] = np.array(
+            [np.nan if b.success_rate is None else b.success_rate for b in self.bins]
+        )
         out["bin_ci"] = np.array([[b.ci_low, b.ci_high] for b in self.bins])
         out["bin_n"] = np.array([b.n for b in self.bins])
         out["plateau_fit_forces_N"] = self.plateau["fit_forces_N"]
@@ -169,19 +185,34 @@ def bin_sweep(forces, reached, contact, energy, edges) -> tuple[SweepBin, ...]:
         cr = contact[m & reached]
         five, fiver = _five(c), _five(cr)
         er = energy[m & reached]
-        out.append(SweepBin(
-            force_min_N=float(edges[b]), force_max_N=float(edges[b + 1]), n=n, successes=k,
-            success_rate=(k / n) if n else None, ci_low=float(lo), ci_high=float(hi),
-            contact_force_quartiles_N=five[1:4] if five else None,
-            contact_force_whiskers_N=[five[0], five[4]] if five else None,
-            contact_force_quartiles_reached_N=fiver[1:4] if fiver else None,
-            median_strain_energy_reached_J=float(np.median(er)) if len(er) else None,
-        ))
+        out.append(
+            SweepBin(
+                force_min_N=float(edges[b]),
+                force_max_N=float(edges[b + 1]),
+                n=n,
+                successes=k,
+                success_rate=(k / n) if n else None,
+                ci_low=float(lo),
+                ci_high=float(hi),
+                contact_force_quartiles_N=five[1:4] if five else None,
+                contact_force_whiskers_N=[five[0], five[4]] if five else None,
+                contact_force_quartiles_reached_N=fiver[1:4] if fiver else None,
+                median_strain_energy_reached_J=float(np.median(er)) if len(er) else None,
+            )
+        )
     return tuple(out)
 
 
-def sweep(params: SweepParams | dict | None = None, /, *, client=None, cancelled: Callable[[], bool] | None = None,
-          progress: Callable[[float], None] | None = None, chunk: int = 128, **fields) -> SweepResult:
+def sweep(
+    params: SweepParams | dict | None = None,
+    /,
+    *,
+    client=None,
+    cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+    chunk: int = 128,
+    **fields,
+) -> SweepResult:
     """Run a force sweep (see the module docstring); fields as in :class:`SweepParams`."""
     if params is None:
         params = SweepParams(**fields)
@@ -194,12 +225,18 @@ def sweep(params: SweepParams | dict | None = None, /, *, client=None, cancelled
     opts = engine_options(p)
     anatomy = setup(opts)[0]
     starts, ends, forces = sample_lines(anatomy, p.samples, p.force_min, p.force_max, p.seed)
-    lines = run_lines(opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled)
+    lines = run_lines(
+        opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled
+    )
     lines.update(starts=starts, ends=ends, forces=forces)
     edges = np.linspace(p.force_min, p.force_max, p.bins + 1)
-    bins = bin_sweep(forces, lines["reached"], lines["mean_contact_force_N"], lines["mean_strain_energy_J"], edges)
+    bins = bin_sweep(
+        forces, lines["reached"], lines["mean_contact_force_N"], lines["mean_strain_energy_J"], edges
+    )
     plateau = plateau_force(forces, lines["reached"])
-    return SweepResult(params=p, bins=bins, plateau=plateau, lines=lines, wall_time_s=time.perf_counter() - t0)
+    return SweepResult(
+        params=p, bins=bins, plateau=plateau, lines=lines, wall_time_s=time.perf_counter() - t0
+    )
 
 
 @kind("sweep")
