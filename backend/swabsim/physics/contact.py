@@ -40,7 +40,7 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["ContactParams", "QUERY_BUFFER"]
+__all__ = ["ContactParams", "QUERY_BUFFER", "TISSUE_LAWS"]
 
 #: a point whose distance lower bound exceeds r + this cannot touch tissue within one step
 #: (it would have to move faster than 1 m/s; the terminal speed at the largest allowed force is 1.25 m/s
@@ -48,24 +48,54 @@ __all__ = ["ContactParams", "QUERY_BUFFER"]
 QUERY_BUFFER = 1e-3
 
 
+#: tissue laws (presets): ``paper`` the paper's stationary spring field, kept bit for bit;
+#: ``mucosa`` a viscoelastic mucosa layer of finite thickness over a stiff support
+TISSUE_LAWS = ("paper", "mucosa")
+
+#: defaults of the mucosa law where neither the run nor the anatomy's map says otherwise
+MUCOSA_MODULUS = 250e3  #: Pa; nasal mucosa has no published modulus: oral mucosa G ~ 83 kPa (Wakabayashi & Suzuki 2013), E ~ 3G
+MUCOSA_THICKNESS = 1e-3  #: m; the anatomy's map gives 0.5-5 mm per region (Saunders et al. 1995)
+SUPPORT_MODULUS = 2.7e6  #: Pa; septal cartilage in compression (Griffin et al. 2015); bone is stiffer
+RELAXATION_TIME = 1.0  #: s; standard linear solid relaxation time (soft tissue: 0.1-10 s)
+RELAXED_FRACTION = 0.5  #: long-term over instantaneous modulus of the standard linear solid
+
+
 @dataclass(frozen=True)
 class ContactParams:
-    """Tissue contact law. SI units."""
+    """Tissue contact law. SI units.
 
-    tissue_modulus: float = 1e6  #: E_t, Pa
-    base_length: float = 5e-4  #: l_t, m
+    ``law="paper"`` (default): the paper's spring field, lambda = E_t A / l_t, unchanged bit for bit.
+    ``law="mucosa"``: a mucosa layer of thickness h and modulus E_m (None: the anatomy's map, or the
+    module defaults) over a stiff support; see :mod:`swabsim.physics.tissue`."""
+
+    tissue_modulus: float = 1e6  #: E_t, Pa (paper law)
+    base_length: float = 5e-4  #: l_t, m (paper law)
     friction: float = 0.213  #: Coulomb mu
     scheme: Literal["implicit", "explicit"] = "implicit"
-    stiffness: float | None = None  #: lambda override, N/m (default E_t A / l_t)
+    stiffness: float | None = None  #: lambda override, N/m (default E_t A / l_t; paper law)
     subdiv: int = 1  #: contact sample points inside each element (besides the nodes)
+    law: Literal["paper", "mucosa"] = "paper"  #: tissue law (preset)
+    mucosa_modulus: float | None = None  #: E_m, Pa (mucosa law; None: the anatomy's map)
+    mucosa_thickness: float | None = None  #: h, m (mucosa law; None: the anatomy's map)
+    relaxation_time: float = RELAXATION_TIME  #: tau, s (mucosa law)
+    relaxed_fraction: float = RELAXED_FRACTION  #: E_inf / E_0 of the standard linear solid (mucosa law)
+    support_modulus: float = SUPPORT_MODULUS  #: Pa, the support under the layer (mucosa law)
 
     def __post_init__(self):
         if self.scheme not in ("implicit", "explicit"):
             raise ValueError(f"contact_scheme: must be 'implicit' or 'explicit', got {self.scheme!r}")
-        for name in ("tissue_modulus", "base_length"):
+        if self.law not in TISSUE_LAWS:
+            raise ValueError(f"tissue: must be one of {', '.join(TISSUE_LAWS)}, got {self.law!r}")
+        for name in ("tissue_modulus", "base_length", "relaxation_time", "support_modulus"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be finite and > 0, got {v}")
+        for name in ("mucosa_modulus", "mucosa_thickness"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {v}")
+        if not (np.isfinite(self.relaxed_fraction) and 0 < self.relaxed_fraction <= 1):
+            raise ValueError(f"relaxed_fraction: must be in (0, 1], got {self.relaxed_fraction}")
         if not (np.isfinite(self.friction) and self.friction >= 0):
             raise ValueError(f"friction: must be finite and >= 0, got {self.friction}")
         if self.stiffness is not None and not (np.isfinite(self.stiffness) and self.stiffness > 0):
@@ -73,8 +103,15 @@ class ContactParams:
         if int(self.subdiv) != self.subdiv or not 0 <= self.subdiv <= 8:
             raise ValueError(f"subdiv: must be an integer in [0, 8], got {self.subdiv}")
 
+    @classmethod
+    def preset(cls, name: str, **overrides) -> ContactParams:
+        """The ``paper`` or ``mucosa`` law; ``overrides`` set any field (None values are ignored)."""
+        if name not in TISSUE_LAWS:
+            raise ValueError(f"tissue: must be one of {', '.join(TISSUE_LAWS)}, got {name!r}")
+        return cls(law=name, **{k: v for k, v in overrides.items() if v is not None})
+
     def spring(self, swab_area: float) -> float:
-        """lambda, N/m."""
+        """lambda, N/m (paper law)."""
         if self.stiffness is not None:
             return float(self.stiffness)
         return self.tissue_modulus * swab_area / self.base_length

@@ -163,6 +163,8 @@ class Engine:
     ):
         self.swab = swab or SwabParams()
         self.contact = contact or ContactParams()
+        if self.contact.law != "paper":  # being built this session (issue 18)
+            raise NotImplementedError("tissue: the mucosa law is not in the engine yet")
         self.dt = float(dt)
         self.model = BeamModel(self.swab, subdiv=self.contact.subdiv)
         prop = propagator(self.swab, self.dt)
