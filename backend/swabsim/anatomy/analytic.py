@@ -1,14 +1,60 @@
 """Closed-form test anatomies (half-space wall, bent tube, narrowing tube) with the same metadata
-shape as the meshed ones, so every command and study runs on them."""
+shape as the meshed ones, so every command and study runs on them.
+
+Their fields carry a uniform mucosa (``mucosa_thickness`` m, ``mucosa_modulus`` Pa, ``query_tissue``):
+the mucosa law's defaults, 1 mm and 250 kPa (:mod:`swabsim.anatomy.mucosa`). The tissue around these
+tubes and behind the wall is unbounded (no medial axis within reach), so no cap applies. They are
+subclasses of the physics fields with the same distance, normal and ``kernel_spec``."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
 from ..physics.fields import BentTubeField, HalfSpaceField, NarrowTubeField
 from .base import Anatomy
 
-__all__ = ["analytic_anatomies"]
+__all__ = ["MucosaBentTube", "MucosaHalfSpace", "MucosaNarrowTube", "analytic_anatomies"]
+
+
+class _UniformMucosa:
+    """A uniform mucosa on an analytic field (mixin of frozen dataclasses with the two attributes)."""
+
+    mucosa_thickness: float
+    mucosa_modulus: float
+
+    def query_tissue(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """points (P, 3) -> (thickness (P,) m, modulus (P,) Pa): the uniform values."""
+        n = len(np.asarray(points, dtype=float).reshape(-1, 3))
+        return np.full(n, float(self.mucosa_thickness)), np.full(n, float(self.mucosa_modulus))
+
+    @property
+    def mucosa_summary(self) -> dict:
+        from .mucosa import uniform_summary
+
+        return uniform_summary(
+            self.mucosa_thickness, self.mucosa_modulus, "analytic field: uniform (unbounded tissue, no cap)"
+        )
+
+
+@dataclass(frozen=True)
+class MucosaHalfSpace(_UniformMucosa, HalfSpaceField):
+    mucosa_thickness: float = MUCOSA_THICKNESS
+    mucosa_modulus: float = MUCOSA_MODULUS
+
+
+@dataclass(frozen=True)
+class MucosaBentTube(_UniformMucosa, BentTubeField):
+    mucosa_thickness: float = MUCOSA_THICKNESS
+    mucosa_modulus: float = MUCOSA_MODULUS
+
+
+@dataclass(frozen=True)
+class MucosaNarrowTube(_UniformMucosa, NarrowTubeField):
+    mucosa_thickness: float = MUCOSA_THICKNESS
+    mucosa_modulus: float = MUCOSA_MODULUS
 
 
 def _disc(center, normal, semi):
@@ -52,12 +98,12 @@ def _halfspace() -> Anatomy:
         _disc([wall_x + 0.01, 0.0, 0.0], [-1.0, 0.0, 0.0], (2e-3, 2e-3)),
         "analytic: tissue fills x > 0.05 m",
     )
-    f = HalfSpaceField(point=(wall_x, 0.0, 0.0), normal=(-1.0, 0.0, 0.0))
+    f = MucosaHalfSpace(point=(wall_x, 0.0, 0.0), normal=(-1.0, 0.0, 0.0))
     return Anatomy("halfspace", meta, {"analytic": lambda: f}, default_field="analytic")
 
 
 def _bent_tube() -> Anatomy:
-    f = BentTubeField()
+    f = MucosaBentTube()
     end = f.centreline_end()
     meta = _meta(
         "bent_tube",
@@ -69,7 +115,7 @@ def _bent_tube() -> Anatomy:
 
 
 def _narrow_tube() -> Anatomy:
-    f = NarrowTubeField()
+    f = MucosaNarrowTube()
     meta = _meta(
         "narrow_tube",
         _disc([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], (2.5e-3, 2.5e-3)),

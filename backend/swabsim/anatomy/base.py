@@ -105,6 +105,18 @@ class Anatomy:
             self._fields[kind] = self.field_factories[kind]()
         return self._fields[kind]
 
+    def mucosa_summary(self, kind: str | None = None) -> dict:
+        """The mucosa map of field ``kind`` (default field), summarised per region
+        (:func:`swabsim.anatomy.mucosa.summary`); a field without a map: the mucosa law's defaults."""
+        f = self.field(kind)
+        s = getattr(f, "mucosa_summary", None)
+        if s is None:
+            from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
+            from .mucosa import uniform_summary
+
+            s = uniform_summary(MUCOSA_THICKNESS, MUCOSA_MODULUS, "no map: the mucosa law's defaults")
+        return s
+
     def target(self) -> Target:
         e = self.target_ellipse
         tol = float(self.metadata.get("reached", {}).get("tolerance_m", 2e-3))

@@ -269,9 +269,23 @@ def build_sdf(
 class GridField:
     """Signed distance grid field (``swabsim.physics.fields.CollisionField``).
 
-    values (nx, ny, nz) m at nodes ``origin + spacing * (i, j, k)``; positive in air."""
+    values (nx, ny, nz) m at nodes ``origin + spacing * (i, j, k)``; positive in air.
 
-    def __init__(self, values: np.ndarray, origin, spacing: float, normals: np.ndarray | None = None):
+    Node table (what :meth:`kernel_spec` hands the engine): float32 (N, 4) of distance and normal
+    xyz, or, once a mucosa map is attached (``thickness`` and ``modulus`` given, or
+    :meth:`set_tissue`), (N, 6) with the mucosa thickness (m) and modulus (Pa) of each node as
+    columns 4 and 5 (:mod:`swabsim.anatomy.mucosa`). Columns 0-3 are the same either way, so the
+    distance and the normal (and every paper-law result) do not depend on the map."""
+
+    def __init__(
+        self,
+        values: np.ndarray,
+        origin,
+        spacing: float,
+        normals: np.ndarray | None = None,
+        thickness: np.ndarray | None = None,
+        modulus: np.ndarray | None = None,
+    ):
         values = np.asarray(values, dtype=np.float32)
         if values.ndim != 3 or min(values.shape) < 2:
             raise ValueError("values: must be a 3-D grid with at least 2 nodes per axis")
@@ -297,6 +311,77 @@ class GridField:
             [di * ny * nz + dj * nz + dk for di in (0, 1) for dj in (0, 1) for dk in (0, 1)], dtype=np.intp
         )
         self.values = values
+        self.mucosa_summary: dict | None = None  # set by swabsim.anatomy.mucosa.attach
+        if (thickness is None) != (modulus is None):
+            raise ValueError("thickness: give both thickness and modulus, or neither")
+        if thickness is not None:
+            self.set_tissue(thickness, modulus)
+
+    @property
+    def has_tissue(self) -> bool:
+        """Whether a mucosa map is attached (the node table has 6 columns)."""
+        return self._table.shape[1] == 6
+
+    def set_tissue(self, thickness: np.ndarray, modulus: np.ndarray) -> None:
+        """Attach a mucosa map: thickness (m) and modulus (Pa) per node, each of shape ``self.shape``,
+        finite and > 0. The node table becomes (N, 6); its distance and normal columns are unchanged."""
+        cols = []
+        for name, arr in (("thickness", thickness), ("modulus", modulus)):
+            a = np.asarray(arr, dtype=np.float32)
+            if a.shape != self.shape:
+                raise ValueError(f"{name}: must have the grid's shape {self.shape}, got {a.shape}")
+            if not (np.isfinite(a).all() and (a > 0).all()):
+                raise ValueError(f"{name}: must be finite and > 0 at every node")
+            cols.append(a.reshape(-1))
+        table = np.empty((self._table.shape[0], 6), dtype=np.float32)
+        table[:, :4] = self._table[:, :4]
+        table[:, 4] = cols[0]
+        table[:, 5] = cols[1]
+        self._table = table
+
+    @property
+    def thickness(self) -> np.ndarray | None:
+        """The mucosa thickness grid (m), shape ``self.shape``, or None without a map."""
+        return self._table[:, 4].reshape(self.shape) if self.has_tissue else None
+
+    @property
+    def modulus(self) -> np.ndarray | None:
+        """The mucosa modulus grid (Pa), shape ``self.shape``, or None without a map."""
+        return self._table[:, 5].reshape(self.shape) if self.has_tissue else None
+
+    def query_tissue(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """points (P, 3) -> (thickness (P,) m, modulus (P,) Pa) of the mucosa, trilinear over the
+        nodes like the distance (points outside the box take the clamped point's values). Without a
+        map: the mucosa law's defaults (swabsim.physics.contact.MUCOSA_THICKNESS, MUCOSA_MODULUS)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if not self.has_tissue:
+            from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
+
+            return np.full(len(p), MUCOSA_THICKNESS), np.full(len(p), MUCOSA_MODULUS)
+        out_h = np.empty(len(p))
+        out_e = np.empty(len(p))
+        for i in range(0, len(p), self._CHUNK):
+            sl = slice(i, i + self._CHUNK)
+            w8, base = self._weights(p[sl])
+            corners = self._table[:, 4:6].take(base[:, None] + self._offsets, axis=0)  # (P, 8, 2)
+            vals = (w8.reshape(-1, 1, 8) @ corners.astype(np.float64))[:, 0]
+            out_h[sl] = vals[:, 0]
+            out_e[sl] = vals[:, 1]
+        return out_h, out_e
+
+    def _weights(self, p):
+        """Trilinear weights (P, 2, 2, 2) and base node ids (P,) of points (clamped onto the box)."""
+        q = p * self._inv_h
+        q -= self._origin_scaled
+        qc = np.maximum(q, 0.0)
+        np.minimum(qc, self._qmax, out=qc)
+        i0 = np.floor(qc)
+        w = np.empty((len(p), 3, 2))
+        np.subtract(qc, i0, out=w[:, :, 1])
+        np.subtract(1.0, w[:, :, 1], out=w[:, :, 0])
+        base = (i0 @ self._strides_f).astype(np.intp)
+        w8 = (w[:, 0, :, None, None] * w[:, 1, None, :, None]) * w[:, 2, None, None, :]
+        return w8, base
 
     @property
     def bounds(self) -> np.ndarray:
@@ -304,7 +389,8 @@ class GridField:
 
     def kernel_spec(self):
         """For the engine's compiled loop: (kind, parameters, node table); the same trilinear kernel
-        as :meth:`query` (swabsim.physics._kernels.field_query)."""
+        as :meth:`query` (swabsim.physics._kernels.field_query). The table is float32 (N, 4), or
+        (N, 6) with the mucosa thickness (m) and modulus (Pa) when a map is attached."""
         from ..physics._kernels import FIELD_GRID
 
         _, ny, nz = self.shape
@@ -344,7 +430,7 @@ class GridField:
         np.subtract(qc, i0, out=w[:, :, 1])
         np.subtract(1.0, w[:, :, 1], out=w[:, :, 0])
         base = (i0 @ self._strides_f).astype(np.intp)
-        corners = self._table.take(base[:, None] + self._offsets, axis=0)  # (P, 8, 4)
+        corners = self._table[:, :4].take(base[:, None] + self._offsets, axis=0)  # (P, 8, 4)
         w8 = (w[:, 0, :, None, None] * w[:, 1, None, :, None]) * w[:, 2, None, None, :]
         out = (w8.reshape(-1, 1, 8) @ corners)[:, 0]  # (P, 4): distance and normal, interpolated
         g = out[:, 1:]

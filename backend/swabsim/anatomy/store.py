@@ -130,13 +130,22 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
         return state["tissue"]
 
     def grid():
+        from .mucosa import attach
+
         voxel = float(meta.get("grid", {}).get("voxel_m", 0.5e-3))
-        return grid_of(*tissue(), voxel, focus=read_stl(airway_path)[0])
+        focus = read_stl(airway_path)[0]
+        g = grid_of(*tissue(), voxel, focus=focus)
+        attach(g, meta, focus=focus)  # the mucosa map (table columns 4, 5), cached like the grid
+        return g
 
     def exact():
         from .exact import ExactField
 
-        return ExactField(*tissue(), screen=anatomy.field("grid"))
+        screen = anatomy.field("grid")
+        f = ExactField(*tissue(), screen=screen)
+        f.query_tissue = screen.query_tissue  # the mucosa map is the grid's (swabsim.anatomy.mucosa)
+        f.mucosa_summary = screen.mucosa_summary
+        return f
 
     anatomy = Anatomy(
         meta["name"], meta, {"grid": grid, "exact": exact}, default_field="grid", mesh_path=str(airway_path)

@@ -139,6 +139,7 @@ def _list(args) -> int:
 def _show(args) -> int:
     a = _get(args.name)
     meta = {**a.metadata, "fields": a.field_kinds, "default_field": a.default_field, "mesh_path": a.mesh_path}
+    meta["mucosa_map"] = a.mucosa_summary()  # per-region thickness and modulus (swabsim.anatomy.mucosa)
     emit(meta, args.json, json.dumps(meta, indent=2, sort_keys=True, default=str))
     return 0
 
