@@ -271,3 +271,20 @@ def test_paper_law_ignores_the_map(phantom, phantom_grid):
         ra.pop("wall_time_s", None), rb.pop("wall_time_s", None)
         assert ra == rb
     assert sum(a.row(i)["contact_steps"] for i in range(3)) > 0  # the runs do touch the walls
+
+
+def test_valve_and_choana_estimated_from_the_grid(phantom, phantom_grid):
+    """Without the generator's dimensions, the grid estimate finds the phantom's valve (17 mm) and
+    choana (72 mm); an override in metadata['mucosa'] wins over both."""
+    meta = {k: v for k, v in phantom.metadata.items() if k != "dimensions"}
+    est = mucosa.landmark_depths(phantom_grid, meta)
+    assert est["valve_x_source"] == est["choana_x_source"] == "grid"
+    assert est["valve_x_m"] == pytest.approx(17 * MM, abs=1 * MM)  # measured 17.0
+    assert est["choana_x_m"] == pytest.approx(72 * MM, abs=1.5 * MM)  # measured 71.5
+    over = mucosa.landmark_depths(phantom_grid, dict(meta, mucosa={"valve_x_m": 0.02, "choana_x_m": 0.06}))
+    assert over == {
+        "valve_x_m": 0.02,
+        "valve_x_source": "override",
+        "choana_x_m": 0.06,
+        "choana_x_source": "override",
+    }

@@ -26,11 +26,13 @@ toward the modelled side). The first rule that applies names the region:
 6. ``turbinates``: valve_x + ``VALVE_HALF`` < x <= choana_x (turbinates, meatuses, lateral wall, roof).
 7. ``nasopharynx``: x > choana_x.
 
-valve_x and choana_x: the phantom's generator values (``metadata['dimensions']`` ``valve_x_m`` and
-``choana_x_m``), else an override in ``metadata['mucosa']``, else estimated from the grid
-(:func:`landmark_depths`: the valve is the depth 5-35 mm in with the least air on the modelled side of
-the septum, within 25 mm of the floor; the choana the first depth behind the valve where air crosses
-the septum plane 2-20 mm above the floor).
+valve_x and choana_x (:func:`landmark_depths`): an override in ``metadata['mucosa']`` (``valve_x_m``,
+``choana_x_m``), else the phantom's generator values (``metadata['dimensions']``), else for the choana
+a label volume's landmarks (the choanae's depth behind the nose tip relative to the target's), else
+estimated from the grid: the valve is the depth 5-35 mm in with the least air on the modelled side of
+the septum, within 25 mm of the floor; the choana the front of the run of coronal slices, ending at
+the target, in which some height 2-20 mm above the floor is air all across the septum band (no
+septum left, however deviated).
 
 **Values** (:data:`REGIONS`): thickness h and modulus E_m per region. Thickness from Saunders et al.
 1995 (septum and valve thicker, about 3.5 mm on average and up to 5 mm; nasal floor under 0.5 mm;
@@ -63,6 +65,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -242,9 +245,14 @@ def landmark_depths(field, meta: dict) -> dict:
             out[key], out[key.replace("_m", "_source")] = float(over[key]), "override"
         elif dim in dims:
             out[key], out[key.replace("_m", "_source")] = float(dims[dim]), "generator"
+    fr = _frame(meta)
+    vol = ((meta.get("source") or {}).get("volume") or {}).get("landmarks") or {}
+    if "choana_x_m" not in out and "choanae_behind_tip_mm" in vol and "target_behind_tip_mm" in vol:
+        # a label volume's landmarks: the choanae's depth behind the nose tip, relative to the target's
+        gap = (float(vol["target_behind_tip_mm"]) - float(vol["choanae_behind_tip_mm"])) * MM
+        out["choana_x_m"], out["choana_x_source"] = fr["target_x"] - gap, "volume"
     if "valve_x_m" in out and "choana_x_m" in out:
         return out
-    fr = _frame(meta)
     est = _estimate_depths(field, fr, out.get("valve_x_m"))
     for key in ("valve_x_m", "choana_x_m"):
         if key not in out:
@@ -286,17 +294,23 @@ def _estimate_depths(field, fr: dict, valve_x: float | None) -> dict:
         else:
             valve_x = DEFAULT_VALVE_X
             out["valve_x_m"], out["valve_x_source"] = valve_x, "default"
+    # the choana: the front of the run of slices, ending at the target, where the septum is gone: some
+    # height 2-20 mm above the floor is air all across the septum band (|s| <= SEPTUM_BAND), so a
+    # deviated septum, whose tissue leaves the fitted plane, still counts as septum
     choana = None
-    for x in np.arange(valve_x + 10 * MM, fr["target_x"], h):
+    need = int(0.8 * 2 * SEPTUM_BAND / h)
+    for x in np.arange(fr["target_x"] - 3 * MM, valve_x + 10 * MM, -h):
         pts = slice_points(x)
         s, zf = rel(pts)
-        keep = (np.abs(s) < 1.0 * MM) & (zf > 2 * MM) & (zf < 20 * MM)
-        if not keep.any():
-            continue
-        d, _ = field.query(pts[keep])
-        if (d > 0.5 * MM).sum() >= 3:  # a few nodes of air on the septum plane: behind the septum
-            choana = float(x)
+        keep = (np.abs(s) <= SEPTUM_BAND) & (zf > 2 * MM) & (zf < 20 * MM)
+        d = np.full(len(pts), np.nan)
+        d[keep], _ = field.query(pts[keep])
+        d = d.reshape(yy.shape)  # (y, z)
+        kept = np.isfinite(d)
+        open_rows = (kept.sum(axis=0) >= need) & np.all(np.where(kept, d > 0.2 * MM, True), axis=0)
+        if not open_rows.any():  # tissue across every height: the septum is here
             break
+        choana = float(x)
     if choana is None:
         out["choana_x_m"] = fr["target_x"] - DEFAULT_CHOANA_BEHIND_TARGET
         out["choana_x_source"] = "default"
@@ -510,6 +524,9 @@ def uniform_summary(thickness: float, modulus: float, note: str) -> dict:
     }
 
 
+_CODE_HASH = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
+
+
 def attach(field, meta: dict, focus: np.ndarray | None = None) -> dict:
     """Compute (or load from the cache) the mucosa map of a GridField and attach it
     (:meth:`GridField.set_tissue`); sets and returns ``field.mucosa_summary``. Cached by the grid's
@@ -525,6 +542,7 @@ def attach(field, meta: dict, focus: np.ndarray | None = None) -> dict:
         else hashlib.sha256(np.ascontiguousarray(focus, dtype="<f8").tobytes()).hexdigest(),
         "rule": _rule_inputs(meta),
         "version": MUCOSA_VERSION,
+        "code": _CODE_HASH,  # any change to this module's rule recomputes the maps
         "constants": [CAP_FRACTION, MIN_THICKNESS, BLEND_SIGMA, FACING, FLOOR_BAND, SEPTUM_BAND, VALVE_HALF],
         "regions": {k: v[:2] for k, v in REGIONS.items()},
     }
