@@ -55,30 +55,29 @@ def test_single_equals_batched_bitwise_on_the_phantom_for_any_batch_size():
         assert r.objective == rb.objective[i] and r.max_contact_force_N == rb.max_contact_force_N[i]
 
 
-def test_own_product_fallback_is_batch_independent(tube, monkeypatch):
-    """Where BLAS fails the start-up determinism check the engine uses its compiled row product
-    (or fixed 2-row products): single == batched exactly there too."""
-    from swabsim.physics import simulate as sim_mod  # noqa: F401
-    import sys
+def test_product_tuning_changes_no_bit(tube):
+    """The free step's product has no modes: the rows per column product (Engine.product_chunk)
+    and the row form for a few rows (below _product.ROW_FORM_BELOW alive rows) change no bit of a
+    batched run, and a single run equals its row of the batch."""
+    from swabsim.physics import _product
+    from swabsim.physics.simulate import Engine
 
-    mod = sys.modules["swabsim.physics.simulate"]
-    from swabsim.physics._kernels import PRODUCT_FIXED, PRODUCT_OWN
-
-    monkeypatch.setattr(mod, "_product_mode", lambda PhiT: PRODUCT_OWN)
-    eng = mod.Engine()
-    assert eng.product_mode == PRODUCT_OWN
     a, field, target = tube
-    s, e = _lines(a, 5, seed=7)
-    f = np.full(5, 0.1)
-    rb = eng.run(s, e, f, field, target, time_limit=1.0)
-    for i in range(5):
-        r = eng.run(s[i : i + 1], e[i : i + 1], f[i : i + 1], field, target, time_limit=1.0)
-        assert r.steps[0] == rb.steps[i] and r.objective[0] == rb.objective[i]
-    # and it agrees with the BLAS chunk path to rounding
-    monkeypatch.setattr(mod, "_product_mode", lambda PhiT: PRODUCT_FIXED)
-    ref = mod.Engine().run(s, e, f, field, target, time_limit=1.0)
-    assert (ref.contact_steps > 0).sum() >= 3
-    np.testing.assert_allclose(rb.mean_strain_energy_J, ref.mean_strain_energy_J, rtol=1e-6)
+    s, e = _lines(a, 12, seed=7)
+    f = np.linspace(0.02, 0.2, 12)
+    eng = Engine()
+    ref = eng.run(s, e, f, field, target, time_limit=1.0)
+    assert (ref.contact_steps > 0).sum() >= 6 and ref.reached.sum() >= 2  # rows leave the batch
+    assert len(ref) >= _product.ROW_FORM_BELOW  # starts in the column form
+    for chunk in (1, 5, 12):
+        eng.product_chunk = chunk
+        r = eng.run(s, e, f, field, target, time_limit=1.0)
+        for key in ("objective", "steps", "final_tip", "max_contact_force_N", "mean_strain_energy_J"):
+            np.testing.assert_array_equal(getattr(r, key), getattr(ref, key), err_msg=f"{key} chunk {chunk}")
+    for i in (0, 7, 11):
+        r1 = eng.run(s[i : i + 1], e[i : i + 1], f[i : i + 1], field, target, time_limit=1.0)
+        assert r1.steps[0] == ref.steps[i] and r1.objective[0] == ref.objective[i]
+        np.testing.assert_array_equal(r1.final_tip[0], ref.final_tip[i])
 
 
 def test_paper_explicit_scheme_blows_up_where_implicit_is_stable(tube):

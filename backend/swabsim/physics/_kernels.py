@@ -6,6 +6,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ._product import product as _planes_product
+
 __all__ = ["contact_forces"]
 
 
@@ -287,68 +289,17 @@ def _csr_dot(indptr, indices, data, x, out):
 #: the narrowing tube's radial distance has sqrt(1 + r'^2) <= 1.07.
 LIPSCHITZ = 2.0
 
-#: rows per BLAS product of the free step: CHUNK_MAX per product, tails padded to at least CHUNK_MIN
-#: (products of 2-8 rows give every row bitwise the same result here; checked at start-up)
-CHUNK_MIN = 2
-CHUNK_MAX = 8
-
-#: free_step modes
-PRODUCT_OWN = 0  #: compiled row-by-row product
-PRODUCT_FIXED = 1  #: BLAS, every product exactly CHUNK_MIN rows
-PRODUCT_CHUNKS = 2  #: BLAS, CHUNK_MAX-row products and a CHUNK_MIN..CHUNK_MAX-row tail
-
 
 @numba.njit(cache=True)
-def row_product(z, PhiT, out):
-    """out = z @ PhiT for one row, each element summed over i in order (deterministic fallback)."""
-    n, m = PhiT.shape
-    for j in range(m):
-        out[j] = 0.0
-    for i in range(n):
-        zi = z[i]
-        for j in range(m):
-            out[j] = out[j] + zi * PhiT[i, j]
-
-
-@numba.njit(cache=True)
-def chunk_product(chunk, PhiT):
-    """(rows, n) @ (n, n) through BLAS."""
-    return np.dot(chunk, PhiT)
-
-
-@numba.njit(cache=True)
-def free_step(Z, PhiT, alive, Zfree, mode):
-    """Zfree[b] = Z[b] @ PhiT for the alive rows.
+def free_step(Z, product, alive, Zfree, chunk):
+    """Zfree[b] = Phi Z[b] for the alive rows: the structured product of _product.py (``product`` =
+    _product.planes(Phi); ``chunk`` rows per column product, a tuning that changes no bit).
 
     A row's result must not depend on the batch it is in (single and batched runs must agree, and
     contact dynamics amplify a last-bit difference into a different arrival step: measured, 931 vs
-    939 steps). BLAS rounds a row differently with the shape of the product (its small-matrix path,
-    edge kernels), so the rows go through products of shapes that give a row the same result
-    whatever its position and neighbours (mode, chosen by the engine's start-up check; see
-    PRODUCT_*)."""
-    B, n2 = Z.shape
-    if mode == PRODUCT_OWN:
-        for b in range(B):
-            if alive[b]:
-                row_product(Z[b], PhiT, Zfree[b])
-        return
-    cmax = CHUNK_MIN if mode == PRODUCT_FIXED else CHUNK_MAX
-    idx = np.empty(cmax, np.int64)
-    chunk = np.zeros((cmax, n2))
-    k = 0
-    for b in range(B + 1):
-        if b < B and alive[b]:
-            idx[k] = b
-            chunk[k] = Z[b]
-            k += 1
-        if k == cmax or (b == B and k > 0):
-            rows = max(k, CHUNK_MIN)
-            for r in range(k, rows):
-                chunk[r, :] = 0.0
-            res = chunk_product(chunk[:rows], PhiT)
-            for r in range(k):
-                Zfree[idx[r]] = res[r]
-            k = 0
+    939 steps). The product sums every element in one fixed order whatever the batch, the row's
+    position and the machine's SIMD width, so there is nothing to check at start-up."""
+    _planes_product(Z, product, alive, Zfree, chunk)
 
 
 @numba.njit(cache=True)

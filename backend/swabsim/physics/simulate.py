@@ -23,6 +23,7 @@ from threadpoolctl import threadpool_limits
 
 from .beam import BeamModel, SwabParams
 from ._kernels import probe_mask, run_steps, step_post, step_pre
+from ._product import CHUNK_ROWS, planes
 from .contact import QUERY_BUFFER, ContactParams
 from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
@@ -185,7 +186,9 @@ class Engine:
         self.V = np.ascontiguousarray(V)
         # bound of a sample point's displacement per unit of the largest |dq| (for query skipping)
         self._move_gain = float(np.abs(Gf).sum(axis=1).max()) + 1.0
-        self.product_mode = _product_mode(self.PhiT)
+        # the free step's product: Phi split into its decoupled planes, row-independent by construction
+        self.product = planes(prop.Phi)
+        self.product_chunk = CHUNK_ROWS
         self.lam = self.contact.spring(self.swab.area)
         self.radius = self.swab.radius
         self.X0 = np.zeros((self.P, 3))
@@ -373,7 +376,7 @@ class Engine:
                     fpar,
                     ftable,
                     Z,
-                    self.PhiT,
+                    self.product,
                     faB,
                     k["G"],
                     k["Sv"],
@@ -412,7 +415,7 @@ class Engine:
                     probe_pts,
                     U_now,
                     U_max,
-                    self.product_mode,
+                    self.product_chunk,
                     implicit,
                     self.lam,
                     self.contact.friction,
@@ -441,7 +444,7 @@ class Engine:
             for step in range(max_steps + 1):
                 nneed = step_pre(
                     Z,
-                    self.PhiT,
+                    self.product,
                     faB,
                     k["G"],
                     k["Sv"],
@@ -475,7 +478,7 @@ class Engine:
                     needp,
                     U_now,
                     U_max,
-                    self.product_mode,
+                    self.product_chunk,
                 )
                 if generic_target and step > 0:
                     hit = alive & np.asarray(target.reached(final_tip), bool)
@@ -614,39 +617,6 @@ def _kernel_spec(field) -> tuple[int, np.ndarray, np.ndarray] | None:
         np.ascontiguousarray(par, dtype=np.float64),
         np.ascontiguousarray(table if table is not None else np.zeros((1, 4)), dtype=np.float32),
     )
-
-
-def _product_mode(PhiT: np.ndarray, trials: int = 3) -> int:
-    """How the free step may use BLAS so that a row's result depends on the row alone (see
-    _kernels.free_step): products of CHUNK_MIN..CHUNK_MAX rows if they all give a row the same bits
-    whatever its position and neighbours, else products of exactly CHUNK_MIN rows if those do, else
-    the compiled row product. Checked once per engine on random data."""
-    from ._kernels import CHUNK_MAX, CHUNK_MIN, PRODUCT_CHUNKS, PRODUCT_FIXED, PRODUCT_OWN, chunk_product
-
-    rng = np.random.default_rng(0)
-    n = PhiT.shape[0]
-
-    def same(sizes) -> bool:
-        for _ in range(trials):
-            x = rng.standard_normal(n)
-            ref = None
-            for rows in sizes:
-                for pos in range(rows):
-                    chunk = rng.standard_normal((rows, n)) if pos % 2 else np.zeros((rows, n))
-                    chunk[pos] = x
-                    r = chunk_product(chunk, PhiT)[pos]
-                    if ref is None:
-                        ref = r
-                    elif not np.array_equal(r, ref):
-                        return False
-        return True
-
-    with threadpool_limits(limits=1, user_api="blas"):
-        if same(range(CHUNK_MIN, CHUNK_MAX + 1)):
-            return PRODUCT_CHUNKS
-        if same([CHUNK_MIN]):
-            return PRODUCT_FIXED
-    return PRODUCT_OWN
 
 
 def _csr(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
