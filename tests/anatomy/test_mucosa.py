@@ -288,3 +288,20 @@ def test_valve_and_choana_estimated_from_the_grid(phantom, phantom_grid):
         "choana_x_m": 0.06,
         "choana_x_source": "override",
     }
+
+
+def test_anatomy_show_reports_the_map(capsys, phantom):
+    import json
+
+    from swabsim.cli import main
+
+    assert main(["anatomy", "show", "phantom", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["mucosa_map"]
+    assert s["cap_fraction"] == mucosa.CAP_FRACTION and s["valve_x_source"] == "generator"
+    for region in ("septum", "valve", "floor", "turbinates", "nasopharynx"):
+        r = s["regions"][region]
+        assert r["thickness_min_mm"] <= r["thickness_median_mm"] <= r["thickness_max_mm"]
+        assert r["modulus_pa"] == 250e3
+    assert main(["anatomy", "show", "bent_tube", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["mucosa_map"]
+    assert s["uniform"] is True and s["thickness_m"] == 1e-3 and s["modulus_pa"] == 250e3

@@ -466,9 +466,11 @@ def compute_map(field, meta: dict, focus: np.ndarray | None = None) -> dict:
 
 
 def summary(arrays: dict) -> dict:
-    """Per region: node count, thickness min / median / max (mm, after the cap), the nominal region
-    value, and how often the cap binds; plus the rule and its sources. Shell nodes of the ``outer``
-    region are reported apart (they are not the airway's wall)."""
+    """Per region: node count, thickness min / p10 / median / p90 / max (mm, after the cap), the nominal
+    region value, the median tissue depth t*, how often the cap binds (``cap_binds_fraction``: h below
+    the blended region value) and how often it at least halves the value (``cap_halves_fraction``);
+    overall over the wall (every region but ``outer``, the skin of the tissue block): the same, and
+    ``below_resolution_fraction`` (walls so thin that MIN_THICKNESS, not the cap, sets h)."""
     region = arrays["shell_region"]
     th = arrays["shell_thickness"].astype(np.float64)
     nom = arrays["shell_nominal"].astype(np.float64)
@@ -484,12 +486,15 @@ def summary(arrays: dict) -> dict:
         regions[name] = {
             "nodes": int(m.sum()),
             "thickness_min_mm": round(float(th[m].min()) / MM, 4),
+            "thickness_p10_mm": round(float(np.quantile(th[m], 0.1)) / MM, 4),
             "thickness_median_mm": round(float(np.median(th[m])) / MM, 4),
+            "thickness_p90_mm": round(float(np.quantile(th[m], 0.9)) / MM, 4),
             "thickness_max_mm": round(float(th[m].max()) / MM, 4),
             "nominal_thickness_mm": round(float(th_reg[code]) / MM, 4),
             "modulus_pa": float(mo_reg[code]),
             "tissue_depth_median_mm": round(float(np.median(dep[m])) / MM, 4),
             "cap_binds_fraction": round(float(binds[m].mean()), 4),
+            "cap_halves_fraction": round(float((th[m] < 0.5 * nom[m]).mean()), 4),
         }
     wall = region != REGION_NAMES.index("outer")
     return {
@@ -503,6 +508,10 @@ def summary(arrays: dict) -> dict:
         "choana_x_source": str(arrays["depth_sources"][1]),
         "wall_nodes": int(wall.sum()),
         "cap_binds_fraction": round(float(binds[wall].mean()), 4) if wall.any() else 0.0,
+        "cap_halves_fraction": round(float((th[wall] < 0.5 * nom[wall]).mean()), 4) if wall.any() else 0.0,
+        "below_resolution_fraction": round(float((CAP_FRACTION * dep[wall] < MIN_THICKNESS).mean()), 5)
+        if wall.any()
+        else 0.0,
         "thickness_median_mm": round(float(np.median(th[wall])) / MM, 4) if wall.any() else None,
         "regions": regions,
         "sources": {
