@@ -22,7 +22,7 @@ from ._geometry import (
     to_scene,
 )
 
-__all__ = ["TRAJECTORY_SCHEMA", "trajectory_json", "playback_recording"]
+__all__ = ["TRAJECTORY_SCHEMA", "playback_recording", "trajectory_json"]
 
 TRAJECTORY_SCHEMA = "swabsim.trajectory/1"
 

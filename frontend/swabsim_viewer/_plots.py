@@ -12,13 +12,13 @@ import io
 import numpy as np
 
 __all__ = [
-    "plotly_available",
-    "uplot_series",
     "contour_figure",
-    "sweep_success_figure",
-    "sweep_force_box_figure",
-    "time_history_png",
     "objective_history_png",
+    "plotly_available",
+    "sweep_force_box_figure",
+    "sweep_success_figure",
+    "time_history_png",
+    "uplot_series",
 ]
 
 

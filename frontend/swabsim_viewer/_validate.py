@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 
-__all__ = ["InputError", "LIMITS", "check_number", "check_int", "checked", "parse_vec3_mm", "parse_list"]
+__all__ = ["LIMITS", "InputError", "check_int", "check_number", "checked", "parse_list", "parse_vec3_mm"]
 
 
 class InputError(ValueError):

@@ -14,7 +14,6 @@ import signal
 import threading
 
 import numpy as np
-
 from swabsim.client import Client
 
 from ._geometry import decimate

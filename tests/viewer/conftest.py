@@ -164,7 +164,8 @@ class Tab:
 
         found = {
             id(h): h
-            for h in vars(self.session).values()
+            for panel in self.session.panels
+            for h in vars(panel).values()
             if isinstance(h, viser.GuiInputHandle) and h.label == label
         }
         handles = sorted(found.values(), key=lambda h: h.order)
@@ -245,7 +246,7 @@ def open_tab(viewer, browser):
         page.wait_for_selector("canvas", timeout=60_000)
         new = wait_until(lambda: set(viewer.sessions) - before, 60, what="the tab's session")
         session = viewer.sessions[new.pop()]
-        wait_until(lambda: any("loaded" in m for _, m in session.messages), 60, what="the anatomy")
+        wait_until(lambda: any("loaded" in m for _, m in session.state.messages), 60, what="the anatomy")
         page.get_by_text("anatomy phantom loaded").wait_for(timeout=30_000)
         close = page.locator(".mantine-Notification-closeButton")
         for i in range(close.count()):  # viser's "software WebGL" notice

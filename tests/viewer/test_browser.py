@@ -11,7 +11,6 @@ import json
 
 import numpy as np
 import pytest
-
 from swabsim_viewer import _geometry as geo
 
 from .conftest import assert_scene_drawn, wait_until
@@ -32,7 +31,7 @@ def _screen(tab, point_m) -> tuple[float, float]:
     cam = tab.session.client.camera
     # the camera the viewer set, as the browser reports it back
     wait_until(
-        lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.meta)[1], atol=1e-3),
+        lambda: np.allclose(cam.look_at, geo.camera_pose(tab.session.state.meta)[1], atol=1e-3),
         30,
         what="the camera",
     )
@@ -55,7 +54,7 @@ def test_page_loads_and_mesh_renders(open_tab):
     stats = assert_scene_drawn(png)
     assert stats["pink"] > 2000, f"the tissue mesh is not visible: {stats}"
     s = tab.session
-    assert s.mesh is not None and "/anatomy/mesh" in s.nodes
+    assert s.state.mesh is not None and "/anatomy/mesh" in s.scene
     for name in (
         "/anatomy/nostril/rim",
         "/anatomy/target/rim",
@@ -66,20 +65,20 @@ def test_page_loads_and_mesh_renders(open_tab):
         "/path/gizmo_S",
         "/path/gizmo_E",
     ):
-        assert name in s.nodes, name
+        assert name in s.scene, name
     # the clearance of the default path arrives, colour-coded
     tab.page.locator(".swabsim-clearance").wait_for(timeout=30_000)
     assert tab.page.locator(".swabsim-clearance").get_attribute("data-state") in ("clear", "tight", "blocked")
     # toggling the planes hides them
     tab.page.get_by_text("Display").click()
     tab.page.get_by_label("Palate plane", exact=True).uncheck()
-    wait_until(lambda: not s.nodes["/anatomy/palate_plane"].visible, 30, what="the palate plane hidden")
+    wait_until(lambda: not s.scene["/anatomy/palate_plane"].visible, 30, what="the palate plane hidden")
     # an analytic anatomy has no mesh: a note instead, the ellipses and planes still drawn
     tab.field("Anatomy").click()
     tab.page.get_by_role("option", name="bent_tube", exact=True).click()
-    wait_until(lambda: s.anatomy == "bent_tube", 30, what="the anatomy switch")
+    wait_until(lambda: s.state.anatomy == "bent_tube", 30, what="the anatomy switch")
     tab.page.get_by_text("no mesh to draw").wait_for(timeout=20_000)
-    assert s.mesh is None and "/anatomy/mesh" not in s.nodes and "/anatomy/target/rim" in s.nodes
+    assert s.state.mesh is None and "/anatomy/mesh" not in s.scene and "/anatomy/target/rim" in s.scene
     tab.page.wait_for_timeout(800)
     assert_scene_drawn(tab.shot("01b_analytic"), min_fraction=0.005, min_colours=10)
 
@@ -89,38 +88,40 @@ def test_clicks_set_the_points_and_the_clinical_inputs(open_tab):
     s = tab.session
     pitch0, yaw0 = _input_value(tab, "Pitch (deg)"), _input_value(tab, "Yaw (deg)")
     # nostril: a point inside the ellipse, off the gizmo's arrows
-    want_s = _in_ellipse(s.meta, "nostril", 0.45, 0.45)
+    want_s = _in_ellipse(s.state.meta, "nostril", 0.45, 0.45)
     tab.page.mouse.click(*_screen(tab, want_s))
-    wait_until(lambda: np.linalg.norm(s.start - want_s) < 0.6e-3, 30, what="S set by the click")
-    assert any(m.startswith("S picked") for _, m in s.messages)
+    wait_until(lambda: np.linalg.norm(s.state.start - want_s) < 0.6e-3, 30, what="S set by the click")
+    assert any(m.startswith("S picked") for _, m in s.state.messages)
     wait_until(
-        lambda: abs(_input_value(tab, "Entry offset (mm)") - s.path["offset_mm"]) < 0.05,
+        lambda: abs(_input_value(tab, "Entry offset (mm)") - s.state.path["offset_mm"]) < 0.05,
         30,
-        what=f"the offset input ({s.path['offset_mm']})",
+        what=f"the offset input ({s.state.path['offset_mm']})",
     )
     # target
-    want_e = _in_ellipse(s.meta, "target", -0.4, 0.4)
+    want_e = _in_ellipse(s.state.meta, "target", -0.4, 0.4)
     tab.page.mouse.click(*_screen(tab, want_e))
-    wait_until(lambda: np.linalg.norm(s.end - want_e) < 0.6e-3, 30, what="E set by the click")
+    wait_until(lambda: np.linalg.norm(s.state.end - want_e) < 0.6e-3, 30, what="E set by the click")
     wait_until(
-        lambda: abs(_input_value(tab, "Pitch (deg)") - s.path["pitch_deg"]) < 0.05, 30, what="pitch input"
+        lambda: abs(_input_value(tab, "Pitch (deg)") - s.state.path["pitch_deg"]) < 0.05,
+        30,
+        what="pitch input",
     )
-    assert abs(_input_value(tab, "Yaw (deg)") - s.path["yaw_deg"]) < 0.05
+    assert abs(_input_value(tab, "Yaw (deg)") - s.state.path["yaw_deg"]) < 0.05
     assert (_input_value(tab, "Pitch (deg)"), _input_value(tab, "Yaw (deg)")) != (pitch0, yaw0)
     # the points lie on the ellipses (projected on the server) and the text inputs follow
-    assert geo.ellipse_radius(s.meta["nostril"], s.start) <= 1.0 + 1e-6
-    assert geo.ellipse_radius(s.meta["target"], s.end) <= 1.0 + 1e-6
+    assert geo.ellipse_radius(s.state.meta["nostril"], s.state.start) <= 1.0 + 1e-6
+    assert geo.ellipse_radius(s.state.meta["target"], s.state.end) <= 1.0 + 1e-6
     s_text = tab.field("S (mm)").input_value()
-    assert np.allclose([float(x) for x in s_text.split(",")], s.start * 1e3, atol=0.01)
+    assert np.allclose([float(x) for x in s_text.split(",")], s.state.start * 1e3, atol=0.01)
     # the gizmo's handler: a dragged position off the plane is projected onto the ellipse on release
-    off_plane = geo.to_scene(_in_ellipse(s.meta, "nostril", -0.3, 0.2) + np.array([0.004, 0.0, 0.0]))
-    s._drag(("S", off_plane, "end"))
-    assert np.allclose(s.start, _in_ellipse(s.meta, "nostril", -0.3, 0.2), atol=1e-9)
+    off_plane = geo.to_scene(_in_ellipse(s.state.meta, "nostril", -0.3, 0.2) + np.array([0.004, 0.0, 0.0]))
+    s.path._drag(("S", off_plane, "end"))
+    assert np.allclose(s.state.start, _in_ellipse(s.state.meta, "nostril", -0.3, 0.2), atol=1e-9)
     # typing an angle moves E and keeps S
-    start = s.start.copy()
+    start = s.state.start.copy()
     tab.enter("Yaw (deg)", "1.5")
-    wait_until(lambda: abs(s.path["yaw_deg"] - 1.5) < 1e-6, 20, what="yaw applied")
-    assert np.allclose(s.start, start)
+    wait_until(lambda: abs(s.state.path["yaw_deg"] - 1.5) < 1e-6, 20, what="yaw applied")
+    assert np.allclose(s.state.start, start)
     tab.page.locator(".swabsim-clearance").wait_for(timeout=30_000)
     assert_scene_drawn(tab.shot("02_picked", docs="viewer_picked"))
 
@@ -134,29 +135,35 @@ def test_run_shows_progress_then_playback_and_plots(open_tab):
     # progress while the job runs
     tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=30_000)
     tab.shot("03_running")
-    wait_until(lambda: s.sim is not None, 90, what="the simulation")
+    wait_until(lambda: s.state.sim is not None, 90, what="the simulation")
     tab.page.get_by_text("strain energy vs time").wait_for(timeout=20_000)
     tab.page.get_by_text("contact force vs time").wait_for(timeout=5_000)
     assert tab.page.locator(".swabsim-summary").is_visible()
     assert "reached" in tab.page.locator(".swabsim-summary").inner_text()
     assert tab.page.locator(".u-wrap canvas, .uplot canvas").count() >= 2  # uPlot charts drawn
-    assert "/swab/shaft" in s.nodes
+    assert "/swab/shaft" in s.scene
     # playback: play, frames advance, pause
     tab.button("Play").click()
-    wait_until(lambda: s._frame > 3, 20, what="playback to advance")
+    wait_until(lambda: s.state.frame > 3, 20, what="playback to advance")
     tab.button("Pause").click()
-    frame = s._frame
+    # the click reaches the server later than playwright returns (more so on a loaded machine), and
+    # the player may be drawing one last frame: wait for the pause, then one player tick
+    wait_until(lambda: s.simulate.playback.play_btn.label == "Play", 20, what="the pause")
+    tab.page.wait_for_timeout(200)
+    frame = s.state.frame
     tab.page.wait_for_timeout(500)
-    assert s._frame == frame
-    touching = np.flatnonzero(s.sim.sample_contact.any(axis=1))
-    late = int(touching[-1]) if len(touching) else int(0.85 * (len(s.sim.nodes_mm) - 1))  # deep, in contact
-    s.timeline.value = late
-    wait_until(lambda: s._frame == late, 30, what="the late frame")
+    assert s.state.frame == frame
+    touching = np.flatnonzero(s.state.sim.sample_contact.any(axis=1))
+    late = (
+        int(touching[-1]) if len(touching) else int(0.85 * (len(s.state.sim.nodes_mm) - 1))
+    )  # deep, in contact
+    s.simulate.playback.timeline.value = late
+    wait_until(lambda: s.state.frame == late, 30, what="the late frame")
     tab.page.wait_for_timeout(800)
     stats = assert_scene_drawn(tab.shot("04_playback", docs="viewer_playback"))
     assert stats["non_background"] > 0
     if len(touching):
-        assert s.nodes["/swab/contacts"].visible  # the contact points, red
+        assert s.scene["/swab/contacts"].visible  # the contact points, red
 
 
 def test_optimise_draws_the_optimum_path(open_tab):
@@ -165,24 +172,27 @@ def test_optimise_draws_the_optimum_path(open_tab):
     tab.tab("Optimise")
     tab.enter("Max evaluations", "10")
     tab.enter("Time limit per run (s)", "3")
-    assert s.max_evals.value == 10 and s.opt_time.value == 3
+    assert s.optimise.max_evals.value == 10 and s.optimise.opt_time.value == 3
     tab.button("Optimise").click()
     tab.page.locator(".mantine-Progress-root").first.wait_for(state="visible", timeout=30_000)
-    wait_until(lambda: s.opt is not None, 120, what="the optimisation")
+    wait_until(lambda: s.state.opt is not None, 120, what="the optimisation")
     tab.button("Use this path").wait_for(timeout=30_000)
-    assert "/optimum/line" in s.nodes and "/optimum/label" in s.nodes
+    assert "/optimum/line" in s.scene and "/optimum/label" in s.scene
     table = tab.page.locator(".swabsim-optimum").inner_text()
     assert "pitch" in table and "yaw" in table
-    assert 5 <= len(s.opt.objective) <= 10
+    assert 5 <= len(s.state.opt.objective) <= 10
     assert_scene_drawn(tab.shot("05_optimum", docs="viewer_optimum"))
     tab.button("Use this path").click()
     wait_until(
-        lambda: np.allclose(s.start, s.opt.start, atol=1e-9) and np.allclose(s.end, s.opt.end, atol=1e-9),
+        lambda: (
+            np.allclose(s.state.start, s.state.opt.start, atol=1e-9)
+            and np.allclose(s.state.end, s.state.opt.end, atol=1e-9)
+        ),
         20,
         what="the optimum used as the path",
     )
     wait_until(
-        lambda: abs(_input_value(tab, "Pitch (deg)") - s.opt.summary["pitch_deg"]) < 0.05,
+        lambda: abs(_input_value(tab, "Pitch (deg)") - s.state.opt.summary["pitch_deg"]) < 0.05,
         30,
         what="pitch input",
     )
@@ -191,12 +201,12 @@ def test_optimise_draws_the_optimum_path(open_tab):
 def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     a, b = open_tab(), open_tab()
     assert a.session is not b.session
-    start_a, end_a = a.session.start.copy(), a.session.end.copy()
+    start_a, end_a = a.session.state.start.copy(), a.session.state.end.copy()
     # out of range
     a.enter("Pitch (deg)", "120", accepted=False)
     a.page.get_by_text("Pitch: 120 deg is out of range (-89 to 89 deg)").first.wait_for(timeout=30_000)
     wait_until(
-        lambda: _input_value(a, "Pitch (deg)") == round(a.session.path["pitch_deg"], 3),
+        lambda: _input_value(a, "Pitch (deg)") == round(a.session.state.path["pitch_deg"], 3),
         30,
         what="the pitch input restored",
     )
@@ -210,19 +220,19 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     a.enter("Time limit (s)", "600", accepted=False)
     a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=30_000)
     wait_until(
-        lambda: a.session.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0,
+        lambda: a.session.simulate.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0,
         30,
         what="the time limit restored",
     )
-    assert np.allclose(a.session.start, start_a) and np.allclose(a.session.end, end_a)
-    assert any(level == "error" for level, _ in a.session.messages)
+    assert np.allclose(a.session.state.start, start_a) and np.allclose(a.session.state.end, end_a)
+    assert any(level == "error" for level, _ in a.session.state.messages)
     a.shot("06_refused", docs="viewer_refused")
     # the other tab is unaffected and still works
-    assert not any(level == "error" for level, _ in b.session.messages)
+    assert not any(level == "error" for level, _ in b.session.state.messages)
     b.enter("Yaw (deg)", "2")
-    wait_until(lambda: abs(b.session.path["yaw_deg"] - 2.0) < 1e-6, 20, what="tab B's yaw")
+    wait_until(lambda: abs(b.session.state.path["yaw_deg"] - 2.0) < 1e-6, 20, what="tab B's yaw")
     b.page.get_by_text("path set from pitch").first.wait_for(timeout=30_000)
-    assert np.allclose(a.session.end, end_a), "tab A's state changed with tab B's input"
+    assert np.allclose(a.session.state.end, end_a), "tab A's state changed with tab B's input"
     assert_scene_drawn(b.shot("07_other_tab"))
 
 
@@ -232,7 +242,7 @@ def test_studies_and_exports(open_tab, tmp_path):
     tab.tab("Simulate")
     tab.enter("Time limit (s)", "2")
     tab.button("Run").click()
-    wait_until(lambda: s.sim is not None, 90, what="the simulation")
+    wait_until(lambda: s.state.sim is not None, 90, what="the simulation")
     tab.tab("Studies")
     tab.enter("Grid (per axis)", "2")
     tab.enter("Time limit per insertion (s)", "1.2")
@@ -242,19 +252,21 @@ def test_studies_and_exports(open_tab, tmp_path):
     tab.enter("Force bounds (N)", "0.1, 0.2")
     # each value was on the server before the next was typed, so none was dropped on the way
     assert (
-        s.pert_grid.value,
-        s.study_time.value,
-        s.sweep_samples.value,
-        s.spans_samples.value,
-        s.sweep_bins.value,
-        s.spans_thresholds.value,
+        s.studies.pert_grid.value,
+        s.studies.study_time.value,
+        s.studies.sweep_samples.value,
+        s.studies.spans_samples.value,
+        s.studies.sweep_bins.value,
+        s.studies.spans_thresholds.value,
     ) == (2, 1.2, 6, 8, 3, "0.1, 0.2")
     tab.button("Run perturbation around the path").click()
-    wait_until(lambda: "perturb" in s.studies and len(s.pert_panels) == 3, 120, what="the perturbation")
+    wait_until(
+        lambda: "perturb" in s.state.studies and len(s.studies.pert_panels) == 3, 120, what="the perturbation"
+    )
     tab.button("Run sweep").click()
-    wait_until(lambda: "sweep" in s.studies and len(s.sweep_panels) >= 2, 120, what="the sweep")
+    wait_until(lambda: "sweep" in s.state.studies and len(s.studies.sweep_panels) >= 2, 120, what="the sweep")
     tab.button("Run spans").click()
-    wait_until(lambda: "spans" in s.studies, 120, what="the spans")
+    wait_until(lambda: "spans" in s.state.studies, 120, what="the spans")
     tab.page.locator(".js-plotly-plot").first.wait_for(timeout=20_000)
     assert tab.page.locator(".js-plotly-plot").count() >= 5  # three contours, success bars, box plot
     tab.page.wait_for_timeout(1000)
@@ -268,7 +280,7 @@ def test_studies_and_exports(open_tab, tmp_path):
     doc = json.loads(path.read_text())
     assert doc["schema"] == "swabsim.trajectory/1"
     assert np.isclose(np.linalg.norm(doc["direction"]), 1.0)
-    assert doc["force_N"] == pytest.approx(s.sim.summary["force_N"])
+    assert doc["force_N"] == pytest.approx(s.state.sim.summary["force_N"])
     assert len(doc["predicted"]["contact_force_N"]) == len(doc["predicted"]["t_s"]) > 10
     with tab.page.expect_download() as dl:
         tab.button("Playback recording (.viser)").click()
@@ -278,7 +290,8 @@ def test_studies_and_exports(open_tab, tmp_path):
     tab.button("Figures (PNG)").click()
     wait_until(
         lambda: (
-            "simulation_history.png" in s.last_export and "perturb_contour_translate.png" in s.last_export
+            "simulation_history.png" in s.state.last_export
+            and "perturb_contour_translate.png" in s.state.last_export
         ),
         30,
         what="the figures",

@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from swabsim_viewer import _geometry as geo
 from swabsim_viewer._export import trajectory_json
 from swabsim_viewer._validate import InputError, checked, parse_list, parse_vec3_mm

@@ -1,0 +1,146 @@
+"""The Simulate tab: the insertion force and time limit, **Run** (a ``simulate`` job) and **Cancel**,
+the result summary, the energy and contact-force charts, and the playback (:mod:`._playback`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _geometry as geo
+from ._export import strain_legend
+from ._panel import JobControls, Panel, guarded
+from ._playback import PlaybackPanel
+from ._plots import uplot_series
+from ._state import Simulation
+from ._validate import checked
+
+__all__ = ["SimulatePanel"]
+
+
+class SimulatePanel(Panel):
+    """The simulate inputs and results; the force set here is used by every job of the tab."""
+
+    def build(self) -> None:
+        gui = self.gui
+        self.force = gui.add_slider(
+            "Force (N)", 0.001, 0.2, 0.001, 0.05, hint="insertion force, 0.001 to 0.2 N"
+        )
+        self.time_limit = gui.add_number("Time limit (s)", 5.0, step=0.5, hint="0.1 to 60 s")
+        self.job = JobControls(self, "simulate", "Run", color="green", cancel=True)
+        self.summary = gui.add_html("")
+        self.playback = PlaybackPanel(self.session)
+        self.playback.build()
+        self.plots = gui.add_folder("Plots", visible=False)
+        self.energy_plot = None
+        self.force_plot = None
+        self.job.button.on_click(self._on_run)
+        self.watch(self.force, "force", "Force")
+        self.watch(self.time_limit, "time_limit", "Time limit")
+
+    def good_force(self) -> float:
+        """The force (N) of the slider, checked."""
+        return checked("force", "Force", self.force.value)
+
+    def clear(self) -> None:
+        self.playback.folder.visible = False
+        self.plots.visible = False
+        self.summary.content = ""
+
+    @guarded
+    def _on_run(self, _event) -> None:
+        st = self.state
+        force = self.good_force()
+        tl = checked("time_limit", "Time limit", self.time_limit.value)
+        params = {
+            **self.session.engine_params(tl),
+            "start": list(st.start),
+            "end": list(st.end),
+            "force": force,
+        }
+        path = dict(st.path)
+        self.playback.pause()
+        self.job.run(params, done=lambda job_id, job: self.show(job_id, path))
+        self.say(f"simulating at {force:g} N", "busy")
+
+    def show(self, job_id: str, path: dict | None = None) -> None:
+        """Fetch a finished simulation's summary and trace and show them."""
+        summary = self.api.result(job_id)
+        trace = self.api.trace(job_id)
+        sim = _simulation(job_id, summary, trace, path)
+        with self.state.lock:
+            self.state.sim = sim
+        self.summary.content = _summary_html(summary)
+        t = np.asarray(trace["t"], float)
+        energy_uj = np.asarray(trace["energy"], float) * 1e6
+        cforce = np.asarray(trace["contact_force"], float)
+        gui = self.gui
+        if self.energy_plot is None:
+            with self.plots:
+                self.energy_plot = gui.add_uplot(
+                    (t, energy_uj),
+                    uplot_series("t (s)", ("strain energy (uJ)", "#2a7fbf")),
+                    title="strain energy vs time",
+                    scales={"x": {"time": False, "auto": True}},
+                    aspect=1.8,
+                )
+                self.force_plot = gui.add_uplot(
+                    (t, cforce),
+                    uplot_series("t (s)", ("contact force (N)", "#d62828")),
+                    title="contact force vs time",
+                    scales={"x": {"time": False, "auto": True}},
+                    aspect=1.8,
+                )
+        else:
+            self.energy_plot.data = (t, energy_uj)
+            self.force_plot.data = (t, cforce)
+        self.plots.visible = True
+        _, label = strain_legend(trace)
+        self.playback.show(len(t), f"{label}; contact nodes red")
+        reached = summary.get("reached")
+        self.say(f"simulation {job_id[:8]}: {'reached' if reached else 'did not reach'} the target", "ok")
+
+
+def _simulation(job_id: str, summary: dict, trace: dict, path: dict | None) -> Simulation:
+    nodes = np.asarray(trace["nodes"], float)
+    contact = np.asarray(trace.get("contact_nodes", np.zeros(nodes.shape[:2], bool)), bool)
+    sim = Simulation(
+        job_id,
+        summary,
+        trace,
+        geo.to_scene(nodes),
+        contact,
+        geo.bending_strain(nodes),
+        geo.curvature(nodes),
+        path,
+    )
+    if "sample_x" in trace and "node_sample_index" in trace and "contact" in trace:
+        # the contact samples lie between the nodes: place them by their material coordinate
+        xs = np.asarray(trace["sample_x"], float)
+        xn = xs[np.asarray(trace["node_sample_index"], int)]
+        sim.samples_mm = geo.to_scene(
+            np.stack(
+                [
+                    np.stack([np.interp(xs, xn, nodes[f, :, k]) for k in range(3)], axis=-1)
+                    for f in range(len(nodes))
+                ]
+            )
+        )
+        sim.sample_contact = np.asarray(trace["contact"], bool)
+    return sim
+
+
+def _summary_html(s: dict) -> str:
+    reached = s.get("reached")
+    nan = float("nan")
+    return (
+        "<table class='swabsim-summary' style='font-size:0.85em'>"
+        f"<tr><td>reached</td><td><b style='color:{'#17803a' if reached else '#c01818'}'>"
+        f"{'yes' if reached else 'no'}</b>"
+        + (f" at {s['time_to_reach_s']:.2f} s" if s.get("time_to_reach_s") is not None else "")
+        + "</td></tr>"
+        f"<tr><td>mean strain energy</td><td>{s.get('mean_strain_energy_J', nan) * 1e6:.3f} uJ</td></tr>"
+        f"<tr><td>objective</td><td>{s.get('objective', nan):.4g}</td></tr>"
+        f"<tr><td>max contact force</td><td>{s.get('max_contact_force_N', nan):.4f} N</td></tr>"
+        f"<tr><td>force</td><td>{s.get('force_N', nan):g} N, {s.get('steps', 0)} steps</td></tr>"
+        "</table>"
+    )
