@@ -156,14 +156,14 @@ def _report(wall: float, n_sims: int, **extra) -> dict:
 
 
 @row("sweep_4000_s", "s", goal=90.0)
-def sweep_4000_s(quick: bool) -> dict:
+def sweep_4000_s(quick: bool, progress=None) -> dict:
     from ..studies.sweep import sweep
 
     _start()
     client = _client()
     n = 64 if quick else 4000
     t0 = time.perf_counter()
-    res = sweep(anatomy=_anatomy(), samples=n, seed=0, client=client)
+    res = sweep(anatomy=_anatomy(), samples=n, seed=0, client=client, progress=progress)
     wall = time.perf_counter() - t0
     _State.ran.add("sweep")
     js = res.to_json()
@@ -179,13 +179,20 @@ def sweep_4000_s(quick: bool) -> dict:
 
 
 @row("optimize_s", "s", goal=30.0)
-def optimize_s(quick: bool) -> dict:
+def optimize_s(quick: bool, progress=None) -> dict:
     from ..studies.optimize import optimize
 
     _start()
     _single()  # warm this process's engine outside the timing
     t0 = time.perf_counter()
-    res = optimize(anatomy=_anatomy(), force=0.08, starts=1, seed=0, max_evaluations=10 if quick else 300)
+    res = optimize(
+        anatomy=_anatomy(),
+        force=0.08,
+        starts=1,
+        seed=0,
+        max_evaluations=10 if quick else 300,
+        progress=progress,
+    )
     wall = time.perf_counter() - t0
     _State.ran.add("optimize")
     best = res.best
@@ -204,7 +211,7 @@ def optimize_s(quick: bool) -> dict:
 
 
 @row("contour_80x80_s", "s", goal=120.0)
-def contour_80x80_s(quick: bool) -> dict:
+def contour_80x80_s(quick: bool, progress=None) -> dict:
     from ..studies.perturb import perturb
 
     _start()
@@ -221,7 +228,13 @@ def contour_80x80_s(quick: bool) -> dict:
     g = 8 if quick else 80
     t0 = time.perf_counter()
     res = perturb(
-        anatomy=_anatomy(), force=0.08, grid=g, modes=["rotate_start"], center=center, client=client
+        anatomy=_anatomy(),
+        force=0.08,
+        grid=g,
+        modes=["rotate_start"],
+        center=center,
+        client=client,
+        progress=progress,
     )
     wall = time.perf_counter() - t0
     _State.ran.add("contour")
@@ -237,11 +250,11 @@ def contour_80x80_s(quick: bool) -> dict:
 
 
 @row("study_peak_memory_GB", "GB", goal=2.0)
-def study_peak_memory_GB(quick: bool) -> dict:
+def study_peak_memory_GB(quick: bool, progress=None) -> dict:
     _start()
     measured = sorted(_State.ran)
     if not _State.ran:  # run alone: measure a sweep of the row's size
-        sweep_4000_s(quick)
+        sweep_4000_s(quick, progress)
         measured = ["sweep (run for this row)"]
     _State.sampler.sample()
     return {
