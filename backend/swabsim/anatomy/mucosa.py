@@ -385,6 +385,8 @@ def _rule_inputs(meta: dict) -> dict:
     dims = meta.get("dimensions") or {}
     out["dimensions"] = {k: dims[k] for k in ("valve_x_m", "choana_x_m") if k in dims}
     out["mucosa"] = meta.get("mucosa") or {}
+    vol = ((meta.get("source") or {}).get("volume") or {}).get("landmarks") or {}
+    out["volume"] = {k: vol[k] for k in ("choanae_behind_tip_mm", "target_behind_tip_mm") if k in vol}
     return out
 
 
