@@ -158,6 +158,10 @@ def test_region_overrides_and_bad_overrides():
     f.set_tissue(arrays["thickness"], arrays["modulus"])
     h, e = f.query_tissue(np.array([[20 * MM, 0.37 * MM + 4.2 * MM, 0.0]]))
     assert h[0] == pytest.approx(0.5e-3, abs=1e-6) and e[0] == pytest.approx(1e6, rel=1e-6)
+    # a built phantom's swollen turbinates carry the swelling as mucosa (times the phantom's scale)
+    th, _ = mucosa.region_values({"params": {"turbinate_swelling": 1e-3, "scale": 1.2}})
+    assert th[mucosa.REGION_NAMES.index("turbinates")] == pytest.approx(2e-3 + 1.2e-3)
+    assert th[mucosa.REGION_NAMES.index("septum")] == pytest.approx(3.5e-3)
     with pytest.raises(ValueError, match="mucosa.regions: unknown region 'nose'"):
         mucosa.region_values({"mucosa": {"regions": {"nose": {"thickness_m": 1e-3}}}})
     with pytest.raises(ValueError, match=r"mucosa.regions.floor.thickness_m: must be in"):
@@ -305,3 +309,24 @@ def test_anatomy_show_reports_the_map(capsys, phantom):
     assert main(["anatomy", "show", "bent_tube", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)["mucosa_map"]
     assert s["uniform"] is True and s["thickness_m"] == 1e-3 and s["modulus_pa"] == 250e3
+
+
+def test_a_failed_map_leaves_the_field_usable_and_bad_overrides_refuse(monkeypatch, phantom):
+    """A map that cannot be computed (an unexpected error) leaves the paper law's field as it was,
+    with the reason in the summary; bad overrides in the metadata refuse with the key's name."""
+    from pathlib import Path
+
+    from swabsim.anatomy.store import anatomy_from_files
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated failure")
+
+    monkeypatch.setattr(mucosa, "attach", broken)
+    a = anatomy_from_files(dict(phantom.metadata), Path(phantom.mesh_path))
+    g = a.field("grid")
+    assert not g.has_tissue and g.kernel_spec()[2].shape[1] == 4
+    assert "simulated failure" in a.mucosa_summary()["error"]
+    monkeypatch.undo()
+    bad = dict(phantom.metadata, mucosa={"regions": {"floor": {"modulus_pa": 0.0}}})
+    with pytest.raises(ValueError, match=r"mucosa.regions.floor.modulus_pa: must be in"):
+        anatomy_from_files(bad, Path(phantom.mesh_path)).field("grid")

@@ -37,7 +37,8 @@ septum left, however deviated).
 **Values** (:data:`REGIONS`): thickness h and modulus E_m per region. Thickness from Saunders et al.
 1995 (septum and valve thicker, about 3.5 mm on average and up to 5 mm; nasal floor under 0.5 mm;
 turbinates 1-3 mm); elsewhere (vestibule, nasopharynx, outer) 1 mm, the mucosa law's default
-(``MUCOSA_THICKNESS``). Modulus 250 kPa everywhere: nasal mucosa has no published modulus; oral mucosa
+(``MUCOSA_THICKNESS``); a built phantom's ``turbinate_swelling`` (mucosal thickening, 0-3 mm) adds to
+the turbinates' 2 mm. Modulus 250 kPa everywhere: nasal mucosa has no published modulus; oral mucosa
 has a shear modulus of about 83 kPa (Wakabayashi and Suzuki 2013), so E = 3G = 250 kPa for an
 incompressible solid. ``metadata['mucosa']['regions']`` overrides any region's ``thickness_m`` and
 ``modulus_pa``. Region values are blended along the surface with a normalised Gaussian of
@@ -357,10 +358,17 @@ def classify(
 
 
 def region_values(meta: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(thickness (R,) m, modulus (R,) Pa) per region code, with ``metadata['mucosa']['regions']``
-    overrides ({region: {thickness_m, modulus_pa}}). Raises ValueError naming a bad override."""
+    """(thickness (R,) m, modulus (R,) Pa) per region code: :data:`REGIONS`; a built phantom's
+    ``turbinate_swelling`` (``metadata['params']``, times its ``scale``) added to the turbinates'
+    thickness; then ``metadata['mucosa']['regions']`` overrides ({region: {thickness_m, modulus_pa}}).
+    Raises ValueError naming a bad override."""
     th = np.array([REGIONS[r][0] for r in REGION_NAMES])
     mo = np.array([REGIONS[r][1] for r in REGION_NAMES])
+    # a built phantom's swollen turbinates: the swelling is mucosa (the generator grows them by it)
+    swelling = float(((meta.get("params") or {}).get("turbinate_swelling")) or 0.0)
+    th[REGION_NAMES.index("turbinates")] += max(swelling, 0.0) * float(
+        (meta.get("params") or {}).get("scale", 1.0)
+    )
     over = ((meta.get("mucosa") or {}).get("regions")) or {}
     for name, vals in over.items():
         if name not in REGIONS:
@@ -385,6 +393,8 @@ def _rule_inputs(meta: dict) -> dict:
     dims = meta.get("dimensions") or {}
     out["dimensions"] = {k: dims[k] for k in ("valve_x_m", "choana_x_m") if k in dims}
     out["mucosa"] = meta.get("mucosa") or {}
+    params = meta.get("params") or {}
+    out["params"] = {k: params[k] for k in ("turbinate_swelling", "scale") if k in params}
     vol = ((meta.get("source") or {}).get("volume") or {}).get("landmarks") or {}
     out["volume"] = {k: vol[k] for k in ("choanae_behind_tip_mm", "target_behind_tip_mm") if k in vol}
     return out
