@@ -31,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # group not present in this build
             raise
         module.register(sub)
+    from .studies import register_remaining
+
+    register_remaining(sub)  # a command for every other study kind of the job-kind table
     return parser
 
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 import sys
 
-from ._common import CLIError, emit, parse_vec3
+from ._common import CLIError, emit
+from ._kinds import add_model_flags, model_values
 
 __all__ = ["register"]
 
@@ -24,32 +25,10 @@ SIM_KEYS = (
 
 
 def register(sub) -> None:
+    from ..studies.params import SimulateParams
+
     p = sub.add_parser("simulate", help="simulate one insertion (Algorithm 1)")
-    p.add_argument(
-        "--anatomy", default="phantom", help="anatomy name (default phantom; `swabsim anatomy list`)"
-    )
-    p.add_argument(
-        "--start", required=True, metavar="X,Y,Z", help="tip start point on the nostril ellipse, m"
-    )
-    p.add_argument("--end", default=None, metavar="X,Y,Z", help="point on the target ellipse, m")
-    p.add_argument(
-        "--pitch", type=float, default=None, metavar="DEG", help="instead of --end: pitch to the palate"
-    )
-    p.add_argument(
-        "--yaw", type=float, default=None, metavar="DEG", help="instead of --end: yaw to the septum"
-    )
-    p.add_argument("--force", type=float, required=True, help="insertion force f_a, N")
-    p.add_argument("--time-limit", type=float, default=7.0, help="s (default 7)")
-    p.add_argument("--nodes", type=int, default=31, help="FEM nodes N (default 31)")
-    p.add_argument("--length", type=float, default=0.15, help="free swab length L, m (default 0.15)")
-    p.add_argument("--dt", type=float, default=1e-3, help="time step, s (default 1e-3)")
-    p.add_argument("--field", default=None, choices=["grid", "exact", "analytic"], help="collision field")
-    p.add_argument("--contact-scheme", default="implicit", choices=["implicit", "explicit"])
-    p.add_argument(
-        "--no-path-check",
-        action="store_true",
-        help="allow a start off the nostril ellipse or an end off the target ellipse",
-    )
+    add_model_flags(p, SimulateParams, group_title="insertion")
     p.add_argument("--trace", default=None, metavar="FILE", help="write the playback trace (.json or .npz)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_simulate)
@@ -73,31 +52,12 @@ def _warmup(args) -> int:
 
 
 def _simulate(args) -> int:
+    from ..studies.kinds import check_job
     from ..studies.params import SimulateParams
     from ..studies.runner import run_job
 
-    start = parse_vec3(args.start, "start")
-    end = parse_vec3(args.end, "end") if args.end is not None else None
-    if end is None and (args.pitch is None or args.yaw is None):
-        raise CLIError("end: give --end X,Y,Z, or both --pitch and --yaw")
-    params = SimulateParams(
-        anatomy=args.anatomy,
-        start=start,
-        end=end,
-        pitch_deg=args.pitch,
-        yaw_deg=args.yaw,
-        force=args.force,
-        time_limit=args.time_limit,
-        nodes=args.nodes,
-        length=args.length,
-        dt=args.dt,
-        field=args.field,
-        contact_scheme=args.contact_scheme,
-        check_path=not args.no_path_check,
-    )
-    from ..anatomy import get_anatomy
-
-    get_anatomy(params.anatomy)  # unknown names: one-line error before any work
+    params = SimulateParams.model_validate(model_values(args, SimulateParams))
+    check_job("simulate", params)  # unknown anatomy, a swab too wide, a line off the ellipses: exit 2
     bar = _bar(args.json)
     out = run_job("simulate", params, progress=lambda f, m: bar(f))
     bar(None)

@@ -7,7 +7,8 @@ from __future__ import annotations
 import json
 import sys
 
-from ._common import CLIError, emit, parse_vec3
+from ._common import CLIError, emit
+from ._kinds import add_model_flags, model_values
 
 __all__ = ["register"]
 
@@ -28,23 +29,21 @@ def register(sub) -> None:
     p.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
     p.set_defaults(func=_serve)
 
-    p = sub.add_parser("submit", help="submit a job to the API (see GET /docs for every field)")
-    p.add_argument("kind", help="simulate, optimize, sweep, perturb or spans")
+    from ..studies.kinds import load
+
+    table = load()
+    p = sub.add_parser(
+        "submit", help="submit a job to the API (GET /api/v1/kinds lists every kind and field)"
+    )
+    p.add_argument("kind", help=", ".join(table))
     p.add_argument(
         "--json-body", default=None, metavar="JSON", help="the request body as JSON (flags override it)"
     )
-    p.add_argument("--anatomy", default=None)
-    p.add_argument("--start", default=None, metavar="X,Y,Z", help="tip start, m")
-    p.add_argument("--end", default=None, metavar="X,Y,Z", help="end point, m")
-    p.add_argument("--pitch", type=float, default=None, help="pitch_deg (with --yaw instead of --end)")
-    p.add_argument("--yaw", type=float, default=None, help="yaw_deg")
-    p.add_argument("--force", type=float, default=None, help="insertion force, N")
-    p.add_argument("--time-limit", type=float, default=None, help="s")
-    p.add_argument("--samples", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--nodes", type=int, default=None)
     p.add_argument("--wait", action="store_true", help="wait (progress on stderr) and print the result")
     p.add_argument("--json", action="store_true", help="print JSON")
+    taken = {"--json", "--json-body", "--wait"}
+    for name, k in table.items():  # every field of every kind the command line can express
+        add_model_flags(p, k.params, group_title=name, taken=taken)
     p.set_defaults(func=_submit)
 
     p = sub.add_parser("jobs", help="list jobs on the API (newest first)")
@@ -107,21 +106,12 @@ def _body(args) -> dict:
             raise CLIError(f"--json-body: not valid JSON ({exc})") from None
         if not isinstance(body, dict):
             raise CLIError("--json-body: must be a JSON object")
-    flags = {
-        "anatomy": args.anatomy,
-        "force": args.force,
-        "time_limit": args.time_limit,
-        "samples": args.samples,
-        "seed": args.seed,
-        "nodes": args.nodes,
-        "pitch_deg": args.pitch,
-        "yaw_deg": args.yaw,
-    }
-    body.update({k: v for k, v in flags.items() if v is not None})
-    if args.start:
-        body["start"] = list(parse_vec3(args.start, "start"))
-    if args.end:
-        body["end"] = list(parse_vec3(args.end, "end"))
+    from ..studies.kinds import load
+
+    for k in load().values():  # the flags given, as the kinds' fields (flags override --json-body)
+        body.update(
+            {f: list(v) if isinstance(v, tuple) else v for f, v in model_values(args, k.params).items()}
+        )
     return body
 
 

@@ -21,21 +21,21 @@ import sys
 from pathlib import Path
 
 from ._common import CLIError, emit, parse_vec3
+from ._kinds import add_model_flags, flag_name, model_values
 
 __all__ = ["register"]
 
-PAPER_FORCES = "0.02,0.04,0.06,0.08,0.10,0.12,0.14,0.16,0.18"
+#: the study commands of this module (other kinds of the table get a generated command, see
+#: :func:`register_kind_command`)
+STUDY_COMMANDS = {
+    "optimize": "COBYLA-optimise the insertion line (Algorithm 1 objective)",
+    "sweep": "force sweep: success rate and contact forces against f_a (Fig. 3, 4)",
+    "perturb": "objective contours about an optimum (Fig. 7, 8)",
+    "spans": "convex hulls of reaching lines per force bound (Fig. 6)",
+}
 
 
-def _engine_flags(p) -> None:
-    g = p.add_argument_group("engine")
-    g.add_argument("--anatomy", default=None, help="anatomy name (default phantom)")
-    g.add_argument("--field", default=None, choices=["grid", "exact", "analytic"], help="collision field")
-    g.add_argument("--nodes", type=int, default=None, help="FEM nodes N (default 31)")
-    g.add_argument("--length", type=float, default=None, help="free swab length, m (default 0.15)")
-    g.add_argument("--dt", type=float, default=None, help="time step, s (default 1e-3)")
-    g.add_argument("--time-limit", type=float, default=None, help="time limit, s (default 7)")
-    g.add_argument("--contact-scheme", default=None, choices=["implicit", "explicit"])
+def _run_flags(p) -> None:
     r = p.add_argument_group("run")
     r.add_argument(
         "--workers",
@@ -44,7 +44,6 @@ def _engine_flags(p) -> None:
         metavar="K",
         help="Dask LocalCluster processes (default SWABSIM_WORKERS or the cores; 0/1: in-process)",
     )
-    r.add_argument("--seed", type=int, default=None, help="random seed (default 0; recorded in the results)")
     r.add_argument(
         "--out", default=None, metavar="DIR", help="write summary.json, arrays.npz, figures/, files/"
     )
@@ -60,92 +59,57 @@ def _path_flags(p, what: str) -> None:
     g.add_argument("--yaw", type=float, default=None, metavar="DEG", help="yaw to the septum (+ = to septum)")
 
 
-def _floats(text: str, field: str) -> list[float]:
-    try:
-        vals = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise CLIError(f"{field}: expected comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise CLIError(f"{field}: expected at least one number")
-    return vals
+def register_kind_command(sub, name: str, help_text: str | None = None):
+    """A command for job kind ``name`` with its flags generated from the kind's parameter model
+    (:mod:`._kinds`), the run flags, and ``--start/--end/--pitch/--yaw`` for its first path field;
+    runs through :func:`swabsim.studies.runner.run_job`. Returns the parser (to add more flags)."""
+    from ..studies.kinds import get
+
+    k = get(name)
+    p = sub.add_parser(name, help=help_text or k.description or name)
+    add_model_flags(p, k.params, group_title=name)
+    nested = [f for f in k.path_fields if f and f != "optimized"]
+    if nested:
+        _path_flags(p, f"{nested[0]} (a path; default: see the kind)")
+    _run_flags(p)
+    p.set_defaults(func=_run, kind=name, path_field=nested[0] if nested else None)
+    return p
 
 
 def register(sub) -> None:
-    p = sub.add_parser("optimize", help="COBYLA-optimise the insertion line (Algorithm 1 objective)")
-    _engine_flags(p)
-    _path_flags(p, "first start (default: the ellipse centres)")
-    g = p.add_argument_group("optimisation")
-    g.add_argument("--force", type=float, default=None, help="fixed insertion force, N (default 0.08)")
-    g.add_argument(
-        "--forces",
-        default=None,
-        metavar="F1,F2,..",
-        help=f"optimise once per force and tabulate ('paper' = {PAPER_FORCES})",
-    )
-    g.add_argument("--starts", type=int, default=None, help="multi-start count k (seeded; default 1)")
-    g.add_argument("--max-evaluations", type=int, default=None, help="per run (default 300)")
-    g.add_argument("--rhobeg", type=float, default=None, help="initial step, in-disk units (default 0.3)")
-    g.add_argument("--tol", type=float, default=None, help="final trust radius, in-disk units (default 1e-3)")
-    g.add_argument("--linear-objective", action="store_true", help="COBYLA sees the objective, not its log10")
-    p.set_defaults(func=_run, kind="optimize")
-
-    p = sub.add_parser("sweep", help="force sweep: success rate and contact forces against f_a (Fig. 3, 4)")
-    _engine_flags(p)
-    g = p.add_argument_group("sweep")
-    g.add_argument("--samples", type=int, default=None, help="insertions (default 4000)")
-    g.add_argument("--force-min", type=float, default=None, help="N (default 0.001)")
-    g.add_argument("--force-max", type=float, default=None, help="N (default 0.2)")
-    g.add_argument("--bins", type=int, default=None, help="force bins (default 10)")
-    p.set_defaults(func=_run, kind="sweep")
-
-    p = sub.add_parser("perturb", help="objective contours about an optimum (Fig. 7, 8)")
-    _engine_flags(p)
-    _path_flags(p, "centre (s*, e*) (default: optimise first)")
-    g = p.add_argument_group("perturbation")
-    g.add_argument(
+    register_kind_command(sub, "optimize", STUDY_COMMANDS["optimize"])
+    register_kind_command(sub, "sweep", STUDY_COMMANDS["sweep"])
+    p = register_kind_command(sub, "perturb", STUDY_COMMANDS["perturb"])
+    p.add_argument(
         "--center-from",
         default=None,
         metavar="FILE",
         help="take (s*, e*) from an optimize summary.json (its best line, or --force's row)",
     )
-    g.add_argument("--force", type=float, default=None, help="N (default 0.08)")
-    g.add_argument("--grid", type=int, default=None, help="points per axis (default 80)")
-    g.add_argument(
-        "--modes", default=None, help="comma list of rotate_start,rotate_end,translate (default all)"
-    )
-    g.add_argument("--span-deg", type=float, default=None, help="rotation half-range, deg (default 3)")
-    g.add_argument("--span-mm", type=float, default=None, help="translation half-range, mm (default 3)")
-    p.set_defaults(func=_run, kind="perturb")
-
-    p = sub.add_parser("spans", help="convex hulls of reaching lines per force bound (Fig. 6)")
-    _engine_flags(p)
-    g = p.add_argument_group("spans")
-    g.add_argument("--samples", type=int, default=None, help="insertions (default 4000)")
-    g.add_argument(
-        "--thresholds", default=None, metavar="T1,T2,..", help="force bounds, N (default 0.015,0.025,0.05)"
-    )
-    g.add_argument("--force-min", type=float, default=None, help="N (default 0.001)")
-    g.add_argument("--force-max", type=float, default=None, help="N (default: the largest threshold)")
-    g.add_argument(
+    p = register_kind_command(sub, "spans", STUDY_COMMANDS["spans"])
+    p.add_argument(
         "--optimized",
         action="append",
         default=None,
         metavar="FILE",
         help="optimize summary.json whose optimum lines (every force of its table) get a hull",
     )
-    g.add_argument(
+    p.add_argument(
         "--from-sweep",
         default=None,
         metavar="DIR",
         help="use the lines of a finished `swabsim sweep --out DIR` (no new simulations; its "
         "anatomy, engine options and seed)",
     )
-    p.set_defaults(func=_run, kind="spans")
 
 
-def _put(d: dict, key: str, value) -> None:
-    if value is not None:
-        d[key] = value
+def register_remaining(sub) -> None:
+    """A generated command for every kind of the table that has none yet (after all groups)."""
+    from ..studies.kinds import load
+
+    for name, k in load().items():
+        if name not in sub.choices and not k.interactive:
+            register_kind_command(sub, name)
 
 
 def _path_from_flags(args, field: str) -> dict | None:
@@ -156,8 +120,10 @@ def _path_from_flags(args, field: str) -> dict | None:
     spec = {"start": parse_vec3(args.start, "start")}
     if args.end is not None:
         spec["end"] = parse_vec3(args.end, "end")
-    _put(spec, "pitch_deg", args.pitch)
-    _put(spec, "yaw_deg", args.yaw)
+    if args.pitch is not None:
+        spec["pitch_deg"] = args.pitch
+    if args.yaw is not None:
+        spec["yaw_deg"] = args.yaw
     return spec
 
 
@@ -178,50 +144,30 @@ def _load_optimum_lines(path: str, field: str) -> list[dict]:
 
 
 def _params(args) -> dict:
-    d: dict = {}
-    for key in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed"):
-        _put(d, key, getattr(args, key))
-    k = args.kind
-    if k == "optimize":
-        _put(d, "force", args.force)
-        if args.forces is not None:
-            d["forces"] = _floats(PAPER_FORCES if args.forces == "paper" else args.forces, "forces")
-        for key in ("starts", "max_evaluations", "rhobeg", "tol"):
-            _put(d, key, getattr(args, key))
-        if args.linear_objective:
-            d["log_objective"] = False
-        _put(d, "initial", _path_from_flags(args, "initial"))
-    elif k == "sweep":
-        for key in ("samples", "force_min", "force_max", "bins"):
-            _put(d, key, getattr(args, key))
-    elif k == "perturb":
-        for key in ("force", "grid", "span_deg", "span_mm"):
-            _put(d, key, getattr(args, key))
-        if args.modes is not None:
-            d["modes"] = [m.strip() for m in args.modes.split(",") if m.strip()]
-        center = _path_from_flags(args, "center")
-        if args.center_from is not None:
-            if center is not None:
+    from ..studies.kinds import get
+
+    d = model_values(args, get(args.kind).params)
+    if args.path_field:
+        spec = _path_from_flags(args, args.path_field)
+        if args.kind == "perturb" and args.center_from is not None:
+            if spec is not None:
                 raise CLIError("center: give --center-from or --start/--end/--pitch/--yaw, not both")
             lines = _load_optimum_lines(args.center_from, "center-from")
             doc = json.loads(Path(args.center_from).read_text())
-            if args.force is not None and doc.get("table"):
-                row = min(lines, key=lambda r: abs((r["force_N"] or 0.0) - args.force))
+            force = d.get("force")
+            if force is not None and doc.get("table"):
+                row = min(lines, key=lambda r: abs((r["force_N"] or 0.0) - force))
             else:
                 row = {"start": doc["start"], "end": doc["end"]}
-            center = {"start": tuple(row["start"]), "end": tuple(row["end"])}
-        _put(d, "center", center)
-    elif k == "spans":
-        for key in ("samples", "force_min", "force_max"):
-            _put(d, key, getattr(args, key))
-        if args.thresholds is not None:
-            d["thresholds"] = _floats(args.thresholds, "thresholds")
-        if args.optimized:
-            d["optimized"] = [
-                {"start": ln["start"], "end": ln["end"]}
-                for f in args.optimized
-                for ln in _load_optimum_lines(f, "optimized")
-            ]
+            spec = {"start": tuple(row["start"]), "end": tuple(row["end"])}
+        if spec is not None:
+            d[args.path_field] = spec
+    if args.kind == "spans" and args.optimized:
+        d["optimized"] = [
+            {"start": ln["start"], "end": ln["end"]}
+            for f in args.optimized
+            for ln in _load_optimum_lines(f, "optimized")
+        ]
     return d
 
 
@@ -271,6 +217,8 @@ def _client(workers: int | None):
 
 
 def _text(kind: str, s: dict) -> str:
+    if kind not in STUDY_COMMANDS:
+        return json.dumps(s, indent=2, default=str)
     if kind == "optimize":
         lines = [
             f"optimum at f_a = {s['force_N']:g} N: reached={s['reached']} objective={s['objective']:.4g} J "
@@ -308,11 +256,11 @@ def _text(kind: str, s: dict) -> str:
             f"{s['force_N']:g} N"
         ]
         for m, g in s["modes"].items():
-            rise = g["max_log10_rise_within_radius"]
+            rise, unreached = g["max_log10_rise_within_radius"], g["unreached_fraction_within_radius"]
             lines.append(
                 f"  {m:<13} reached {g['reached_fraction']:.2f}; within {g['rise_radius']:g} {g['unit']}: "
-                f"max rise {('%.2f' % rise) if rise is not None else '-'} decades, "
-                f"{g['unreached_fraction_within_radius']:.2f} not reaching"
+                f"max rise {f'{rise:.2f}' if rise is not None else '-'} decades, "
+                f"{f'{unreached:.2f}' if unreached is not None else '-'} not reaching"
             )
         return "\n".join(lines)
     lines = [f"{s['samples']} insertions, {s['reached']} reached"]
@@ -326,13 +274,14 @@ def _text(kind: str, s: dict) -> str:
 
 
 def _run(args) -> int:
+    from ..studies.kinds import check_job, get
     from ..studies.output import write_output
-    from ..studies.params import JOB_MODELS
     from ..studies.runner import run_job
 
     if args.kind == "spans" and args.from_sweep is not None:
         return _spans_from_sweep(args)
-    params = JOB_MODELS[args.kind].model_validate(_params(args))  # exit 2 on bad input, before any cluster
+    params = get(args.kind).params.model_validate(_params(args))  # exit 2 on bad input, before any cluster
+    check_job(args.kind, params)  # the anatomy's checks (the API's too): exit 2, before any cluster
     bar = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -370,28 +319,14 @@ def _run(args) -> int:
 
 def _spans_from_sweep(args) -> int:
     from ..studies.output import write_output
+    from ..studies.params import SpansParams
     from ..studies.spans import spans_from_sweep
 
-    given = [
-        f
-        for f in (
-            "anatomy",
-            "field",
-            "nodes",
-            "length",
-            "dt",
-            "time_limit",
-            "contact_scheme",
-            "seed",
-            "samples",
-            "force_min",
-            "force_max",
-        )
-        if getattr(args, f) is not None
-    ]
+    given = model_values(args, SpansParams)
+    thresholds = given.pop("thresholds", None)
     if given:
-        raise CLIError(f"from-sweep: the sweep fixes {', '.join(given)}; drop those flags")
-    thresholds = _floats(args.thresholds, "thresholds") if args.thresholds is not None else None
+        flags = ", ".join(flag_name(f) for f in given)
+        raise CLIError(f"from-sweep: the sweep fixes {flags}; drop those flags")
     optimized = [
         {"start": ln["start"], "end": ln["end"]}
         for f in (args.optimized or [])

@@ -15,7 +15,7 @@ from .. import __version__
 from . import db
 from .api.deps import ServiceState, check_token
 from .api.errors import install_error_handlers
-from .api.routes import anatomies, jobs, paths, results, system
+from .api.routes import anatomies, jobs, kinds, paths, results, system
 from .core.config import ServiceConfig, load_config
 from .executor import Executor
 from .metrics import make_registry
@@ -97,7 +97,7 @@ def create_app(
         return response
 
     api = APIRouter(prefix=API_PREFIX)
-    for module in (jobs, results, anatomies, paths):
+    for module in (jobs, kinds, results, anatomies, paths):
         api.include_router(module.router, max_body_size=JSON_BODY_LIMIT)
     # the upload streams its body and enforces SWABSIM_MAX_UPLOAD_BYTES itself (plus 413 from here)
     api.include_router(anatomies.upload_router, max_body_size=config.max_upload_bytes + 1)

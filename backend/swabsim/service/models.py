@@ -91,7 +91,7 @@ class JobArtifacts(BaseModel):
 
 
 class JobBase(BaseModel):
-    kind: str = Field(description="simulate, optimize, sweep, perturb, spans or import.")
+    kind: str = Field(description="A kind of GET /api/v1/kinds, or import (an anatomy upload).")
     params: dict[str, Any] = Field(description="The validated request body (the kind's parameter model).")
 
 

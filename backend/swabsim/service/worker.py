@@ -24,12 +24,12 @@ from .db import get_engine
 from .models import MAX_MESSAGES, JobState
 from .results import discard_run, jsonable, prune_runs, write_results
 
-__all__ = ["execute_job", "FAN_OUT_KINDS", "JobSuperseded"]
+__all__ = ["execute_job", "SERVICE_KINDS", "JobSuperseded"]
 
 log = logging.getLogger(__name__)
 
-#: kinds that fan chunks out on the cluster: their task secedes from the worker's thread pool
-FAN_OUT_KINDS = frozenset({"optimize", "sweep", "perturb", "spans"})
+#: kinds the service runs itself (besides those of the job-kind table, swabsim.studies.kinds)
+SERVICE_KINDS = ("import",)
 POLL_S = 0.25
 HEARTBEAT_S = 2.0
 
@@ -161,9 +161,10 @@ def _run(kind: str, params: dict, monitor: _Monitor, data_dir: Path):
         from .importer import run_import
 
         return run_import(params, data_dir=data_dir, progress=monitor.progress, cancelled=monitor.cancelled)
+    from ..studies.kinds import get
     from ..studies.runner import run_job
 
-    if kind in FAN_OUT_KINDS:
+    if get(kind).fan_out:  # chunks fan out on the cluster: the task secedes from the worker's pool
         try:
             from distributed import worker_client
 

@@ -44,6 +44,7 @@ from .parallel import (
 )
 from .paths import describe_path, resolve_path
 from .runner import JobCancelled, JobOutput, kind
+from .summaries import OptimizeSummary
 
 __all__ = [
     "optimize",
@@ -534,7 +535,7 @@ def optimize(
     )
 
 
-@kind("optimize")
+@kind("optimize", summary=OptimizeSummary)
 def run_optimize(p: OptimizeParams, *, progress, cancelled, client=None) -> JobOutput:
     from . import figures
     from .output import provenance

@@ -1,29 +1,57 @@
 """Typed, validated parameters of every job kind: the one definition that the CLI, the REST API,
-the Dask tasks and the viewer all use. Units are SI (m, N, s); angles in degrees where named ``_deg``.
+the Dask tasks and the viewer all use. Units are SI (m, N, s, Pa); angles in degrees where named ``_deg``.
+
+**Physical parameters** are defined once, as :class:`Quantity` records in :data:`PARAMETERS` (name,
+unit, default, range, and where it goes in the engine). Every model below takes its fields from them
+(``FORCE.field(0.08)``), the CLI turns them into flags (``--swab-radius``), ``GET /api/v1/kinds``
+publishes them in each kind's JSON schema (``unit``, ``physics``), and
+:func:`swabsim.studies.simulate_job.simulation_setup` maps them onto the engine
+(``SwabParams``, ``ContactParams.preset``, ``simulate_batch(dt=, time_limit=)``): that function is the
+one documented mapping from these names to the physics' names. The engine's own defaults
+(``SwabParams()``, ``ContactParams()``, ``simulate_batch``'s keywords) are held equal to the defaults
+here by ``tests/studies/test_params.py``.
 
 Each model refuses NaN, infinity, wrong types and out-of-range values with a message that names the
 field and the limit (pydantic ``ValidationError``; the API turns it into HTTP 422, the CLI into exit 2).
-Checks that need the anatomy (points inside the nostril/target ellipses, known anatomy names) are in
-:func:`swabsim.studies.paths.resolve_path` and happen before any job is queued.
+Checks that need the anatomy (points inside the nostril/target ellipses, known anatomy names, a swab
+that fits the nostril) are in :func:`swabsim.studies.kinds.check_job` and happen before any job is
+queued.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
-    "LIMITS",
-    "Vec3",
-    "PathSpec",
-    "EngineOptions",
-    "SimulateParams",
-    "OptimizeParams",
-    "SweepParams",
-    "PerturbParams",
-    "SpansParams",
+    "CONTACT_SCHEME",
+    "DT",
+    "FORCE",
+    "FRICTION",
     "JOB_MODELS",
+    "LENGTH",
+    "LIMITS",
+    "MUCOSA_MODULUS",
+    "MUCOSA_THICKNESS",
+    "NODES",
+    "PARAMETERS",
+    "RELAXATION_TIME",
+    "SWAB_MODULUS",
+    "SWAB_RADIUS",
+    "TIME_LIMIT",
+    "TISSUE",
+    "EngineOptions",
+    "OptimizeParams",
+    "PathSpec",
+    "PerturbParams",
+    "Quantity",
+    "SimulateParams",
+    "SpansParams",
+    "SweepParams",
+    "Vec3",
 ]
 
 
@@ -35,6 +63,7 @@ class _Limits(BaseModel):
     max_time_limit_s: float = 60.0
     max_nodes: int = 200
     min_nodes: int = 5
+    min_force_N: float = 0.001
     max_force_N: float = 1.0
     max_coordinate_m: float = 1.0
     max_evaluations: int = 5000
@@ -43,8 +72,170 @@ class _Limits(BaseModel):
 
 LIMITS = _Limits()
 
+_UNSET: Any = object()
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """One physical parameter: its name (JSON key and, with dashes, CLI flag), unit, default, range,
+    and where the engine takes it (``physics``). ``field()`` makes the pydantic field of a model;
+    the unit and the engine target travel in the JSON schema as ``unit`` and ``physics``."""
+
+    name: str
+    unit: str
+    description: str
+    default: Any = None
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    physics: str = ""
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.name.replace("_", "-")
+
+    def limits(self) -> dict[str, float]:
+        return {k: v for k in ("ge", "gt", "le", "lt") if (v := getattr(self, k)) is not None}
+
+    def field(self, default: Any = _UNSET, *, description: str | None = None, **kw) -> Any:
+        """A ``pydantic.Field`` with this quantity's range, unit and (unless given) default."""
+        extra = {"unit": self.unit}
+        if self.physics:
+            extra["physics"] = self.physics
+        text = description or self.description
+        if self.unit not in ("", "1"):
+            text = f"{text}, {self.unit}."
+        elif not text.endswith("."):
+            text += "."
+        return Field(
+            self.default if default is _UNSET else default,
+            description=text,
+            json_schema_extra=extra,
+            **self.limits(),
+            **kw,
+        )
+
+
+# --- the physical parameters (swab, tissue, engine, insertion): each defined here, once ---
+FORCE = Quantity(
+    "force",
+    "N",
+    "Insertion force f_a",
+    None,
+    ge=LIMITS.min_force_N,
+    le=LIMITS.max_force_N,
+    physics="simulate(f_a) / simulate_batch(forces)",
+)
+DT = Quantity("dt", "s", "Time step", 1e-3, ge=1e-5, le=2e-3, physics="simulate_batch(dt=)")
+TIME_LIMIT = Quantity(
+    "time_limit",
+    "s",
+    "Time limit of one insertion",
+    7.0,
+    gt=0.0,
+    le=LIMITS.max_time_limit_s,
+    physics="simulate_batch(time_limit=)",
+)
+NODES = Quantity(
+    "nodes", "1", "FEM nodes N", 31, ge=LIMITS.min_nodes, le=LIMITS.max_nodes, physics="SwabParams.nodes"
+)
+LENGTH = Quantity("length", "m", "Free swab length L", 0.15, ge=0.02, le=0.5, physics="SwabParams.length")
+SWAB_RADIUS = Quantity(
+    "swab_radius",
+    "m",
+    "Swab shaft radius r (must also fit the anatomy's nostril ellipse)",
+    1e-3,
+    gt=0.0,
+    le=5e-3,
+    physics="SwabParams.radius",
+)
+SWAB_MODULUS = Quantity(
+    "swab_modulus",
+    "Pa",
+    "Young's modulus E of the swab shaft",
+    3e9,
+    gt=0.0,
+    le=1e12,
+    physics="SwabParams.youngs_modulus",
+)
+TISSUE = Quantity(
+    "tissue",
+    "",
+    "Tissue law: paper (the paper's spring field, bit for bit) or mucosa (a viscoelastic layer over a "
+    "stiff support)",
+    "paper",
+    physics="ContactParams.preset(tissue)",
+)
+MUCOSA_MODULUS = Quantity(
+    "mucosa_modulus",
+    "Pa",
+    "Mucosa modulus E_m (mucosa law; null: the anatomy's map)",
+    None,
+    gt=0.0,
+    le=1e9,
+    physics="ContactParams.mucosa_modulus",
+)
+MUCOSA_THICKNESS = Quantity(
+    "mucosa_thickness",
+    "m",
+    "Mucosa thickness h (mucosa law; null: the anatomy's map)",
+    None,
+    gt=0.0,
+    le=0.02,
+    physics="ContactParams.mucosa_thickness",
+)
+RELAXATION_TIME = Quantity(
+    "relaxation_time",
+    "s",
+    "Relaxation time of the mucosa's standard linear solid (mucosa law; null: the preset's)",
+    None,
+    gt=0.0,
+    le=1e3,
+    physics="ContactParams.relaxation_time",
+)
+FRICTION = Quantity(
+    "friction",
+    "1",
+    "Coulomb friction coefficient mu (null: the preset's)",
+    None,
+    ge=0.0,
+    le=5.0,
+    physics="ContactParams.friction",
+)
+CONTACT_SCHEME = Quantity(
+    "contact_scheme",
+    "",
+    "implicit: stable linearised penalty (default); explicit: the paper's",
+    "implicit",
+    physics="ContactParams.scheme",
+)
+
+#: every physical parameter by name (the CLI, /api/v1/kinds and the docs read this table)
+PARAMETERS: dict[str, Quantity] = {
+    q.name: q
+    for q in (
+        FORCE,
+        DT,
+        TIME_LIMIT,
+        NODES,
+        LENGTH,
+        SWAB_RADIUS,
+        SWAB_MODULUS,
+        TISSUE,
+        MUCOSA_MODULUS,
+        MUCOSA_THICKNESS,
+        RELAXATION_TIME,
+        FRICTION,
+        CONTACT_SCHEME,
+    )
+}
+
 Coordinate = Annotated[float, Field(ge=-LIMITS.max_coordinate_m, le=LIMITS.max_coordinate_m)]
 Vec3 = tuple[Coordinate, Coordinate, Coordinate]
+#: a force in a list (optimize's forces, spans' thresholds): the same range as every force
+ForceValue = Annotated[float, FORCE.field(...)]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1, description="Random seed (recorded with the results).")]
 
 
 class _Model(BaseModel):
@@ -52,7 +243,7 @@ class _Model(BaseModel):
 
 
 class EngineOptions(_Model):
-    """Swab discretisation and integrator settings shared by every kind."""
+    """Anatomy, swab, tissue and integrator settings shared by every kind that simulates."""
 
     anatomy: str = Field(
         "phantom",
@@ -64,13 +255,18 @@ class EngineOptions(_Model):
     field: Literal["grid", "exact", "analytic"] | None = Field(
         None, description="Collision field; default: the anatomy's own (grid for meshes)."
     )
-    nodes: int = Field(31, ge=LIMITS.min_nodes, le=LIMITS.max_nodes, description="FEM nodes N.")
-    length: float = Field(0.15, ge=0.02, le=0.5, description="Free swab length L, m.")
-    dt: float = Field(1e-3, ge=1e-5, le=2e-3, description="Time step, s.")
-    time_limit: float = Field(7.0, gt=0.0, le=LIMITS.max_time_limit_s, description="Time limit, s.")
-    contact_scheme: Literal["implicit", "explicit"] = Field(
-        "implicit", description="implicit: stable linearised penalty (default); explicit: the paper's."
-    )
+    nodes: int = NODES.field()
+    length: float = LENGTH.field()
+    dt: float = DT.field()
+    time_limit: float = TIME_LIMIT.field()
+    contact_scheme: Literal["implicit", "explicit"] = CONTACT_SCHEME.field()
+    tissue: Literal["paper", "mucosa"] = TISSUE.field()
+    mucosa_modulus: float | None = MUCOSA_MODULUS.field()
+    mucosa_thickness: float | None = MUCOSA_THICKNESS.field()
+    relaxation_time: float | None = RELAXATION_TIME.field()
+    friction: float | None = FRICTION.field()
+    swab_radius: float = SWAB_RADIUS.field()
+    swab_modulus: float = SWAB_MODULUS.field()
 
 
 class PathSpec(_Model):
@@ -82,8 +278,12 @@ class PathSpec(_Model):
 
     start: Vec3 = Field(..., description="Tip start point on the nostril ellipse, m.")
     end: Vec3 | None = Field(None, description="Point on the target ellipse, m.")
-    pitch_deg: float | None = Field(None, ge=-89.0, le=89.0)
-    yaw_deg: float | None = Field(None, ge=-89.0, le=89.0)
+    pitch_deg: float | None = Field(
+        None, ge=-89.0, le=89.0, description="Pitch to the palate plane (- = down)."
+    )
+    yaw_deg: float | None = Field(
+        None, ge=-89.0, le=89.0, description="Yaw to the septum plane (+ = to septum)."
+    )
 
     @model_validator(mode="after")
     def _one_form(self):
@@ -98,20 +298,20 @@ class PathSpec(_Model):
 
 
 class SimulateParams(EngineOptions, PathSpec):
-    force: float = Field(..., gt=0.0, le=LIMITS.max_force_N, description="Insertion force f_a, N.")
+    force: float = FORCE.field(...)
     trace_every: float = Field(0.01, ge=1e-3, le=1.0, description="Playback trace interval, s.")
     check_path: bool = Field(True, description="Require start on the nostril and end on the target ellipse.")
 
 
 class OptimizeParams(EngineOptions):
-    force: float = Field(0.08, gt=0.0, le=LIMITS.max_force_N, description="Fixed insertion force, N.")
+    force: float = FORCE.field(0.08, description="Fixed insertion force")
     starts: int = Field(1, ge=1, le=LIMITS.max_starts, description="Multi-start count k.")
-    seed: int = Field(0, ge=0, le=2**32 - 1)
+    seed: Seed = 0
     max_evaluations: int = Field(300, ge=10, le=LIMITS.max_evaluations, description="Per start.")
     rhobeg: float = Field(0.3, gt=0.0, le=1.0, description="Initial COBYLA step, in-disk units.")
     initial: PathSpec | None = Field(None, description="Optional first start (else the ellipse centres).")
-    forces: list[Annotated[float, Field(gt=0.0, le=LIMITS.max_force_N)]] | None = Field(
-        None, max_length=32, description="Optimise once per force and tabulate (overrides force)."
+    forces: list[ForceValue] | None = Field(
+        None, max_length=32, description="Optimise once per force and tabulate (overrides force), N."
     )
     tol: float = Field(
         1e-3,
@@ -125,11 +325,11 @@ class OptimizeParams(EngineOptions):
 
 
 class SweepParams(EngineOptions):
-    samples: int = Field(4000, ge=1, le=LIMITS.max_samples)
-    force_min: float = Field(0.001, gt=0.0, le=LIMITS.max_force_N)
-    force_max: float = Field(0.2, gt=0.0, le=LIMITS.max_force_N)
-    bins: int = Field(10, ge=1, le=100)
-    seed: int = Field(0, ge=0, le=2**32 - 1)
+    samples: int = Field(4000, ge=1, le=LIMITS.max_samples, description="Insertions.")
+    force_min: float = FORCE.field(0.001, description="Lowest sampled force")
+    force_max: float = FORCE.field(0.2, description="Highest sampled force")
+    bins: int = Field(10, ge=1, le=100, description="Equal-width force bins.")
+    seed: Seed = 0
 
     @model_validator(mode="after")
     def _range(self):
@@ -139,7 +339,7 @@ class SweepParams(EngineOptions):
 
 
 class PerturbParams(EngineOptions):
-    force: float = Field(0.08, gt=0.0, le=LIMITS.max_force_N)
+    force: float = FORCE.field(0.08)
     center: PathSpec | None = Field(None, description="(s*, e*); default: optimise first.")
     grid: int = Field(80, ge=2, le=LIMITS.max_grid, description="Points per axis (grid x grid).")
     modes: list[Literal["rotate_start", "rotate_end", "translate"]] = Field(
@@ -147,12 +347,12 @@ class PerturbParams(EngineOptions):
     )
     span_deg: float = Field(3.0, gt=0.0, le=30.0, description="Half-range of the rotations, deg.")
     span_mm: float = Field(3.0, gt=0.0, le=20.0, description="Half-range of the translation, mm.")
-    seed: int = Field(0, ge=0, le=2**32 - 1)
+    seed: Seed = 0
 
 
 class SpansParams(EngineOptions):
-    samples: int = Field(4000, ge=1, le=LIMITS.max_samples)
-    thresholds: list[Annotated[float, Field(gt=0.0, le=LIMITS.max_force_N)]] = Field(
+    samples: int = Field(4000, ge=1, le=LIMITS.max_samples, description="Insertions.")
+    thresholds: list[ForceValue] = Field(
         default_factory=lambda: [0.015, 0.025, 0.05],
         min_length=1,
         max_length=8,
@@ -161,13 +361,10 @@ class SpansParams(EngineOptions):
     optimized: list[PathSpec] = Field(
         default_factory=list, max_length=64, description="Optimised paths whose hull is drawn too."
     )
-    seed: int = Field(0, ge=0, le=2**32 - 1)
-    force_min: float = Field(0.001, gt=0.0, le=LIMITS.max_force_N, description="Lowest sampled force, N.")
-    force_max: float | None = Field(
-        None,
-        gt=0.0,
-        le=LIMITS.max_force_N,
-        description="Highest sampled force, N (default: the largest threshold).",
+    seed: Seed = 0
+    force_min: float = FORCE.field(0.001, description="Lowest sampled force")
+    force_max: float | None = FORCE.field(
+        None, description="Highest sampled force (default: the largest threshold)"
     )
 
     @model_validator(mode="after")
@@ -178,10 +375,23 @@ class SpansParams(EngineOptions):
         return self
 
 
-JOB_MODELS: dict[str, type[_Model]] = {
-    "simulate": SimulateParams,
-    "optimize": OptimizeParams,
-    "sweep": SweepParams,
-    "perturb": PerturbParams,
-    "spans": SpansParams,
-}
+class _JobModels(Mapping):
+    """kind name -> parameter model, read from the job-kind table (:mod:`swabsim.studies.kinds`)."""
+
+    def _table(self):
+        from .kinds import load
+
+        return load()
+
+    def __getitem__(self, name: str) -> type[BaseModel]:
+        return self._table()[name].params
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+
+#: kind -> parameter model (a view of the job-kind table; kept for callers of the old dict)
+JOB_MODELS: Mapping[str, type[BaseModel]] = _JobModels()

@@ -33,6 +33,7 @@ from .params import PerturbParams
 from .parallel import engine_options, run_lines, setup
 from .paths import clinical_frame, describe_path, resolve_path
 from .runner import JobOutput, kind
+from .summaries import PerturbSummary
 
 __all__ = [
     "perturb",
@@ -212,13 +213,7 @@ def perturb(
 
         opt_share = 0.2
         res = optimize(
-            anatomy=p.anatomy,
-            field=p.field,
-            nodes=p.nodes,
-            length=p.length,
-            dt=p.dt,
-            time_limit=p.time_limit,
-            contact_scheme=p.contact_scheme,
+            **opts.model_dump(),  # the run's anatomy, engine, swab and tissue
             force=p.force,
             seed=p.seed,
             client=client,
@@ -286,7 +281,7 @@ def perturb(
     )
 
 
-@kind("perturb")
+@kind("perturb", summary=PerturbSummary)
 def run_perturb(p: PerturbParams, *, progress, cancelled, client=None) -> JobOutput:
     from . import figures
     from .output import provenance

@@ -5,16 +5,17 @@ callbacks, results go out as a :class:`JobOutput`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from pydantic import BaseModel
 
-from .params import JOB_MODELS
+from . import kinds as _kinds
+from .kinds import kind
 
-__all__ = ["JobOutput", "JobCancelled", "run_job", "KINDS", "ProgressFn"]
+__all__ = ["KINDS", "JobCancelled", "JobOutput", "ProgressFn", "kind", "run_job"]
 
 ProgressFn = Callable[[float, str], None]
 
@@ -39,16 +40,20 @@ class JobOutput:
     files: dict[str, bytes] = field(default_factory=dict)
 
 
-Runner = Callable[..., JobOutput]
-KINDS: dict[str, Runner] = {}
+class _RunFunctions(Mapping):
+    """kind name -> run function (a view of the job-kind table, :mod:`swabsim.studies.kinds`)."""
+
+    def __getitem__(self, name: str):
+        return _kinds.load()[name].run
+
+    def __iter__(self):
+        return iter(_kinds.load())
+
+    def __len__(self) -> int:
+        return len(_kinds.load())
 
 
-def kind(name: str):
-    def deco(fn: Runner) -> Runner:
-        KINDS[name] = fn
-        return fn
-
-    return deco
+KINDS: Mapping[str, Callable[..., JobOutput]] = _RunFunctions()
 
 
 def run_job(
@@ -60,14 +65,19 @@ def run_job(
     client: Any = None,
 ) -> JobOutput:
     """Run one job. ``params`` is the kind's model from :mod:`.params` (or a dict validated into it).
-    ``client`` is an optional ``distributed.Client`` to fan chunks out on; None runs in-process."""
-    _load_kinds()
-    if kind_name not in KINDS:
-        raise ValueError(f"kind: unknown job kind {kind_name!r}; known: {sorted(KINDS)}")
-    model = JOB_MODELS[kind_name]
-    if not isinstance(params, model):
-        params = model.model_validate(params)
-    return KINDS[kind_name](params, progress=progress or _noop, cancelled=cancelled or _never, client=client)
+    ``client`` is an optional ``distributed.Client`` to fan chunks out on; None runs in-process.
+    A kind that simulates gets the tissue and swab it ran with recorded in its summary
+    (``tissue``, ``swab``)."""
+    k = _kinds.get(kind_name)
+    if not isinstance(params, k.params):
+        params = k.params.model_validate(params)
+    out = k.run(params, progress=progress or _noop, cancelled=cancelled or _never, client=client)
+    if k.simulates:
+        from .simulate_job import run_record
+
+        for key, value in run_record(params).items():
+            out.summary.setdefault(key, value)
+    return out
 
 
 def _noop(_fraction: float, _message: str) -> None:
@@ -79,12 +89,5 @@ def _never() -> bool:
 
 
 def _load_kinds() -> None:
-    # each study module registers its kind on import
-    from . import simulate_job  # noqa: F401
-
-    for mod in ("optimize", "sweep", "perturb", "spans"):
-        try:
-            __import__(f"{__package__}.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__package__}.{mod}":
-                raise
+    """Import every study module (each registers its kinds); see :func:`swabsim.studies.kinds.load`."""
+    _kinds.load()

@@ -3,28 +3,73 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
-from ..physics import ContactParams, SwabParams, simulate
+from .kinds import check_swab_fits, kind
 from .params import SimulateParams
 from .paths import describe_path, resolve_path
-from .runner import JobCancelled, JobOutput, kind
+from .runner import JobCancelled, JobOutput
+from .summaries import SimulateSummary
 
-__all__ = ["run_simulate", "simulation_setup"]
+__all__ = ["contact_params", "run_record", "run_simulate", "simulation_setup", "swab_params"]
+
+
+def swab_params(p):
+    """The swab of any params model with the engine options: the one mapping of the job's names
+    (``length``, ``nodes``, ``swab_radius``, ``swab_modulus``) onto :class:`SwabParams`."""
+    from ..physics import SwabParams  # here, not at the top: the CLI reads the kind table to build its parser
+
+    return SwabParams(length=p.length, nodes=p.nodes, radius=p.swab_radius, youngs_modulus=p.swab_modulus)
+
+
+def contact_params(p):
+    """The tissue law of any params model with the engine options: the one mapping of the job's
+    names (``tissue``, ``contact_scheme``, ``friction``, ``mucosa_modulus``, ``mucosa_thickness``,
+    ``relaxation_time``; null = the preset's or the anatomy's) onto :class:`ContactParams`."""
+    from ..physics import ContactParams
+
+    return ContactParams.preset(
+        p.tissue,
+        scheme=p.contact_scheme,
+        friction=p.friction,
+        mucosa_modulus=p.mucosa_modulus,
+        mucosa_thickness=p.mucosa_thickness,
+        relaxation_time=p.relaxation_time,
+    )
+
+
+def run_record(p) -> dict:
+    """``{"tissue": ..., "swab": ...}``: what a job that simulates records in its summary (the
+    engine's values after the preset and the overrides)."""
+    swab, contact = swab_params(p), contact_params(p)
+    tissue = {"law": contact.law, **{k: v for k, v in asdict(contact).items() if k != "law"}}
+    tissue.pop("subdiv", None)
+    return {
+        "tissue": tissue,
+        "swab": {
+            "radius": swab.radius,
+            "youngs_modulus": swab.youngs_modulus,
+            "length": swab.length,
+            "nodes": swab.nodes,
+        },
+    }
 
 
 def simulation_setup(p):
-    """(anatomy, field, target, swab, contact) for any params model with the engine options."""
+    """(anatomy, field, target, swab, contact) for any params model with the engine options. The
+    swab must fit the anatomy's nostril (:func:`~swabsim.studies.kinds.check_swab_fits`)."""
     from ..anatomy import get_anatomy
 
     anatomy = get_anatomy(p.anatomy)
+    check_swab_fits(anatomy, p.swab_radius)
     field = anatomy.field(p.field)
-    swab = SwabParams(length=p.length, nodes=p.nodes)
-    contact = ContactParams(scheme=p.contact_scheme)
-    return anatomy, field, anatomy.target(), swab, contact
+    return anatomy, field, anatomy.target(), swab_params(p), contact_params(p)
 
 
-@kind("simulate")
+@kind("simulate", summary=SimulateSummary)
 def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobOutput:
+    from ..physics import simulate
+
     anatomy, field, target, swab, contact = simulation_setup(p)
     start, end = resolve_path(anatomy, p, check=p.check_path)
     try:

@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import SpansParams
+from .params import EngineOptions, SpansParams
 from .parallel import engine_options, run_lines, setup
 from .paths import resolve_path
 from .runner import JobOutput, kind
+from .summaries import SpansSummary
 from .sweep import sample_lines
 
 __all__ = [
@@ -252,10 +253,8 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
     if prov.get("kind") != "sweep":
         raise ValueError(f"from_sweep: {str(folder)!r} is not a sweep output (kind {prov.get('kind')!r})")
     sp = prov["params"]
-    fields = {
-        k: sp[k]
-        for k in ("anatomy", "field", "nodes", "length", "dt", "time_limit", "contact_scheme", "seed")
-    }
+    # the sweep's anatomy, engine, swab and tissue (a sweep from before these were options: defaults)
+    fields = {k: sp[k] for k in (*EngineOptions.model_fields, "seed") if k in sp}
     fields["samples"] = int(sp["samples"])
     fields["force_min"], fields["force_max"] = float(sp["force_min"]), float(sp["force_max"])
     if thresholds is not None:
@@ -286,7 +285,7 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
     return spans_output(res, anatomy, p, from_sweep={"folder": str(folder), "provenance": prov})
 
 
-@kind("spans")
+@kind("spans", summary=SpansSummary)
 def run_spans(p: SpansParams, *, progress, cancelled, client=None) -> JobOutput:
     anatomy = setup(engine_options(p))[0]
     res = spans(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "spans"))

@@ -29,6 +29,7 @@ import numpy as np
 from .params import SweepParams
 from .parallel import engine_options, run_lines, setup
 from .runner import JobOutput, kind
+from .summaries import SweepSummary
 
 __all__ = [
     "sweep",
@@ -239,7 +240,7 @@ def sweep(
     )
 
 
-@kind("sweep")
+@kind("sweep", summary=SweepSummary)
 def run_sweep(p: SweepParams, *, progress, cancelled, client=None) -> JobOutput:
     from . import figures
     from .output import provenance

@@ -1,1 +1,1 @@
-"""One router per resource: jobs, results, anatomies, paths, system (health, ready, metrics)."""
+"""One router per resource: jobs, kinds, results, anatomies, paths, system (health, ready, metrics)."""

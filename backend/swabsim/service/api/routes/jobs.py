@@ -13,10 +13,12 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel
 
+from ....studies import kinds
 from ... import crud
 from ...core.logging import job_context
 from ...models import TERMINAL_STATES, JobPublic, JobsPublic, JobState
 from ...validation import validate_job
+from ...worker import SERVICE_KINDS
 from ..deps import EngineDep, StateDep
 from ..errors import FieldError, error_responses
 
@@ -29,9 +31,12 @@ EVENT_MAX_S = 6 * 3600.0
 
 
 def job_kinds() -> dict[str, type[BaseModel]]:
-    from ....studies.params import JOB_MODELS
+    """kind -> parameter model, from the job-kind table (:mod:`swabsim.studies.kinds`)."""
+    return {name: k.params for name, k in kinds.load().items()}
 
-    return dict(JOB_MODELS)
+
+#: the values of the ``kind`` filter: every kind of the table and the service's own (``import``)
+KindFilter = Literal[(*kinds.names(), *SERVICE_KINDS)]
 
 
 def _get_or_404(engine, job_id: str) -> dict:
@@ -59,7 +64,7 @@ def _make_create(kind: str, model: type[BaseModel]):
     return create_job
 
 
-for _kind, _model in job_kinds().items():
+for _kind, _model in job_kinds().items():  # one route per kind of the table
     router.add_api_route(
         f"/{_kind}",
         _make_create(_kind, _model),
@@ -82,7 +87,7 @@ def list_jobs(
     engine: EngineDep,
     state: Annotated[JobState | None, Query(description="Only jobs in this state.")] = None,
     kind: Annotated[
-        Literal["simulate", "optimize", "sweep", "perturb", "spans", "import"] | None,
+        KindFilter | None,
         Query(description="Only jobs of this kind."),
     ] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
