@@ -8,7 +8,7 @@ import inspect
 import json
 
 import pytest
-from pydantic import ValidationError
+from pydantic import Field, ValidationError
 from swabsim.cli import main
 from swabsim.physics import ContactParams, SwabParams, simulate_batch
 from swabsim.studies import kinds
@@ -28,6 +28,7 @@ from swabsim.studies.params import (
     SpansParams,
     SweepParams,
 )
+from swabsim.studies.params import FORCE as FORCE_Q
 from swabsim.studies.runner import run_job
 from swabsim.studies.simulate_job import run_record, simulation_setup
 
@@ -268,3 +269,39 @@ def test_cli_flags_are_generated_from_the_models():
     assert {"--tissue", "--mucosa-modulus", "--swab-radius", "--no-path-check", "--pitch", "--trace"} <= sim
     opt = {s for a in sub.choices["optimize"]._actions for s in a.option_strings}
     assert {"--forces", "--linear-objective", "--start", "--workers", "--seed", "--friction"} <= opt
+
+
+def test_a_new_kind_is_picked_up_from_its_decorator(monkeypatch):
+    """A kind registered with ``@kind`` in the existing style joins the table with inferred fields,
+    its own check, a generated CLI command and a /kinds entry, and run_job records its tissue/swab."""
+    from swabsim.cli import build_parser
+    from swabsim.studies.params import SimOptions
+    from swabsim.studies.runner import JobOutput
+
+    class ToyParams(SimOptions):
+        anatomies: list[str] = Field(default_factory=lambda: ["bent_tube"])
+        force: float = FORCE_Q.field(0.2)
+
+    def toy_check(kind_name, p):
+        return ("anatomies", "anatomies: at least one") if not p.anatomies else None
+
+    table = dict(kinds.load())
+    monkeypatch.setattr(kinds, "_TABLE", table)
+
+    @kinds.kind("toy", params=ToyParams, check=toy_check)  # (a module-level model is inferred)
+    def run_toy(p: ToyParams, *, progress, cancelled, client=None) -> JobOutput:
+        """A toy study over several anatomies."""
+        return JobOutput(summary={"n": len(p.anatomies)})
+
+    k = kinds.get("toy")
+    assert k.params is ToyParams and k.simulates and k.fan_out and not k.interactive
+    assert k.description == "A toy study over several anatomies." and k.path_fields == ()
+    assert any(d["name"] == "toy" for d in kinds.describe()["kinds"])
+    with pytest.raises(kinds.JobInputError) as err:
+        kinds.check_job("toy", ToyParams(anatomies=[]))
+    assert err.value.loc == ("anatomies",)
+    out = run_job("toy", {"friction": 0.5})
+    assert out.summary["n"] == 1 and out.summary["tissue"]["friction"] == 0.5
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    flags = {s for a in sub.choices["toy"]._actions for s in a.option_strings}
+    assert {"--force", "--friction", "--swab-radius", "--workers", "--json"} <= flags

@@ -104,11 +104,12 @@ def register(sub) -> None:
 
 
 def register_remaining(sub) -> None:
-    """A generated command for every kind of the table that has none yet (after all groups)."""
+    """A generated command for every study kind of the table that simulates and has no command yet
+    (called after all groups)."""
     from ..studies.kinds import load
 
     for name, k in load().items():
-        if name not in sub.choices and not k.interactive:
+        if name not in sub.choices and k.simulates and not k.interactive:
             register_kind_command(sub, name)
 
 

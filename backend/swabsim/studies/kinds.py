@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel
 
-from .params import LIMITS, PARAMETERS, EngineOptions, PathSpec
+from .params import LIMITS, PARAMETERS, EngineOptions, PathSpec, SimOptions
 from .summaries import Summary
 
 __all__ = [
@@ -80,11 +80,14 @@ class JobKind:
     path_fields: tuple[str, ...]
     """Fields holding insertion lines: ``""`` (the model itself), ``"initial"``, ``"optimized"`` ..."""
     description: str = ""
+    check: Callable[[str, BaseModel], Any] | None = None
+    """The kind's own pre-run checks (instead of the one-anatomy checks of :func:`check_job`): raises
+    :class:`JobInputError`, or returns ``(field, message)`` for bad input and None otherwise."""
 
     @property
     def simulates(self) -> bool:
-        """Whether the kind runs the engine (takes the engine, swab and tissue options)."""
-        return issubclass(self.params, EngineOptions)
+        """Whether the kind runs the engine (takes the swab, tissue and integrator options)."""
+        return issubclass(self.params, SimOptions)
 
     def defaults(self) -> dict[str, Any]:
         out = {}
@@ -151,9 +154,11 @@ def kind(
     fan_out: bool | None = None,
     interactive: bool | None = None,
     description: str | None = None,
+    check: Callable[[str, BaseModel], Any] | None = None,
 ):
     """Register a job kind (a decorator of its run function ``fn(params, *, progress, cancelled,
-    client=None) -> JobOutput``); see the module docstring for the defaults."""
+    client=None) -> JobOutput``); see the module docstring for the defaults. ``check``: the kind's own
+    pre-run checks (see :attr:`JobKind.check`)."""
 
     def deco(fn: Runner) -> Runner:
         model = params or _annotated_model(fn)
@@ -169,6 +174,7 @@ def kind(
             interactive=inter,
             path_fields=paths,
             description=doc.split("\n\n")[0].replace("\n", " "),
+            check=check,
         )
         return fn
 
@@ -235,7 +241,12 @@ def check_job(kind_name: str, params: BaseModel, anatomy=None) -> None:
     from .paths import PathError, resolve_path
 
     k = get(kind_name)
-    if not k.simulates:
+    if k.check is not None:
+        err = k.check(kind_name, params)
+        if err is not None:
+            raise JobInputError((err[0],), err[1])
+        return
+    if not isinstance(params, EngineOptions):
         return
     if anatomy is None:
         try:

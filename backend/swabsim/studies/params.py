@@ -48,6 +48,7 @@ __all__ = [
     "PathSpec",
     "PerturbParams",
     "Quantity",
+    "SimOptions",
     "SimulateParams",
     "SpansParams",
     "SweepParams",
@@ -242,19 +243,10 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
-class EngineOptions(_Model):
-    """Anatomy, swab, tissue and integrator settings shared by every kind that simulates."""
+class SimOptions(_Model):
+    """Swab, tissue and integrator settings of every kind that simulates (without the anatomy: a
+    kind over several anatomies, like ``robust``, takes these and names its anatomies itself)."""
 
-    anatomy: str = Field(
-        "phantom",
-        min_length=1,
-        max_length=64,
-        pattern=r"^[A-Za-z0-9_.-]+$",
-        description="Anatomy name (see GET /api/v1/anatomies).",
-    )
-    field: Literal["grid", "exact", "analytic"] | None = Field(
-        None, description="Collision field; default: the anatomy's own (grid for meshes)."
-    )
     nodes: int = NODES.field()
     length: float = LENGTH.field()
     dt: float = DT.field()
@@ -267,6 +259,31 @@ class EngineOptions(_Model):
     friction: float | None = FRICTION.field()
     swab_radius: float = SWAB_RADIUS.field()
     swab_modulus: float = SWAB_MODULUS.field()
+
+
+class _AnatomyOptions(_Model):
+    anatomy: str = Field(
+        "phantom",
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_.-]+$",
+        description="Anatomy name (see GET /api/v1/anatomies).",
+    )
+    field: Literal["grid", "exact", "analytic"] | None = Field(
+        None, description="Collision field; default: the anatomy's own (grid for meshes)."
+    )
+
+
+class EngineOptions(SimOptions, _AnatomyOptions):
+    """The anatomy, its collision field, and the swab, tissue and integrator settings (every kind
+    that simulates on one anatomy)."""
+
+    @classmethod
+    def of(cls, p: SimOptions, **changes) -> EngineOptions:
+        """The engine options of any params model (its SimOptions/EngineOptions fields), with
+        ``changes`` (e.g. ``anatomy=name`` for one anatomy of a multi-anatomy kind)."""
+        mine = {k: getattr(p, k) for k in cls.model_fields if k in type(p).model_fields}
+        return cls.model_validate({**mine, **changes})
 
 
 class PathSpec(_Model):
