@@ -25,10 +25,11 @@ SIM_KEYS = (
 
 
 def register(sub) -> None:
-    from ..studies.params import SimulateParams
+    from ..studies.kinds import get
 
-    p = sub.add_parser("simulate", help="simulate one insertion (Algorithm 1)")
-    add_model_flags(p, SimulateParams, group_title="insertion")
+    k = get("simulate")
+    p = sub.add_parser("simulate", help=k.description)
+    add_model_flags(p, k.params, group_title="insertion")
     p.add_argument("--trace", default=None, metavar="FILE", help="write the playback trace (.json or .npz)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_simulate)

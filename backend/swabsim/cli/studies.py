@@ -25,14 +25,9 @@ from ._kinds import add_model_flags, flag_name, model_values
 
 __all__ = ["register"]
 
-#: the study commands of this module (other kinds of the table get a generated command, see
-#: :func:`register_kind_command`)
-STUDY_COMMANDS = {
-    "optimize": "COBYLA-optimise the insertion line (Algorithm 1 objective)",
-    "sweep": "force sweep: success rate and contact forces against f_a (Fig. 3, 4)",
-    "perturb": "objective contours about an optimum (Fig. 7, 8)",
-    "spans": "convex hulls of reaching lines per force bound (Fig. 6)",
-}
+#: the study commands of this module, in help order (their help is the kind's description in the table;
+#: other study kinds of the table get a generated command, see :func:`register_remaining`)
+STUDY_COMMANDS = ("optimize", "sweep", "perturb", "spans")
 
 
 def _run_flags(p) -> None:
@@ -77,16 +72,16 @@ def register_kind_command(sub, name: str, help_text: str | None = None):
 
 
 def register(sub) -> None:
-    register_kind_command(sub, "optimize", STUDY_COMMANDS["optimize"])
-    register_kind_command(sub, "sweep", STUDY_COMMANDS["sweep"])
-    p = register_kind_command(sub, "perturb", STUDY_COMMANDS["perturb"])
+    register_kind_command(sub, "optimize")
+    register_kind_command(sub, "sweep")
+    p = register_kind_command(sub, "perturb")
     p.add_argument(
         "--center-from",
         default=None,
         metavar="FILE",
         help="take (s*, e*) from an optimize summary.json (its best line, or --force's row)",
     )
-    p = register_kind_command(sub, "spans", STUDY_COMMANDS["spans"])
+    p = register_kind_command(sub, "spans")
     p.add_argument(
         "--optimized",
         action="append",

@@ -535,7 +535,11 @@ def optimize(
     )
 
 
-@kind("optimize", summary=OptimizeSummary)
+@kind(
+    "optimize",
+    summary=OptimizeSummary,
+    description="COBYLA-optimise the insertion line (Algorithm 1 objective)",
+)
 def run_optimize(p: OptimizeParams, *, progress, cancelled, client=None) -> JobOutput:
     from . import figures
     from .output import provenance

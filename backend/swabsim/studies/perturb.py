@@ -281,7 +281,11 @@ def perturb(
     )
 
 
-@kind("perturb", summary=PerturbSummary)
+@kind(
+    "perturb",
+    summary=PerturbSummary,
+    description="objective contours about an optimum (Fig. 7, 8)",
+)
 def run_perturb(p: PerturbParams, *, progress, cancelled, client=None) -> JobOutput:
     from . import figures
     from .output import provenance

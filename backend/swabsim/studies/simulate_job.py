@@ -66,7 +66,11 @@ def simulation_setup(p):
     return anatomy, field, anatomy.target(), swab_params(p), contact_params(p)
 
 
-@kind("simulate", summary=SimulateSummary)
+@kind(
+    "simulate",
+    summary=SimulateSummary,
+    description="simulate one insertion (Algorithm 1)",
+)
 def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobOutput:
     from ..physics import simulate
 

@@ -285,7 +285,11 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
     return spans_output(res, anatomy, p, from_sweep={"folder": str(folder), "provenance": prov})
 
 
-@kind("spans", summary=SpansSummary)
+@kind(
+    "spans",
+    summary=SpansSummary,
+    description="convex hulls of reaching lines per force bound (Fig. 6)",
+)
 def run_spans(p: SpansParams, *, progress, cancelled, client=None) -> JobOutput:
     anatomy = setup(engine_options(p))[0]
     res = spans(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "spans"))

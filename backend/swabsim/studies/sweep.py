@@ -240,7 +240,11 @@ def sweep(
     )
 
 
-@kind("sweep", summary=SweepSummary)
+@kind(
+    "sweep",
+    summary=SweepSummary,
+    description="force sweep: success rate and contact forces against f_a (Fig. 3, 4)",
+)
 def run_sweep(p: SweepParams, *, progress, cancelled, client=None) -> JobOutput:
     from . import figures
     from .output import provenance
