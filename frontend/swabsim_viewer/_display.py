@@ -13,7 +13,6 @@ import trimesh
 
 from . import _geometry as geo
 from ._panel import Panel, from_user, guarded
-from ._validate import checked
 
 __all__ = ["CLIP_MODES", "CUT_RGB", "END_RGB", "MESH_RGB", "START_RGB", "DisplayPanel"]
 
@@ -212,7 +211,7 @@ class DisplayPanel(Panel):
         keep = np.ones(len(f), bool)
         if mode != "none":
             axis = {"sagittal (y)": 1, "axial (z)": 2, "coronal (x)": 0}[mode]
-            at = checked("clip", "Clip at", self.clip_pos.value) / geo.MM
+            at = self.check("clip", "Clip at", self.clip_pos.value) / geo.MM
             keep = v[f].mean(axis=1)[:, axis] <= at
             try:
                 normal = np.eye(3)[axis]
@@ -254,7 +253,7 @@ class DisplayPanel(Panel):
         if not from_user(event):
             return
         if event.target is self.opacity:
-            op = checked("opacity", "Mesh opacity", self.opacity.value)
+            op = self.check("opacity", "Mesh opacity", self.opacity.value)
             if "/anatomy/mesh" in self.scene:
                 self.scene["/anatomy/mesh"].opacity = op
             return

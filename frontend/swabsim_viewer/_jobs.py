@@ -47,8 +47,17 @@ class JobCallbacks:
 class JobRunner:
     """Submit one job of ``kind`` and wait for it in a daemon thread."""
 
-    def __init__(self, client: Client, kind: str, params: dict, callbacks: JobCallbacks):
+    def __init__(
+        self,
+        client: Client,
+        kind: str,
+        params: dict,
+        callbacks: JobCallbacks,
+        submit: Callable[[Client], str] | None = None,
+    ):
+        """``submit(client) -> job id`` replaces ``client.submit(kind, **params)`` (e.g. an upload)."""
         self.client, self.kind, self.params, self.cb = client, kind, params, callbacks
+        self._submit = submit or (lambda c: c.submit(kind, **params))
         self.job_id: str | None = None
         self._cancel = threading.Event()
         self.thread = threading.Thread(target=self._run, name=f"swabsim-viewer-{kind}", daemon=True)
@@ -72,7 +81,7 @@ class JobRunner:
 
     def _run(self) -> None:
         try:
-            self.job_id = self.client.submit(self.kind, **self.params)
+            self.job_id = self._submit(self.client)
         except Exception as exc:
             self.cb.failed(f"{self.kind} refused: {api_message(exc)}")
             return

@@ -13,7 +13,7 @@ from . import _geometry as geo
 from ._panel import JobControls, Panel, guarded
 from ._plots import uplot_series
 from ._state import Optimum
-from ._validate import InputError, checked
+from ._validate import InputError
 
 __all__ = ["OPT_RGB", "OptimisePanel"]
 
@@ -26,9 +26,14 @@ class OptimisePanel(Panel):
     def build(self) -> None:
         gui = self.gui
         gui.add_markdown("COBYLA over the start and end points at the force set in *Simulate*.")
-        self.max_evals = gui.add_number("Max evaluations", 60, step=1, hint="10 to 5000")
-        self.starts = gui.add_number("Starts", 1, step=1, hint="1 to 64")
-        self.opt_time = gui.add_number("Time limit per run (s)", 3.0, step=0.5)
+        d = self.limits.default
+        self.max_evals = gui.add_number(
+            "Max evaluations", d("optimize.max_evaluations"), step=1, hint=self.hint("max_evaluations")
+        )
+        self.starts = gui.add_number("Starts", d("optimize.starts"), step=1, hint=self.hint("starts"))
+        self.opt_time = gui.add_number(
+            "Time limit per run (s)", d("optimize.time_limit"), step=0.5, hint=self.hint("time_limit")
+        )
         self.job = JobControls(self, "optimize", "Optimise", color="violet", cancel=True)
         self.plot = gui.add_uplot(
             _EMPTY,
@@ -57,10 +62,12 @@ class OptimisePanel(Panel):
         st = self.state
         force = self.session.simulate.good_force()
         params = {
-            **self.session.engine_params(checked("time_limit", "Time limit per run", self.opt_time.value)),
+            **self.session.job_params(
+                "optimize", self.check("time_limit", "Time limit per run", self.opt_time.value)
+            ),
             "force": force,
-            "max_evaluations": checked("max_evaluations", "Max evaluations", self.max_evals.value),
-            "starts": checked("starts", "Starts", self.starts.value),
+            "max_evaluations": self.check("max_evaluations", "Max evaluations", self.max_evals.value),
+            "starts": self.check("starts", "Starts", self.starts.value),
             "initial": {"start": list(st.start), "end": list(st.end)},
         }
         self._live = []

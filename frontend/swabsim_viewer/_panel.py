@@ -61,9 +61,22 @@ class Panel:
         self.client: viser.ClientHandle = session.client
         self.gui = session.client.gui
         self.api = session.api
+        self.limits = session.limits
 
     def say(self, text: str, level: str = "info") -> None:
         self.session.say(text, level)
+
+    def check(self, name: str, label: str, value):
+        """``value`` (in the unit shown) checked against the limit ``name`` (from the API)."""
+        return checked(name, label, value, self.limits)
+
+    def hint(self, name: str, what: str = "") -> str:
+        """``what``, then the range of the limit ``name`` as shown, for an input's hint."""
+        lim = self.limits[name]
+        low, high = lim.shown
+        unit = f" {lim.unit}" if lim.unit else ""
+        span = f"{'above ' if lim.open_low else ''}{low:g} to {high:g}{unit}"
+        return f"{what}, {span}" if what else span
 
     def build(self) -> None:  # pragma: no cover - every panel overrides it
         raise NotImplementedError
@@ -72,7 +85,7 @@ class Panel:
         """Forget and hide this panel's results (called when another anatomy is loaded)."""
 
     def watch(self, handle, name: str, label: str) -> None:
-        """Check ``handle``'s value (``LIMITS[name]``) whenever the user changes it; a refused value
+        """Check ``handle``'s value (the limit ``name``) whenever the user changes it; a refused value
         is reported and the input goes back to its last accepted value."""
         good = {"value": handle.value}
 
@@ -80,7 +93,7 @@ class Panel:
             if not from_user(event):
                 return
             try:
-                good["value"] = checked(name, label, handle.value)
+                good["value"] = self.check(name, label, handle.value)
             except InputError as exc:
                 handle.value = good["value"]
                 self.say(str(exc), "error")
@@ -113,9 +126,10 @@ class JobControls:
         params: dict,
         done: Callable[[str, dict], Any],
         on_message: Callable[[str], Any] | None = None,
+        submit: Callable[[Any], str] | None = None,
     ) -> None:
-        """Submit ``params`` as a job of this kind; ``done(job_id, job)`` shows its result;
-        ``on_message(text)`` sees every progress message."""
+        """Submit ``params`` as a job of this kind (or call ``submit(client) -> job id``);
+        ``done(job_id, job)`` shows its result; ``on_message(text)`` sees every progress message."""
         session, kind = self.panel.session, self.kind
         running = session.jobs.get(kind)
         if running is not None and running.running:
@@ -160,6 +174,7 @@ class JobControls:
             kind,
             params,
             JobCallbacks(progress=progress, done=ok, failed=failed),
+            submit=submit,
         )
         session.jobs[kind] = runner
         runner.start()

@@ -16,7 +16,7 @@ from swabsim.client import ApiError
 from . import _geometry as geo
 from ._jobs import LatestWorker, api_message
 from ._panel import Panel, from_user, guarded
-from ._validate import InputError, checked, parse_vec3_mm
+from ._validate import InputError, parse_vec3_mm
 
 __all__ = ["PathPanel"]
 
@@ -215,8 +215,8 @@ class PathPanel(Panel):
         if not from_user(event):
             return
         try:
-            pitch = checked("pitch", "Pitch", self.pitch.value)
-            yaw = checked("yaw", "Yaw", self.yaw.value)
+            pitch = self.check("pitch", "Pitch", self.pitch.value)
+            yaw = self.check("yaw", "Yaw", self.yaw.value)
             info = self.api.resolve_path(self.state.anatomy, self.state.start, pitch_deg=pitch, yaw_deg=yaw)
         except (InputError, ApiError):
             self.restore_inputs()
@@ -230,7 +230,7 @@ class PathPanel(Panel):
             return
         st = self.state
         try:
-            off = checked("offset", "Entry offset", self.offset.value) / geo.MM
+            off = self.check("offset", "Entry offset", self.offset.value) / geo.MM
             col = np.asarray(st.meta.get("columella", st.meta["nostril"]["center"]), float)
             ala = np.asarray(st.meta.get("ala", col), float)
             d = st.start - col

@@ -19,6 +19,7 @@ __all__ = ["SPEEDS", "PlaybackPanel"]
 
 SPEEDS = ("0.1x", "0.25x", "0.5x", "1x", "2x")
 CONTACT_RGB = (235, 20, 20)
+ESCAPED_RGB = (220, 0, 0)
 
 
 class PlaybackPanel(Panel):
@@ -63,7 +64,11 @@ class PlaybackPanel(Panel):
             values, vmax = sim.curvature[f], float(np.percentile(sim.curvature, 99)) or 1.0
         else:
             values, vmax = sim.strain[f], float(np.percentile(sim.strain, 99)) or 1e-6
-        seg_cols = np.repeat(geo.colormap(0.5 * (values[1:] + values[:-1]), vmax)[:, None, :], 2, axis=1)
+        escaped = bool(sim.summary.get("escaped"))
+        if escaped:  # a run that left the airway is drawn as such: the whole swab red, labelled
+            seg_cols = np.tile(np.array(ESCAPED_RGB, np.uint8), (len(pts) - 1, 2, 1))
+        else:
+            seg_cols = np.repeat(geo.colormap(0.5 * (values[1:] + values[:-1]), vmax)[:, None, :], 2, axis=1)
         node_cols = np.where(
             sim.contact[f][:, None], np.array([230, 20, 20], np.uint8), np.array([60, 60, 60], np.uint8)
         )
@@ -95,6 +100,8 @@ class PlaybackPanel(Panel):
             else:
                 shaft.points, shaft.colors = geo.polyline_segments(pts), seg_cols
                 dots.points, dots.colors = pts, node_cols
+            if escaped:
+                self._draw_escape_label(sim, pts)
             if sim.samples_mm is not None:
                 hit = sim.sample_contact[f]
                 cpts = sim.samples_mm[f][hit] if hit.any() else sim.samples_mm[f][:1]
@@ -122,6 +129,24 @@ class PlaybackPanel(Panel):
             f"<small>t = {t:.3f} s; contact force {sim.trace['contact_force'][f]:.4f} N; "
             f"{n_contact} point{'s' if n_contact != 1 else ''} in contact (red)</small>"
         )
+
+    def _draw_escape_label(self, sim, pts: np.ndarray) -> None:
+        """The label of an escaped run, at the swab's tip."""
+        reason = sim.summary.get("escape_reason") or "a point of the swab left the airway"
+        label = self.scene.get("/swab/escaped")
+        if label is None:
+            self.scene.put(
+                "/swab/escaped",
+                self.client.scene.add_label(
+                    "/swab/escaped",
+                    f"ESCAPED: {reason}",
+                    position=tuple(pts[-1]),
+                    font_screen_scale=0.8,
+                    anchor="bottom-center",
+                ),
+            )
+        else:
+            label.position = tuple(pts[-1])
 
     @guarded
     def _on_timeline(self, event) -> None:

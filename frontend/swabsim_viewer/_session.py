@@ -30,6 +30,7 @@ from ._path import PathPanel
 from ._simulate import SimulatePanel
 from ._state import SceneHandles, TabState
 from ._studies import StudiesPanel
+from ._tissue import TissuePanel
 
 if TYPE_CHECKING:
     import viser
@@ -48,6 +49,7 @@ class Session:
         self.app = app
         self.client = client
         self.api: Client = app.make_client()
+        self.limits = app.limits()
         self.state = TabState()
         self.scene = SceneHandles()
         self.jobs: dict[str, JobRunner] = {}
@@ -74,6 +76,7 @@ class Session:
         self.anatomy_note = gui.add_html("")
         self.path = PathPanel(self)
         self.display = DisplayPanel(self)
+        self.tissue = TissuePanel(self)
         self.simulate = SimulatePanel(self)
         self.optimise = OptimisePanel(self)
         self.studies = StudiesPanel(self)
@@ -82,6 +85,8 @@ class Session:
         with tabs.add_tab("Path"):
             self.path.build()
             self.display.build()
+        with tabs.add_tab("Tissue"):
+            self.tissue.build()
         with tabs.add_tab("Simulate"):
             self.simulate.build()
         with tabs.add_tab("Optimise"):
@@ -97,6 +102,7 @@ class Session:
         return [
             self.path,
             self.display,
+            self.tissue,
             self.simulate,
             self.simulate.playback,
             self.optimise,
@@ -141,6 +147,7 @@ class Session:
         for panel in self.panels:
             panel.clear()
         self.display.draw_anatomy(self.path.on_gizmo)
+        self.tissue.on_anatomy(meta)
         if mesh is None:
             self.anatomy_note.content = (
                 f"<small><i>{html.escape(name)}</i> is {html.escape(str(meta.get('kind', 'analytic')))}: "
@@ -155,9 +162,18 @@ class Session:
         self.say(f"anatomy {name} loaded", "ok")
 
     # --------------------------------------------------------------------------------------- jobs
-    def engine_params(self, time_limit: float) -> dict:
-        """The fields every job of the tab carries: the anatomy and the engine settings."""
-        return {"anatomy": self.state.anatomy, "time_limit": time_limit}
+    def job_params(self, kind: str, time_limit: float) -> dict:
+        """The fields every job of the tab carries: the anatomy, the time limit, and the tissue and
+        swab of the Tissue tab (JSON names of the API, SI; ``null`` = the preset's or the anatomy's).
+
+        An API that does not declare the tissue fields (an older server, as GET /api/v1/kinds
+        says) is sent only those set away from their defaults, so that it runs the paper's law
+        as before or names the field it refuses."""
+        params = {"anatomy": self.state.anatomy, "time_limit": time_limit}
+        for name, value in self.tissue.params().items():
+            if self.limits.accepts(kind, name) or value not in (None, "paper"):
+                params[name] = value
+        return params
 
     def close(self) -> None:
         """The tab went away: stop its threads and cancel its running jobs."""

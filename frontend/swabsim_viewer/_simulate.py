@@ -4,6 +4,8 @@ the result summary, the energy and contact-force charts, and the playback (:mod:
 
 from __future__ import annotations
 
+import html
+
 import numpy as np
 
 from . import _geometry as geo
@@ -12,7 +14,6 @@ from ._panel import JobControls, Panel, guarded
 from ._playback import PlaybackPanel
 from ._plots import uplot_series
 from ._state import Simulation
-from ._validate import checked
 
 __all__ = ["SimulatePanel"]
 
@@ -22,10 +23,14 @@ class SimulatePanel(Panel):
 
     def build(self) -> None:
         gui = self.gui
+        lim, d = self.limits, self.limits.default
+        low, high = lim["force"].shown
         self.force = gui.add_slider(
-            "Force (N)", 0.001, 0.2, 0.001, 0.05, hint="insertion force, 0.001 to 0.2 N"
+            "Force (N)", low, high, 0.001, d("simulate.force"), hint=self.hint("force", "insertion force")
         )
-        self.time_limit = gui.add_number("Time limit (s)", 5.0, step=0.5, hint="0.1 to 60 s")
+        self.time_limit = gui.add_number(
+            "Time limit (s)", d("simulate.time_limit"), step=0.5, hint=self.hint("time_limit")
+        )
         self.job = JobControls(self, "simulate", "Run", color="green", cancel=True)
         self.summary = gui.add_html("")
         self.playback = PlaybackPanel(self.session)
@@ -39,7 +44,7 @@ class SimulatePanel(Panel):
 
     def good_force(self) -> float:
         """The force (N) of the slider, checked."""
-        return checked("force", "Force", self.force.value)
+        return self.check("force", "Force", self.force.value)
 
     def clear(self) -> None:
         self.playback.folder.visible = False
@@ -50,9 +55,9 @@ class SimulatePanel(Panel):
     def _on_run(self, _event) -> None:
         st = self.state
         force = self.good_force()
-        tl = checked("time_limit", "Time limit", self.time_limit.value)
+        tl = self.check("time_limit", "Time limit", self.time_limit.value)
         params = {
-            **self.session.engine_params(tl),
+            **self.session.job_params("simulate", tl),
             "start": list(st.start),
             "end": list(st.end),
             "force": force,
@@ -94,10 +99,15 @@ class SimulatePanel(Panel):
             self.energy_plot.data = (t, energy_uj)
             self.force_plot.data = (t, cforce)
         self.plots.visible = True
+        self.scene.remove("/swab/escaped")
         _, label = strain_legend(trace)
         self.playback.show(len(t), f"{label}; contact nodes red")
         reached = summary.get("reached")
-        self.say(f"simulation {job_id[:8]}: {'reached' if reached else 'did not reach'} the target", "ok")
+        if summary.get("escaped"):
+            reason = summary.get("escape_reason") or "a point of the swab left the airway"
+            self.say(f"simulation {job_id[:8]} ESCAPED: {reason}", "error")
+        else:
+            self.say(f"simulation {job_id[:8]}: {'reached' if reached else 'did not reach'} the target", "ok")
 
 
 def _simulation(job_id: str, summary: dict, trace: dict, path: dict | None) -> Simulation:
@@ -130,17 +140,35 @@ def _simulation(job_id: str, summary: dict, trace: dict, path: dict | None) -> S
 
 
 def _summary_html(s: dict) -> str:
+    """The result table of a simulation. ``max_compression_mm``, ``escaped`` and ``escape_reason``
+    are shown when the API returns them (an older server does not): an escaped run gets a red row
+    with its one-line reason first."""
     reached = s.get("reached")
     nan = float("nan")
-    return (
-        "<table class='swabsim-summary' style='font-size:0.85em'>"
+    rows = []
+    if s.get("escaped"):
+        reason = html.escape(str(s.get("escape_reason") or "a point of the swab left the airway"))
+        rows.append(
+            "<tr class='swabsim-escaped' style='color:#c01818'><td><b>&#9888; escaped</b></td>"
+            f"<td><b>{reason}</b></td></tr>"
+        )
+    rows.append(
         f"<tr><td>reached</td><td><b style='color:{'#17803a' if reached else '#c01818'}'>"
         f"{'yes' if reached else 'no'}</b>"
         + (f" at {s['time_to_reach_s']:.2f} s" if s.get("time_to_reach_s") is not None else "")
         + "</td></tr>"
-        f"<tr><td>mean strain energy</td><td>{s.get('mean_strain_energy_J', nan) * 1e6:.3f} uJ</td></tr>"
-        f"<tr><td>objective</td><td>{s.get('objective', nan):.4g}</td></tr>"
-        f"<tr><td>max contact force</td><td>{s.get('max_contact_force_N', nan):.4f} N</td></tr>"
-        f"<tr><td>force</td><td>{s.get('force_N', nan):g} N, {s.get('steps', 0)} steps</td></tr>"
-        "</table>"
     )
+    rows += [
+        f"<tr><td>mean strain energy</td><td>{s.get('mean_strain_energy_J', nan) * 1e6:.3f} uJ</td></tr>",
+        f"<tr><td>objective</td><td>{s.get('objective', nan):.4g}</td></tr>",
+        f"<tr><td>max contact force</td><td>{s.get('max_contact_force_N', nan):.4f} N</td></tr>",
+    ]
+    if s.get("max_compression_mm") is not None:
+        rows.append(f"<tr><td>max compression</td><td>{s['max_compression_mm']:.3f} mm</td></tr>")
+    if "escaped" in s:
+        rows.append(f"<tr><td>escaped</td><td>{'yes' if s['escaped'] else 'no'}</td></tr>")
+    if s.get("tissue"):
+        rows.append(f"<tr><td>tissue</td><td>{html.escape(str(s['tissue']))}</td></tr>")
+    rows.append(f"<tr><td>force</td><td>{s.get('force_N', nan):g} N, {s.get('steps', 0)} steps</td></tr>")
+    escaped = " data-escaped='true'" if s.get("escaped") else ""
+    return f"<table class='swabsim-summary'{escaped} style='font-size:0.85em'>" + "".join(rows) + "</table>"

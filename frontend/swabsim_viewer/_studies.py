@@ -16,39 +16,63 @@ from PIL import Image
 from . import _geometry as geo
 from ._panel import JobControls, Panel, guarded
 from ._plots import contour_figure, plotly_available, sweep_force_box_figure, sweep_success_figure
-from ._validate import checked, parse_list
+from ._validate import parse_list
 
 __all__ = ["StudiesPanel"]
 
 
 class StudiesPanel(Panel):
     def build(self) -> None:
-        gui = self.gui
+        gui, d = self.gui, self.limits.default
         self.pert_folder = gui.add_folder("Perturbation contours")
         with self.pert_folder:
-            self.pert_grid = gui.add_number("Grid (per axis)", 5, step=1)
-            self.pert_deg = gui.add_number("Rotation span (deg)", 3.0, step=0.5)
-            self.pert_mm = gui.add_number("Translation span (mm)", 3.0, step=0.5)
+            self.pert_grid = gui.add_number(
+                "Grid (per axis)", d("perturb.grid"), step=1, hint=self.hint("grid")
+            )
+            self.pert_deg = gui.add_number(
+                "Rotation span (deg)", d("perturb.span_deg"), step=0.5, hint=self.hint("span_deg")
+            )
+            self.pert_mm = gui.add_number(
+                "Translation span (mm)", d("perturb.span_mm"), step=0.5, hint=self.hint("span_mm")
+            )
             self.pert_job = JobControls(self, "perturb", "Run perturbation around the path")
             self.pert_panels: list[Any] = []
         self.sweep_folder = gui.add_folder("Force sweep")
         with self.sweep_folder:
-            self.sweep_samples = gui.add_number("Samples", 40, step=1)
-            self.sweep_bins = gui.add_number("Bins", 5, step=1)
+            self.sweep_samples = gui.add_number(
+                "Samples", d("sweep.samples"), step=1, hint=self.hint("samples")
+            )
+            self.sweep_bins = gui.add_number("Bins", d("sweep.bins"), step=1, hint=self.hint("bins"))
+            self.force_min = gui.add_number(
+                "Lowest force (N)", d("sweep.force_min"), step=0.001, hint=self.hint("force_min")
+            )
+            self.force_max = gui.add_number(
+                "Highest force (N)", d("sweep.force_max"), step=0.01, hint=self.hint("force_max")
+            )
             self.sweep_job = JobControls(self, "sweep", "Run sweep")
             self.sweep_panels: list[Any] = []
         with gui.add_folder("Spans"):
-            self.spans_samples = gui.add_number("Samples", 40, step=1)
-            self.spans_thresholds = gui.add_text("Force bounds (N)", "0.015, 0.025, 0.05")
+            self.spans_samples = gui.add_number(
+                "Samples", d("spans.samples"), step=1, hint=self.hint("samples")
+            )
+            self.spans_thresholds = gui.add_text(
+                "Force bounds (N)",
+                ", ".join(f"{f:g}" for f in d("spans.thresholds")),
+                hint=self.hint("force"),
+            )
             self.spans_job = JobControls(self, "spans", "Run spans")
             self.show_spans = gui.add_checkbox("Show hulls", True)
-        self.study_time = gui.add_number("Time limit per insertion (s)", 2.0, step=0.5)
+        self.study_time = gui.add_number(
+            "Time limit per insertion (s)", d("study.time_limit"), step=0.5, hint=self.hint("time_limit")
+        )
         for handle, name, label in (
             (self.pert_grid, "grid", "Grid"),
             (self.pert_deg, "span_deg", "Rotation span"),
             (self.pert_mm, "span_mm", "Translation span"),
             (self.sweep_samples, "samples", "Samples"),
             (self.sweep_bins, "bins", "Bins"),
+            (self.force_min, "force_min", "Lowest force"),
+            (self.force_max, "force_max", "Highest force"),
             (self.spans_samples, "samples", "Samples"),
             (self.study_time, "time_limit", "Time limit per insertion"),
         ):
@@ -63,9 +87,9 @@ class StudiesPanel(Panel):
             h.remove()
         self.pert_panels, self.sweep_panels = [], []
 
-    def _engine(self) -> dict:
-        return self.session.engine_params(
-            checked("time_limit", "Time limit per insertion", self.study_time.value)
+    def _engine(self, kind: str) -> dict:
+        return self.session.job_params(
+            kind, self.check("time_limit", "Time limit per insertion", self.study_time.value)
         )
 
     def _record(self, kind: str, job_id: str, job: dict) -> dict:
@@ -86,11 +110,11 @@ class StudiesPanel(Panel):
     def _on_perturb(self, _event) -> None:
         st = self.state
         params = {
-            **self._engine(),
+            **self._engine("perturb"),
             "force": self.session.simulate.good_force(),
-            "grid": checked("grid", "Grid", self.pert_grid.value),
-            "span_deg": checked("span_deg", "Rotation span", self.pert_deg.value),
-            "span_mm": checked("span_mm", "Translation span", self.pert_mm.value),
+            "grid": self.check("grid", "Grid", self.pert_grid.value),
+            "span_deg": self.check("span_deg", "Rotation span", self.pert_deg.value),
+            "span_mm": self.check("span_mm", "Translation span", self.pert_mm.value),
             "center": {"start": list(st.start), "end": list(st.end)},
         }
         self.pert_job.run(params, done=self._show_perturb)
@@ -121,11 +145,11 @@ class StudiesPanel(Panel):
     @guarded
     def _on_sweep(self, _event) -> None:
         params = {
-            **self._engine(),
-            "samples": checked("samples", "Samples", self.sweep_samples.value),
-            "bins": checked("bins", "Bins", self.sweep_bins.value),
-            "force_min": 0.001,
-            "force_max": 0.2,
+            **self._engine("sweep"),
+            "samples": self.check("samples", "Samples", self.sweep_samples.value),
+            "bins": self.check("bins", "Bins", self.sweep_bins.value),
+            "force_min": self.check("force_min", "Lowest force", self.force_min.value),
+            "force_max": self.check("force_max", "Highest force", self.force_max.value),
         }
         self.sweep_job.run(params, done=self._show_sweep)
 
@@ -156,10 +180,11 @@ class StudiesPanel(Panel):
     # -------------------------------------------------------------------------------- spans
     @guarded
     def _on_spans(self, _event) -> None:
-        thresholds = parse_list("Force bounds", self.spans_thresholds.value, 0.001, 1.0, "N")
+        low, high = self.limits["force"].shown
+        thresholds = parse_list("Force bounds", self.spans_thresholds.value, low, high, "N")
         params = {
-            **self._engine(),
-            "samples": checked("samples", "Samples", self.spans_samples.value),
+            **self._engine("spans"),
+            "samples": self.check("samples", "Samples", self.spans_samples.value),
             "thresholds": thresholds,
         }
         opt = self.state.opt

@@ -10,50 +10,35 @@ from __future__ import annotations
 import math
 import re
 
-__all__ = ["LIMITS", "InputError", "check_int", "check_number", "checked", "parse_list", "parse_vec3_mm"]
+from ._limits import Limit, Limits
+
+__all__ = ["InputError", "check_int", "check_limit", "check_number", "checked", "parse_list", "parse_vec3_mm"]
 
 
 class InputError(ValueError):
     """A refused input; ``str(exc)`` is the message shown to the user."""
 
 
-LIMITS = {
-    # name: (low, high, unit shown, scale from SI to the shown unit)
-    "force": (0.001, 0.2, "N"),
-    "time_limit": (0.1, 60.0, "s"),
-    "pitch": (-89.0, 89.0, "deg"),
-    "yaw": (-89.0, 89.0, "deg"),
-    "offset": (0.0, 50.0, "mm"),
-    "max_evaluations": (10, 5000, ""),
-    "starts": (1, 64, ""),
-    "grid": (2, 200, ""),
-    "span_deg": (0.1, 30.0, "deg"),
-    "span_mm": (0.1, 20.0, "mm"),
-    "samples": (1, 100_000, ""),
-    "bins": (1, 100, ""),
-    "opacity": (0.0, 1.0, ""),
-    "clip": (-200.0, 200.0, "mm"),
-}
-
-
 def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-def check_number(label: str, value, low: float, high: float, unit: str = "") -> float:
-    """``value`` as a float in [low, high]; NaN, infinity, non-numbers and out-of-range values are
-    refused with a message such as ``Force: 5 N is out of range (0.001 to 0.2 N)``."""
+def check_number(label: str, value, low: float, high: float, unit: str = "", open_low: bool = False) -> float:
+    """``value`` as a float in [low, high] (``open_low``: in (low, high]); NaN, infinity, non-numbers
+    and out-of-range values are refused with a message such as
+    ``Force: 5 N is out of range (0.001 to 1 N)``."""
     u = f" {unit}" if unit else ""
+    span = f"{'above ' if open_low else ''}{_fmt(low)} to {_fmt(high)}{u}"
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise InputError(f"{label}: {value!r} is not a number") from None
     if math.isnan(x):
-        raise InputError(f"{label}: NaN is not a number (allowed {_fmt(low)} to {_fmt(high)}{u})")
+        raise InputError(f"{label}: NaN is not a number (allowed {span})")
     if math.isinf(x):
-        raise InputError(f"{label}: infinity is out of range ({_fmt(low)} to {_fmt(high)}{u})")
-    if not low <= x <= high:
-        raise InputError(f"{label}: {_fmt(x)}{u} is out of range ({_fmt(low)} to {_fmt(high)}{u})")
+        raise InputError(f"{label}: infinity is out of range ({span})")
+    if not (low < x if open_low else low <= x) or not x <= high:
+        raise InputError(f"{label}: {_fmt(x)}{u} is out of range ({span})")
     return x
 
 
@@ -64,12 +49,18 @@ def check_int(label: str, value, low: int, high: int) -> int:
     return int(x)
 
 
-def checked(name: str, label: str, value):
-    """:func:`check_number` (or :func:`check_int`) against the range ``LIMITS[name]``."""
-    low, high, unit = LIMITS[name]
-    if isinstance(low, int) and isinstance(high, int):
-        return check_int(label, value, low, high)
-    return check_number(label, value, low, high, unit)
+def check_limit(label: str, value, limit: Limit):
+    """``value`` (in the unit shown) checked against ``limit`` (whose bounds are SI)."""
+    if limit.integer:
+        return check_int(label, value, int(limit.low), int(limit.high))
+    low, high = limit.shown
+    return check_number(label, value, low, high, limit.unit, limit.open_low)
+
+
+def checked(name: str, label: str, value, limits: Limits | None = None):
+    """:func:`check_limit` against ``limits[name]`` (the API's limits when given; the fallback table
+    of :mod:`._limits` otherwise)."""
+    return check_limit(label, value, (limits or Limits.fallback())[name])
 
 
 _SPLIT = re.compile(r"[,\s;]+")

@@ -17,6 +17,7 @@ import numpy as np
 from swabsim.client import Client
 
 from ._geometry import decimate
+from ._limits import Limits
 from ._session import Session
 
 __all__ = ["ViewerApp", "main"]
@@ -75,6 +76,16 @@ class ViewerApp:
         with self._cache_lock:
             self._cache[key] = value
         return value
+
+    def limits(self) -> Limits:
+        """The inputs' limits and defaults from ``GET /api/v1/kinds`` (fetched once; the fallback
+        table of :mod:`._limits` for an API without that route)."""
+
+        def fetch():
+            with self.make_client() as c:
+                return Limits.from_api(c)
+
+        return self._cached(("kinds",), fetch)
 
     def anatomies(self) -> list[dict]:
         with self.make_client() as c:

@@ -162,10 +162,14 @@ class Tab:
         order, as :meth:`field` counts them)."""
         import viser
 
+        def handles(panel):
+            for v in vars(panel).values():
+                yield from v.values() if isinstance(v, dict) else (v,)
+
         found = {
             id(h): h
             for panel in self.session.panels
-            for h in vars(panel).values()
+            for h in handles(panel)
             if isinstance(h, viser.GuiInputHandle) and h.label == label
         }
         handles = sorted(found.values(), key=lambda h: h.order)

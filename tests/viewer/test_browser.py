@@ -217,10 +217,14 @@ def test_bad_inputs_are_refused_and_other_tabs_keep_working(open_tab):
     a.enter("S (mm)", "30, 0, 0", accepted=False)
     a.page.get_by_text("must lie on the nostril ellipse").first.wait_for(timeout=30_000)
     a.tab("Simulate")
+    default_tl = a.session.limits.default("simulate.time_limit")  # the API's default (7 s)
     a.enter("Time limit (s)", "600", accepted=False)
-    a.page.get_by_text("Time limit: 600 s is out of range (0.1 to 60 s)").first.wait_for(timeout=30_000)
+    a.page.get_by_text("Time limit: 600 s is out of range (").first.wait_for(timeout=30_000)
     wait_until(
-        lambda: a.session.simulate.time_limit.value == 5.0 and _input_value(a, "Time limit (s)") == 5.0,
+        lambda: (
+            a.session.simulate.time_limit.value == default_tl
+            and _input_value(a, "Time limit (s)") == default_tl
+        ),
         30,
         what="the time limit restored",
     )
@@ -296,3 +300,81 @@ def test_studies_and_exports(open_tab, tmp_path):
         30,
         what="the figures",
     )
+
+
+def test_tissue_controls_go_into_every_job_and_an_escape_is_drawn(open_tab, api_url):
+    from swabsim.client import Client
+
+    tab = open_tab()
+    s = tab.session
+    # the force goes to 1 N now (it stopped at 0.2 N)
+    assert s.simulate.force.max == pytest.approx(1.0) and s.simulate.force.min == pytest.approx(0.001)
+    # the inputs start at the API's defaults (GET /api/v1/kinds): the engine's 7 s, the 1 mm swab
+    if s.limits.source == "api":
+        assert s.simulate.time_limit.value == s.limits.default("simulate.time_limit") == 7.0
+        assert s.tissue.inputs["swab_radius"].value == "1" and s.tissue.inputs["friction"].value == ""
+    # the shipped phantom offers the paper's law first
+    tab.tab("Tissue")
+    assert s.tissue.tissue.options[0] == "paper" and s.tissue.tissue.value == "paper"
+    tab.enter("Mucosa modulus (kPa)", "-5", accepted=False)
+    tab.page.get_by_text("Mucosa modulus: -5 kPa is out of range (above 0").first.wait_for(timeout=30_000)
+    wait_until(lambda: s.tissue.inputs["mucosa_modulus"].value == "", 30, what="the modulus restored")
+    tab.enter("Friction", "0.3")
+    tab.enter("Swab radius (mm)", "0.9")
+    tab.shot("09_tissue")
+    sent = s.job_params("simulate", 1.0)
+    assert sent["friction"] == pytest.approx(0.3) and sent["swab_radius"] == pytest.approx(0.9e-3)
+    if s.limits.accepts("simulate", "tissue"):  # an API that takes the tissue fields gets all of them
+        assert sent["tissue"] == "paper" and sent["mucosa_modulus"] is None
+        assert set(s.job_params("sweep", 1.0)) >= {"tissue", "friction", "swab_radius", "swab_modulus"}
+    else:  # an older one: only what was set, so that it names the field it refuses
+        assert "tissue" not in sent and "mucosa_modulus" not in sent
+    tab.tab("Simulate")
+    tab.enter("Time limit (s)", "0.3")
+    tab.button("Run").click()
+    runner = wait_until(lambda: s.jobs.get("simulate"), 30, what="the simulate job")
+    assert runner.params["friction"] == pytest.approx(0.3) and runner.params["swab_radius"] == pytest.approx(
+        9e-4
+    )
+    if s.limits.accepts("simulate", "friction"):
+        wait_until(lambda: s.state.sim is not None, 120, what="the simulation with the tissue fields")
+        assert s.api.get(runner.job_id)["params"]["friction"] == pytest.approx(0.3)
+    else:
+        tab.page.get_by_text("simulate refused").first.wait_for(timeout=60_000)
+        assert any("friction" in m for level, m in s.state.messages if level == "error")
+    # an escaped run (the result of a real short simulation, with the escape keys recorded on top
+    # where this API does not return them yet): marked in the results and drawn red, labelled
+    with Client(api_url, timeout=120) as c:
+        job = c.submit(
+            "simulate",
+            anatomy="phantom",
+            start=list(s.state.start),
+            end=list(s.state.end),
+            force=0.05,
+            time_limit=0.3,
+        )
+        assert c.wait(job, poll=1.0)["state"] == "succeeded"
+        live = c.result(job)
+    escape = {
+        "escaped": True,
+        "max_compression_mm": 2.4,
+        "escape_reason": "node 31 went through the support 62 mm in (0.8 mm past the wall)",
+    }
+    recorded = {**live, **escape}
+    real_result = s.api.result
+    s.api.result = lambda job_id: recorded if job_id == job else real_result(job_id)
+    try:
+        s.simulate.show(job)
+    finally:
+        s.api.result = real_result
+    tab.page.locator(".swabsim-summary[data-escaped='true']").wait_for(timeout=30_000)
+    assert "went through the support" in tab.page.locator(".swabsim-escaped").inner_text()
+    assert "/swab/escaped" in s.scene
+    assert np.all(s.scene["/swab/shaft"].colors == np.array([220, 0, 0], np.uint8))
+    assert any("ESCAPED" in m for _, m in s.state.messages)
+    tab.page.wait_for_timeout(800)
+    assert_scene_drawn(tab.shot("10_escaped"))
+    # a run that did not escape clears the mark
+    s.simulate.show(job)
+    assert ("/swab/escaped" in s.scene) == bool(live.get("escaped"))
+    assert ("data-escaped" in s.simulate.summary.content) == bool(live.get("escaped"))

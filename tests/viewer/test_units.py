@@ -17,9 +17,9 @@ from swabsim_viewer._validate import InputError, checked, parse_list, parse_vec3
 @pytest.mark.parametrize(
     "name, label, value, message",
     [
-        ("force", "Force", 5.0, "Force: 5 N is out of range (0.001 to 0.2 N)"),
-        ("force", "Force", float("nan"), "Force: NaN is not a number (allowed 0.001 to 0.2 N)"),
-        ("force", "Force", math.inf, "Force: infinity is out of range (0.001 to 0.2 N)"),
+        ("force", "Force", 5.0, "Force: 5 N is out of range (0.001 to 1 N)"),
+        ("force", "Force", float("nan"), "Force: NaN is not a number (allowed 0.001 to 1 N)"),
+        ("force", "Force", math.inf, "Force: infinity is out of range (0.001 to 1 N)"),
         ("pitch", "Pitch", -90.0, "Pitch: -90 deg is out of range (-89 to 89 deg)"),
         ("max_evaluations", "Max evaluations", 5.5, "Max evaluations: 5.5 is out of range (10 to 5000)"),
         ("starts", "Starts", 2.5, "Starts: 2.5 is not a whole number"),
@@ -155,3 +155,102 @@ def test_decimate_keeps_the_shape_with_fewer_faces():
     assert np.all(np.abs(r - 0.01) < 0.0006)  # vertices stay on the sphere (cluster means)
     same_v, same_f = geo.decimate(m.vertices, m.faces, max_faces=10**6)
     assert same_f.shape == m.faces.shape
+
+
+# the shape of GET /api/v1/kinds (recorded from the params helper's route; two kinds, abridged)
+KINDS_DOC = {
+    "kinds": [
+        {
+            "name": "simulate",
+            "defaults": {"time_limit": 7.0, "tissue": "paper", "friction": None, "swab_radius": 0.001},
+            "limits": {
+                "force": {"unit": "N", "ge": 0.001, "le": 1.0},
+                "time_limit": {"unit": "s", "gt": 0.0, "le": 60.0},
+                "friction": {"ge": 0.0, "le": 10.0},
+                "swab_radius": {"unit": "m", "gt": 0.0, "le": 0.005},
+                "tissue": {"choices": ["paper", "mucosa"]},
+            },
+            "params_schema": {
+                "properties": {
+                    "force": {"type": "number"},
+                    "time_limit": {"type": "number"},
+                    "tissue": {"enum": ["paper", "mucosa"]},
+                    "friction": {"anyOf": [{"type": "number", "minimum": 0.0}, {"type": "null"}]},
+                    "swab_radius": {"type": "number"},
+                }
+            },
+        },
+        {
+            "name": "optimize",
+            "defaults": {"force": 0.08, "time_limit": 6.5, "max_evaluations": 300},
+            "limits": {"max_evaluations": {"ge": 10, "le": 4000}},
+            "params_schema": {"properties": {"max_evaluations": {"type": "integer"}}},
+        },
+    ]
+}
+
+
+def test_limits_and_defaults_come_from_the_kinds_document():
+    from swabsim_viewer._limits import QUICK_LOOK, Limits
+
+    lim = Limits.from_kinds(KINDS_DOC)
+    assert lim.source == "api"
+    assert (lim["force"].low, lim["force"].high, lim["force"].open_low) == (0.001, 1.0, False)
+    assert (lim["time_limit"].low, lim["time_limit"].high, lim["time_limit"].open_low) == (0.0, 60.0, True)
+    assert lim["max_evaluations"].high == 4000 and lim["max_evaluations"].integer
+    # SI from the API, shown in mm
+    assert lim["swab_radius"].shown == (0.0, 5.0) and lim["swab_radius"].unit == "mm"
+    assert lim.default("simulate.time_limit") == 7.0 and lim.default("optimize.time_limit") == 6.5
+    assert lim.default("simulate.force") == 0.08 and lim.default("swab_radius") == 0.001
+    # the quick-look study sizes are the viewer's, not the CLI's 300 evaluations
+    assert lim.default("optimize.max_evaluations") == QUICK_LOOK["optimize.max_evaluations"]
+    assert lim.accepts("simulate", "friction") is True and lim.accepts("optimize", "friction") is False
+    assert lim.accepts("sweep", "friction") is None  # a kind the document does not list
+    with pytest.raises(InputError, match=r"Time limit: 0 s is out of range \(above 0 to 60 s\)"):
+        checked("time_limit", "Time limit", 0, lim)
+    with pytest.raises(InputError, match=r"Swab radius: 6 mm is out of range \(above 0 to 5 mm\)"):
+        checked("swab_radius", "Swab radius", "6", lim)
+
+
+def test_an_api_without_kinds_gets_the_fallback_limits():
+    import httpx
+
+    from swabsim.client import Client
+    from swabsim_viewer._limits import FALLBACK, Limits
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        return httpx.Response(404, json={"detail": "Not Found"})
+
+    with Client("http://older", transport=httpx.MockTransport(answer)) as c:
+        lim = Limits.from_api(c)
+    assert lim.source == "fallback" and lim["force"] == FALLBACK["force"]
+    assert lim.accepts("simulate", "tissue") is None
+
+
+def test_mucosa_is_offered_first_on_imported_anatomies():
+    from swabsim_viewer._tissue import tissue_choices
+
+    assert tissue_choices({"kind": "phantom"}) == ("paper", "mucosa")
+    assert tissue_choices({"kind": "analytic"}) == ("paper", "mucosa")
+    assert tissue_choices({"kind": "imported"}) == ("mucosa", "paper")
+    assert tissue_choices({}) == ("mucosa", "paper")  # unknown: not a shipped one
+
+
+def test_summary_shows_escape_and_compression_and_tolerates_older_servers():
+    from swabsim_viewer._simulate import _summary_html
+
+    old = {"reached": True, "time_to_reach_s": 1.2, "mean_strain_energy_J": 1e-6, "objective": 2.0}
+    text = _summary_html(old)  # an older server: none of the new keys, no crash, no empty rows
+    assert "escaped" not in text and "compression" not in text and "reached" in text
+    new = {
+        **old,
+        "reached": False,
+        "max_compression_mm": 0.412,
+        "escaped": True,
+        "escape_reason": "node 31 went through the support at 62 mm (0.8 mm past the wall)",
+    }
+    text = _summary_html(new)
+    assert "data-escaped='true'" in text and "swabsim-escaped" in text
+    assert "node 31 went through the support at 62 mm" in text and "0.412 mm" in text
+    assert text.index("escaped") < text.index("reached")  # the escape is the first row
+    assert "data-escaped" not in _summary_html({**new, "escaped": False, "escape_reason": None})

@@ -186,6 +186,11 @@ class Client:
         """The playback trace of a simulation (t, nodes, contact, forces, energy, ...)."""
         return self._get(f"/jobs/{job_id}/result/trace").json()
 
+    # --- job kinds ---
+    def kinds(self) -> dict:
+        """``GET /kinds``: every job kind with its parameter schema, defaults and limits."""
+        return self._get("/kinds").json()
+
     # --- anatomies and paths ---
     def anatomies(self) -> list[dict]:
         return self._get("/anatomies").json()
