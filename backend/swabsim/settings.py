@@ -40,6 +40,20 @@ class Settings(BaseSettings):
     api_token: str | None = Field(
         default=None, description="Bearer token required by every mutating endpoint when set."
     )
+    api_tokens: str = Field(
+        default="",
+        description=(
+            "Named bearer tokens, 'name:token,name:token': each client's jobs, quota and share are its own."
+        ),
+    )
+    max_job_cost: int = Field(
+        default=200_000_000,
+        description="Largest job the API accepts, in insertion-steps (insertions x ceil(time_limit/dt)).",
+    )
+    max_queued_per_token: int = Field(
+        default=200, description="Unfinished (queued or running) jobs one token may have; then 429."
+    )
+    max_queued: int = Field(default=1000, description="Unfinished jobs on the whole service; then 429.")
     api_url: str = Field(
         default="http://127.0.0.1:8000", description="Where the CLI client and viewer find the API."
     )

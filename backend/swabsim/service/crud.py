@@ -13,13 +13,15 @@ import time
 import uuid
 from typing import Any
 
-from sqlalchemy import Engine, case, func, insert, select, update
+from sqlalchemy import JSON, Engine, String, and_, case, func, insert, literal, select, update
 
 from .models import ACTIVE_STATES, MAX_MESSAGES, TERMINAL_STATES, JobState, jobs
 
 __all__ = [
     "new_job_id",
     "create_job",
+    "create_job_bounded",
+    "count_unfinished",
     "get_job",
     "list_jobs",
     "claim_job",
@@ -77,9 +79,9 @@ def _cancel_if_requested(conn, job_id: str, now: float) -> bool:
     return _update_if(conn, job_id, _active(cancel_requested=True), _ended(JobState.cancelled.value, now))
 
 
-def create_job(engine: Engine, kind: str, params: dict, job_id: str | None = None) -> dict:
+def _new_values(kind: str, params: dict, job_id: str | None, owner: str | None, cost: dict | None) -> dict:
     now = time.time()
-    values = dict(
+    return dict(
         id=job_id or new_job_id(),
         kind=kind,
         state=JobState.queued.value,
@@ -92,9 +94,12 @@ def create_job(engine: Engine, kind: str, params: dict, job_id: str | None = Non
         attempts=0,
         cancel_requested=False,
         revision=1,
+        owner=owner,
+        cost=cost,
     )
-    with engine.begin() as conn:
-        conn.execute(insert(jobs).values(**values))
+
+
+def _full_row(values: dict) -> dict:
     return values | {
         "error": None,
         "started_at": None,
@@ -107,16 +112,87 @@ def create_job(engine: Engine, kind: str, params: dict, job_id: str | None = Non
     }
 
 
+def create_job(
+    engine: Engine,
+    kind: str,
+    params: dict,
+    job_id: str | None = None,
+    *,
+    owner: str | None = None,
+    cost: dict | None = None,
+) -> dict:
+    values = _new_values(kind, params, job_id, owner, cost)
+    with engine.begin() as conn:
+        conn.execute(insert(jobs).values(**values))
+    return _full_row(values)
+
+
+def _unfinished(owner: str | None = None, by_owner: bool = False):
+    cond = [jobs.c.state.in_(ACTIVE_STATES)]
+    if by_owner:
+        cond.append(jobs.c.owner.is_(None) if owner is None else jobs.c.owner == owner)
+    return select(func.count()).select_from(jobs).where(*cond).scalar_subquery()
+
+
+def count_unfinished(engine: Engine, owner: str | None = None, by_owner: bool = False) -> int:
+    """Queued and running jobs (of ``owner`` when ``by_owner``)."""
+    with engine.connect() as conn:
+        return int(conn.execute(select(_unfinished(owner, by_owner))).scalar_one())
+
+
+def create_job_bounded(
+    engine: Engine,
+    kind: str,
+    params: dict,
+    *,
+    owner: str | None,
+    cost: dict | None,
+    max_per_owner: int,
+    max_total: int,
+) -> tuple[dict | None, tuple[str, int] | None]:
+    """Insert a queued job only while ``owner`` has fewer than ``max_per_owner`` and the store fewer
+    than ``max_total`` unfinished (queued or running) jobs: one ``INSERT ... SELECT ... WHERE``, so
+    the count and the insert are one statement (a limit <= 0 is no limit). Returns (row, None), or
+    (None, (scope, count)) with scope ``owner`` or ``total`` when refused (nothing written)."""
+    values = _new_values(kind, params, None, owner, cost)
+    cols = list(values)
+    types = {"params": JSON, "messages": JSON, "cost": JSON, "owner": String}
+    sel = select(*[literal(values[c], types.get(c)).label(c) for c in cols])
+    cond = []
+    if max_per_owner > 0:
+        cond.append(_unfinished(owner, True) < max_per_owner)
+    if max_total > 0:
+        cond.append(_unfinished() < max_total)
+    if cond:
+        sel = sel.where(and_(*cond))
+    with engine.begin() as conn:
+        n = conn.execute(insert(jobs).from_select(cols, sel)).rowcount
+        if n == 1:
+            return _full_row(values), None
+        mine = int(conn.execute(select(_unfinished(owner, True))).scalar_one())
+        if max_per_owner > 0 and mine >= max_per_owner:
+            return None, ("owner", mine)
+        return None, ("total", int(conn.execute(select(_unfinished())).scalar_one()))
+
+
 def get_job(engine: Engine, job_id: str) -> dict | None:
     with engine.connect() as conn:
         return _row(conn.execute(select(jobs).where(jobs.c.id == job_id)).first())
 
 
 def list_jobs(
-    engine: Engine, *, state: str | None = None, kind: str | None = None, limit: int = 50, offset: int = 0
+    engine: Engine,
+    *,
+    state: str | None = None,
+    kind: str | None = None,
+    limit: int = 50,
+    offset: int = 0,
+    owner: str | None = None,
 ) -> tuple[list[dict], int]:
-    """Newest first."""
+    """Newest first; ``owner``: only that token's jobs."""
     cond = []
+    if owner is not None:
+        cond.append(jobs.c.owner == owner)
     if state:
         cond.append(jobs.c.state == state)
     if kind:
@@ -230,6 +306,9 @@ def request_cancel(engine: Engine, job_id: str) -> dict | None:
     worker notices (within a second). Terminal jobs are left as they are. None if unknown."""
     now = time.time()
     queued = jobs.c.state == JobState.queued.value
+    row = get_job(engine, job_id)  # a read first: an unknown or finished job takes no write lock
+    if row is None or row["state"] in TERMINAL_STATES or row["cancel_requested"]:
+        return row
     with engine.begin() as conn:
         _update_if(
             conn,
@@ -261,10 +340,19 @@ def cancel_if_active(engine: Engine, job_id: str) -> bool:
 
 
 def active_jobs(engine: Engine) -> list[dict]:
-    """Queued and running jobs, oldest first (id, state, kind, cancel_requested, heartbeat_at)."""
+    """Queued and running jobs, oldest first (id, state, kind, owner, created_at, cancel_requested,
+    heartbeat_at)."""
     with engine.connect() as conn:
         rows = conn.execute(
-            select(jobs.c.id, jobs.c.state, jobs.c.kind, jobs.c.cancel_requested, jobs.c.heartbeat_at)
+            select(
+                jobs.c.id,
+                jobs.c.state,
+                jobs.c.kind,
+                jobs.c.owner,
+                jobs.c.created_at,
+                jobs.c.cancel_requested,
+                jobs.c.heartbeat_at,
+            )
             .where(jobs.c.state.in_(ACTIVE_STATES))
             .order_by(jobs.c.created_at)
         ).all()

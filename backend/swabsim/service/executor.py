@@ -7,6 +7,14 @@ an API restart, or a lost scheduler connection); the worker's claim supersedes a
 worker that dies mid-job makes the scheduler run the task again elsewhere (``distributed.scheduler.
 allowed-failures`` times); when it gives up (``KilledWorker``) the job is marked failed with that
 reason. Cancel cancels the future and raises the job's cancel flag, which the worker polls.
+
+Fair shares: a submit only wakes the dispatcher thread; the dispatcher (not the request) talks to
+Dask. Interactive kinds (:data:`~swabsim.service.admission.INTERACTIVE_KINDS`) are sent at once, with
+a Dask priority above every study's tasks (and lower for a token that already has many in flight, so
+tokens interleave). Studies are admitted to the pool one per free *study slot* (as many slots as
+workers), the slot going to the token with the fewest studies in flight (then the oldest job). A
+queued study therefore waits in the store, not on the pool: "running" means a worker is executing
+it, and a simulate queued behind a hundred optimisations starts at once.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import time
 import uuid
 
 from . import crud
+from .admission import is_interactive
 from .core.config import ServiceConfig
 from .core.logging import job_context
 from .db import get_engine
@@ -30,6 +39,8 @@ log = logging.getLogger(__name__)
 RECONCILE_S = 5.0
 STALE_CANCEL_S = 10.0  # a cancel-requested running job whose heartbeat is this old is marked cancelled
 TASK_RETRIES = 2  # re-runs of a task that raised (infrastructure errors: job errors are caught)
+INTERACTIVE_PRIORITY = 100  # Dask priority of an interactive job (a study's tasks have 0)
+STUDY_PRIORITY = 10  # a study's own task, so that a free slot starts it before other studies' parts
 
 
 class Executor:
@@ -47,6 +58,9 @@ class Executor:
         self.cluster = None
         self._own_cluster = False
         self._futures: dict[str, object] = {}
+        self._inflight: dict[str, tuple[str, str | None]] = {}  # job id -> (kind, owner)
+        self._wake = threading.Event()
+        self.dispatches = 0
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -83,7 +97,7 @@ class Executor:
             try:
                 if self.client is None:
                     self._connect()
-                self.reconcile()
+                self.dispatch()
             except Exception as exc:  # scheduler or store not reachable yet: retry
                 if self._stop.is_set():
                     break
@@ -91,11 +105,13 @@ class Executor:
                 log.warning("executor: %s (retrying)", self.last_error)
                 if self.client is not None and self.client.status not in ("running", "connecting"):
                     self._drop_client()
-            self._stop.wait(RECONCILE_S)
+            self._wake.wait(RECONCILE_S)
+            self._wake.clear()
 
     def _drop_client(self) -> None:
         with self._lock:
             self._futures.clear()
+            self._inflight.clear()
         try:
             self.client.close(timeout=2)
         except Exception:
@@ -104,6 +120,7 @@ class Executor:
 
     def close(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:  # a daemon: do not wait long for a connect that hangs
             self._thread.join(timeout=10 if self.client is not None else 1)
         if self.client is not None:
@@ -128,8 +145,17 @@ class Executor:
 
     # --- jobs ---
     def submit(self, job_id: str) -> bool:
-        """Send a job to the pool. False if there is no scheduler connection (the reconcile loop
-        submits it once there is)."""
+        """A job was stored as queued: wake the dispatcher, which sends it to the pool when its turn
+        comes (at once for an interactive kind). Never blocks on Dask. False if there is no
+        scheduler connection yet (the job is sent once there is)."""
+        self._wake.set()
+        return self.client is not None
+
+    def study_slots(self) -> int:
+        """Studies admitted to the pool at once: one per worker (at least one)."""
+        return max(1, self.n_workers() or self._n_workers or 1)
+
+    def _send(self, job_id: str, kind: str, owner: str | None, priority: int) -> bool:
         client = self.client
         if client is None:
             return False
@@ -145,17 +171,22 @@ class Executor:
                     key=f"swabsim-job-{job_id}-{uuid.uuid4().hex[:8]}",
                     pure=False,
                     retries=TASK_RETRIES,
+                    priority=priority,
                 )
-            except Exception as exc:  # scheduler connection down: the reconcile loop retries
+            except Exception as exc:  # scheduler connection down: the dispatcher retries
                 log.warning("could not submit the job (%s); it stays queued", exc)
                 return False
             self._futures[job_id] = fut
+            self._inflight[job_id] = (kind, owner)
+            self.dispatches += 1
         fut.add_done_callback(lambda f, j=job_id: self._done(j, f))
         return True
 
     def cancel(self, job_id: str) -> None:
         with self._lock:
             fut = self._futures.pop(job_id, None)
+            self._inflight.pop(job_id, None)
+        self._wake.set()  # its study slot (if any) is free
         if fut is not None:
             try:
                 fut.cancel()
@@ -166,6 +197,8 @@ class Executor:
         with self._lock:
             if self._futures.get(job_id) is fut:
                 del self._futures[job_id]
+                self._inflight.pop(job_id, None)
+        self._wake.set()
         if fut.status != "error":
             return
         with job_context(job_id):
@@ -191,25 +224,67 @@ class Executor:
         with self._lock:
             return set(self._futures)
 
-    def reconcile(self) -> int:
-        """Submit every active job this process is not tracking; returns how many were submitted."""
+    def inflight(self) -> dict[str, tuple[str, str | None]]:
+        """Jobs on the pool: id -> (kind, owner)."""
+        with self._lock:
+            return dict(self._inflight)
+
+    def dispatch(self) -> int:
+        """Bring the pool in line with the store; returns how many jobs were sent.
+
+        Every active job not on the pool is considered: cancel-requested ones are settled; running
+        ones (found after an API restart: they were admitted before) and interactive ones are sent
+        at once; queued studies fill the free study slots, fairly across tokens."""
         if self.client is None:
             return 0
-        n = 0
         now = time.time()
-        tracked = self.tracked()
+        inflight = self.inflight()
+        studies_of: dict[str | None, int] = {}
+        interactive_of: dict[str | None, int] = {}
+        for kind, owner in inflight.values():
+            bucket = interactive_of if is_interactive(kind) else studies_of
+            bucket[owner] = bucket.get(owner, 0) + 1
+        waiting: dict[str | None, list[dict]] = {}
+        sent = 0
         for row in crud.active_jobs(self.engine):
-            if row["id"] in tracked:
+            jid = row["id"]
+            if jid in inflight:
                 continue
             if row["cancel_requested"]:
                 if row["state"] == "queued" or (now - (row["heartbeat_at"] or 0.0)) > STALE_CANCEL_S:
-                    crud.cancel_if_active(self.engine, row["id"])
+                    crud.cancel_if_active(self.engine, jid)
                 continue
-            with job_context(row["id"]):
-                log.info("resubmitting job found %s in the store", row["state"])
-            if self.submit(row["id"]):
-                n += 1
-        return n
+            kind, owner = row["kind"], row.get("owner")
+            if is_interactive(kind):
+                n = interactive_of.get(owner, 0)
+                # a token's later interactive jobs go behind other tokens' first ones
+                if self._send(jid, kind, owner, INTERACTIVE_PRIORITY - min(n, 50)):
+                    interactive_of[owner] = n + 1
+                    sent += 1
+            elif row["state"] == "running":
+                with job_context(jid):
+                    log.info("resubmitting job found running in the store")
+                if self._send(jid, kind, owner, STUDY_PRIORITY):
+                    studies_of[owner] = studies_of.get(owner, 0) + 1
+                    sent += 1
+            else:
+                waiting.setdefault(owner, []).append(row)  # oldest first (active_jobs' order)
+        free = self.study_slots() - sum(studies_of.values())
+        while free > 0 and waiting:
+            owner = min(waiting, key=lambda o: (studies_of.get(o, 0), waiting[o][0]["created_at"]))
+            row = waiting[owner].pop(0)
+            if not waiting[owner]:
+                del waiting[owner]
+            if not self._send(row["id"], row["kind"], owner, STUDY_PRIORITY):
+                break
+            studies_of[owner] = studies_of.get(owner, 0) + 1
+            free -= 1
+            sent += 1
+        return sent
+
+    def reconcile(self) -> int:
+        """Kept for callers of the earlier API: one dispatch pass."""
+        return self.dispatch()
 
     # --- health ---
     def n_workers(self) -> int:

@@ -23,6 +23,7 @@ __all__ = [
     "JobPublic",
     "JobsPublic",
     "JobArtifacts",
+    "JobCostPublic",
     "JobMessage",
     "MAX_MESSAGES",
 ]
@@ -54,8 +55,11 @@ jobs = Table(
     Column("revision", Integer, nullable=False, default=0),
     Column("summary", JSON, nullable=True),
     Column("artifacts", JSON, nullable=True),
+    Column("owner", String(64), nullable=True),
+    Column("cost", JSON, nullable=True),
     Index("ix_jobs_state_kind_created", "state", "kind", "created_at"),
     Index("ix_jobs_created", "created_at"),
+    Index("ix_jobs_owner_state", "owner", "state"),
 )
 
 
@@ -90,6 +94,14 @@ class JobArtifacts(BaseModel):
     trace: bool = Field(False, description="Whether GET /result/trace has a playback trace.")
 
 
+class JobCostPublic(BaseModel):
+    """What the job will simulate: insertions x integrator steps (``ceil(time_limit / dt)``)."""
+
+    insertions: int = Field(description="Insertions the job simulates (a study: all its parts).")
+    steps: int = Field(description="Integrator steps per insertion at most.")
+    insertion_steps: int = Field(description="insertions x steps; refused over SWABSIM_MAX_JOB_COST.")
+
+
 class JobBase(BaseModel):
     kind: str = Field(description="A kind of GET /api/v1/kinds, or import (an anatomy upload).")
     params: dict[str, Any] = Field(description="The validated request body (the kind's parameter model).")
@@ -116,6 +128,8 @@ class JobPublic(JobBase):
     run_s: float | None = Field(None, description="Seconds from the (latest) start to the end, or so far.")
     revision: int = Field(description="Increases with every change of the record.")
     result: JobArtifacts | None = Field(None, description="Set once the job succeeded.")
+    cost: JobCostPublic | None = Field(None, description="The job's size, estimated from its parameters.")
+    owner: str | None = Field(None, description="Name of the token that submitted it (None: no token).")
 
     @classmethod
     def from_row(cls, row: dict, now: float | None = None) -> JobPublic:
@@ -154,6 +168,8 @@ class JobPublic(JobBase):
             run_s=None if started is None else round((finished or now) - started, 6),
             revision=int(row.get("revision") or 0),
             result=result,
+            cost=row.get("cost"),
+            owner=row.get("owner"),
         )
 
 

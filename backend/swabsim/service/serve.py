@@ -60,9 +60,7 @@ def serve(
     from .main import create_app
 
     config = load_config()
-    configure_logging(
-        config.log_level, config.log_json, secrets=[config.api_token] if config.api_token else []
-    )
+    configure_logging(config.log_level, config.log_json, secrets=list(config.tokens().values()))
     cluster = None
     scheduler = config.dask_scheduler
     viewer_proc = None

@@ -141,7 +141,9 @@ def _ensure_logging() -> None:
         h.setFormatter(
             JsonFormatter() if s.log_json else logging.Formatter("%(levelname)s %(name)s: %(message)s")
         )
-        h.addFilter(RedactFilter([s.api_token] if s.api_token else []))
+        secrets = [s.api_token] if s.api_token else []
+        secrets += [e.partition(":")[2].strip() for e in (s.api_tokens or "").split(",") if ":" in e]
+        h.addFilter(RedactFilter([x for x in secrets if x]))
         lg.addHandler(h)
         lg.propagate = False
     lg.setLevel(s.log_level.upper())

@@ -14,7 +14,14 @@ from sqlalchemy import Engine
 from ..core.config import ServiceConfig
 from ..executor import Executor
 
-__all__ = ["ServiceState", "StateDep", "EngineDep", "ConfigDep", "check_token", "SAFE_METHODS"]
+__all__ = [
+    "ServiceState",
+    "StateDep",
+    "EngineDep",
+    "ConfigDep",
+    "check_token",
+    "SAFE_METHODS",
+]
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
@@ -51,21 +58,37 @@ EngineDep = Annotated[Engine, Depends(get_engine_dep)]
 ConfigDep = Annotated[ServiceConfig, Depends(get_config_dep)]
 
 
-def check_token(
+def _job_route(request: Request) -> bool:
+    return request.url.path.startswith("/api/v1/jobs")
+
+
+async def check_token(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
-    """App-wide: when a token is configured, every request whose method is not GET/HEAD/OPTIONS
-    must carry ``Authorization: Bearer <token>``; compared in constant time."""
-    if request.method in SAFE_METHODS:
+    """App-wide: when tokens are configured, every request whose method is not GET/HEAD/OPTIONS
+    must carry ``Authorization: Bearer <token>``; compared in constant time. With named tokens
+    (``SWABSIM_API_TOKENS``) the job routes need one for reads too. The token's name becomes the
+    request's owner (:func:`swabsim.service.admission.current_owner`)."""
+    from ..admission import set_owner
+
+    config = request.app.state.swabsim.config
+    tokens = config.tokens()
+    set_owner(None)
+    if not tokens:
         return
-    expected = request.app.state.swabsim.config.api_token
-    if not expected:
+    given = (credentials.credentials if credentials is not None else "").encode("utf-8")
+    name = None
+    for candidate, secret in tokens.items():  # every token, in constant time each
+        if hmac.compare_digest(given, secret.encode("utf-8")):
+            name = candidate
+    if request.method in SAFE_METHODS and not (config.named_tokens() and _job_route(request)):
+        set_owner(name, restricted=config.named_tokens())  # an open read: a valid token names the caller
         return
-    given = credentials.credentials if credentials is not None else ""
-    if not hmac.compare_digest(given.encode("utf-8"), expected.encode("utf-8")):
+    if name is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             detail="authentication required: send 'Authorization: Bearer <SWABSIM_API_TOKEN>'",
             headers={"WWW-Authenticate": "Bearer"},
         )
+    set_owner(name, restricted=config.named_tokens())

@@ -108,6 +108,7 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         404: "No such job, anatomy or artifact.",
         409: "The job is not in a state that has this (e.g. no result before it succeeded).",
         413: "Request body over the size limit.",
+        429: "Queue full (SWABSIM_MAX_QUEUED_PER_TOKEN or SWABSIM_MAX_QUEUED): nothing stored; see Retry-After.",
         500: "A stored result failed its integrity check.",
         501: "This server lacks the feature (a module it needs is not installed).",
         503: "Not ready (database or workers unavailable).",

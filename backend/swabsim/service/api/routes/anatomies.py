@@ -68,7 +68,8 @@ def _anatomy_or_404(name: str):
 
 @router.get("", summary="List the anatomies")
 def list_anatomies() -> list[AnatomySummary]:
-    from ....anatomy import get_anatomy, list_anatomies as names
+    from ....anatomy import get_anatomy
+    from ....anatomy import list_anatomies as names
 
     out = []
     for n in names():
@@ -261,6 +262,7 @@ async def upload_anatomy(
 
     from fastapi.concurrency import run_in_threadpool
 
+    from ....anatomy import list_anatomies as names
     from ... import crud
     from ...importer import (
         ImportParams,
@@ -270,8 +272,6 @@ async def upload_anatomy(
         sniff_upload,
         validate_surface,
     )
-
-    from ....anatomy import list_anatomies as names
 
     if name in await run_in_threadpool(names):
         raise FieldError(("query", "name"), f"name: an anatomy called {name!r} already exists")

@@ -15,6 +15,7 @@ from pydantic import BaseModel
 
 from ....studies import kinds
 from ... import crud
+from ...admission import admit_and_create, owner_filter, visible
 from ...core.logging import job_context
 from ...models import TERMINAL_STATES, JobPublic, JobsPublic, JobState
 from ...validation import validate_job
@@ -40,7 +41,7 @@ KindFilter = Literal[(*kinds.names(), *SERVICE_KINDS)]
 
 
 def _get_or_404(engine, job_id: str) -> dict:
-    row = crud.get_job(engine, job_id)
+    row = visible(crud.get_job(engine, job_id))
     if row is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no job {job_id!r}")
     return row
@@ -49,7 +50,7 @@ def _get_or_404(engine, job_id: str) -> dict:
 def _make_create(kind: str, model: type[BaseModel]):
     def create_job(params: Annotated[model, Body()], state: StateDep, response: Response) -> JobPublic:
         validate_job(kind, params)
-        row = crud.create_job(state.engine, kind, params.model_dump(mode="json"))
+        row = admit_and_create(state, kind, params)  # cost and queue limits (422 / 429), then stored
         with job_context(row["id"]):
             log.info("job queued", extra={"kind": kind})
             state.executor.submit(row["id"])
@@ -73,7 +74,7 @@ for _kind, _model in job_kinds().items():  # one route per kind of the table
         response_model=JobPublic,
         summary=f"Create a {_kind} job",
         name=f"create_{_kind}_job",
-        responses=error_responses(401, 413),
+        responses=error_responses(401, 413, 429),
     )
 
 
@@ -94,7 +95,12 @@ def list_jobs(
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
 ) -> JobsPublic:
     rows, total = crud.list_jobs(
-        engine, state=state.value if state else None, kind=kind, limit=limit, offset=offset
+        engine,
+        state=state.value if state else None,
+        kind=kind,
+        limit=limit,
+        offset=offset,
+        owner=owner_filter(),
     )
     now = time.time()
     return JobsPublic(
@@ -148,7 +154,7 @@ def cancel_job(job_id: JobId, state: StateDep) -> JobPublic:
     """A queued job is cancelled at once; a running one stops within about a second (its worker
     polls the flag). Cancelling a finished job changes nothing."""
     with job_context(job_id):
-        row = crud.request_cancel(state.engine, job_id)
+        row = visible(crud.get_job(state.engine, job_id)) and crud.request_cancel(state.engine, job_id)
         if row is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no job {job_id!r}")
         state.executor.cancel(job_id)  # the task stops either way; the worker records `cancelled`

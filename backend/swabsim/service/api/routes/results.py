@@ -8,6 +8,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Path, Response, status
 
 from ... import crud
+from ...admission import visible
 from ...models import JobState
 from ...results import read_artifact
 from ..deps import ConfigDep, EngineDep
@@ -31,7 +32,7 @@ _RESP = error_responses(404, 409, 500)
 
 
 def _succeeded(engine, job_id: str) -> dict:
-    row = crud.get_job(engine, job_id)
+    row = visible(crud.get_job(engine, job_id))
     if row is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no job {job_id!r}")
     if row["state"] != JobState.succeeded.value:
