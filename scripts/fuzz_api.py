@@ -13,6 +13,14 @@ conforms to the response schema. Prints one JSON document (requests per operatio
 
     .venv/bin/python scripts/fuzz_api.py                   # 60 examples per operation and mode
     .venv/bin/python scripts/fuzz_api.py --examples 300 --seed 2
+    .venv/bin/python scripts/fuzz_api.py --live --duration 600   # the live stack, 10 minutes
+
+``--live`` starts ``swabsim serve --workers 2`` (a real Dask LocalCluster, free ports, a temporary
+data folder, a token, bounded queues) and runs the schemathesis command line against it over HTTP:
+every phase (examples, coverage, fuzzing, stateful), a request timeout, for ``--duration`` seconds.
+Every schemathesis *error* (a timeout, a dropped connection) counts, not only check failures. A
+sampler beside it reads ``/health`` (latency) and the number of unfinished jobs (``/metrics``)
+every 0.5 s, so the report says whether the API stayed responsive and the queue within its limit.
 
 The bounded version in the suite is ``tests/reliability/test_api_fuzz.py``.
 """
@@ -214,6 +222,221 @@ def fuzz(
     }
 
 
+LIVE_CHECKS = CHECK_NAMES
+
+
+def _unfinished(metrics_text: str) -> int:
+    """Queued + running jobs from ``/metrics`` (``swabsim_jobs{kind,state}``)."""
+    n = 0.0
+    for line in metrics_text.splitlines():
+        if line.startswith("swabsim_jobs{") and ('state="queued"' in line or 'state="running"' in line):
+            n += float(line.rsplit(" ", 1)[1])
+    return int(n)
+
+
+class _Sampler:
+    """Every ``period`` s: ``/health``'s latency and the unfinished jobs (a thread, stops itself)."""
+
+    def __init__(self, url: str, period: float = 0.5, limit_s: float = 300.0):
+        import threading
+
+        self.url, self.period, self.limit_s = url, period, limit_s
+        self.health_s: list[float] = []
+        self.health_errors: list[str] = []
+        self.unfinished: list[int] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        import httpx
+
+        t_end = time.monotonic() + self.limit_s
+        with httpx.Client(timeout=5.0) as c:
+            while not self._stop.wait(self.period) and time.monotonic() < t_end:
+                t = time.perf_counter()
+                try:
+                    r = c.get(self.url + "/health")
+                    self.health_s.append(time.perf_counter() - t)
+                    if r.status_code != 200:
+                        self.health_errors.append(f"status {r.status_code}")
+                except Exception as exc:  # noqa: BLE001 - recorded, not raised
+                    self.health_errors.append(f"{type(exc).__name__}: {exc}"[:200])
+                try:
+                    self.unfinished.append(_unfinished(c.get(self.url + "/metrics").text))
+                except Exception:  # noqa: BLE001 - a missed sample of the queue
+                    pass
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(10)
+
+
+def _summarise_ndjson(path: Path) -> dict:
+    """Counts of schemathesis's events: test cases, failures (by check) and errors (by kind)."""
+    failures: collections.Counter = collections.Counter()
+    errors: list[dict] = []
+    cases = 0
+    statuses: collections.Counter = collections.Counter()
+    phases: set[str] = set()
+    if not path.exists():
+        return {"cases": 0, "failures": {}, "errors": [{"error": f"no report at {path}"}]}
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            continue
+        ((name, body),) = ev.items() if isinstance(ev, dict) and len(ev) == 1 else ((None, ev),)
+        if not isinstance(body, dict):
+            continue
+        phase = body.get("phase")
+        if isinstance(phase, dict) and phase.get("name"):
+            phases.add(str(phase["name"]))
+        if name == "ScenarioFinished":
+            recorder = body.get("recorder") or {}
+            for case_id, case in (recorder.get("cases") or {}).items():
+                cases += 1
+            for interactions in (recorder.get("interactions") or {}).values():
+                resp = (interactions or {}).get("response") or {}
+                if "status_code" in resp:
+                    statuses[str(resp["status_code"])] += 1
+            for checks in (recorder.get("checks") or {}).values():
+                for chk in checks or []:
+                    if chk.get("status") in ("failure", "FAILURE"):
+                        failures[chk.get("name", "?")] += 1
+        elif name == "NonFatalError":
+            info = body.get("info") or {}
+            errors.append(
+                {
+                    "label": body.get("label"),
+                    "kind": info.get("title") or body.get("value", {}).get("type"),
+                    "message": str(info.get("message") or body.get("value"))[:300],
+                }
+            )
+    return {
+        "cases": cases,
+        "status_counts": dict(sorted(statuses.items())),
+        "failures": dict(failures),
+        "errors": errors,
+        "phases": sorted(phases),
+    }
+
+
+def live(
+    duration: float = 120.0,
+    workers: int = 2,
+    examples: int = 20,
+    seed: int = 0,
+    request_timeout: float = 10.0,
+    max_queued_per_token: int = 40,
+    max_queued: int = 60,
+    workdir: Path | None = None,
+    log=print,
+) -> dict:
+    """``swabsim serve --workers N`` on a free port and the schemathesis CLI against it (see the
+    module docstring). Returns the report; ``ok`` is 0 server errors, 0 failures, 0 errors, the
+    queue within its limit and every /health under 1 s."""
+    import subprocess
+
+    from reliability_harness import make_workdir, prepare_workdir, start_api
+
+    workdir = make_workdir(str(workdir) if workdir else None, "swabsim-live-fuzz-")
+    data, logs, env = prepare_workdir(workdir)
+    token = secrets.token_urlsafe(32)
+    env.update(
+        SWABSIM_MAX_QUEUED_PER_TOKEN=str(max_queued_per_token),
+        SWABSIM_MAX_QUEUED=str(max_queued),
+        SWABSIM_LOG_LEVEL="WARNING",
+    )
+    t0 = time.perf_counter()
+    proc, url = start_api(logs, data, workers=workers, token=token, env=env, ready_timeout=300)
+    startup_s = time.perf_counter() - t0
+    log(f"swabsim serve --workers {workers} ready at {url} in {startup_s:.1f} s")
+    ndjson = workdir / "schemathesis.ndjson"
+    argv = [
+        str(Path(sys.executable).parent / "schemathesis"),
+        "run",
+        f"{url}/openapi.json",
+        "--phases",
+        "examples,coverage,fuzzing,stateful",
+        "--checks",
+        ",".join(LIVE_CHECKS),
+        "--request-timeout",
+        str(request_timeout),
+        "--max-time",
+        str(int(duration)),
+        "--max-examples",
+        str(examples),
+        "--seed",
+        str(seed),
+        "--workers",
+        "1",
+        "--header",
+        f"Authorization: Bearer {token}",
+        "--report",
+        "ndjson",
+        "--report-ndjson-path",
+        str(ndjson),
+        "--no-color",
+        "--suppress-health-check",
+        "all",
+        "--generation-database",
+        "none",
+    ]
+    out_path = workdir / "schemathesis.out"
+    rc = None
+    try:
+        with _Sampler(url, limit_s=duration + 600) as sampler, open(out_path, "wb") as out:
+            t1 = time.perf_counter()
+            try:
+                rc = subprocess.run(
+                    argv, stdout=out, stderr=subprocess.STDOUT, timeout=duration + 300, env=os.environ.copy()
+                ).returncode
+            except subprocess.TimeoutExpired:
+                rc = "timeout"
+            fuzz_s = time.perf_counter() - t1
+    finally:
+        server_rc = proc.stop()
+    text = out_path.read_text(errors="replace")
+    summary = _summarise_ndjson(ndjson)
+    server_log = proc.log()
+    health = sorted(sampler.health_s)
+    rep = {
+        "url": url,
+        "workers": workers,
+        "duration_s": round(fuzz_s, 1),
+        "startup_s": round(startup_s, 1),
+        "schemathesis_exit": rc,
+        "schemathesis_tail": text[-3000:],
+        **summary,
+        "server_errors": sum(v for k, v in summary.get("status_counts", {}).items() if k.startswith("5")),
+        "health_samples": len(health),
+        "health_max_s": round(health[-1], 4) if health else None,
+        "health_p99_s": round(health[int(0.99 * (len(health) - 1))], 4) if health else None,
+        "health_errors": sampler.health_errors[:10],
+        "max_unfinished": max(sampler.unfinished, default=0),
+        "max_queued": max_queued,
+        "max_queued_per_token": max_queued_per_token,
+        "server_exit": server_rc,
+        "server_tracebacks": server_log.count("Traceback"),
+        "seed": seed,
+        "request_timeout_s": request_timeout,
+    }
+    rep["ok"] = bool(
+        rep["server_errors"] == 0
+        and not rep["failures"]
+        and not rep["errors"]
+        and rep["max_unfinished"] <= max_queued
+        and not rep["health_errors"]
+        and (rep["health_max_s"] or 0) < 1.0
+        and rep["cases"] > 0
+    )
+    return rep
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", type=int, default=60, help="per operation and generation mode")
@@ -221,8 +444,28 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--url", default=None, help="a live server instead of the in-process app")
     ap.add_argument("--token", default=None, help="its SWABSIM_API_TOKEN (with --url)")
+    ap.add_argument("--live", action="store_true", help="start `swabsim serve` and fuzz it over HTTP")
+    ap.add_argument("--duration", type=float, default=120.0, help="--live: schemathesis --max-time, s")
+    ap.add_argument("--workers", type=int, default=2, help="--live: worker processes")
+    ap.add_argument("--request-timeout", type=float, default=10.0, help="--live: per request, s")
+    ap.add_argument("--max-queued-per-token", type=int, default=40, help="--live: the server's limit")
+    ap.add_argument("--max-queued", type=int, default=60, help="--live: the server's limit")
     args = ap.parse_args(argv)
     logf = lambda m: print(m, file=sys.stderr, flush=True)
+    if args.live:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        rep = live(
+            duration=args.duration,
+            workers=args.workers,
+            examples=args.examples,
+            seed=args.seed,
+            request_timeout=args.request_timeout,
+            max_queued_per_token=args.max_queued_per_token,
+            max_queued=args.max_queued,
+            log=logf,
+        )
+        print(json.dumps(rep, indent=1))
+        return 0 if rep["ok"] else 1
     if args.url:
         rep = fuzz(
             url=args.url, token=args.token, examples=args.examples, fixed_examples=0, seed=args.seed, log=logf

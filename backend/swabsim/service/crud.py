@@ -166,8 +166,9 @@ def create_job_bounded(
     if cond:
         sel = sel.where(and_(*cond))
     with engine.begin() as conn:
-        n = conn.execute(insert(jobs).from_select(cols, sel)).rowcount
-        if n == 1:
+        # RETURNING, not rowcount: psycopg reports -1 for INSERT ... SELECT
+        inserted = conn.execute(insert(jobs).from_select(cols, sel).returning(jobs.c.id)).first()
+        if inserted is not None:
             return _full_row(values), None
         mine = int(conn.execute(select(_unfinished(owner, True))).scalar_one())
         if max_per_owner > 0 and mine >= max_per_owner:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
-
 
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.middleware.cors import CORSMiddleware
@@ -28,6 +28,23 @@ API_PREFIX = "/api/v1"
 JSON_BODY_LIMIT = 1024 * 1024  # bytes, every route but the upload
 
 
+def _warm_anatomies() -> None:
+    """Load every registered anatomy and run one clearance query on it, in the background at start:
+    the first clearance of an anatomy builds its collision model (6 s for the phantom), which made
+    the first request time out under load (live fuzzing, issue 16)."""
+    try:
+        from ..anatomy import clearance, get_anatomy, list_anatomies
+
+        for name in list_anatomies():
+            try:
+                a = get_anatomy(name)
+                clearance(a, a.nostril.center, a.target_ellipse.center)
+            except Exception as exc:  # noqa: BLE001 - a warm-up only; the request reports errors
+                log.info("warm-up of anatomy %s skipped: %s", name, exc)
+    except Exception as exc:  # noqa: BLE001
+        log.info("anatomy warm-up skipped: %s", exc)
+
+
 def create_app(
     config: ServiceConfig | None = None, *, scheduler=None, n_workers: int | None = None
 ) -> FastAPI:
@@ -47,6 +64,7 @@ def create_app(
         state.metrics_registry = make_registry(engine, executor)
         app.state.swabsim = state
         executor.start()
+        threading.Thread(target=_warm_anatomies, name="swabsim-warm", daemon=True).start()
         log.info(
             "swabsim API up",
             extra={"database": engine.url.get_backend_name(), "data_dir": str(config.data_dir)},

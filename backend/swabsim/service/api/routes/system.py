@@ -16,7 +16,7 @@ router = APIRouter(tags=["system"])
 
 
 @router.get("/health", summary="Liveness")
-def health() -> dict[str, str]:
+async def health() -> dict[str, str]:  # on the event loop: no thread-pool hop, answers while it is full
     return {"status": "ok"}
 
 
