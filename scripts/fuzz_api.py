@@ -393,7 +393,12 @@ def live(
             t1 = time.perf_counter()
             try:
                 rc = subprocess.run(
-                    argv, stdout=out, stderr=subprocess.STDOUT, timeout=duration + 300, env=os.environ.copy()
+                    argv,
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                    timeout=duration + 300,
+                    env=os.environ.copy(),
+                    cwd=workdir,
                 ).returncode
             except subprocess.TimeoutExpired:
                 rc = "timeout"
