@@ -107,3 +107,25 @@ def test_former_products_agree_with_the_planes_product():
         legacy_free_step(Z, eng.PhiT, alive, out, mode)
         assert np.all(out[4] == 0)
         np.testing.assert_allclose(out, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+
+
+def test_profile_times_each_stage_and_restores_the_engine():
+    """row_step_profile_us's stage timing wraps the engine's kernels for one run only: every stage of
+    a run in contact takes time, together less than the run, and the engine's module is left as it was."""
+    import importlib
+
+    from swabsim.anatomy import get_anatomy
+    from swabsim.bench.core import _profile
+    from swabsim.physics import engine
+
+    sim_mod = importlib.import_module("swabsim.physics.simulate")
+    before = (sim_mod.step_pre, sim_mod.step_post, sim_mod.probe_mask)
+    a = get_anatomy("bent_tube")
+    rng = np.random.default_rng(5)
+    s, e = a.nostril.sample(rng, 3), a.target_ellipse.sample(rng, 3)
+    p = _profile(engine(), s, e, np.full(3, 0.1), a.field(), a.target(), 0.2)
+    assert (sim_mod.step_pre, sim_mod.step_post, sim_mod.probe_mask) == before
+    for k in ("first_half", "queries", "probe_mask", "contact_and_update"):
+        assert p[k] > 0, k
+    stages = p["first_half"] + p["queries"] + p["probe_mask"] + p["contact_and_update"]
+    assert 0 < stages < p["total"] and p["row_steps"] >= 3 * 100

@@ -15,7 +15,8 @@ products with Phi, and where a row-step's time goes.
   (kinematics, energy, query decisions), the field queries, the probe mask and the contact solve
   with the state update, timed around the engine's kernels in its per-step loop (the field seen
   through its Python query, so that each stage is a call), and the former products' costs on the
-  same batch (``before_*``).
+  same batch (``before_*``: the total with the planes product's share replaced by theirs);
+  ``product_vs_blas_by_rows``: the planes product and one BLAS product with Phi over 1-256 rows.
 
 ``--quick``: 1 s insertions, a batch of 32.
 """
@@ -361,6 +362,24 @@ def row_step_profile(quick: bool, progress=None) -> dict:
     )
     costs_b = _product_costs(eng, B, 10)
     costs_1 = _product_costs(eng, 1, 1000)
+    # the planes product against one BLAS product with Phi over the same rows (dense, FMA kernels)
+    from ..physics._product import product
+
+    vs_blas = {}
+    with _one_blas_thread():
+        for n_rows in (1, 2, 4, 8, 16, 32, 64, 256):
+            Z = _state(n_rows, 2 * eng.nq)
+            out = np.empty_like(Z)
+            alive = np.ones(n_rows, bool)
+            calls = max(4, 512 // n_rows)
+            ours = _per_call(
+                lambda Z=Z, a=alive, o=out: product(Z, eng.product, a, o, eng.product_chunk), calls
+            )
+            blas = _per_call(lambda Z=Z, o=out: np.dot(Z, eng.PhiT, out=o), calls)
+            vs_blas[str(n_rows)] = {
+                "planes_us_per_row": 1e6 * ours / n_rows,
+                "blas_us_per_row": 1e6 * blas / n_rows,
+            }
     if progress is not None:
         progress(1.0)
 
@@ -389,6 +408,7 @@ def row_step_profile(quick: bool, progress=None) -> dict:
         "batch_size": B,
         "time_limit_s": T,
         "loop": "the engine's per-step Python loop (the field through its Python query)",
+        "product_vs_blas_by_rows": vs_blas,
         **report(batch, costs_b, B, ""),
         **report(single, costs_1, 1, "single_"),
     }
