@@ -27,6 +27,7 @@ from ._jobs import JobRunner
 from ._optimise import OptimisePanel
 from ._panel import Panel, from_user, guarded
 from ._path import PathPanel
+from ._population import PopulationPanel
 from ._simulate import SimulatePanel
 from ._state import SceneHandles, TabState
 from ._studies import StudiesPanel
@@ -61,8 +62,7 @@ class Session:
         scene.configure_environment_map(None)
         scene.configure_default_lights(enabled=True, cast_shadow=False)
         scene.on_click()(self.path.on_scene_click)
-        names = [a["name"] for a in app.anatomies()]
-        self.anatomy_dd.options = tuple(names) or ("phantom",)
+        names = [a["name"] for a in self.population.refresh()]
         first = app.default_anatomy if app.default_anatomy in names else (names[0] if names else "phantom")
         self.anatomy_dd.value = first
         self.load_anatomy(first)
@@ -80,6 +80,7 @@ class Session:
         self.simulate = SimulatePanel(self)
         self.optimise = OptimisePanel(self)
         self.studies = StudiesPanel(self)
+        self.population = PopulationPanel(self)
         self.export = ExportPanel(self)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Path"):
@@ -93,6 +94,8 @@ class Session:
             self.optimise.build()
         with tabs.add_tab("Studies"):
             self.studies.build()
+        with tabs.add_tab("Population"):
+            self.population.build()
         with tabs.add_tab("Export"):
             self.export.build()
 
@@ -107,6 +110,7 @@ class Session:
             self.simulate.playback,
             self.optimise,
             self.studies,
+            self.population,
             self.export,
         ]
 

@@ -321,7 +321,7 @@ def test_tissue_controls_go_into_every_job_and_an_escape_is_drawn(open_tab, api_
     wait_until(lambda: s.tissue.inputs["mucosa_modulus"].value == "", 30, what="the modulus restored")
     tab.enter("Friction", "0.3")
     tab.enter("Swab radius (mm)", "0.9")
-    tab.shot("09_tissue")
+    tab.shot("09_tissue", docs="viewer_tissue")
     sent = s.job_params("simulate", 1.0)
     assert sent["friction"] == pytest.approx(0.3) and sent["swab_radius"] == pytest.approx(0.9e-3)
     if s.limits.accepts("simulate", "tissue"):  # an API that takes the tissue fields gets all of them
@@ -373,7 +373,7 @@ def test_tissue_controls_go_into_every_job_and_an_escape_is_drawn(open_tab, api_
     assert np.all(s.scene["/swab/shaft"].colors == np.array([220, 0, 0], np.uint8))
     assert any("ESCAPED" in m for _, m in s.state.messages)
     tab.page.wait_for_timeout(800)
-    assert_scene_drawn(tab.shot("10_escaped"))
+    assert_scene_drawn(tab.shot("10_escaped", docs="viewer_escaped"))
     # a run that did not escape clears the mark
     s.simulate.show(job)
     assert ("/swab/escaped" in s.scene) == bool(live.get("escaped"))

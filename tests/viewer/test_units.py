@@ -254,3 +254,28 @@ def test_summary_shows_escape_and_compression_and_tolerates_older_servers():
     assert "node 31 went through the support at 62 mm" in text and "0.412 mm" in text
     assert text.index("escaped") < text.index("reached")  # the escape is the first row
     assert "data-escaped" not in _summary_html({**new, "escaped": False, "escape_reason": None})
+
+
+def test_upload_formats_and_the_label_field_of_an_import():
+    import httpx
+
+    from swabsim.client import Client
+    from swabsim_viewer._population import upload_format
+
+    assert upload_format("P002_seg.nrrd") == "nrrd" and upload_format("CASE.NII.GZ") == "nii.gz"
+    assert upload_format("a.nii") == "nii" and upload_format("airway.stl") == "stl"
+    with pytest.raises(InputError, match=r"Import: 'notes.txt' is not a mesh \(stl, obj, ply\)"):
+        upload_format("notes.txt")
+    seen = []
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        seen.append(request)
+        return httpx.Response(202, json={"id": "job1"})
+
+    with Client("http://api", transport=httpx.MockTransport(answer)) as c:
+        assert c.upload_anatomy(b"NRRD0004", "ns1", format="nrrd", units=None, label="3,4,5") == "job1"
+        c.upload_anatomy(b"solid", "m1", format="stl")
+    q = dict(seen[0].url.params)
+    assert q == {"name": "ns1", "format": "nrrd", "scale": "1.0", "label": "3,4,5"}  # no units: guessed
+    assert seen[0].content == b"NRRD0004" and "label" not in dict(seen[1].url.params)
+    assert dict(seen[1].url.params)["units"] == "mm"

@@ -239,12 +239,15 @@ class Client:
         mesh,
         name: str,
         format: str | None = None,
-        units: str = "mm",
+        units: str | None = "mm",
         scale: float = 1.0,
         landmarks: dict | None = None,
+        label: str | None = None,
     ) -> str:
-        """Upload a mesh (a path or bytes) to be imported as anatomy ``name``; returns the id of the
-        ``import`` job. ``format`` defaults to the file's extension (stl, obj, ply)."""
+        """Upload a mesh or a label volume (a path or bytes) to be imported as anatomy ``name``;
+        returns the id of the ``import`` job. ``format`` defaults to the file's extension (stl, obj,
+        ply; nii, nii.gz, nrrd); ``label`` (volumes: ``"1"``, ``"3,4,5"``, ``"all"``); ``units``
+        None lets the server guess."""
         import json
 
         if isinstance(mesh, (bytes, bytearray)):
@@ -253,8 +256,10 @@ class Client:
         else:
             with open(mesh, "rb") as fh:
                 data = fh.read()
-            fmt = format or str(mesh).rsplit(".", 1)[-1].lower()
-        params = {"name": name, "format": fmt, "units": units, "scale": scale}
+            low = str(mesh).lower()
+            fmt = format or ("nii.gz" if low.endswith(".nii.gz") else low.rsplit(".", 1)[-1])
+        params = {"name": name, "format": fmt, "units": units, "scale": scale, "label": label}
+        params = {k: v for k, v in params.items() if v is not None}
         if landmarks is not None:
             params["landmarks"] = json.dumps(landmarks)
         r = self._http.post(
