@@ -9,7 +9,8 @@ may be queued now.
   (``SWABSIM_MAX_QUEUED_PER_TOKEN`` for the caller, ``SWABSIM_MAX_QUEUED`` overall: 429 with
   ``Retry-After``, nothing stored), then the insert, in one conditional statement so that concurrent
   submits cannot overshoot a limit.
-- :data:`INTERACTIVE_KINDS` go ahead of studies on the worker pool (see :mod:`.executor`).
+- interactive kinds (the job-kind table's ``interactive``, and :data:`INTERACTIVE_KINDS`) go ahead of
+  studies on the worker pool (see :mod:`.executor`).
 - The caller's token name travels in a context variable set by the app-wide token check
   (:func:`current_owner`).
 """
@@ -24,6 +25,8 @@ from typing import Any
 
 from fastapi import HTTPException, status
 
+from ..studies import kinds
+from ..studies.params import DT, TIME_LIMIT, OptimizeParams, PerturbParams, SweepParams
 from .api.errors import FieldError
 
 __all__ = [
@@ -51,22 +54,29 @@ DEFAULT_MAX_QUEUED_PER_TOKEN = 200
 DEFAULT_MAX_QUEUED = 1000
 RETRY_AFTER_S = 10
 
-#: kinds a person waits for in front of a screen: dispatched at once and ahead of studies
-INTERACTIVE_KINDS = frozenset({"simulate", "clearance"})
+#: kinds outside the job-kind table that a person waits for (the table's own say ``interactive``):
+#: dispatched at once and ahead of studies
+INTERACTIVE_KINDS = frozenset({"clearance"})
+
+
+def _default(model, name: str):
+    return model.model_fields[name].get_default(call_default_factory=True)
+
 
 # defaults of the fields a cost depends on (the models' defaults), to tell which field makes a job large
 _DEFAULTS = {
-    "samples": 4000,
-    "grid": 80,
-    "starts": 1,
-    "max_evaluations": 300,
+    "samples": _default(SweepParams, "samples"),
+    "grid": _default(PerturbParams, "grid"),
+    "starts": _default(OptimizeParams, "starts"),
+    "max_evaluations": _default(OptimizeParams, "max_evaluations"),
     "forces": 1,
     "optimized": 1,
-    "modes": 3,
-    "time_limit": 7.0,
-    "dt": 1e-3,
+    "modes": len(_default(PerturbParams, "modes")),
+    "time_limit": TIME_LIMIT.default,
+    "dt": DT.default,
 }
-_PERTURB_CENTER_EVALUATIONS = 300  # perturb without a center optimises first with the defaults
+#: perturb without a center optimises first with the defaults
+_PERTURB_CENTER_EVALUATIONS = _DEFAULTS["max_evaluations"]
 
 _owner: contextvars.ContextVar[str | None] = contextvars.ContextVar("swabsim_owner", default=None)
 _restricted: contextvars.ContextVar[bool] = contextvars.ContextVar("swabsim_restricted", default=False)
@@ -98,7 +108,9 @@ def owner_filter() -> str | None:
 
 
 def is_interactive(kind: str) -> bool:
-    return kind in INTERACTIVE_KINDS
+    """The job-kind table's ``interactive`` (swabsim.studies.kinds), or :data:`INTERACTIVE_KINDS`."""
+    table = kinds.load()
+    return table[kind].interactive if kind in table else kind in INTERACTIVE_KINDS
 
 
 @dataclass(frozen=True)
