@@ -52,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, ValidationError):
             print(f"swabsim {args.command}: {format_validation_error(exc)}", file=sys.stderr)
             return 2
-        if isinstance(exc, (ValueError, KeyError)) and getattr(args, "_user_error_ok", True):
+        if isinstance(exc, (ValueError, KeyError, NotImplementedError)) and getattr(
+            args, "_user_error_ok", True
+        ):  # NotImplementedError: e.g. a tissue law this engine does not have (its message names the field)
             print(f"swabsim {args.command}: {exc}", file=sys.stderr)
             return 2
         raise
