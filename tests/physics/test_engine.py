@@ -63,18 +63,18 @@ def test_product_tuning_changes_no_bit(tube):
     from swabsim.physics.simulate import Engine
 
     a, field, target = tube
-    s, e = _lines(a, 12, seed=7)
-    f = np.linspace(0.02, 0.2, 12)
+    s, e = _lines(a, 28, seed=7)
+    f = np.linspace(0.02, 0.2, 28)
     eng = Engine()
     ref = eng.run(s, e, f, field, target, time_limit=1.0)
     assert (ref.contact_steps > 0).sum() >= 6 and ref.reached.sum() >= 2  # rows leave the batch
     assert len(ref) >= _product.ROW_FORM_BELOW  # starts in the column form
-    for chunk in (1, 5, 12):
+    for chunk in (1, 5, 28):
         eng.product_chunk = chunk
         r = eng.run(s, e, f, field, target, time_limit=1.0)
         for key in ("objective", "steps", "final_tip", "max_contact_force_N", "mean_strain_energy_J"):
             np.testing.assert_array_equal(getattr(r, key), getattr(ref, key), err_msg=f"{key} chunk {chunk}")
-    for i in (0, 7, 11):
+    for i in (0, 13, 27):
         r1 = eng.run(s[i : i + 1], e[i : i + 1], f[i : i + 1], field, target, time_limit=1.0)
         assert r1.steps[0] == ref.steps[i] and r1.objective[0] == ref.objective[i]
         np.testing.assert_array_equal(r1.final_tip[0], ref.final_tip[i])

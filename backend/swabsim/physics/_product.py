@@ -27,9 +27,9 @@ row's 1-norm, and the product uses their mean for both). At N = 31 that is 62^2 
 share one product over 2 B columns.
 
 Two kernels, the same sums:
-- column form (batches): alive rows are gathered, transposed, into (n, C) buffers (the batch is the
+- column form (24 rows and more): alive rows are gathered, transposed, into (n, C) buffers (the batch is the
   inner, vectorised dimension), and 4 x 4 tiles of (output rows x terms) stream over the columns;
-- row form (a few rows): the output elements of one row are the vectorised dimension; the v and w
+- row form (fewer rows): the output elements of one row are the vectorised dimension; the v and w
   planes of the row share the loads of the matrix.
 """
 
@@ -51,8 +51,10 @@ log = logging.getLogger(__name__)
 
 #: output rows per tile, and terms per pass; the blocks are zero-padded to a multiple of it
 TILE = 4
-#: fewer alive rows than this use the row form (tuning only: both forms give the same bits)
-ROW_FORM_BELOW = 8
+#: fewer alive rows than this use the row form (tuning only: both forms give the same bits). Measured
+#: here: the row form 3.4-3.9 us a row at 4-23 rows (4.5-6 for 1-2); the column form 7.2 at 8 rows,
+#: 5.6 at 12, 3.9-4.1 at 24, 3.5-3.7 at 32-256 (BLAS, dense: 7.0 at 8 rows, 4.5-4.9 at 32-256)
+ROW_FORM_BELOW = 24
 #: rows gathered per column product (tuning only): 32 rows are 64 v/w columns; their buffers and
 #: the bending block (115 kB) stay in L2
 CHUNK_ROWS = 32
