@@ -242,6 +242,7 @@ class _Sampler:
 
         self.url, self.period, self.limit_s = url, period, limit_s
         self.health_s: list[float] = []
+        self.slow: list[tuple[str, float]] = []  # (UTC time, seconds) of /health answers over 0.5 s
         self.health_errors: list[str] = []
         self.unfinished: list[int] = []
         self._stop = threading.Event()
@@ -256,7 +257,10 @@ class _Sampler:
                 t = time.perf_counter()
                 try:
                     r = c.get(self.url + "/health")
-                    self.health_s.append(time.perf_counter() - t)
+                    dt = time.perf_counter() - t
+                    self.health_s.append(dt)
+                    if dt > 0.5:
+                        self.slow.append((time.strftime("%H:%M:%S", time.gmtime()), round(dt, 3)))
                     if r.status_code != 200:
                         self.health_errors.append(f"status {r.status_code}")
                 except Exception as exc:  # noqa: BLE001 - recorded, not raised
@@ -323,6 +327,20 @@ def _summarise_ndjson(path: Path) -> dict:
         "errors": errors,
         "phases": sorted(phases),
     }
+
+
+def _slow_requests(log_text: str) -> list[dict]:
+    """The server's own "slow or failed request" records (over 1 s, or 5xx), slowest first."""
+    out = []
+    for line in log_text.splitlines():
+        if "slow or failed request" not in line:
+            continue
+        try:
+            d = json.loads(line[line.index("{") :])
+        except ValueError:
+            continue
+        out.append({k: d.get(k) for k in ("ts", "method", "path", "status", "seconds")})
+    return sorted(out, key=lambda d: -(d["seconds"] or 0))[:30]
 
 
 def live(
@@ -422,6 +440,8 @@ def live(
         "health_max_s": round(health[-1], 4) if health else None,
         "health_p99_s": round(health[int(0.99 * (len(health) - 1))], 4) if health else None,
         "health_errors": sampler.health_errors[:10],
+        "health_over_0_5_s": sampler.slow[:50],
+        "server_slow_requests": _slow_requests(server_log),
         "max_unfinished": max(sampler.unfinished, default=0),
         "max_queued": max_queued,
         "max_queued_per_token": max_queued_per_token,

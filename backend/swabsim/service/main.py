@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import threading
 import time
 
 from fastapi import APIRouter, Depends, FastAPI, Request
@@ -20,7 +19,7 @@ from .core.config import ServiceConfig, load_config
 from .executor import Executor
 from .metrics import make_registry
 
-__all__ = ["create_app", "API_PREFIX"]
+__all__ = ["API_PREFIX", "create_app", "warm_anatomies"]
 
 log = logging.getLogger(__name__)
 
@@ -28,10 +27,11 @@ API_PREFIX = "/api/v1"
 JSON_BODY_LIMIT = 1024 * 1024  # bytes, every route but the upload
 
 
-def _warm_anatomies() -> None:
-    """Load every registered anatomy and run one clearance query on it, in the background at start:
-    the first clearance of an anatomy builds its collision model (6 s for the phantom), which made
-    the first request time out under load (live fuzzing, issue 16)."""
+def warm_anatomies() -> None:
+    """Load every registered anatomy and run one clearance query on it (``swabsim serve`` does this
+    before it listens): the first clearance of an anatomy builds its collision model (6 s for the
+    phantom) and the first job's validation loads the anatomy, which held the API's GIL for seconds
+    and made the first such request time out under load (live fuzzing, issue 16)."""
     try:
         from ..anatomy import clearance, get_anatomy, list_anatomies
 
@@ -64,7 +64,6 @@ def create_app(
         state.metrics_registry = make_registry(engine, executor)
         app.state.swabsim = state
         executor.start()
-        threading.Thread(target=_warm_anatomies, name="swabsim-warm", daemon=True).start()
         log.info(
             "swabsim API up",
             extra={"database": engine.url.get_backend_name(), "data_dir": str(config.data_dir)},

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 from .core.config import load_config
 from .core.logging import configure_logging
@@ -57,7 +58,7 @@ def serve(
     """Run until interrupted. Returns the exit code."""
     import uvicorn
 
-    from .main import create_app
+    from .main import create_app, warm_anatomies
 
     config = load_config()
     configure_logging(config.log_level, config.log_json, secrets=list(config.tokens().values()))
@@ -84,6 +85,11 @@ def serve(
         else:
             log.info("using the external Dask scheduler", extra={"scheduler": scheduler})
         app = create_app(config, scheduler=scheduler)
+        # build the OpenAPI schema and load the anatomies now, not in the first requests' time
+        t0 = time.perf_counter()
+        app.openapi()
+        warm_anatomies()
+        log.info("schema and anatomies ready", extra={"seconds": round(time.perf_counter() - t0, 2)})
         if viewer:
             api_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
             viewer_proc = _start_viewer(f"http://{api_host}:{port}", viewer_port)
