@@ -32,9 +32,12 @@ class _RecordingClient:
 
     def __init__(self):
         self.sent: list[tuple[str, int]] = []
+        self.placed: dict[str, list[str]] = {}
 
-    def submit(self, _fn, job_id, *_args, key, priority, **_kw):
+    def submit(self, _fn, job_id, *_args, key, priority, workers=None, allow_other_workers=False, **_kw):
         self.sent.append((job_id, priority))
+        self.placed[job_id] = workers
+        assert workers is None or allow_other_workers  # loose: a lost worker does not strand the job
         return _Future(key)
 
 
@@ -45,7 +48,8 @@ def test_dispatcher_orders_interactive_first_and_shares_study_slots(tmp_path):
     db.migrate(cfg.database_url)
     ex = Executor(cfg, scheduler="tcp://127.0.0.1:9")
     ex.client = _RecordingClient()
-    ex.n_workers = lambda: 2  # two study slots
+    workers = ["tcp://127.0.0.1:1", "tcp://127.0.0.1:2", "tcp://127.0.0.1:3"]
+    ex.worker_addresses = lambda: workers  # three workers: one kept for interactive jobs, two study slots
     eng = ex.engine
     a_studies = [crud.create_job(eng, "optimize", {}, owner="alice")["id"] for _ in range(5)]
     b_study = crud.create_job(eng, "sweep", {}, owner="bob")["id"]
@@ -65,6 +69,9 @@ def test_dispatcher_orders_interactive_first_and_shares_study_slots(tmp_path):
         INTERACTIVE_PRIORITY - 2,
     ]
     assert sent[b_sim] == INTERACTIVE_PRIORITY > STUDY_PRIORITY
+    # interactive jobs go to the first worker, studies' own tasks to the others
+    assert all(ex.client.placed[j] == workers[:1] for j in a_sims + [b_sim])
+    assert ex.client.placed[a_studies[0]] == ex.client.placed[b_study] == workers[1:]
     # nothing more until a slot frees; then alice's next study (bob has none left)
     assert ex.dispatch() == 0
     crud.fail_job(eng, b_study, "done (a stand-in for the worker's outcome)")

@@ -11,8 +11,9 @@ reason. Cancel cancels the future and raises the job's cancel flag, which the wo
 Fair shares: a submit only wakes the dispatcher thread; the dispatcher (not the request) talks to
 Dask. Interactive kinds (:data:`~swabsim.service.admission.INTERACTIVE_KINDS`) are sent at once, with
 a Dask priority above every study's tasks (and lower for a token that already has many in flight, so
-tokens interleave). Studies are admitted to the pool one per free *study slot* (as many slots as
-workers), the slot going to the token with the fewest studies in flight (then the oldest job). A
+tokens interleave). Studies are admitted to the pool one per free *study slot* (one per worker;
+with two or more workers the first is kept for interactive jobs and studies' own tasks run on the
+others), the slot going to the token with the fewest studies in flight (then the oldest job). A
 queued study therefore waits in the store, not on the pool: "running" means a worker is executing
 it, and a simulate queued behind a hundred optimisations starts at once.
 """
@@ -65,7 +66,7 @@ class Executor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.last_error: str | None = None
-        self._workers_cache: tuple[float, int] = (0.0, 0)
+        self._workers_cache: tuple[float, list[str]] = (0.0, [])
 
     # --- lifecycle ---
     def start(self) -> None:
@@ -152,13 +153,26 @@ class Executor:
         return self.client is not None
 
     def study_slots(self) -> int:
-        """Studies admitted to the pool at once: one per worker (at least one)."""
-        return max(1, self.n_workers() or self._n_workers or 1)
+        """Studies admitted to the pool at once: one per worker, less the worker kept for
+        interactive jobs when there are two or more (at least one)."""
+        n = self.n_workers() or self._n_workers or 1
+        return max(1, n - 1 if n >= 2 else n)
+
+    def _placement(self, kind: str) -> dict:
+        """With two or more workers the first (by address) is kept for interactive jobs: they are
+        placed there and studies' own tasks on the others (loosely: if those workers are gone the
+        scheduler places the task elsewhere). A study's parts go to any worker."""
+        addrs = self.worker_addresses()
+        if len(addrs) < 2:
+            return {}
+        chosen = addrs[:1] if is_interactive(kind) else addrs[1:]
+        return {"workers": chosen, "allow_other_workers": True}
 
     def _send(self, job_id: str, kind: str, owner: str | None, priority: int) -> bool:
         client = self.client
         if client is None:
             return False
+        placement = self._placement(kind)
         with self._lock:
             if job_id in self._futures:
                 return True
@@ -172,6 +186,7 @@ class Executor:
                     pure=False,
                     retries=TASK_RETRIES,
                     priority=priority,
+                    **placement,
                 )
             except Exception as exc:  # scheduler connection down: the dispatcher retries
                 log.warning("could not submit the job (%s); it stays queued", exc)
@@ -287,20 +302,25 @@ class Executor:
         return self.dispatch()
 
     # --- health ---
+    def worker_addresses(self) -> list[str]:
+        """Addresses of the workers known to the scheduler, sorted (cached for 1 s)."""
+        t, addrs = self._workers_cache
+        if time.monotonic() - t < 1.0:
+            return addrs
+        client = self.client
+        addrs = []
+        if client is not None:
+            try:
+                try:
+                    info = client.scheduler_info(n_workers=-1)
+                except TypeError:
+                    info = client.scheduler_info()
+                addrs = sorted(info["workers"])
+            except Exception:
+                addrs = []
+        self._workers_cache = (time.monotonic(), addrs)
+        return addrs
+
     def n_workers(self) -> int:
         """Workers known to the scheduler (cached for 1 s)."""
-        t, n = self._workers_cache
-        if time.monotonic() - t < 1.0:
-            return n
-        client = self.client
-        if client is None:
-            n = 0
-        else:
-            try:
-                n = len(client.scheduler_info(n_workers=-1)["workers"])
-            except TypeError:
-                n = len(client.scheduler_info()["workers"])
-            except Exception:
-                n = 0
-        self._workers_cache = (time.monotonic(), n)
-        return n
+        return len(self.worker_addresses())
