@@ -14,7 +14,7 @@ from swabsim.studies.runner import run_job
 
 from .utils.factories import simulate_body, target_center, wait_job
 
-TIMING_KEYS = {"wall_time_s", "engine_time_s", "elapsed_s", "created_utc"}
+TIMING_KEYS = {"wall_time_s", "engine_time_s", "elapsed_s", "created_utc", "wall_s"}
 
 
 def _center():
@@ -74,6 +74,9 @@ def _argv(kind: str, body: dict) -> list[str]:
             spec = value if key == path_field else {key: value}
             for k2, v2 in spec.items():
                 argv.append(f"--{k2}={','.join(map(repr, v2))}")  # "=": a value may start with "-"
+        elif isinstance(value, bool):  # a switch: given when the value is not the default
+            if value != kinds.get(kind).params.model_fields[key].default:
+                argv.append(flag_name(key))
         elif isinstance(value, list):
             argv.append(f"{flag_name(key)}={','.join(map(str, value))}")
         else:

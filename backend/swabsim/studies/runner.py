@@ -75,8 +75,7 @@ def run_job(
     if k.simulates:
         from .simulate_job import run_record
 
-        for key, value in run_record(params).items():
-            out.summary.setdefault(key, value)
+        out.summary.update(run_record(params))  # the engine's values, whatever the kind wrote there
     return out
 
 
