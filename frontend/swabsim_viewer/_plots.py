@@ -35,7 +35,7 @@ def uplot_series(x_label: str, *series: tuple[str, str]) -> tuple[dict, ...]:
     return ({"label": x_label},) + tuple({"label": lab, "stroke": col, "width": 2} for lab, col in series)
 
 
-_LAYOUT = dict(margin=dict(l=50, r=10, t=36, b=40), height=300, template="plotly_white")
+_LAYOUT = {"margin": {"l": 50, "r": 10, "t": 36, "b": 40}, "height": 300, "template": "plotly_white"}
 
 
 def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 0.0)):
@@ -55,8 +55,8 @@ def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 
             y=np.asarray(y, float).tolist(),
             z=z.tolist(),
             colorscale="Viridis",
-            colorbar=dict(title="log10 obj", thickness=12),
-            contours=dict(coloring="heatmap", showlabels=True),
+            colorbar={"title": "log10 obj", "thickness": 12},
+            contours={"coloring": "heatmap", "showlabels": True},
             connectgaps=False,
         )
     )
@@ -65,7 +65,7 @@ def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 
             x=[center[0]],
             y=[center[1]],
             mode="markers",
-            marker=dict(color="red", size=9, symbol="x"),
+            marker={"color": "red", "size": 9, "symbol": "x"},
             name="path",
             showlegend=False,
         )
@@ -75,7 +75,7 @@ def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 
         "rotate_end": "rotate about the end",
         "translate": "translate the line",
     }
-    fig.update_layout(title=dict(text=f"{titles.get(mode, mode)} ({unit})", font=dict(size=13)), **_LAYOUT)
+    fig.update_layout(title={"text": f"{titles.get(mode, mode)} ({unit})", "font": {"size": 13}}, **_LAYOUT)
     rot = mode.startswith("rotate")
     fig.update_xaxes(title_text=f"{'delta yaw' if rot else 'towards septum'} ({unit})")
     fig.update_yaxes(title_text=f"{'delta pitch' if rot else 'superior'} ({unit})")
@@ -106,12 +106,12 @@ def sweep_success_figure(bins: list[dict]):
             y=rate,
             width=[0.9 * w for w in widths],
             marker_color="#2a7fbf",
-            error_y=dict(type="data", symmetric=False, array=hi, arrayminus=lo, color="#333"),
+            error_y={"type": "data", "symmetric": False, "array": hi, "arrayminus": lo, "color": "#333"},
             text=[f"n={b['n']}" for b in bins],
             textposition="outside",
         )
     )
-    fig.update_layout(title=dict(text="success rate by force (95% interval)", font=dict(size=13)), **_LAYOUT)
+    fig.update_layout(title={"text": "success rate by force (95% interval)", "font": {"size": 13}}, **_LAYOUT)
     fig.update_xaxes(title_text="insertion force (N)")
     fig.update_yaxes(title_text="reached", range=[0, 1.15])
     return fig
@@ -140,7 +140,7 @@ def sweep_force_box_figure(bins: list[dict]):
                 showlegend=False,
             )
         )
-    fig.update_layout(title=dict(text="max contact force by force bin", font=dict(size=13)), **_LAYOUT)
+    fig.update_layout(title={"text": "max contact force by force bin", "font": {"size": 13}}, **_LAYOUT)
     fig.update_xaxes(title_text="insertion force bin (N)")
     fig.update_yaxes(title_text="max contact force (N)")
     return fig

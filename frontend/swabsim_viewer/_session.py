@@ -15,6 +15,7 @@ log.
 
 from __future__ import annotations
 
+import contextlib
 import html
 from typing import TYPE_CHECKING
 
@@ -127,10 +128,8 @@ class Session:
             f'font-size:0.85em;padding:2px 0">{icon}{html.escape(text)}</div>'
         )
         if level == "error":
-            try:
+            with contextlib.suppress(Exception):  # a closing tab
                 self.client.add_notification("swabsim", text, color="red", auto_close_seconds=8.0)
-            except Exception:  # pragma: no cover - a closing tab
-                pass
 
     # ------------------------------------------------------------------------------------ anatomy
     @guarded

@@ -168,7 +168,30 @@ def _summary_html(s: dict) -> str:
     if "escaped" in s:
         rows.append(f"<tr><td>escaped</td><td>{'yes' if s['escaped'] else 'no'}</td></tr>")
     if s.get("tissue"):
-        rows.append(f"<tr><td>tissue</td><td>{html.escape(str(s['tissue']))}</td></tr>")
+        rows.append(f"<tr><td>tissue</td><td>{html.escape(_tissue_text(s['tissue']))}</td></tr>")
+    if isinstance(s.get("swab"), dict):
+        sw = s["swab"]
+        rows.append(
+            f"<tr><td>swab</td><td>r {sw.get('radius', nan) * 1e3:g} mm, "
+            f"E {sw.get('youngs_modulus', nan) * 1e-9:g} GPa</td></tr>"
+        )
     rows.append(f"<tr><td>force</td><td>{s.get('force_N', nan):g} N, {s.get('steps', 0)} steps</td></tr>")
     escaped = " data-escaped='true'" if s.get("escaped") else ""
     return f"<table class='swabsim-summary'{escaped} style='font-size:0.85em'>" + "".join(rows) + "</table>"
+
+
+def _tissue_text(t) -> str:
+    """The tissue a job recorded (the law and the values it ran with), in one short line."""
+    if not isinstance(t, dict):
+        return str(t)
+    law = str(t.get("law", "?"))
+    parts = [law]
+    if t.get("friction") is not None:
+        parts.append(f"friction {t['friction']:g}")
+    if law == "mucosa":
+        e, h = t.get("mucosa_modulus"), t.get("mucosa_thickness")
+        parts.append(f"E_m {e * 1e-3:g} kPa" if e is not None else "E_m from the anatomy's map")
+        parts.append(f"h {h * 1e3:g} mm" if h is not None else "h from the anatomy's map")
+        if t.get("relaxation_time") is not None:
+            parts.append(f"relaxation {t['relaxation_time']:g} s")
+    return ", ".join(parts)

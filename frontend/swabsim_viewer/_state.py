@@ -8,6 +8,7 @@ another drew (e.g. the path panel moves the gizmos the display panel added).
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -76,10 +77,8 @@ class SceneHandles:
     def put(self, name: str, handle):
         old = self.nodes.pop(name, None)
         if old is not None and old is not handle:
-            try:
+            with contextlib.suppress(Exception):  # already gone (a closed tab)
                 old.remove()
-            except Exception:
-                pass
         self.nodes[name] = handle
         return handle
 
@@ -102,7 +101,5 @@ class SceneHandles:
 
     def remove(self, *prefixes: str) -> None:
         for name in [n for n in self.nodes if n.startswith(prefixes)]:
-            try:
+            with contextlib.suppress(Exception):  # already gone (a closed tab)
                 self.nodes.pop(name).remove()
-            except Exception:
-                pass

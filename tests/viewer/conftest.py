@@ -9,6 +9,7 @@ ordinary run leaves the repository unchanged."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -67,7 +68,7 @@ def api_url(tmp_path_factory):
     }
     env.pop("SWABSIM_API_TOKEN", None)
     env.pop("SWABSIM_DASK_SCHEDULER", None)
-    log = open(data / "api.log", "wb")
+    log = open(data / "api.log", "wb")  # noqa: SIM115 - the server's log, closed at teardown
     cmd = [sys.executable, "-c", "from swabsim.cli import main; raise SystemExit(main())"]
     proc = subprocess.Popen(
         cmd + ["serve", "--workers", "1", "--no-viewer", "--port", str(port)],
@@ -239,6 +240,8 @@ def wait_until(predicate, timeout: float = 60.0, interval: float = 0.1, what: st
 @pytest.fixture
 def open_tab(viewer, browser):
     """``open_tab()`` -> a new :class:`Tab` (its own browser context, so its own viser client)."""
+    from playwright.sync_api import Error as PlaywrightError
+
     contexts = []
 
     def _open() -> Tab:
@@ -254,10 +257,8 @@ def open_tab(viewer, browser):
         page.get_by_text("anatomy phantom loaded").wait_for(timeout=30_000)
         close = page.locator(".mantine-Notification-closeButton")
         for i in range(close.count()):  # viser's "software WebGL" notice
-            try:
+            with contextlib.suppress(PlaywrightError):  # already closed by itself
                 close.nth(i).click(timeout=2_000)
-            except Exception:
-                pass
         page.wait_for_timeout(1500)  # let swiftshader draw
         return Tab(page, session)
 

@@ -378,3 +378,5 @@ def test_tissue_controls_go_into_every_job_and_an_escape_is_drawn(open_tab, api_
     s.simulate.show(job)
     assert ("/swab/escaped" in s.scene) == bool(live.get("escaped"))
     assert ("data-escaped" in s.simulate.summary.content) == bool(live.get("escaped"))
+    if "max_compression_mm" in live:  # an API with the engine's new keys: shown from the live result
+        assert f"{live['max_compression_mm']:.3f} mm" in s.simulate.summary.content

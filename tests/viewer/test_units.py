@@ -138,7 +138,11 @@ def test_trajectory_json_for_a_robot_controller():
 
 def test_entry_point_help():
     out = subprocess.run(
-        [sys.executable, "-m", "swabsim_viewer", "--help"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "swabsim_viewer", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert out.returncode == 0
     assert "--api" in out.stdout and "--port" in out.stdout
@@ -153,7 +157,7 @@ def test_decimate_keeps_the_shape_with_fewer_faces():
     assert f.max() < len(v)
     r = np.linalg.norm(v, axis=1)
     assert np.all(np.abs(r - 0.01) < 0.0006)  # vertices stay on the sphere (cluster means)
-    same_v, same_f = geo.decimate(m.vertices, m.faces, max_faces=10**6)
+    _, same_f = geo.decimate(m.vertices, m.faces, max_faces=10**6)
     assert same_f.shape == m.faces.shape
 
 
@@ -214,7 +218,6 @@ def test_limits_and_defaults_come_from_the_kinds_document():
 
 def test_an_api_without_kinds_gets_the_fallback_limits():
     import httpx
-
     from swabsim.client import Client
     from swabsim_viewer._limits import FALLBACK, Limits
 
@@ -254,11 +257,19 @@ def test_summary_shows_escape_and_compression_and_tolerates_older_servers():
     assert "node 31 went through the support at 62 mm" in text and "0.412 mm" in text
     assert text.index("escaped") < text.index("reached")  # the escape is the first row
     assert "data-escaped" not in _summary_html({**new, "escaped": False, "escape_reason": None})
+    # the tissue and swab a job records (GET /jobs/{id}/result), in one short line each
+    recorded = {
+        **old,
+        "tissue": {"law": "mucosa", "friction": 0.213, "mucosa_modulus": None, "mucosa_thickness": 1e-3},
+        "swab": {"radius": 0.0009, "youngs_modulus": 3e9, "length": 0.15, "nodes": 31},
+    }
+    text = _summary_html(recorded)
+    assert "mucosa, friction 0.213, E_m from the anatomy&#x27;s map, h 1 mm" in text
+    assert "r 0.9 mm, E 3 GPa" in text and "{" not in text
 
 
 def test_upload_formats_and_the_label_field_of_an_import():
     import httpx
-
     from swabsim.client import Client
     from swabsim_viewer._population import upload_format
 
