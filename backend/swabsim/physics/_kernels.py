@@ -1,276 +1,24 @@
-"""Compiled (numba) inner loops of the contact solve. Pure functions on arrays; see contact.py for
-the law they implement. Compiled once per machine (cache=True)."""
+"""The engine's compiled step loop (numba, compiled once per machine: cache=True): the two halves of a
+step (step_pre, step_post), the compiled collision fields, and run_steps, which runs many steps for a
+compiled field without the interpreter. Arguments come in the named bundles of _state.py; the contact
+solve itself is _contact_solve.py, the mucosa law tissue.py."""
 
 from __future__ import annotations
 
 import numba
 import numpy as np
 
+from ._contact_solve import contact_forces
 from ._product import product as _planes_product
+from .tissue import LAW_PAPER, law_affine, law_update
 
-__all__ = ["contact_forces"]
+__all__ = ["FIELD_GRID", "field_query", "grid_query", "probe_mask", "run_steps", "step_post", "step_pre"]
 
-
-@numba.njit(cache=True)
-def _chol_solve(A, b, n):
-    """Solve A x = b in place (x in b) for a small symmetric positive definite A (Cholesky)."""
-    for j in range(n):
-        d = A[j, j]
-        for k in range(j):
-            d -= A[j, k] * A[j, k]
-        d = np.sqrt(d)
-        A[j, j] = d
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s -= A[i, k] * A[j, k]
-            A[i, j] = s / d
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= A[i, k] * b[k]
-        b[i] = s / A[i, i]
-    for i in range(n - 1, -1, -1):
-        s = b[i]
-        for k in range(i + 1, n):
-            s -= A[k, i] * b[k]
-        b[i] = s / A[i, i]
-
-
-@numba.njit(cache=True)
-def _solve_on(C, rhs, lam, active, f):
-    """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere."""
-    idx = np.nonzero(active)[0]
-    na = idx.size
-    f[:] = 0.0
-    if na == 0:
-        return
-    A = np.empty((na, na))
-    b = np.empty(na)
-    for a in range(na):
-        b[a] = lam * rhs[idx[a]]
-        for c in range(na):
-            A[a, c] = lam * C[idx[a], idx[c]]
-        A[a, a] += 1.0
-    _chol_solve(A, b, na)
-    for a in range(na):
-        f[idx[a]] = b[a]
-
-
-@numba.njit(cache=True)
-def _solve_active(C, rhs, lam, m):
-    """Normal forces f of the contact complementarity problem: for every point k either
-    f_k = lam (rhs_k - (C f)_k) > 0 (in contact at the end of the step) or f_k = 0 and
-    rhs_k - (C f)_k <= 0 (clear of tissue at the end of the step, counting the push of the other
-    contacts). (I / lam + C) is symmetric positive definite, so the solution is unique.
-
-    Block principal pivoting (points enter when the other contacts push them into tissue, leave when
-    their force would pull); projected Gauss-Seidel finishes the rare case that cycles."""
-    active = np.zeros(m, np.bool_)
-    for k in range(m):
-        active[k] = rhs[k] > 0.0
-    f = np.zeros(m)
-    tol = 1e-12
-    for _it in range(3 * m + 3):
-        _solve_on(C, rhs, lam, active, f)
-        changed = False
-        for k in range(m):
-            if active[k]:
-                if f[k] < 0.0:
-                    active[k] = False
-                    changed = True
-            else:
-                g = rhs[k]
-                for l in range(m):
-                    g -= C[k, l] * f[l]
-                if g > tol * (abs(rhs[k]) + 1e-9):
-                    active[k] = True
-                    changed = True
-        if not changed:
-            return f
-    # projected Gauss-Seidel on (I / lam + C) f = rhs, f >= 0, from the last iterate
-    for k in range(m):
-        f[k] = max(f[k], 0.0)
-    for _sweep in range(500):
-        delta = 0.0
-        for k in range(m):
-            r = rhs[k]
-            for l in range(m):
-                if l != k:
-                    r -= C[k, l] * f[l]
-            new = max(r / (1.0 / lam + C[k, k]), 0.0)
-            delta = max(delta, abs(new - f[k]))
-            f[k] = new
-        if delta <= 1e-14:
-            break
-    return f
-
-
-@numba.njit(cache=True)
-def _lcp_near(W, ids, n, dpred, lam, inS, m):
-    """Normal forces (m,) over the m near points: the complementarity problem of _solve_active, solved
-    on a working set inS (points predicted to penetrate) that grows while the solution pushes another
-    near point into tissue. The result equals the solve over all m points; building C only for the
-    working set keeps the cost at |S|^2 + m |active| instead of m^2."""
-    f = np.zeros(m)
-    for _round in range(m + 1):
-        S = np.nonzero(inS)[0]
-        ms = S.size
-        f[:] = 0.0
-        if ms == 0:
-            return f
-        C = np.empty((ms, ms))
-        for a in range(ms):
-            pk = 3 * ids[S[a]]
-            for c2 in range(a, ms):
-                pl = 3 * ids[S[c2]]
-                s = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        s += n[S[a], c] * W[pk + c, pl + d] * n[S[c2], d]
-                C[a, c2] = s
-                C[c2, a] = s
-        rhs = np.empty(ms)
-        for a in range(ms):
-            rhs[a] = dpred[S[a]]
-        fS = _solve_active(C, rhs, lam, ms)
-        for a in range(ms):
-            f[S[a]] = fS[a]
-        added = False
-        for k in range(m):
-            if inS[k]:
-                continue
-            pk = 3 * ids[k]
-            g = dpred[k]
-            for a in range(ms):
-                if fS[a] <= 0.0:
-                    continue
-                pl = 3 * ids[S[a]]
-                s = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        s += n[k, c] * W[pk + c, pl + d] * n[S[a], d]
-                g -= s * fS[a]
-            if g > 0.0:
-                inS[k] = True
-                added = True
-        if not added:
-            return f
-    return f
-
-
-@numba.njit(cache=True)
-def contact_forces(implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt):
-    """Point forces (local frame) for rows of a batch.
-
-    depth (B, P) current penetration; nrm (B, P, 3) local outward normals; dpos (B, P, 3) free-step
-    displacement; vnow, vfree (B, P, 3) point velocities now / after a free step; W, V (3P, 3P)
-    displacement / velocity response per unit point force held over the step; cand (B, P) bool.
-    The P slots are contact constraints: slot s belongs to sample point pt[s] (a point may carry two,
-    one per wall of a slit). Writes out (B, P, 3) per slot and returns the number of active contacts
-    per row."""
-    B, P = depth.shape
-    nact = np.zeros(B, np.int64)
-    for b in range(B):
-        for p in range(P):
-            out[b, p, 0] = 0.0
-            out[b, p, 1] = 0.0
-            out[b, p, 2] = 0.0
-        ids = np.nonzero(cand[b])[0]
-        m = ids.size
-        if m == 0:
-            continue
-        n = np.empty((m, 3))
-        pid = np.empty(m, np.int64)
-        for k in range(m):
-            n[k] = nrm[b, ids[k]]
-            pid[k] = pt[ids[k]]
-        if not implicit:
-            for k in range(m):
-                p = ids[k]
-                fn = lam * max(depth[b, p], 0.0)
-                if fn <= 0.0:
-                    continue
-                vn = vnow[b, p, 0] * n[k, 0] + vnow[b, p, 1] * n[k, 1] + vnow[b, p, 2] * n[k, 2]
-                vt = vnow[b, p] - vn * n[k]
-                sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
-                for c in range(3):
-                    out[b, p, c] = fn * n[k, c] - (mu * fn * vt[c] / sp if sp > 1e-12 else 0.0)
-                nact[b] += 1
-            continue
-        # implicit: predicted end-of-step depth of a free step, then the complementarity problem
-        dpred = np.empty(m)
-        for k in range(m):
-            p = ids[k]
-            dpred[k] = depth[b, p] - (
-                dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2]
-            )
-        inS = np.zeros(m, np.bool_)
-        for k in range(m):
-            inS[k] = dpred[k] > 0.0
-        fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
-        ff = np.zeros((m, 3))
-        anyf = False
-        for k in range(m):
-            if fn[k] > 0.0:
-                anyf = True
-        if mu > 0.0 and anyf:
-            for k in range(m):
-                if fn[k] <= 0.0:
-                    continue
-                pk = 3 * pid[k]
-                v = vfree[b, ids[k]].copy()
-                for l in range(m):
-                    if fn[l] <= 0.0:
-                        continue
-                    pl = 3 * pid[l]
-                    for c in range(3):
-                        for d in range(3):
-                            v[c] += V[pk + c, pl + d] * fn[l] * n[l, d]
-                vn = v[0] * n[k, 0] + v[1] * n[k, 1] + v[2] * n[k, 2]
-                vt = v - vn * n[k]
-                sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
-                if sp <= 1e-12:
-                    continue
-                t = vt / sp
-                ckk = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        ckk += t[c] * V[pk + c, pk + d] * t[d]
-                fmag = mu * fn[k]
-                if ckk > 0.0:
-                    fmag = min(fmag, sp / ckk)
-                ff[k] = -fmag * t
-            # re-solve the normal forces with friction's displacement in the prediction (every near
-            # point: friction can push a point into tissue too)
-            for k in range(m):
-                pk = 3 * pid[k]
-                s = 0.0
-                for l in range(m):
-                    if ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0:
-                        continue
-                    pl = 3 * pid[l]
-                    for c in range(3):
-                        for d in range(3):
-                            s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
-                dpred[k] -= s
-                inS[k] = inS[k] or dpred[k] > 0.0
-            fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
-            for k in range(m):
-                fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
-                lim = mu * fn[k]
-                if fm > lim:
-                    scale = lim / fm if fm > 0 else 0.0
-                    for c in range(3):
-                        ff[k, c] *= scale
-        for k in range(m):
-            if fn[k] <= 0.0 and ff[k, 0] == 0.0 and ff[k, 1] == 0.0 and ff[k, 2] == 0.0:
-                continue
-            p = ids[k]
-            for c in range(3):
-                out[b, p, c] = fn[k] * n[k, c] + ff[k, c]
-            nact[b] += 1
-    return nact
+#: escape codes (Stats.escape; SimResult.escape_reason says them in words)
+ESCAPE_NONE = 0
+ESCAPE_SUPPORT = 1  #: a point went deeper than the wall allows (through the support / the paper's l_t)
+ESCAPE_MIDPLANE = 2  #: a point inside tissue crossed the wall's mid-plane (its nearest surface turned round)
+ESCAPE_DOMAIN = 3  #: the tip left the collision field's domain after being inside it
 
 
 @numba.njit(cache=True)
@@ -300,310 +48,6 @@ def free_step(Z, product, alive, Zfree, chunk):
     939 steps). The product sums every element in one fixed order whatever the batch, the row's
     position and the machine's SIMD width, so there is nothing to check at start-up."""
     _planes_product(Z, product, alive, Zfree, chunk)
-
-
-@numba.njit(cache=True)
-def step_pre(
-    Z,
-    PhiT,
-    faB,
-    G,
-    Sv,
-    Sw,
-    Wq,
-    Kk,
-    X0,
-    R,
-    b0,
-    alive,
-    step,
-    max_steps,
-    dt,
-    t_mode,
-    t_par,
-    diverge_energy,
-    qpos,
-    qdist,
-    move,
-    radius,
-    buffer,
-    energy,
-    steps,
-    reached,
-    diverged,
-    t_reach,
-    tip_out,
-    world,
-    Zfree,
-    need,
-    needp,
-    U_out,
-    U_max,
-    product_mode,
-):
-    """First half of a step for every alive row: positions, arrival and divergence checks, energy
-        accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the row's
-        points may be within reach of tissue (field query needed: needp (B, P) per point, need (B,) per
-    row). Returns the number of points to query.
-
-        G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data); Wq is the increment form (see Engine). t_mode: 0 none, 1 ellipse patch,
-        2 plane; t_par its parameters (see Engine._target_spec)."""
-    B = Z.shape[0]
-    nq = Z.shape[1] // 2
-    P = X0.shape[0]
-    nQ = Sv[0].shape[0] - 1
-    disp = np.empty(3 * P)
-    sv = np.empty(nQ)
-    sw = np.empty(nQ)
-    s2 = np.empty(nQ)
-    h = np.empty(P)
-    kq = np.empty(nq - 1)
-    nneed = 0
-    for b in range(B):
-        need[b] = False
-        for p in range(P):
-            needp[b, p] = False
-        if not alive[b]:
-            continue
-        q = Z[b, :nq]
-        _csr_dot(G[0], G[1], G[2], q, disp)
-        _csr_dot(Sv[0], Sv[1], Sv[2], q, sv)
-        _csr_dot(Sw[0], Sw[1], Sw[2], q, sw)
-        for r in range(nQ):
-            s2[r] = sv[r] * sv[r] + sw[r] * sw[r]
-        # foreshortening h(x_p) = 1/2 int_0^x_p (v'^2 + w'^2): Wq holds the increments between
-        # consecutive sample points (at most 6 terms each), summed along the swab
-        _csr_dot(Wq[0], Wq[1], Wq[2], s2, h)
-        for p in range(1, P):
-            h[p] += h[p - 1]
-        for p in range(P):
-            lx = X0[p, 0] + disp[3 * p] - h[p]
-            ly = X0[p, 1] + disp[3 * p + 1]
-            lz = X0[p, 2] + disp[3 * p + 2]
-            for c in range(3):
-                world[b, p, c] = b0[b, c] + lx * R[b, 0, c] + ly * R[b, 1, c] + lz * R[b, 2, c]
-        tx, ty, tz = world[b, P - 1, 0], world[b, P - 1, 1], world[b, P - 1, 2]
-        tip_out[b, 0], tip_out[b, 1], tip_out[b, 2] = tx, ty, tz
-        if step > 0 and t_mode != 0:
-            rx, ry, rz = tx - t_par[0], ty - t_par[1], tz - t_par[2]
-            if t_mode == 1:  # ellipse patch: basis rows a0, a1, normal in t_par[3:12]; sa, sb, tol
-                la = rx * t_par[3] + ry * t_par[4] + rz * t_par[5]
-                lb = rx * t_par[6] + ry * t_par[7] + rz * t_par[8]
-                ln = rx * t_par[9] + ry * t_par[10] + rz * t_par[11]
-                qn = np.sqrt((la / t_par[12]) ** 2 + (lb / t_par[13]) ** 2)
-                sc = 1.0 / qn if qn > 1.0 else 1.0
-                d = np.sqrt((la * (1 - sc)) ** 2 + (lb * (1 - sc)) ** 2 + ln * ln)
-                hit = d <= t_par[14]
-            else:  # plane: normal in t_par[3:6]
-                hit = rx * t_par[3] + ry * t_par[4] + rz * t_par[5] >= 0.0
-            if hit:
-                reached[b] = True
-                t_reach[b] = step * dt
-                alive[b] = False
-                continue
-        if step >= max_steps:  # time limit: the arrival check above was the last thing to do
-            continue
-        _csr_dot(Kk[0], Kk[1], Kk[2], Z[b, 1:nq], kq)
-        u = 0.0
-        for j in range(nq - 1):
-            u += Z[b, 1 + j] * kq[j]
-        u *= 0.5
-        U_out[b] = u
-        if u > U_max[b]:
-            U_max[b] = u
-        if not (u <= diverge_energy):  # also catches NaN
-            diverged[b] = True
-            alive[b] = False
-            continue
-        energy[b] += dt * u
-        steps[b] += 1
-        # field query needed? (distance lower bound: last distance - displacement since)
-        margin = buffer + 2.0 * move[b]
-        for p in range(P):
-            dx = world[b, p, 0] - qpos[b, p, 0]
-            dy = world[b, p, 1] - qpos[b, p, 1]
-            dz = world[b, p, 2] - qpos[b, p, 2]
-            if qdist[b, p] - LIPSCHITZ * np.sqrt(dx * dx + dy * dy + dz * dz) - radius < margin:
-                needp[b, p] = True
-                need[b] = True
-                nneed += 1
-    # free step for the alive rows, CHUNK rows per product (see free_step)
-    free_step(Z, PhiT, alive, Zfree, product_mode)
-    for b in range(B):
-        if alive[b]:
-            for j in range(Z.shape[1]):
-                Zfree[b, j] += faB[b, j]
-    return nneed
-
-
-@numba.njit(cache=True)
-def step_post(
-    implicit,
-    lam,
-    mu,
-    radius,
-    buffer,
-    Z,
-    Zfree,
-    G,
-    R,
-    W,
-    V,
-    betaGT,
-    alive,
-    need,
-    needp,
-    world,
-    dist,
-    nrm_world,
-    probep,
-    dist2,
-    nrm2_world,
-    qpos,
-    qdist,
-    move,
-    move_gain,
-    fsum,
-    fmax,
-    csteps,
-    onsets,
-    icprev,
-    dt,
-    force_local,
-    in_contact,
-    ftot,
-):
-    """Second half of a step: contact forces from the queried points (dist (B, P), nrm_world (B, P, 3),
-    valid where needp; a point not queried is provably more than the margin clear of tissue), added
-    to Zfree; statistics; Z <- Zfree for alive rows.
-
-    Where probep, the far side of a point's sphere (world + r n) was queried too (dist2, nrm2_world):
-    a second constraint of depth -dist2 along that probe's normal, the opposite wall of a passage
-    narrower than the swab (see probe_mask)."""
-    B = Z.shape[0]
-    P = world.shape[1]
-    nq = Z.shape[1] // 2
-    dposf = np.empty(3 * P)
-    vnowf = np.empty(3 * P)
-    vfreef = np.empty(3 * P)
-    dq = np.empty(nq)
-    S2 = 2 * P  # constraint slots: p (nearest wall) and P + p (the wall across, from the probe)
-    depth = np.empty((1, S2))
-    nl = np.empty((1, S2, 3))
-    dpos = np.empty((1, S2, 3))
-    vnow = np.empty((1, S2, 3))
-    vfree = np.empty((1, S2, 3))
-    cand = np.zeros((1, S2), np.bool_)
-    out = np.zeros((1, S2, 3))
-    pt = np.empty(S2, np.int64)
-    for p in range(P):
-        pt[p] = p
-        pt[P + p] = p
-    for b in range(B):
-        ftot[b] = 0.0
-        for p in range(P):
-            in_contact[b, p] = False
-            force_local[b, p, 0] = 0.0
-            force_local[b, p, 1] = 0.0
-            force_local[b, p, 2] = 0.0
-        if not alive[b]:
-            continue
-        if need[b]:
-            margin = buffer + 2.0 * move[b]
-            near = False
-            for p in range(P):
-                if not needp[b, p]:
-                    continue
-                qdist[b, p] = dist[b, p]
-                for c in range(3):
-                    qpos[b, p, c] = world[b, p, c]
-                if radius - dist[b, p] > -margin:
-                    near = True
-            if near:
-                for j in range(nq):
-                    dq[j] = Zfree[b, j] - Z[b, j]
-                _csr_dot(G[0], G[1], G[2], dq, dposf)
-                _csr_dot(G[0], G[1], G[2], Z[b, nq:], vnowf)
-                _csr_dot(G[0], G[1], G[2], Zfree[b, nq:], vfreef)
-                anyc = False
-                for sl in range(S2):
-                    p = pt[sl]
-                    if sl < P:
-                        ok = needp[b, p]
-                        dd = radius - dist[b, p] if ok else -np.inf
-                    else:
-                        ok = probep[b, p]
-                        dd = -dist2[b, p] if ok else -np.inf
-                    if not ok:
-                        depth[0, sl] = -np.inf
-                        cand[0, sl] = False
-                        continue
-                    depth[0, sl] = dd
-                    for c in range(3):
-                        if sl < P:
-                            nl[0, sl, c] = (
-                                nrm_world[b, p, 0] * R[b, c, 0]
-                                + nrm_world[b, p, 1] * R[b, c, 1]
-                                + nrm_world[b, p, 2] * R[b, c, 2]
-                            )
-                        else:
-                            nl[0, sl, c] = (
-                                nrm2_world[b, p, 0] * R[b, c, 0]
-                                + nrm2_world[b, p, 1] * R[b, c, 1]
-                                + nrm2_world[b, p, 2] * R[b, c, 2]
-                            )
-                        dpos[0, sl, c] = dposf[3 * p + c]
-                        vnow[0, sl, c] = vnowf[3 * p + c]
-                        vfree[0, sl, c] = vfreef[3 * p + c]
-                    pred = depth[0, sl] - (
-                        dpos[0, sl, 0] * nl[0, sl, 0]
-                        + dpos[0, sl, 1] * nl[0, sl, 1]
-                        + dpos[0, sl, 2] * nl[0, sl, 2]
-                    )
-                    cand[0, sl] = depth[0, sl] > 0.0 or (implicit and (pred > 0.0 or depth[0, sl] > -margin))
-                    anyc = anyc or cand[0, sl]
-                if anyc:
-                    contact_forces(implicit, lam, mu, depth, nl, dpos, vnow, vfree, W, V, cand, out, pt)
-                    for p in range(P):
-                        fx = out[0, p, 0] + out[0, P + p, 0]
-                        fy = out[0, p, 1] + out[0, P + p, 1]
-                        fz = out[0, p, 2] + out[0, P + p, 2]
-                        mag = 0.0
-                        for sl in (p, P + p):
-                            mag += np.sqrt(out[0, sl, 0] ** 2 + out[0, sl, 1] ** 2 + out[0, sl, 2] ** 2)
-                        if mag == 0.0:
-                            continue
-                        in_contact[b, p] = True
-                        ftot[b] += mag
-                        force_local[b, p, 0] = fx
-                        force_local[b, p, 1] = fy
-                        force_local[b, p, 2] = fz
-                        for j in range(Zfree.shape[1]):
-                            Zfree[b, j] += (
-                                betaGT[3 * p, j] * fx + betaGT[3 * p + 1, j] * fy + betaGT[3 * p + 2, j] * fz
-                            )
-        # statistics and state update
-        anyc_row = False
-        for p in range(P):
-            if in_contact[b, p]:
-                anyc_row = True
-                if not icprev[b, p]:
-                    onsets[b] += 1
-            icprev[b, p] = in_contact[b, p]
-        if anyc_row:
-            csteps[b] += 1
-            fsum[b] += ftot[b] * dt
-            if ftot[b] > fmax[b]:
-                fmax[b] = ftot[b]
-        mv = 0.0
-        for j in range(nq):
-            d = abs(Zfree[b, j] - Z[b, j])
-            if d > mv:
-                mv = d
-            Z[b, j] = Zfree[b, j]
-        for j in range(nq, 2 * nq):
-            Z[b, j] = Zfree[b, j]
-        move[b] = mv * move_gain
 
 
 @numba.njit(cache=True)
@@ -711,6 +155,31 @@ def grid_query(points, table, origin_scaled, inv_h, qmax, ny, nz, spacing, dist,
         dist[i] = acc0 + spacing * np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
 
 
+@numba.njit(cache=True)
+def grid_tissue(points, table, origin_scaled, inv_h, qmax, ny, nz, thk, mod):
+    """Trilinear mucosa thickness and modulus from the node table's columns 4 and 5 (see grid_query;
+    points outside the box take the values at the box)."""
+    for i in range(points.shape[0]):
+        c0 = min(max(points[i, 0] * inv_h - origin_scaled[0], 0.0), qmax[0])
+        c1 = min(max(points[i, 1] * inv_h - origin_scaled[1], 0.0), qmax[1])
+        c2 = min(max(points[i, 2] * inv_h - origin_scaled[2], 0.0), qmax[2])
+        i0, i1, i2 = np.floor(c0), np.floor(c1), np.floor(c2)
+        f0, f1, f2 = c0 - i0, c1 - i1, c2 - i2
+        base = int(i0) * ny * nz + int(i1) * nz + int(i2)
+        a4 = a5 = 0.0
+        for di in range(2):
+            w0 = f0 if di else 1.0 - f0
+            for dj in range(2):
+                w1 = f1 if dj else 1.0 - f1
+                for dk in range(2):
+                    w = w0 * w1 * (f2 if dk else 1.0 - f2)
+                    r = base + di * ny * nz + dj * nz + dk
+                    a4 += w * table[r, 4]
+                    a5 += w * table[r, 5]
+        thk[i] = a4
+        mod[i] = a5
+
+
 #: compiled collision fields for the fused loop (see CollisionField.kernel_spec)
 FIELD_GRID = 1
 FIELD_BENT_TUBE = 2
@@ -783,174 +252,441 @@ def _scatter(mask, d, n, dist, nrm):
 
 
 @numba.njit(cache=True)
-def run_steps(
-    step0,
-    step1,
-    fkind,
-    fpar,
-    ftable,
-    Z,
-    PhiT,
-    faB,
-    G,
-    Sv,
-    Sw,
-    Wq,
-    Kk,
-    X0,
-    R,
-    b0,
-    alive,
-    max_steps,
-    dt,
-    t_mode,
-    t_par,
-    diverge_energy,
-    qpos,
-    qdist,
-    move,
-    radius,
-    buffer,
-    energy,
-    steps,
-    reached,
-    diverged,
-    t_reach,
-    tip_out,
-    world,
-    Zfree,
-    need,
-    needp,
-    dist,
-    nrm,
-    probep,
-    dist2,
-    nrm2,
-    probe_pts,
-    U_out,
-    U_max,
-    product_mode,
-    implicit,
-    lam,
-    mu,
-    W,
-    V,
-    betaGT,
-    move_gain,
-    fsum,
-    fmax,
-    csteps,
-    onsets,
-    icprev,
-    force_local,
-    in_contact,
-    ftot,
-):
-    """Steps step0 .. step1 - 1 of Algorithm 1 for a compiled field and target: exactly the Python
-    loop of Engine._run (step_pre, field query of the rows that need it, step_post), without the
-    interpreter between them. Returns (next step, finished)."""
-    B, P = world.shape[0], world.shape[1]
+def _tip_in_domain(F, x, y, z):
+    """Whether a point is inside the field's domain (the grid's box; analytic fields: everywhere)."""
+    if F.kind != FIELD_GRID:
+        return True
+    inv_h = F.par[6]
+    q0 = x * inv_h - F.par[0]
+    q1 = y * inv_h - F.par[1]
+    q2 = z * inv_h - F.par[2]
+    return 0.0 <= q0 <= F.par[3] and 0.0 <= q1 <= F.par[4] and 0.0 <= q2 <= F.par[5]
+
+
+@numba.njit(cache=True)
+def step_pre(M, L, F, run, S, T, step):
+    """First half of a step for every alive row: positions, arrival, divergence and domain checks,
+    energy accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the
+    row's points may be within reach of tissue (field query needed: S.needp per point, S.need per row).
+    Returns the number of points to query.
+
+    M.G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data); Wq is the increment form (see
+    Engine). run.t_mode: 0 none, 1 ellipse patch, 2 plane; run.t_par its parameters (see
+    Engine._target_spec). F.kind > 0: a compiled field (its domain is checked for the tip)."""
+    Z = S.Z
+    B = Z.shape[0]
+    nq = Z.shape[1] // 2
+    P = M.X0.shape[0]
+    nQ = M.Sv[0].shape[0] - 1
+    disp = np.empty(3 * P)
+    sv = np.empty(nQ)
+    sw = np.empty(nQ)
+    s2 = np.empty(nQ)
+    h = np.empty(P)
+    kq = np.empty(nq - 1)
+    t_par = run.t_par
+    nneed = 0
+    for b in range(B):
+        S.need[b] = False
+        for p in range(P):
+            S.needp[b, p] = False
+        if not S.alive[b]:
+            continue
+        q = Z[b, :nq]
+        _csr_dot(M.G[0], M.G[1], M.G[2], q, disp)
+        _csr_dot(M.Sv[0], M.Sv[1], M.Sv[2], q, sv)
+        _csr_dot(M.Sw[0], M.Sw[1], M.Sw[2], q, sw)
+        for r in range(nQ):
+            s2[r] = sv[r] * sv[r] + sw[r] * sw[r]
+        # foreshortening h(x_p) = 1/2 int_0^x_p (v'^2 + w'^2): Wq holds the increments between
+        # consecutive sample points (at most 6 terms each), summed along the swab
+        _csr_dot(M.Wq[0], M.Wq[1], M.Wq[2], s2, h)
+        for p in range(1, P):
+            h[p] += h[p - 1]
+        R = run.R
+        b0 = run.b0
+        world = S.world
+        for p in range(P):
+            lx = M.X0[p, 0] + disp[3 * p] - h[p]
+            ly = M.X0[p, 1] + disp[3 * p + 1]
+            lz = M.X0[p, 2] + disp[3 * p + 2]
+            for c in range(3):
+                world[b, p, c] = b0[b, c] + lx * R[b, 0, c] + ly * R[b, 1, c] + lz * R[b, 2, c]
+        tx, ty, tz = world[b, P - 1, 0], world[b, P - 1, 1], world[b, P - 1, 2]
+        T.tip[b, 0], T.tip[b, 1], T.tip[b, 2] = tx, ty, tz
+        if F.kind > 0:  # the tip leaving the field's domain after it was inside: out of the anatomy
+            inside = _tip_in_domain(F, tx, ty, tz)
+            if inside:
+                S.tip_in[b] = True
+            elif S.tip_in[b] and T.escape[b] == 0:
+                T.escape[b] = ESCAPE_DOMAIN
+        if step > 0 and run.t_mode != 0:
+            rx, ry, rz = tx - t_par[0], ty - t_par[1], tz - t_par[2]
+            if run.t_mode == 1:  # ellipse patch: basis rows a0, a1, normal in t_par[3:12]; sa, sb, tol
+                la = rx * t_par[3] + ry * t_par[4] + rz * t_par[5]
+                lb = rx * t_par[6] + ry * t_par[7] + rz * t_par[8]
+                ln = rx * t_par[9] + ry * t_par[10] + rz * t_par[11]
+                qn = np.sqrt((la / t_par[12]) ** 2 + (lb / t_par[13]) ** 2)
+                sc = 1.0 / qn if qn > 1.0 else 1.0
+                d = np.sqrt((la * (1 - sc)) ** 2 + (lb * (1 - sc)) ** 2 + ln * ln)
+                hit = d <= t_par[14]
+            else:  # plane: normal in t_par[3:6]
+                hit = rx * t_par[3] + ry * t_par[4] + rz * t_par[5] >= 0.0
+            if hit:
+                T.reached[b] = True
+                T.t_reach[b] = step * M.dt
+                S.alive[b] = False
+                continue
+        if step >= run.max_steps:  # time limit: the arrival check above was the last thing to do
+            continue
+        _csr_dot(M.Kk[0], M.Kk[1], M.Kk[2], Z[b, 1:nq], kq)
+        u = 0.0
+        for j in range(nq - 1):
+            u += Z[b, 1 + j] * kq[j]
+        u *= 0.5
+        S.U_out[b] = u
+        T.U_max[b] = max(T.U_max[b], u)
+        if not (u <= L.diverge_energy):  # also catches NaN
+            T.diverged[b] = True
+            S.alive[b] = False
+            continue
+        T.energy[b] += M.dt * u
+        T.steps[b] += 1
+        # field query needed? (distance lower bound: last distance - displacement since)
+        margin = L.buffer + 2.0 * S.move[b]
+        for p in range(P):
+            dx = world[b, p, 0] - S.qpos[b, p, 0]
+            dy = world[b, p, 1] - S.qpos[b, p, 1]
+            dz = world[b, p, 2] - S.qpos[b, p, 2]
+            if S.qdist[b, p] - LIPSCHITZ * np.sqrt(dx * dx + dy * dy + dz * dz) - M.radius < margin:
+                S.needp[b, p] = True
+                S.need[b] = True
+                nneed += 1
+    # free step for the alive rows (see free_step)
+    free_step(Z, M.product, S.alive, S.Zfree, M.product_chunk)
+    for b in range(B):
+        if S.alive[b]:
+            for j in range(Z.shape[1]):
+                S.Zfree[b, j] += run.faB[b, j]
+    return nneed
+
+
+@numba.njit(cache=True)
+def _slot_law(M, L, S, b, sl, p, LA, LC, LH, LK):
+    """The mucosa law's end-of-step coefficients of slot sl (point p) of row b (tissue.py)."""
+    h = L.h_override if L.h_override > 0.0 else S.thk[b, sl]
+    E = L.E_override if L.E_override > 0.0 else S.mod[b, sl]
+    kinf = E * M.patch[p] / h
+    k1 = kinf * (1.0 / L.phi - 1.0)
+    A, c = law_affine(kinf, k1, L.g, L.eps, S.tu[b, sl], S.te[b, sl])
+    LA[0, sl] = A
+    LC[0, sl] = c
+    LH[0, sl] = h
+    LK[0, sl] = L.ks_scale * M.patch[p]
+
+
+@numba.njit(cache=True)
+def step_post(M, L, run, S, T, step):
+    """Second half of a step: contact forces from the queried points (S.dist, S.nrm valid where
+    S.needp; a point not queried is provably more than the margin clear of tissue), added to Zfree;
+    the tissue's internal variables, compression and escape checks; statistics; Z <- Zfree for alive
+    rows; the rest test of the early stop.
+
+    Where S.probep, the far side of a point's sphere (world + r n) was queried too (dist2, nrm2): a
+    second constraint of depth -dist2 along that probe's normal, the opposite wall of a passage
+    narrower than the swab (see probe_mask)."""
+    Z, Zfree = S.Z, S.Zfree
+    B = Z.shape[0]
+    P = S.world.shape[1]
+    nq = Z.shape[1] // 2
+    radius = M.radius
+    R = run.R
+    dposf = np.empty(3 * P)
+    vnowf = np.empty(3 * P)
+    vfreef = np.empty(3 * P)
+    dq = np.empty(nq)
+    S2 = 2 * P  # constraint slots: p (nearest wall) and P + p (the wall across, from the probe)
+    depth = np.empty((1, S2))
+    nl = np.empty((1, S2, 3))
+    dpos = np.empty((1, S2, 3))
+    vnow = np.empty((1, S2, 3))
+    vfree = np.empty((1, S2, 3))
+    cand = np.zeros((1, S2), np.bool_)
+    out = np.zeros((1, S2, 3))
+    LA = np.zeros((1, S2))
+    LC = np.zeros((1, S2))
+    LH = np.ones((1, S2))
+    LK = np.zeros((1, S2))
+    gout = np.zeros((1, S2))
+    capped = np.zeros(1, np.int64)
+    pt = np.empty(S2, np.int64)
+    mucosa = L.code != LAW_PAPER
+    for p in range(P):
+        pt[p] = p
+        pt[P + p] = p
+    for b in range(B):
+        S.ftot[b] = 0.0
+        for p in range(P):
+            S.in_contact[b, p] = False
+            S.force_local[b, p, 0] = 0.0
+            S.force_local[b, p, 1] = 0.0
+            S.force_local[b, p, 2] = 0.0
+        if not S.alive[b]:
+            continue
+        capped[0] = 0
+        solved = False
+        if S.need[b]:
+            margin = L.buffer + 2.0 * S.move[b]
+            near = False
+            for p in range(P):
+                if not S.needp[b, p]:
+                    continue
+                d_now = radius - S.dist[b, p]
+                # across a wall's mid-plane: a centre inside tissue whose nearest surface turned round
+                if S.qdist[b, p] < 0.0 and np.isfinite(S.qdist[b, p]):
+                    dot = 0.0
+                    for c in range(3):
+                        dot += S.nrm[b, p, c] * S.qnrm[b, p, c]
+                    if dot < -0.5 and T.escape[b] == 0:
+                        T.escape[b] = ESCAPE_MIDPLANE
+                S.qdist[b, p] = S.dist[b, p]
+                for c in range(3):
+                    S.qpos[b, p, c] = S.world[b, p, c]
+                    S.qnrm[b, p, c] = S.nrm[b, p, c]
+                if d_now > -margin:
+                    near = True
+            if near:
+                for j in range(nq):
+                    dq[j] = Zfree[b, j] - Z[b, j]
+                _csr_dot(M.G[0], M.G[1], M.G[2], dq, dposf)
+                _csr_dot(M.G[0], M.G[1], M.G[2], Z[b, nq:], vnowf)
+                _csr_dot(M.G[0], M.G[1], M.G[2], Zfree[b, nq:], vfreef)
+                anyc = False
+                for sl in range(S2):
+                    p = pt[sl]
+                    if sl < P:
+                        ok = S.needp[b, p]
+                        dd = radius - S.dist[b, p] if ok else -np.inf
+                    else:
+                        ok = S.probep[b, p]
+                        dd = -S.dist2[b, p] if ok else -np.inf
+                    if not ok:
+                        depth[0, sl] = -np.inf
+                        cand[0, sl] = False
+                        continue
+                    depth[0, sl] = dd
+                    T.max_depth[b] = max(T.max_depth[b], dd)
+                    if T.escape[b] == 0:
+                        lim = L.escape_depth
+                        if mucosa:
+                            lim += L.h_override if L.h_override > 0.0 else S.thk[b, sl]
+                        if dd > lim:
+                            T.escape[b] = ESCAPE_SUPPORT
+                    for c in range(3):
+                        if sl < P:
+                            nl[0, sl, c] = (
+                                S.nrm[b, p, 0] * R[b, c, 0]
+                                + S.nrm[b, p, 1] * R[b, c, 1]
+                                + S.nrm[b, p, 2] * R[b, c, 2]
+                            )
+                        else:
+                            nl[0, sl, c] = (
+                                S.nrm2[b, p, 0] * R[b, c, 0]
+                                + S.nrm2[b, p, 1] * R[b, c, 1]
+                                + S.nrm2[b, p, 2] * R[b, c, 2]
+                            )
+                        dpos[0, sl, c] = dposf[3 * p + c]
+                        vnow[0, sl, c] = vnowf[3 * p + c]
+                        vfree[0, sl, c] = vfreef[3 * p + c]
+                    pred = depth[0, sl] - (
+                        dpos[0, sl, 0] * nl[0, sl, 0]
+                        + dpos[0, sl, 1] * nl[0, sl, 1]
+                        + dpos[0, sl, 2] * nl[0, sl, 2]
+                    )
+                    cand[0, sl] = depth[0, sl] > 0.0 or (
+                        M.implicit and (pred > 0.0 or depth[0, sl] > -margin)
+                    )
+                    if mucosa and cand[0, sl]:
+                        _slot_law(M, L, S, b, sl, p, LA, LC, LH, LK)
+                    anyc = anyc or cand[0, sl]
+                if anyc:
+                    contact_forces(
+                        M.implicit, L.lam, M.mu, depth, nl, dpos, vnow, vfree, M.W, M.V, cand, out, pt,
+                        L.code, LA, LC, LH, LK, gout, capped,
+                    )  # fmt: skip
+                    solved = True
+                    for p in range(P):
+                        fx = out[0, p, 0] + out[0, P + p, 0]
+                        fy = out[0, p, 1] + out[0, P + p, 1]
+                        fz = out[0, p, 2] + out[0, P + p, 2]
+                        mag = 0.0
+                        for sl in (p, P + p):
+                            mag += np.sqrt(out[0, sl, 0] ** 2 + out[0, sl, 1] ** 2 + out[0, sl, 2] ** 2)
+                        if mag == 0.0:
+                            continue
+                        S.in_contact[b, p] = True
+                        S.ftot[b] += mag
+                        S.force_local[b, p, 0] = fx
+                        S.force_local[b, p, 1] = fy
+                        S.force_local[b, p, 2] = fz
+                        for j in range(Zfree.shape[1]):
+                            Zfree[b, j] += (
+                                M.betaGT[3 * p, j] * fx
+                                + M.betaGT[3 * p + 1, j] * fy
+                                + M.betaGT[3 * p + 2, j] * fz
+                            )
+        relaxed = True
+        if mucosa:  # the layer's internal variables over the step (tissue.law_update)
+            for sl in range(S2):
+                closed = False
+                u1 = 0.0
+                if solved and cand[0, sl]:
+                    u1 = gout[0, sl]
+                    f = LA[0, sl] * u1 + LC[0, sl]
+                    if u1 > LH[0, sl]:
+                        f += LK[0, sl] * (u1 - LH[0, sl])
+                    closed = f > 0.0
+                u0, e0 = S.tu[b, sl], S.te[b, sl]
+                S.tu[b, sl], S.te[b, sl] = law_update(closed, u1, u0, e0, L.g, L.eps, L.phi, M.dt, L.tau)
+                if abs(S.tu[b, sl] - S.te[b, sl]) > 1e-3 * abs(S.tu[b, sl]) + 1e-12:
+                    relaxed = False
+        # statistics and state update
+        anyc_row = False
+        changed = False
+        for p in range(P):
+            if S.in_contact[b, p]:
+                anyc_row = True
+                if not S.icprev[b, p]:
+                    T.onsets[b] += 1
+            if S.in_contact[b, p] != S.icprev[b, p]:
+                changed = True
+            S.icprev[b, p] = S.in_contact[b, p]
+        if anyc_row:
+            T.csteps[b] += 1
+            T.fsum[b] += S.ftot[b] * M.dt
+            T.fmax[b] = max(T.fmax[b], S.ftot[b])
+        mv = 0.0
+        for j in range(nq):
+            d = abs(Zfree[b, j] - Z[b, j])
+            mv = max(mv, d)
+            Z[b, j] = Zfree[b, j]
+        vmax = 0.0
+        for j in range(nq, 2 * nq):
+            Z[b, j] = Zfree[b, j]
+            vmax = max(vmax, abs(Z[b, j]))
+        S.move[b] = mv * M.move_gain
+        # early stop: a row at rest (still, every contact sticking with friction to spare, contact set
+        # unchanged, the tissue relaxed) under a constant push stays at rest: it cannot arrive
+        if L.rest_steps > 0:
+            still = (
+                S.move[b] <= L.rest_move and vmax * M.move_gain * M.dt <= L.rest_move and capped[0] == 0
+                and not changed and relaxed
+            )  # fmt: skip
+            S.rest[b] = S.rest[b] + 1 if still else 0
+            if S.rest[b] >= L.rest_steps and step + 1 < run.max_steps:
+                # the steps it would still have run, at the state it rests in
+                left = run.max_steps - T.steps[b]
+                T.energy[b] += M.dt * S.U_out[b] * left
+                if anyc_row:
+                    T.csteps[b] += left
+                    T.fsum[b] += S.ftot[b] * M.dt * left
+                T.steps[b] += left
+                T.stopped[b] = step + 1
+                S.alive[b] = False
+
+
+@numba.njit(cache=True)
+def field_tissue(F, L, points, thk, mod):
+    """Mucosa thickness and modulus at points (the grid's map columns 4, 5 where it has them, else the
+    run's defaults for this field)."""
+    n = points.shape[0]
+    if F.kind == FIELD_GRID and F.table.shape[1] >= 6:
+        grid_tissue(points, F.table, F.par[0:3], F.par[6], F.par[3:6], int(F.par[7]), int(F.par[8]), thk, mod)
+        return
+    for i in range(n):
+        thk[i] = L.h_default
+        mod[i] = L.E_default
+
+
+@numba.njit(cache=True)
+def _scatter_tissue(mask, thk, mod, sthk, smod, off):
+    """sthk[b, off + p] = thk[r] for the mask's points in row-major order."""
+    B, P = mask.shape
+    r = 0
+    for b in range(B):
+        for p in range(P):
+            if mask[b, p]:
+                sthk[b, off + p] = thk[r]
+                smod[b, off + p] = mod[r]
+                r += 1
+
+
+@numba.njit(cache=True)
+def query_points(S, nneed):
+    """The points of S.needp in row-major order, (nneed, 3)."""
+    B, P = S.needp.shape
+    pts = np.empty((nneed, 3))
+    r = 0
+    for b in range(B):
+        if S.need[b]:
+            for p in range(P):
+                if S.needp[b, p]:
+                    pts[r, 0] = S.world[b, p, 0]
+                    pts[r, 1] = S.world[b, p, 1]
+                    pts[r, 2] = S.world[b, p, 2]
+                    r += 1
+    return pts
+
+
+@numba.njit(cache=True)
+def run_steps(M, L, F, run, S, T, step0, step1):
+    """Steps step0 .. step1 - 1 of Algorithm 1 for a compiled field and target: step_pre, the field
+    query of the points that need it (and of the probes), step_post. Returns (next step, finished).
+    Fields without a compiled query run the same three stages from Python (Engine._run)."""
+    mucosa = L.code != LAW_PAPER
+    P = S.world.shape[1]
     for step in range(step0, step1):
-        nneed = step_pre(
-            Z,
-            PhiT,
-            faB,
-            G,
-            Sv,
-            Sw,
-            Wq,
-            Kk,
-            X0,
-            R,
-            b0,
-            alive,
-            step,
-            max_steps,
-            dt,
-            t_mode,
-            t_par,
-            diverge_energy,
-            qpos,
-            qdist,
-            move,
-            radius,
-            buffer,
-            energy,
-            steps,
-            reached,
-            diverged,
-            t_reach,
-            tip_out,
-            world,
-            Zfree,
-            need,
-            needp,
-            U_out,
-            U_max,
-            product_mode,
-        )
+        nneed = step_pre(M, L, F, run, S, T, step)
         any_alive = False
-        for b in range(B):
-            if alive[b]:
+        for b in range(S.alive.shape[0]):
+            if S.alive[b]:
                 any_alive = True
                 break
-        if step == max_steps or not any_alive:
+        if step == run.max_steps or not any_alive:
             return step, True
         if nneed > 0:
-            pts = np.empty((nneed, 3))
-            r = 0
-            for b in range(B):
-                if need[b]:
-                    for p in range(P):
-                        if needp[b, p]:
-                            pts[r, 0] = world[b, p, 0]
-                            pts[r, 1] = world[b, p, 1]
-                            pts[r, 2] = world[b, p, 2]
-                            r += 1
+            pts = query_points(S, nneed)
             dflat = np.empty(nneed)
             nflat = np.empty((nneed, 3))
-            field_query(fkind, fpar, ftable, pts, dflat, nflat)
-            _scatter(needp, dflat, nflat, dist, nrm)
-        npr = probe_mask(world, dist, nrm, needp, need, alive, move, radius, buffer, probep, probe_pts)
+            field_query(F.kind, F.par, F.table, pts, dflat, nflat)
+            _scatter(S.needp, dflat, nflat, S.dist, S.nrm)
+            if mucosa:
+                tk = np.empty(nneed)
+                md = np.empty(nneed)
+                field_tissue(F, L, pts, tk, md)
+                _scatter_tissue(S.needp, tk, md, S.thk, S.mod, 0)
+        npr = probe_mask(
+            S.world,
+            S.dist,
+            S.nrm,
+            S.needp,
+            S.need,
+            S.alive,
+            S.move,
+            M.radius,
+            L.buffer,
+            S.probep,
+            S.probe_pts,
+        )
         if npr > 0:
             d2 = np.empty(npr)
             n2 = np.empty((npr, 3))
-            field_query(fkind, fpar, ftable, probe_pts[:npr], d2, n2)
-            _scatter(probep, d2, n2, dist2, nrm2)
-        step_post(
-            implicit,
-            lam,
-            mu,
-            radius,
-            buffer,
-            Z,
-            Zfree,
-            G,
-            R,
-            W,
-            V,
-            betaGT,
-            alive,
-            need,
-            needp,
-            world,
-            dist,
-            nrm,
-            probep,
-            dist2,
-            nrm2,
-            qpos,
-            qdist,
-            move,
-            move_gain,
-            fsum,
-            fmax,
-            csteps,
-            onsets,
-            icprev,
-            dt,
-            force_local,
-            in_contact,
-            ftot,
-        )
+            field_query(F.kind, F.par, F.table, S.probe_pts[:npr], d2, n2)
+            _scatter(S.probep, d2, n2, S.dist2, S.nrm2)
+            if mucosa:
+                tk = np.empty(npr)
+                md = np.empty(npr)
+                field_tissue(F, L, S.probe_pts[:npr], tk, md)
+                _scatter_tissue(S.probep, tk, md, S.thk, S.mod, P)
+        step_post(M, L, run, S, T, step)
     return step1, False

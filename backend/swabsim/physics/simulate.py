@@ -21,17 +21,37 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from ._kernels import (
+    ESCAPE_DOMAIN,
+    ESCAPE_MIDPLANE,
+    ESCAPE_SUPPORT,
+    probe_mask,
+    run_steps,
+    step_post,
+    step_pre,
+)
+from ._state import Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
 from .beam import BeamModel, SwabParams
-from ._kernels import probe_mask, run_steps, step_post, step_pre
-from ._product import CHUNK_ROWS, planes
-from .contact import QUERY_BUFFER, ContactParams
+from .contact import MUCOSA_MODULUS, MUCOSA_THICKNESS, QUERY_BUFFER, ContactParams
 from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
+from .tissue import LAW_MUCOSA, LAW_PAPER, sls_coefficients
 
-__all__ = ["Engine", "simulate", "simulate_batch", "SimResult", "BatchResult", "Trace", "insertion_frame"]
+__all__ = ["BatchResult", "Engine", "SimResult", "Trace", "insertion_frame", "simulate", "simulate_batch"]
 
 PENALTY = 1000.0  #: objective of an insertion that does not reach the target (paper, Algorithm 1)
 DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stores ~1e-4 J normally)
+#: early stop: a row whose sample points all move less than REST_MOVE per step for REST_STEPS steps
+#: in a row, with every contact sticking (friction below its Coulomb limit), its contact set unchanged
+#: and the tissue relaxed, is at rest (see step_post); measured to change no objective (docs)
+REST_STEPS = 200
+REST_MOVE = 1e-9  #: m per step
+COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
+ESCAPE_REASONS = {
+    ESCAPE_SUPPORT: "a point of the swab went deeper into the wall than the tissue allows (through it)",
+    ESCAPE_MIDPLANE: "a point of the swab crossed the mid-plane of a wall (it went through the tissue)",
+    ESCAPE_DOMAIN: "the swab tip left the anatomy's collision domain (outside the head)",
+}
 
 
 def insertion_frame(start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -103,6 +123,10 @@ class SimResult:
     end: list
     force_N: float
     final_tip: list
+    max_compression_mm: float = 0.0  #: deepest point of the swab into tissue over the run, mm
+    escaped: bool = False  #: a point went through a wall or the tip left the anatomy
+    escape_reason: str | None = None  #: one line, when escaped
+    stopped_at_rest_s: float | None = None  #: when the engine ended the run early at rest (see REST_*)
     trace: Trace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -128,6 +152,10 @@ class BatchResult:
     diverged: np.ndarray
     final_tip: np.ndarray  # (B, 3)
     wall_time_s: float
+    max_compression_mm: np.ndarray | None = None  # deepest point into tissue, mm
+    escaped: np.ndarray | None = None  # bool
+    escape_code: np.ndarray | None = None  # 0 none, else a key of ESCAPE_REASONS
+    stopped_at_rest_s: np.ndarray | None = None  # nan where the run was not stopped at rest
     traces: list[Trace] | None = None
 
     def __len__(self) -> int:
@@ -151,6 +179,12 @@ class BatchResult:
             "steps": int(self.steps[b]),
             "diverged": bool(self.diverged[b]),
             "final_tip": self.final_tip[b].tolist(),
+            "max_compression_mm": float(self.max_compression_mm[b]),
+            "escaped": bool(self.escaped[b]),
+            "escape_reason": ESCAPE_REASONS.get(int(self.escape_code[b])),
+            "stopped_at_rest_s": None
+            if math.isnan(self.stopped_at_rest_s[b])
+            else float(self.stopped_at_rest_s[b]),
         }
 
 
@@ -164,8 +198,6 @@ class Engine:
     ):
         self.swab = swab or SwabParams()
         self.contact = contact or ContactParams()
-        if self.contact.law != "paper":  # being built this session (issue 18)
-            raise NotImplementedError("tissue: the mucosa law is not in the engine yet")
         self.dt = float(dt)
         self.model = BeamModel(self.swab, subdiv=self.contact.subdiv)
         prop = propagator(self.swab, self.dt)
@@ -204,6 +236,20 @@ class Engine:
             name: _csr(mat)
             for name, mat in (("G", Gf), ("Sv", Sv), ("Sw", Sw), ("Wq", Wq_inc), ("Kk", m.K_kappa))
         }
+        # the mucosa law's contact patch per sample point: the swab's width 2 r over the length of shaft
+        # the point stands for (half-way to its neighbours)
+        x = m.sample_x
+        ds = np.empty_like(x)
+        ds[1:-1] = 0.5 * (x[2:] - x[:-2])
+        ds[0], ds[-1] = 0.5 * (x[1] - x[0]), 0.5 * (x[-1] - x[-2])
+        self.patch = 2.0 * self.radius * ds
+        k = self._csr
+        self.kmodel = Model(
+            product=self.product, G=k["G"], Sv=k["Sv"], Sw=k["Sw"], Wq=k["Wq"], Kk=k["Kk"], X0=self.X0, W=self.W,
+            V=self.V, betaGT=self.betaGT, patch=self.patch, radius=float(self.radius), dt=self.dt,
+            move_gain=self._move_gain, implicit=self.contact.scheme == "implicit",
+            mu=float(self.contact.friction), product_chunk=self.product_chunk,
+        )  # fmt: skip
 
     @staticmethod
     def _target_spec(target) -> tuple[int, np.ndarray, bool]:
@@ -253,38 +299,47 @@ class Engine:
         progress: Callable[[float], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
         penalty: float = PENALTY,
+        early_stop: bool = True,
     ) -> BatchResult:
-        # the products are small (8k x 302 x 302): threaded BLAS only adds synchronisation, and on a busy
-        # machine its spinning threads made a step 40x slower (measured 57 ms vs 1.4 ms)
+        """B insertions: starts, ends (B, 3) m, forces (B,) N. ``early_stop``: end a row that has come to
+        rest short of the target (it can no longer arrive; its objective is the penalty either way, and
+        its statistics are carried on at the rest state to the time limit)."""
+        # the products are small: threaded BLAS only adds synchronisation, and on a busy machine its
+        # spinning threads made a step 40x slower (measured 57 ms vs 1.4 ms)
         with threadpool_limits(limits=1, user_api="blas"):
             return self._run(
-                starts,
-                ends,
-                forces,
-                field,
-                target,
-                time_limit,
-                record_trace,
-                trace_every,
-                progress,
-                should_stop,
-                penalty,
-            )
+                starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress,
+                should_stop, penalty, early_stop,
+            )  # fmt: skip
+
+    def _law(self, field, early_stop: bool) -> Law:
+        """The tissue law's constants for a run on ``field`` (its map's defaults, the run's overrides)."""
+        c = self.contact
+        eps, g, _ = sls_coefficients(self.dt, c.relaxation_time, c.relaxed_fraction)
+        mucosa = c.law == "mucosa"
+        return Law(
+            code=LAW_MUCOSA if mucosa else LAW_PAPER,
+            lam=float(self.lam),
+            h_default=float(getattr(field, "mucosa_thickness", None) or MUCOSA_THICKNESS),
+            E_default=float(getattr(field, "mucosa_modulus", None) or MUCOSA_MODULUS),
+            h_override=float(c.mucosa_thickness or 0.0),
+            E_override=float(c.mucosa_modulus or 0.0),
+            phi=float(c.relaxed_fraction),
+            tau=float(c.relaxation_time),
+            eps=float(eps),
+            g=float(g),
+            ks_scale=float(c.support_modulus / c.base_length),
+            escape_depth=float(c.base_length),
+            rest_steps=REST_STEPS if early_stop else 0,
+            rest_move=REST_MOVE,
+            buffer=QUERY_BUFFER,
+            diverge_energy=DIVERGED_ENERGY,
+        )
 
     def _run(
-        self,
-        starts,
-        ends,
-        forces,
-        field,
-        target,
-        time_limit,
-        record_trace,
-        trace_every,
-        progress,
-        should_stop,
-        penalty,
-    ) -> BatchResult:
+        self, starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress, should_stop,
+        penalty, early_stop,
+    ) -> BatchResult:  # fmt: skip
         t_wall = time.perf_counter()
         starts = np.atleast_2d(np.asarray(starts, dtype=float))
         ends = np.atleast_2d(np.asarray(ends, dtype=float))
@@ -298,58 +353,28 @@ class Engine:
             raise ValueError(f"time_limit: must be finite and > 0, got {time_limit}")
         R = np.ascontiguousarray(insertion_frame(starts, ends))  # (B, 3, 3) rows i, j, k
         b0 = np.ascontiguousarray(starts - self.swab.length * R[:, 0])
-        nq, P, dt = self.nq, self.P, self.dt
-        implicit = self.contact.scheme == "implicit"
+        P, dt = self.P, self.dt
         max_steps = int(math.ceil(time_limit / dt - 1e-9))
         stride = max(1, int(round(trace_every / dt)))
         t_mode, t_par, generic_target = self._target_spec(target)
-
-        Z = np.zeros((B, 2 * nq))
-        Zfree = np.zeros((B, 2 * nq))
+        M, L = self.kmodel, self._law(field, early_stop)
+        mucosa = L.code != LAW_PAPER
         faB = np.ascontiguousarray(forces[:, None] * self.beta0[None, :])
-        alive = np.ones(B, bool)
-        reached = np.zeros(B, bool)
-        diverged = np.zeros(B, bool)
-        t_reach = np.full(B, np.nan)
-        final_tip = np.zeros((B, 3))
-        energy, steps = np.zeros(B), np.zeros(B, np.int64)
-        fsum, fmax = np.zeros(B), np.zeros(B)
-        csteps, onsets = np.zeros(B, np.int64), np.zeros(B, np.int64)
-        icprev = np.zeros((B, P), bool)
-        qpos = np.zeros((B, P, 3))
-        qdist = np.full((B, P), -np.inf if field is not None else np.inf)
-        move = np.zeros(B)
-        world = np.zeros((B, P, 3))
-        need = np.zeros(B, bool)
-        needp = np.zeros((B, P), bool)
-        dist = np.zeros((B, P))
-        nrm = np.zeros((B, P, 3))
-        probep = np.zeros((B, P), bool)
-        dist2 = np.zeros((B, P))
-        nrm2 = np.zeros((B, P, 3))
-        probe_pts = np.zeros((B * P, 3))
-        force_local = np.zeros((B, P, 3))
-        in_contact = np.zeros((B, P), bool)
-        ftot = np.zeros(B)
-        U_now = np.zeros(B)
-        U_max = np.zeros(B)
+        run = Run(R=R, b0=b0, faB=faB, max_steps=max_steps, t_mode=t_mode, t_par=t_par)
+        S = new_state(B, P, 2 * self.nq, field is not None)
+        T = new_stats(B)
+        full = new_stats(B)  # the whole batch's statistics (rows leave S and T when compacted)
+        rows = np.arange(B)  # original index of each row of S and T
         frames: list[tuple] = []
         nodes_idx = self.model.node_sample_index
-        k = self._csr
 
         def record(step):
-            rows = np.nonzero(alive)[0]
-            frames.append(
-                (
-                    step * dt,
-                    rows,
-                    world[rows][:, nodes_idx],
-                    in_contact[rows].copy(),
-                    np.einsum("bpc,bcd->bpd", force_local[rows], R[rows]),
-                    U_now[rows].copy(),
-                    ftot[rows].copy(),
-                )
-            )
+            live = np.nonzero(S.alive)[0]
+            frames.append((
+                step * dt, rows[live], S.world[live][:, nodes_idx], S.in_contact[live].copy(),
+                np.einsum("bpc,bcd->bpd", S.force_local[live], run.R[live]), S.U_out[live].copy(),
+                S.ftot[live].copy(),
+            ))  # fmt: skip
 
         def checkpoint(step):  # every 250 steps: progress and stop requests
             if progress is not None:
@@ -358,80 +383,20 @@ class Engine:
                 raise InterruptedError("simulation stopped by request")
 
         spec = None if generic_target or field is None else _kernel_spec(field)
+        F = (
+            Field(kind=0, par=np.zeros(1), table=np.zeros((1, 4), np.float32))
+            if spec is None
+            else Field(*spec)
+        )
         if spec is not None:
-            # the same steps without the interpreter between them (compiled field and target), in
-            # segments that end where a trace frame or a checkpoint is due
-            fkind, fpar, ftable = spec
+            # the steps without the interpreter between them (compiled field and target), in segments
+            # that end where a trace frame or a checkpoint is due; between segments the rows that have
+            # finished leave the batch (compaction)
             step = 0
             while True:
-                if record_trace:
-                    seg_end = -(-step // stride) * stride + 1
-                else:
-                    seg_end = step + 250
+                seg_end = -(-step // stride) * stride + 1 if record_trace else step + 250
                 seg_end = min(seg_end, max_steps + 1)
-                nxt, done = run_steps(
-                    step,
-                    seg_end,
-                    fkind,
-                    fpar,
-                    ftable,
-                    Z,
-                    self.product,
-                    faB,
-                    k["G"],
-                    k["Sv"],
-                    k["Sw"],
-                    k["Wq"],
-                    k["Kk"],
-                    self.X0,
-                    R,
-                    b0,
-                    alive,
-                    max_steps,
-                    dt,
-                    t_mode,
-                    t_par,
-                    DIVERGED_ENERGY,
-                    qpos,
-                    qdist,
-                    move,
-                    self.radius,
-                    QUERY_BUFFER,
-                    energy,
-                    steps,
-                    reached,
-                    diverged,
-                    t_reach,
-                    final_tip,
-                    world,
-                    Zfree,
-                    need,
-                    needp,
-                    dist,
-                    nrm,
-                    probep,
-                    dist2,
-                    nrm2,
-                    probe_pts,
-                    U_now,
-                    U_max,
-                    self.product_chunk,
-                    implicit,
-                    self.lam,
-                    self.contact.friction,
-                    self.W,
-                    self.V,
-                    self.betaGT,
-                    self._move_gain,
-                    fsum,
-                    fmax,
-                    csteps,
-                    onsets,
-                    icprev,
-                    force_local,
-                    in_contact,
-                    ftot,
-                )
+                nxt, done = run_steps(M, L, F, run, S, T, step, seg_end)
                 if done:
                     break
                 if record_trace and (nxt - 1) % stride == 0:
@@ -440,134 +405,70 @@ class Engine:
                 if first < nxt:
                     checkpoint(first)
                 step = nxt
+                n_alive = int(S.alive.sum())
+                if len(rows) >= COMPACT_MIN_ROWS and n_alive <= len(rows) // 2:
+                    _store_rows(full, T, rows)
+                    keep = np.nonzero(S.alive)[0]
+                    rows = rows[keep]
+                    S, T = take_rows(S, keep, P), take_rows(T, keep, P)
+                    run = take_rows(run, keep, P)
         else:
             for step in range(max_steps + 1):
-                nneed = step_pre(
-                    Z,
-                    self.product,
-                    faB,
-                    k["G"],
-                    k["Sv"],
-                    k["Sw"],
-                    k["Wq"],
-                    k["Kk"],
-                    self.X0,
-                    R,
-                    b0,
-                    alive,
-                    step,
-                    max_steps,
-                    dt,
-                    t_mode,
-                    t_par,
-                    DIVERGED_ENERGY,
-                    qpos,
-                    qdist,
-                    move,
-                    self.radius,
-                    QUERY_BUFFER,
-                    energy,
-                    steps,
-                    reached,
-                    diverged,
-                    t_reach,
-                    final_tip,
-                    world,
-                    Zfree,
-                    need,
-                    needp,
-                    U_now,
-                    U_max,
-                    self.product_chunk,
-                )
+                nneed = step_pre(M, L, F, run, S, T, step)
                 if generic_target and step > 0:
-                    hit = alive & np.asarray(target.reached(final_tip), bool)
+                    hit = S.alive & np.asarray(target.reached(T.tip), bool)
                     if hit.any():  # step_pre already counted this step's energy: take it back
-                        energy[hit] -= dt * U_now[hit]
-                        steps[hit] -= 1
-                        reached[hit] = True
-                        t_reach[hit] = step * dt
-                        alive[hit] = False
-                        need &= alive
-                        needp &= alive[:, None]
-                        nneed = int(needp.sum())
-                if step == max_steps or not alive.any():
+                        T.energy[hit] -= dt * S.U_out[hit]
+                        T.steps[hit] -= 1
+                        T.reached[hit] = True
+                        T.t_reach[hit] = step * dt
+                        S.alive[hit] = False
+                        S.need[:] &= S.alive
+                        S.needp[:] &= S.alive[:, None]
+                        nneed = int(S.needp.sum())
+                if step == max_steps or not S.alive.any():
                     break
                 if nneed:
-                    d, n = field.query(world[needp])
-                    dist[needp] = np.asarray(d, dtype=float).reshape(nneed)
-                    nrm[needp] = np.asarray(n, dtype=float).reshape(nneed, 3)
+                    pts = S.world[S.needp]
+                    d, n = field.query(pts)
+                    S.dist[S.needp] = np.asarray(d, dtype=float).reshape(nneed)
+                    S.nrm[S.needp] = np.asarray(n, dtype=float).reshape(nneed, 3)
+                    if mucosa:
+                        S.thk[:, :P][S.needp], S.mod[:, :P][S.needp] = _tissue_at(field, L, pts)
                 npr = probe_mask(
-                    world, dist, nrm, needp, need, alive, move, self.radius, QUERY_BUFFER, probep, probe_pts
-                )
+                    S.world, S.dist, S.nrm, S.needp, S.need, S.alive, S.move, M.radius, L.buffer, S.probep,
+                    S.probe_pts,
+                )  # fmt: skip
                 if npr:
-                    d, n = field.query(probe_pts[:npr])
-                    dist2[probep] = np.asarray(d, dtype=float).reshape(npr)
-                    nrm2[probep] = np.asarray(n, dtype=float).reshape(npr, 3)
-                step_post(
-                    implicit,
-                    self.lam,
-                    self.contact.friction,
-                    self.radius,
-                    QUERY_BUFFER,
-                    Z,
-                    Zfree,
-                    k["G"],
-                    R,
-                    self.W,
-                    self.V,
-                    self.betaGT,
-                    alive,
-                    need,
-                    needp,
-                    world,
-                    dist,
-                    nrm,
-                    probep,
-                    dist2,
-                    nrm2,
-                    qpos,
-                    qdist,
-                    move,
-                    self._move_gain,
-                    fsum,
-                    fmax,
-                    csteps,
-                    onsets,
-                    icprev,
-                    dt,
-                    force_local,
-                    in_contact,
-                    ftot,
-                )
+                    d, n = field.query(S.probe_pts[:npr])
+                    S.dist2[S.probep] = np.asarray(d, dtype=float).reshape(npr)
+                    S.nrm2[S.probep] = np.asarray(n, dtype=float).reshape(npr, 3)
+                    if mucosa:
+                        S.thk[:, P:][S.probep], S.mod[:, P:][S.probep] = _tissue_at(
+                            field, L, S.probe_pts[:npr]
+                        )
+                step_post(M, L, run, S, T, step)
                 if record_trace and step % stride == 0:
                     record(step)
                 if step % 250 == 0:
                     checkpoint(step)
-        n_contact_steps, n_onsets = csteps, onsets
-
-        T = np.where(reached, t_reach, np.maximum(steps, 1) * dt)
-        mean_energy = energy / T
+        _store_rows(full, T, rows)
+        T = full
+        reached = T.reached
+        T_end = np.where(reached, T.t_reach, np.maximum(T.steps, 1) * dt)
+        mean_energy = T.energy / T_end
         objective = np.where(reached, mean_energy, penalty)
         traces = self._traces(frames, B) if record_trace else None
         if progress is not None:
             progress(1.0)
         return BatchResult(
-            reached=reached,
-            time_to_reach_s=t_reach,
-            mean_strain_energy_J=mean_energy,
-            objective=objective,
-            max_contact_force_N=fmax,
-            mean_contact_force_N=fsum / T,
-            contact_count=n_onsets,
-            max_strain_energy_J=U_max,
-            contact_steps=n_contact_steps,
-            steps=steps,
-            diverged=diverged,
-            final_tip=final_tip,
-            wall_time_s=time.perf_counter() - t_wall,
-            traces=traces,
-        )
+            reached=reached, time_to_reach_s=T.t_reach, mean_strain_energy_J=mean_energy, objective=objective,
+            max_contact_force_N=T.fmax, mean_contact_force_N=T.fsum / T_end, contact_count=T.onsets,
+            max_strain_energy_J=T.U_max, contact_steps=T.csteps, steps=T.steps, diverged=T.diverged,
+            final_tip=T.tip, max_compression_mm=T.max_depth * 1e3, escaped=T.escape > 0,
+            escape_code=T.escape, stopped_at_rest_s=np.where(T.stopped >= 0, T.stopped * dt, np.nan),
+            wall_time_s=time.perf_counter() - t_wall, traces=traces,
+        )  # fmt: skip
 
     def _traces(self, frames, B) -> list[Trace]:
         out = []
@@ -579,14 +480,8 @@ class Engine:
                 if len(hit) == 0:
                     continue
                 r = hit[0]
-                (
-                    ts.append(t),
-                    nodes.append(w[r]),
-                    cont.append(c[r]),
-                    fr.append(pw[r]),
-                    en.append(U[r]),
-                    cf.append(ft[r]),
-                )
+                ts.append(t), nodes.append(w[r]), cont.append(c[r]), fr.append(pw[r]), en.append(U[r])
+                cf.append(ft[r])
             out.append(
                 Trace(
                     t=np.asarray(ts),
@@ -600,6 +495,21 @@ class Engine:
                 )
             )
         return out
+
+
+def _store_rows(full: Stats, T: Stats, rows: np.ndarray) -> None:
+    """Write the statistics of the batch's rows back to their places in the whole batch."""
+    for a, b in zip(full, T):
+        a[rows] = b
+
+
+def _tissue_at(field, L: Law, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mucosa thickness and modulus at points of a field queried from Python."""
+    fn = getattr(field, "query_tissue", None)
+    if fn is None:
+        return np.full(len(points), L.h_default), np.full(len(points), L.E_default)
+    h, E = fn(points)
+    return np.asarray(h, float).reshape(len(points)), np.asarray(E, float).reshape(len(points))
 
 
 def _kernel_spec(field) -> tuple[int, np.ndarray, np.ndarray] | None:
@@ -655,6 +565,7 @@ def simulate_batch(
     progress: Callable[[float], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     penalty: float = PENALTY,
+    early_stop: bool = True,
 ) -> BatchResult:
     """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N."""
     return engine(swab, contact, dt).run(
@@ -669,6 +580,7 @@ def simulate_batch(
         progress=progress,
         should_stop=should_stop,
         penalty=penalty,
+        early_stop=early_stop,
     )
 
 
@@ -688,6 +600,7 @@ def simulate(
     progress: Callable[[float], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     penalty: float = PENALTY,
+    early_stop: bool = True,
 ) -> SimResult:
     """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)."""
     start = np.asarray(start, dtype=float).reshape(3)
@@ -709,6 +622,7 @@ def simulate(
         progress=progress,
         should_stop=should_stop,
         penalty=penalty,
+        early_stop=early_stop,
     )
     row = res.row(0)
     return SimResult(
@@ -728,5 +642,9 @@ def simulate(
         end=end.tolist(),
         force_N=float(f_a),
         final_tip=row["final_tip"],
+        max_compression_mm=row["max_compression_mm"],
+        escaped=row["escaped"],
+        escape_reason=row["escape_reason"],
+        stopped_at_rest_s=row["stopped_at_rest_s"],
         trace=res.traces[0] if res.traces else None,
     )

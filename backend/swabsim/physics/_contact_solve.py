@@ -1,0 +1,482 @@
+"""The compiled contact solve (the laws of contact.py and tissue.py): per insertion and step, the normal
+forces of every contact constraint as a complementarity problem over the points near tissue, then
+Coulomb friction, then the normal forces again with friction's displacement. Pure functions on
+arrays, compiled once per machine (numba, cache=True)."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .tissue import LAW_PAPER
+
+__all__ = ["contact_forces"]
+
+
+@numba.njit(cache=True)
+def _chol_solve(A, b, n):
+    """Solve A x = b in place (x in b) for a small symmetric positive definite A (Cholesky)."""
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        d = np.sqrt(d)
+        A[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / d
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * b[k]
+        b[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * b[k]
+        b[i] = s / A[i, i]
+
+
+@numba.njit(cache=True)
+def _solve_on(C, rhs, lam, active, f):
+    """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere."""
+    idx = np.nonzero(active)[0]
+    na = idx.size
+    f[:] = 0.0
+    if na == 0:
+        return
+    A = np.empty((na, na))
+    b = np.empty(na)
+    for a in range(na):
+        b[a] = lam * rhs[idx[a]]
+        for c in range(na):
+            A[a, c] = lam * C[idx[a], idx[c]]
+        A[a, a] += 1.0
+    _chol_solve(A, b, na)
+    for a in range(na):
+        f[idx[a]] = b[a]
+
+
+@numba.njit(cache=True)
+def _solve_active(C, rhs, lam, m):
+    """Normal forces f of the contact complementarity problem: for every point k either
+    f_k = lam (rhs_k - (C f)_k) > 0 (in contact at the end of the step) or f_k = 0 and
+    rhs_k - (C f)_k <= 0 (clear of tissue at the end of the step, counting the push of the other
+    contacts). (I / lam + C) is symmetric positive definite, so the solution is unique.
+
+    Block principal pivoting (points enter when the other contacts push them into tissue, leave when
+    their force would pull); projected Gauss-Seidel finishes the rare case that cycles."""
+    active = np.zeros(m, np.bool_)
+    for k in range(m):
+        active[k] = rhs[k] > 0.0
+    f = np.zeros(m)
+    tol = 1e-12
+    for _it in range(3 * m + 3):
+        _solve_on(C, rhs, lam, active, f)
+        changed = False
+        for k in range(m):
+            if active[k]:
+                if f[k] < 0.0:
+                    active[k] = False
+                    changed = True
+            else:
+                g = rhs[k]
+                for l in range(m):
+                    g -= C[k, l] * f[l]
+                if g > tol * (abs(rhs[k]) + 1e-9):
+                    active[k] = True
+                    changed = True
+        if not changed:
+            return f
+    # projected Gauss-Seidel on (I / lam + C) f = rhs, f >= 0, from the last iterate
+    for k in range(m):
+        f[k] = max(f[k], 0.0)
+    for _sweep in range(500):
+        delta = 0.0
+        for k in range(m):
+            r = rhs[k]
+            for l in range(m):
+                if l != k:
+                    r -= C[k, l] * f[l]
+            new = max(r / (1.0 / lam + C[k, k]), 0.0)
+            delta = max(delta, abs(new - f[k]))
+            f[k] = new
+        if delta <= 1e-14:
+            break
+    return f
+
+
+@numba.njit(cache=True)
+def _lcp_near(W, ids, n, dpred, lam, inS, m):
+    """Normal forces (m,) over the m near points: the complementarity problem of _solve_active, solved
+    on a working set inS (points predicted to penetrate) that grows while the solution pushes another
+    near point into tissue. The result equals the solve over all m points; building C only for the
+    working set keeps the cost at |S|^2 + m |active| instead of m^2."""
+    f = np.zeros(m)
+    for _round in range(m + 1):
+        S = np.nonzero(inS)[0]
+        ms = S.size
+        f[:] = 0.0
+        if ms == 0:
+            return f
+        C = np.empty((ms, ms))
+        for a in range(ms):
+            pk = 3 * ids[S[a]]
+            for c2 in range(a, ms):
+                pl = 3 * ids[S[c2]]
+                s = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        s += n[S[a], c] * W[pk + c, pl + d] * n[S[c2], d]
+                C[a, c2] = s
+                C[c2, a] = s
+        rhs = np.empty(ms)
+        for a in range(ms):
+            rhs[a] = dpred[S[a]]
+        fS = _solve_active(C, rhs, lam, ms)
+        for a in range(ms):
+            f[S[a]] = fS[a]
+        added = False
+        for k in range(m):
+            if inS[k]:
+                continue
+            pk = 3 * ids[k]
+            g = dpred[k]
+            for a in range(ms):
+                if fS[a] <= 0.0:
+                    continue
+                pl = 3 * ids[S[a]]
+                s = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        s += n[k, c] * W[pk + c, pl + d] * n[S[a], d]
+                g -= s * fS[a]
+            if g > 0.0:
+                inS[k] = True
+                added = True
+        if not added:
+            return f
+    return f
+
+
+@numba.njit(cache=True)
+def _law_force(d, A, c, h, ks):
+    """The mucosa law's end-of-step force at end-of-step depth d (tissue.py): never pulls."""
+    f = A * d + c
+    if d > h:
+        f += ks * (d - h)
+    return max(f, 0.0)
+
+
+@numba.njit(cache=True)
+def _law_segment(d, A, c, h, ks):
+    """0: open (no force), 1: in the layer, 2: on the support."""
+    if _law_force(d, A, c, h, ks) <= 0.0:
+        return 0
+    return 2 if d > h else 1
+
+
+@numba.njit(cache=True)
+def _solve_law_on(C, rhs, seg, A, c, h, ks, f):
+    """f on the closed points for their segments' affine laws f = a (rhs - C f) + b, i.e. the symmetric
+    positive definite (diag(1/a) + C_SS) f_S = rhs_S + b_S / a_S; 0 on the open points."""
+    idx = np.nonzero(seg)[0]
+    na = idx.size
+    f[:] = 0.0
+    if na == 0:
+        return
+    M = np.empty((na, na))
+    r = np.empty(na)
+    for i in range(na):
+        k = idx[i]
+        a = A[k] + (ks[k] if seg[k] == 2 else 0.0)
+        b = c[k] - (ks[k] * h[k] if seg[k] == 2 else 0.0)
+        r[i] = rhs[k] + b / a
+        for j in range(na):
+            M[i, j] = C[k, idx[j]]
+        M[i, i] += 1.0 / a
+    _chol_solve(M, r, na)
+    for i in range(na):
+        f[idx[i]] = r[i]
+
+
+@numba.njit(cache=True)
+def _scalar_law(r, ckk, A, c, h, ks):
+    """The force f = phi(r - ckk f) of one point against the rest held fixed (projected Gauss-Seidel)."""
+    fl = (A * r + c) / (1.0 + A * ckk)  # in the layer
+    if fl > 0.0 and r - ckk * fl <= h:
+        return fl
+    a2 = A + ks
+    fs = (a2 * r + c - ks * h) / (1.0 + a2 * ckk)  # on the support
+    if fs > 0.0 and r - ckk * fs > h:
+        return fs
+    return 0.0
+
+
+@numba.njit(cache=True)
+def _solve_law(C, rhs, A, c, h, ks, m):
+    """Normal forces of the mucosa law's complementarity problem: for every point k,
+    f_k = phi_k(rhs_k - (C f)_k) with phi_k the piecewise affine, convex, increasing layer-and-support
+    law (tissue.py). Segment pivoting (each point's segment from its end-of-step depth, as block
+    principal pivoting does for the paper's law), then projected Gauss-Seidel on the scalar laws from
+    the last iterate if it cycles."""
+    seg = np.zeros(m, np.int64)
+    for k in range(m):
+        seg[k] = _law_segment(rhs[k], A[k], c[k], h[k], ks[k])
+    f = np.zeros(m)
+    tol = 1e-12
+    for _it in range(3 * m + 3):
+        _solve_law_on(C, rhs, seg, A, c, h, ks, f)
+        changed = False
+        for k in range(m):
+            if seg[k] > 0 and f[k] < 0.0:
+                seg[k] = 0
+                changed = True
+                continue
+            g = rhs[k]
+            for l in range(m):
+                g -= C[k, l] * f[l]
+            s = _law_segment(g, A[k], c[k], h[k], ks[k])
+            if seg[k] == 0 and s > 0 and A[k] * g + c[k] <= tol * (A[k] * abs(rhs[k]) + abs(c[k]) + 1e-12):
+                s = 0  # rounding at the threshold: stays open (as _solve_active's tolerance)
+            if s != seg[k]:
+                seg[k] = s
+                changed = True
+        if not changed:
+            return f
+    for k in range(m):
+        f[k] = max(f[k], 0.0)
+    for _sweep in range(500):
+        delta = 0.0
+        for k in range(m):
+            r = rhs[k]
+            for l in range(m):
+                if l != k:
+                    r -= C[k, l] * f[l]
+            new = _scalar_law(r, C[k, k], A[k], c[k], h[k], ks[k])
+            delta = max(delta, abs(new - f[k]))
+            f[k] = new
+        if delta <= 1e-14:
+            break
+    return f
+
+
+@numba.njit(cache=True)
+def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, inS, m):
+    """_lcp_near for the mucosa law: the working set inS grows while the solution pushes another near
+    point into tissue (a positive force of its law at its predicted depth)."""
+    f = np.zeros(m)
+    for _round in range(m + 1):
+        S = np.nonzero(inS)[0]
+        ms = S.size
+        f[:] = 0.0
+        if ms == 0:
+            return f
+        C = np.empty((ms, ms))
+        for a in range(ms):
+            pk = 3 * ids[S[a]]
+            for c2 in range(a, ms):
+                pl = 3 * ids[S[c2]]
+                s = 0.0
+                for ci in range(3):
+                    for d in range(3):
+                        s += n[S[a], ci] * W[pk + ci, pl + d] * n[S[c2], d]
+                C[a, c2] = s
+                C[c2, a] = s
+        rhs = np.empty(ms)
+        As = np.empty(ms)
+        cs = np.empty(ms)
+        hs = np.empty(ms)
+        kss = np.empty(ms)
+        for a in range(ms):
+            rhs[a] = dpred[S[a]]
+            As[a], cs[a], hs[a], kss[a] = A[S[a]], c[S[a]], h[S[a]], ks[S[a]]
+        fS = _solve_law(C, rhs, As, cs, hs, kss, ms)
+        for a in range(ms):
+            f[S[a]] = fS[a]
+        added = False
+        for k in range(m):
+            if inS[k]:
+                continue
+            pk = 3 * ids[k]
+            g = dpred[k]
+            for a in range(ms):
+                if fS[a] <= 0.0:
+                    continue
+                pl = 3 * ids[S[a]]
+                s = 0.0
+                for ci in range(3):
+                    for d in range(3):
+                        s += n[k, ci] * W[pk + ci, pl + d] * n[S[a], d]
+                g -= s * fS[a]
+            if _law_force(g, A[k], c[k], h[k], ks[k]) > 0.0:
+                inS[k] = True
+                added = True
+        if not added:
+            return f
+    return f
+
+
+@numba.njit(cache=True)
+def contact_forces(
+    implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt, law, LA, LC, LH, LK, gout, capped
+):
+    """Point forces (local frame) for rows of a batch.
+
+    depth (B, P) current penetration; nrm (B, P, 3) local outward normals; dpos (B, P, 3) free-step
+    displacement; vnow, vfree (B, P, 3) point velocities now / after a free step; W, V (3P, 3P)
+    displacement / velocity response per unit point force held over the step; cand (B, P) bool.
+    The P slots are contact constraints: slot s belongs to sample point pt[s] (a point may carry two,
+    one per wall of a slit). Writes out (B, P, 3) per slot and returns the number of active contacts
+    per row.
+
+    law: LAW_PAPER (force lam * depth) or LAW_MUCOSA (per slot the end-of-step layer law
+    f = max(0, LA d + LC + LK max(0, d - LH)), see tissue.py). gout (B, P): predicted end-of-step depth
+    of each candidate slot (the mucosa law's state update). capped (B,): number of points whose
+    friction hit the Coulomb limit (sliding)."""
+    B, P = depth.shape
+    nact = np.zeros(B, np.int64)
+    for b in range(B):
+        capped[b] = 0
+        for p in range(P):
+            gout[b, p] = depth[b, p]
+            out[b, p, 0] = 0.0
+            out[b, p, 1] = 0.0
+            out[b, p, 2] = 0.0
+        ids = np.nonzero(cand[b])[0]
+        m = ids.size
+        if m == 0:
+            continue
+        n = np.empty((m, 3))
+        pid = np.empty(m, np.int64)
+        for k in range(m):
+            n[k] = nrm[b, ids[k]]
+            pid[k] = pt[ids[k]]
+        if not implicit:
+            for k in range(m):
+                p = ids[k]
+                if law == LAW_PAPER:
+                    fn = lam * max(depth[b, p], 0.0)
+                else:
+                    fn = _law_force(depth[b, p], LA[b, p], LC[b, p], LH[b, p], LK[b, p])
+                if fn <= 0.0:
+                    continue
+                vn = vnow[b, p, 0] * n[k, 0] + vnow[b, p, 1] * n[k, 1] + vnow[b, p, 2] * n[k, 2]
+                vt = vnow[b, p] - vn * n[k]
+                sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
+                for c in range(3):
+                    out[b, p, c] = fn * n[k, c] - (mu * fn * vt[c] / sp if sp > 1e-12 else 0.0)
+                nact[b] += 1
+            continue
+        # implicit: predicted end-of-step depth of a free step, then the complementarity problem
+        dpred = np.empty(m)
+        for k in range(m):
+            p = ids[k]
+            dpred[k] = depth[b, p] - (
+                dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2]
+            )
+        inS = np.zeros(m, np.bool_)
+        la = np.empty(m)
+        lc = np.empty(m)
+        lh = np.empty(m)
+        lk = np.empty(m)
+        if law != LAW_PAPER:
+            for k in range(m):
+                p = ids[k]
+                la[k], lc[k], lh[k], lk[k] = LA[b, p], LC[b, p], LH[b, p], LK[b, p]
+        for k in range(m):
+            if law == LAW_PAPER:
+                inS[k] = dpred[k] > 0.0
+            else:
+                inS[k] = _law_force(dpred[k], la[k], lc[k], lh[k], lk[k]) > 0.0
+        if law == LAW_PAPER:
+            fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+        else:
+            fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, inS, m)
+        ff = np.zeros((m, 3))
+        anyf = False
+        for k in range(m):
+            if fn[k] > 0.0:
+                anyf = True
+        if mu > 0.0 and anyf:
+            for k in range(m):
+                if fn[k] <= 0.0:
+                    continue
+                pk = 3 * pid[k]
+                v = vfree[b, ids[k]].copy()
+                for l in range(m):
+                    if fn[l] <= 0.0:
+                        continue
+                    pl = 3 * pid[l]
+                    for c in range(3):
+                        for d in range(3):
+                            v[c] += V[pk + c, pl + d] * fn[l] * n[l, d]
+                vn = v[0] * n[k, 0] + v[1] * n[k, 1] + v[2] * n[k, 2]
+                vt = v - vn * n[k]
+                sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
+                if sp <= 1e-12:
+                    continue
+                t = vt / sp
+                ckk = 0.0
+                for c in range(3):
+                    for d in range(3):
+                        ckk += t[c] * V[pk + c, pk + d] * t[d]
+                fmag = mu * fn[k]
+                if ckk > 0.0 and sp / ckk < fmag:
+                    fmag = sp / ckk
+                else:
+                    capped[b] += 1
+                ff[k] = -fmag * t
+            # re-solve the normal forces with friction's displacement in the prediction (every near
+            # point: friction can push a point into tissue too)
+            for k in range(m):
+                pk = 3 * pid[k]
+                s = 0.0
+                for l in range(m):
+                    if ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0:
+                        continue
+                    pl = 3 * pid[l]
+                    for c in range(3):
+                        for d in range(3):
+                            s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
+                dpred[k] -= s
+                if law == LAW_PAPER:
+                    inS[k] = inS[k] or dpred[k] > 0.0
+                else:
+                    inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k]) > 0.0
+            if law == LAW_PAPER:
+                fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+            else:
+                fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, inS, m)
+            for k in range(m):
+                fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
+                lim = mu * fn[k]
+                if fm > lim:
+                    capped[b] += 1
+                    scale = lim / fm if fm > 0 else 0.0
+                    for c in range(3):
+                        ff[k, c] *= scale
+        if law != LAW_PAPER:  # predicted end-of-step depths (the layer's state update)
+            for k in range(m):
+                pk = 3 * pid[k]
+                g = dpred[k]
+                for l in range(m):
+                    if fn[l] <= 0.0:
+                        continue
+                    pl = 3 * pid[l]
+                    s = 0.0
+                    for c in range(3):
+                        for d in range(3):
+                            s += n[k, c] * W[pk + c, pl + d] * n[l, d]
+                    g -= s * fn[l]
+                gout[b, ids[k]] = g
+        for k in range(m):
+            if fn[k] <= 0.0 and ff[k, 0] == 0.0 and ff[k, 1] == 0.0 and ff[k, 2] == 0.0:
+                continue
+            p = ids[k]
+            for c in range(3):
+                out[b, p, c] = fn[k] * n[k, c] + ff[k, c]
+            nact[b] += 1
+    return nact

@@ -1,0 +1,86 @@
+"""The mucosa law: a viscoelastic layer of finite thickness over a stiff support (issue 18).
+
+The paper's tissue is a stationary spring field, lambda = E_t A / l_t with nothing behind it: too stiff
+to let a swab past a real nasal valve, and penetrable without limit once pushed past it. Real swabs
+pass real noses by bending and by pressing the mucosa aside, and stop at the cartilage or bone under
+it. So, per contact constraint (a sphere of radius r at a sample point of the swab, pressing a depth
+``d`` into the tissue surface):
+
+- **Layer**: an elastic (Winkler) foundation of modulus E_m over the layer thickness h: per contact
+  point the stiffness is k = E_m a / h, with a = 2 r ds the swab's projected area over the length ds
+  of shaft that the sample point stands for (the area a flat punch of the swab's width would press;
+  for a cylinder it is exact at d = r and an upper bound below, so the law errs stiff).
+- **Viscoelastic**: a standard linear solid (Zener): the relaxed spring k_inf = E_m a / h in parallel
+  with a Maxwell arm (spring k_1, dashpot k_1 tau), k_1 = k_inf (1 / phi - 1), phi the relaxed
+  fraction E_inf / E_0. E_m is the *relaxed* (equilibrium) modulus, so a swab at rest feels E_m and a
+  sudden indentation 1 / phi times more. The dashpot's state e (m) is advanced exactly over a step
+  with the compression u varying linearly over the step:
+      e1 = e0 eps + u1 (1 - g) + u0 (g - eps),   eps = exp(-dt / tau),   g = tau (1 - eps) / dt,
+  so the Maxwell force k_1 (u1 - e1) and the whole law are affine in the end-of-step depth:
+      f = A u1 + c,   A = k_inf + k_1 g,   c = -k_1 (u0 (g - eps) + e0 eps).
+  The force never pulls: f = max(0, ...). Where it would (the swab withdrawing faster than the
+  tissue recovers), the contact opens and the layer recovers freely (zero force: e decays with
+  tau / phi, u = (1 - phi) e).
+- **Support**: compressed beyond h, the layer is bottomed out on cartilage or bone: an extra spring
+  k_s = E_s a / l_s (E_s = 2.7 MPa, septal cartilage in compression, Griffin et al. 2015; l_s = the
+  paper's l_t, 0.5 mm) acts on d - h. At the largest force the API accepts (1 N) a single point then
+  goes at most 1 N / k_s = 0.07 mm past h, so no point of the swab goes through a wall, provided h is
+  no thicker than the tissue there (the anatomy's mucosa map caps it; see anatomy/mucosa.py).
+
+The end-of-step law is piecewise affine, convex and increasing in the end-of-step depth, so the
+implicit contact solve stays a monotone complementarity problem (solved per segment, see
+_contact_solve.solve_law); it is unconditionally stable at dt = 1 ms for any E_m (verified from
+10 kPa to 10 MPa, `swabsim verify`).
+
+The internal state moves with the sample point along the wall (a travelling foundation element): a
+sliding swab carries the relaxation of the tissue it has pressed. Documented simplification.
+
+Pure functions; the compiled versions used inside the step loop are below (numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["LAW_MUCOSA", "LAW_PAPER", "foundation_stiffness", "sls_coefficients", "sls_relaxation"]
+
+LAW_PAPER = 0
+LAW_MUCOSA = 1
+
+
+def foundation_stiffness(modulus: float, thickness: float, patch: float) -> float:
+    """Relaxed stiffness of the layer under one contact point, N/m: E_m a / h."""
+    return modulus * patch / thickness
+
+
+def sls_coefficients(dt: float, tau: float, phi: float) -> tuple[float, float, float]:
+    """(eps, g, k1_over_kinf) of the exact step of the standard linear solid."""
+    eps = math.exp(-dt / tau)
+    g = tau * (1.0 - eps) / dt
+    return eps, g, 1.0 / phi - 1.0
+
+
+def sls_relaxation(t, u0: float, kinf: float, tau: float, phi: float):
+    """Analytic force of the standard linear solid held at compression u0 from t = 0 (step
+    indentation): f(t) = u0 (k_inf + k_1 exp(-t / tau)). For verification."""
+    k1 = kinf * (1.0 / phi - 1.0)
+    return u0 * (kinf + k1 * np.exp(-np.asarray(t, float) / tau))
+
+
+@numba.njit(cache=True)
+def law_affine(kinf, k1, g, eps, u0, e0):
+    """(A, c) of the layer's end-of-step force f = A u1 + c (before the support and the clamp)."""
+    return kinf + k1 * g, -k1 * (u0 * (g - eps) + e0 * eps)
+
+
+@numba.njit(cache=True)
+def law_update(in_contact, u1, u0, e0, g, eps, phi, dt, tau):
+    """Advance the dashpot state over the step: returns (u, e) at its end."""
+    if in_contact:
+        u = max(u1, 0.0)
+        return u, e0 * eps + u * (1.0 - g) + u0 * (g - eps)
+    e = e0 * math.exp(-phi * dt / tau)
+    return (1.0 - phi) * e, e
