@@ -475,13 +475,6 @@ def step_post(M, L, run, S, T, step):
                         cand[0, sl] = False
                         continue
                     depth[0, sl] = dd
-                    T.max_depth[b] = max(T.max_depth[b], dd)
-                    if T.escape[b] == 0:
-                        lim = L.escape_depth
-                        if mucosa:
-                            lim += L.h_override if L.h_override > 0.0 else S.thk[b, sl]
-                        if dd > lim:
-                            T.escape[b] = ESCAPE_SUPPORT
                     for c in range(3):
                         if sl < P:
                             nl[0, sl, c] = (
@@ -515,6 +508,26 @@ def step_post(M, L, run, S, T, step):
                         L.code, LA, LC, LH, LK, gout, capped,
                     )  # fmt: skip
                     solved = True
+                    # compression the tissue holds at the end of the step (closed slots): the paper's
+                    # spring f / lambda, the mucosa's solved depth; a wall allows only so much
+                    for sl in range(S2):
+                        if not cand[0, sl]:
+                            continue
+                        fn = (
+                            out[0, sl, 0] * nl[0, sl, 0]
+                            + out[0, sl, 1] * nl[0, sl, 1]
+                            + out[0, sl, 2] * nl[0, sl, 2]
+                        )
+                        if fn <= 0.0:
+                            continue
+                        g = gout[0, sl] if mucosa else (fn / L.lam if M.implicit else depth[0, sl])
+                        if g > T.max_depth[b]:
+                            T.max_depth[b] = g
+                        lim = L.escape_depth
+                        if mucosa:
+                            lim += LH[0, sl]
+                        if g > lim and T.escape[b] == 0:
+                            T.escape[b] = ESCAPE_SUPPORT
                     for p in range(P):
                         fx = out[0, p, 0] + out[0, P + p, 0]
                         fy = out[0, p, 1] + out[0, P + p, 1]
@@ -575,12 +588,15 @@ def step_post(M, L, run, S, T, step):
             Z[b, j] = Zfree[b, j]
             vmax = max(vmax, abs(Z[b, j]))
         S.move[b] = mv * M.move_gain
-        # early stop: a row at rest (still, every contact sticking with friction to spare, contact set
-        # unchanged, the tissue relaxed) under a constant push stays at rest: it cannot arrive
+        # early stop: a row at rest (every sample point still to rounding: the friction holds; the
+        # contact set unchanged; the tissue relaxed) under a constant push in a stationary field is at a
+        # fixed point of the step map and stays there: it cannot arrive. (Whether a contact's friction
+        # alone is at its Coulomb limit says nothing here: each is capped against its own point's
+        # velocity, so several contacts sharing the load all show capped while the swab stands still.)
         if L.rest_steps > 0:
             still = (
-                S.move[b] <= L.rest_move and vmax * M.move_gain * M.dt <= L.rest_move and capped[0] == 0
-                and not changed and relaxed
+                S.move[b] <= L.rest_move and vmax * M.move_gain * M.dt <= L.rest_move and not changed
+                and relaxed
             )  # fmt: skip
             S.rest[b] = S.rest[b] + 1 if still else 0
             if S.rest[b] >= L.rest_steps and step + 1 < run.max_steps:

@@ -41,11 +41,12 @@ __all__ = ["BatchResult", "Engine", "SimResult", "Trace", "insertion_frame", "si
 
 PENALTY = 1000.0  #: objective of an insertion that does not reach the target (paper, Algorithm 1)
 DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stores ~1e-4 J normally)
-#: early stop: a row whose sample points all move less than REST_MOVE per step for REST_STEPS steps
-#: in a row, with every contact sticking (friction below its Coulomb limit), its contact set unchanged
-#: and the tissue relaxed, is at rest (see step_post); measured to change no objective (docs)
-REST_STEPS = 200
-REST_MOVE = 1e-9  #: m per step
+#: early stop: a row whose sample points all move less than REST_MOVE per step (displacement and
+#: velocity x dt bounds) for REST_STEPS steps in a row, with its contact set unchanged and the tissue
+#: relaxed, is at rest (see _kernels.step_post). A swab wedged for good moves ~4e-15 m per step
+#: (rounding); one still sliding or chattering moves > 1e-6 m. Measured to change no objective (docs).
+REST_STEPS = 100
+REST_MOVE = 1e-10  #: m per step
 COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
 ESCAPE_REASONS = {
     ESCAPE_SUPPORT: "a point of the swab went deeper into the wall than the tissue allows (through it)",
