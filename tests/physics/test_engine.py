@@ -8,7 +8,7 @@ import pytest
 from swabsim.anatomy import get_anatomy
 from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
 from swabsim.physics.beam import BeamModel
-from swabsim.physics.fields import HalfSpaceField
+from swabsim.physics.fields import HalfSpaceField, SlitField
 from swabsim.physics.integrator import propagator
 
 
@@ -312,27 +312,8 @@ def test_compiled_loop_equals_the_python_loop():
             np.testing.assert_array_equal(getattr(t1, key), getattr(t2, key))
 
 
-class _Slit:
-    """Air |y| <= h between two planar walls for x >= 0 (tissue |y| > h), free air in front of it;
-    exact signed distance (1-Lipschitz)."""
-
-    def __init__(self, width):
-        self.h = width / 2
-
-    def query(self, points):
-        p = np.asarray(points, float)
-        x, y = p[:, 0], p[:, 1]
-        sy = np.where(y >= 0, 1.0, -1.0)
-        gap = np.maximum(self.h - np.abs(y), 0.0)
-        d = self.h - np.abs(y)
-        n = np.zeros((len(p), 3))
-        n[:, 1] = -sy
-        front = x < 0
-        df = np.sqrt(x**2 + gap**2)
-        d[front] = df[front]
-        nf = np.stack([x, -sy * gap, np.zeros_like(x)], 1) / np.maximum(df, 1e-300)[:, None]
-        n[front] = nf[front]
-        return d, n
+def _Slit(width):
+    return SlitField(width)
 
 
 @pytest.mark.parametrize("angle_deg, dt", [(3, 1e-3), (8, 1e-3), (8, 2e-3)])

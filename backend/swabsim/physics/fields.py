@@ -28,6 +28,7 @@ __all__ = [
     "HalfSpaceField",
     "BentTubeField",
     "NarrowTubeField",
+    "SlitField",
     "EllipseTarget",
     "PlaneTarget",
 ]
@@ -200,6 +201,31 @@ class NarrowTubeField:
             dist[front] = df
             grad[front] = nf
         return dist, grad
+
+
+@dataclass(frozen=True)
+class SlitField:
+    """Air |y| <= width / 2 between two planar walls for x >= 0 (tissue |y| > width / 2), free air in
+    front of it (x < 0); exact signed distance (1-Lipschitz). A passage narrower than the swab when
+    width < 2 r."""
+
+    width: float = 1.9e-3
+
+    def query(self, points):
+        h = self.width / 2
+        p = np.asarray(points, float).reshape(-1, 3)
+        x, y = p[:, 0], p[:, 1]
+        sy = np.where(y >= 0, 1.0, -1.0)
+        gap = np.maximum(h - np.abs(y), 0.0)
+        d = h - np.abs(y)
+        n = np.zeros((len(p), 3))
+        n[:, 1] = -sy
+        front = x < 0
+        df = np.sqrt(x**2 + gap**2)
+        d[front] = df[front]
+        nf = np.stack([x, -sy * gap, np.zeros_like(x)], 1) / np.maximum(df, 1e-300)[:, None]
+        n[front] = nf[front]
+        return d, n
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,10 @@ from scipy.integrate import solve_ivp
 
 from .beam import BeamModel, SwabParams, paper_energy_matrix
 from .contact import ContactParams
-from .fields import BentTubeField, EllipseTarget, HalfSpaceField
+from .fields import BentTubeField, EllipseTarget, HalfSpaceField, SlitField
 from .integrator import continuous_system, propagator
 from .simulate import simulate, simulate_batch
+from .tissue import law_affine, law_update, sls_coefficients
 
 __all__ = ["run_verification", "CHECKS"]
 
@@ -294,6 +295,120 @@ def convergence(f_a: float = 0.08) -> list[dict]:
     return rows
 
 
+# -- the mucosa law (issue 18; see tissue.py) ------------------------------------------------------
+
+_MUCOSA = dict(mucosa_modulus=250e3, mucosa_thickness=1e-3)
+
+
+def _tip_patch(swab: SwabParams | None = None, contact: ContactParams | None = None) -> float:
+    """Contact patch of the tip's sample point: 2 r times half the sample spacing."""
+    swab = swab or SwabParams()
+    sub = (contact or ContactParams()).subdiv
+    return 2.0 * swab.radius * 0.5 * swab.element_length / (sub + 1)
+
+
+def _wall_indent(f_a: float, contact: ContactParams, time_limit: float = 1.5) -> tuple[float, object]:
+    """Tip-first against a flat wall at x = 20 mm: the tip sphere's final depth into it, m."""
+    field = HalfSpaceField(point=(0.02, 0.0, 0.0), normal=(-1.0, 0.0, 0.0))
+    r = simulate([0.0, 0, 0], [0.1, 0, 0], f_a, field=field, target=None, time_limit=time_limit, contact=contact,
+                 record_trace=False)  # fmt: skip
+    return r.final_tip[0] + SwabParams().radius - 0.02, r
+
+
+def mucosa_indentation(f_a: float = 0.05) -> list[dict]:
+    """Static indentation of the layer at rest: depth = f_a h / (E_m a) (relaxed foundation, tip patch a),
+    after several relaxation times."""
+    c = ContactParams.preset("mucosa", relaxation_time=0.05, **_MUCOSA)
+    a = _tip_patch()
+    want = f_a * c.mucosa_thickness / (c.mucosa_modulus * a)
+    got, r = _wall_indent(f_a, c)
+    row = _row(f"mucosa: static indentation at {f_a:g} N (m), E_m 250 kPa, h 1 mm", want, got, 1e-3)
+    row["passed"] = bool(row["passed"] and not r.escaped)
+    return [row]
+
+
+def mucosa_support(f_a: float = 1.0) -> list[dict]:
+    """Compressed to its thickness the layer stiffens to the support: depth = h + (f_a - k h) / (k + k_s)
+    with k = E_m a / h, k_s = E_s a / l_s; no escape at the API's largest force."""
+    c = ContactParams.preset("mucosa", relaxation_time=0.05, **_MUCOSA)
+    a = _tip_patch()
+    k, ks, h = (
+        c.mucosa_modulus * a / c.mucosa_thickness,
+        c.support_modulus * a / c.base_length,
+        c.mucosa_thickness,
+    )
+    want = h + (f_a - k * h) / (k + ks)
+    got, r = _wall_indent(f_a, c)
+    row = _row(f"mucosa: depth at {f_a:g} N on the support (m), h 1 mm", want, got, 1e-3)
+    row["passed"] = bool(row["passed"] and not r.escaped)
+    return [row]
+
+
+def mucosa_relaxation(u0: float = 0.2e-3, steps: int = 3000, dt: float = 1e-3) -> list[dict]:
+    """The layer's exact step (tissue.law_affine / law_update) held at compression u0 after a one-step
+    ramp against the analytic standard linear solid: f(t) = k_inf u0 + k_1 u0 (tau / dt)(1 - e^(-dt/tau))
+    e^(-(t - dt) / tau) for t >= dt (the step-indentation limit of dt -> 0: u0 (k_inf + k_1 e^(-t/tau)))."""
+    tau, phi, kinf = 0.3, 0.5, 500.0
+    eps, g, k1r = sls_coefficients(dt, tau, phi)
+    k1 = kinf * k1r
+    u, e = 0.0, 0.0
+    worst = 0.0
+    t = np.arange(1, steps + 1) * dt
+    exact = kinf * u0 + k1 * u0 * (tau / dt) * (1 - np.exp(-dt / tau)) * np.exp(-(t - dt) / tau)
+    for n in range(steps):
+        A, c = law_affine(kinf, k1, g, eps, u, e)
+        f = A * u0 + c
+        worst = max(worst, abs(f - exact[n]) / exact[n])
+        u, e = law_update(True, u0, u, e, g, eps, phi, dt, tau)
+    return [_row("mucosa: relaxation of the standard linear solid, largest rel. error over 3 s", 0.0, worst, 1e-9,
+                 rel=worst)]  # fmt: skip
+
+
+def mucosa_energy(f_a: float = 1.0) -> list[dict]:
+    """A swab pushed into the bent tube and a 1.9 mm slit (narrower than the swab) at the API's largest
+    force with the mucosa law: it never stores more strain energy than the push has supplied (the work
+    f_a times the grasp's travel), and no point escapes."""
+    rows = []
+    field, tgt, _c = _bent_tube_case()
+    cases = (("bent tube", field, [0.0, 0, 0], [0.07, 0.0, 0.01]), ("1.9 mm slit", SlitField(1.9e-3),
+             [0.002, 0, 0], [0.1 * np.cos(0.14), 0.1 * np.sin(0.14), 0.0]))  # fmt: skip
+    for name, fld, start, end in cases:
+        r = simulate(start, end, f_a, field=fld, target=None, time_limit=1.5,
+                     contact=ContactParams.preset("mucosa"), trace_every=0.001)  # fmt: skip
+        axis = (np.asarray(end) - np.asarray(start)) / np.linalg.norm(np.asarray(end) - np.asarray(start))
+        travel = float(np.max((r.trace.nodes[:, 0] - r.trace.nodes[0, 0]) @ axis))
+        work = f_a * max(travel, 0.0)
+        ratio = r.max_strain_energy_J / max(work, 1e-300)
+        rows.append({
+            "quantity": f"mucosa: max strain energy / push work at {f_a:g} N, {name} (no escape)",
+            "analytic": 1.0, "model": float(ratio), "rel_error": float(ratio), "tolerance": 1.0,
+            "passed": bool(ratio <= 1.0 and not r.escaped and not r.diverged),
+        })  # fmt: skip
+    return rows
+
+
+def mucosa_stability(moduli=(1e4, 1e5, 1e6, 1e7), angles_deg=(-8, 0, 8, 12)) -> list[dict]:
+    """The mucosa law inside the implicit contact solve at dt = 1 ms, E_m from 10 kPa to 10 MPa: the
+    bent-tube insertions of :func:`stability` (pushed at 1 N) stay bounded, never diverge, never escape."""
+    field, tgt, c = _bent_tube_case()
+    start = np.array([0.02, 0.0, 0.0])
+    ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles_deg])
+    starts = np.repeat(start[None], len(ends), axis=0)
+    rows = []
+    for E in moduli:
+        r = simulate_batch(starts, ends, np.full(len(ends), 1.0), field=field, target=tgt, time_limit=0.4,
+                           contact=ContactParams.preset("mucosa", mucosa_modulus=E))  # fmt: skip
+        worst = float(np.nanmax(r.max_strain_energy_J))
+        ok = bool(np.isfinite(r.max_strain_energy_J).all() and not r.diverged.any() and not r.escaped.any())
+        rows.append({
+            "quantity": f"mucosa: stability, max strain energy (J), E_m {E:g} Pa, dt 1 ms, 1 N, "
+            f"{len(angles_deg)} angles, no escape",
+            "analytic": 0.0, "model": worst, "rel_error": worst, "tolerance": 1e-2,
+            "passed": bool(ok and worst <= 1e-2),
+        })  # fmt: skip
+    return rows
+
+
 CHECKS = {
     "frequencies": frequencies,
     "static_deflection": static_deflection,
@@ -304,6 +419,11 @@ CHECKS = {
     "wall_push": wall_push,
     "stability": stability,
     "convergence": convergence,
+    "mucosa_indentation": mucosa_indentation,
+    "mucosa_support": mucosa_support,
+    "mucosa_relaxation": mucosa_relaxation,
+    "mucosa_energy": mucosa_energy,
+    "mucosa_stability": mucosa_stability,
 }
 
 
