@@ -30,6 +30,7 @@ from ._kernels import (
     step_post,
     step_pre,
 )
+from ._product import CHUNK_ROWS, planes
 from ._state import Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
 from .beam import BeamModel, SwabParams
 from .contact import MUCOSA_MODULUS, MUCOSA_THICKNESS, QUERY_BUFFER, ContactParams
