@@ -10,7 +10,7 @@ import numpy as np
 
 from ._contact_solve import contact_forces
 from ._product import product as _planes_product
-from .tissue import LAW_PAPER, law_affine, law_update
+from .tissue import LAW_PAPER, contact_width_factor, law_affine, law_update
 
 __all__ = ["FIELD_GRID", "field_query", "grid_query", "probe_mask", "run_steps", "step_post", "step_pre"]
 
@@ -372,17 +372,19 @@ def step_pre(M, L, F, run, S, T, step):
 
 
 @numba.njit(cache=True)
-def _slot_law(M, L, S, b, sl, p, LA, LC, LH, LK):
-    """The mucosa law's end-of-step coefficients of slot sl (point p) of row b (tissue.py)."""
+def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK):
+    """The mucosa law's end-of-step coefficients of slot sl (point p, depth d0 now) of row b (tissue.py):
+    the patch is the cylinder's contact width on the foundation at the slot's present compression."""
     h = L.h_override if L.h_override > 0.0 else S.thk[b, sl]
     E = L.E_override if L.E_override > 0.0 else S.mod[b, sl]
-    kinf = E * M.patch[p] / h
+    patch = M.patch[p] * contact_width_factor(max(d0, S.tu[b, sl]), M.radius)
+    kinf = E * patch / h
     k1 = kinf * (1.0 / L.phi - 1.0)
     A, c = law_affine(kinf, k1, L.g, L.eps, S.tu[b, sl], S.te[b, sl])
     LA[0, sl] = A
     LC[0, sl] = c
     LH[0, sl] = h
-    LK[0, sl] = L.ks_scale * M.patch[p]
+    LK[0, sl] = L.ks_scale * patch
 
 
 @numba.njit(cache=True)
@@ -500,7 +502,7 @@ def step_post(M, L, run, S, T, step):
                         M.implicit and (pred > 0.0 or depth[0, sl] > -margin)
                     )
                     if mucosa and cand[0, sl]:
-                        _slot_law(M, L, S, b, sl, p, LA, LC, LH, LK)
+                        _slot_law(M, L, S, b, sl, p, depth[0, sl], LA, LC, LH, LK)
                     anyc = anyc or cand[0, sl]
                 if anyc:
                     contact_forces(

@@ -6,10 +6,13 @@ pass real noses by bending and by pressing the mucosa aside, and stop at the car
 it. So, per contact constraint (a sphere of radius r at a sample point of the swab, pressing a depth
 ``d`` into the tissue surface):
 
-- **Layer**: an elastic (Winkler) foundation of modulus E_m over the layer thickness h: per contact
-  point the stiffness is k = E_m a / h, with a = 2 r ds the swab's projected area over the length ds
-  of shaft that the sample point stands for (the area a flat punch of the swab's width would press;
-  for a cylinder it is exact at d = r and an upper bound below, so the law errs stiff).
+- **Layer**: an elastic (Winkler) foundation of modulus E_m over the layer thickness h. A cylinder of
+  radius r pressed a depth d into it touches a strip of half-width b = sqrt(2 r d), and the foundation
+  pushes back with (E_m / h) int_{-b}^{b} (d - x^2 / 2r) dx = (E_m / h) (4/3) b d per unit length. Per
+  contact point (the length ds of shaft that the sample point stands for) the stiffness is therefore
+  k = E_m a / h with the patch a = (4/3) sqrt(2 r d) ds, at most the projected area 2 r ds
+  (:func:`contact_width_factor`). The law is made affine over each step by taking the patch at the
+  slot's present compression (at least D_MIN, so that a first touch is not free); at rest it is exact.
 - **Viscoelastic**: a standard linear solid (Zener): the relaxed spring k_inf = E_m a / h in parallel
   with a Maxwell arm (spring k_1, dashpot k_1 tau), k_1 = k_inf (1 / phi - 1), phi the relaxed
   fraction E_inf / E_0. E_m is the *relaxed* (equilibrium) modulus, so a swab at rest feels E_m and a
@@ -49,6 +52,14 @@ __all__ = ["LAW_MUCOSA", "LAW_PAPER", "foundation_stiffness", "sls_coefficients"
 
 LAW_PAPER = 0
 LAW_MUCOSA = 1
+D_MIN = 0.05e-3  #: m; smallest compression the contact width is taken at
+
+
+@numba.njit(cache=True)
+def contact_width_factor(d, r):
+    """Contact width of a cylinder of radius r pressed d into a foundation, (4/3) sqrt(2 r d), over its
+    diameter 2 r (at most 1)."""
+    return min(1.0, (2.0 / 3.0) * math.sqrt(2.0 * max(d, D_MIN) / r))
 
 
 def foundation_stiffness(modulus: float, thickness: float, patch: float) -> float:

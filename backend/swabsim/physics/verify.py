@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 from scipy.integrate import solve_ivp
 
 from .beam import BeamModel, SwabParams, paper_energy_matrix
@@ -15,7 +16,7 @@ from .contact import ContactParams
 from .fields import BentTubeField, EllipseTarget, HalfSpaceField, SlitField
 from .integrator import continuous_system, propagator
 from .simulate import simulate, simulate_batch
-from .tissue import law_affine, law_update, sls_coefficients
+from .tissue import contact_width_factor, law_affine, law_update, sls_coefficients
 
 __all__ = ["run_verification", "CHECKS"]
 
@@ -315,12 +316,26 @@ def _wall_indent(f_a: float, contact: ContactParams, time_limit: float = 1.5) ->
     return r.final_tip[0] + SwabParams().radius - 0.02, r
 
 
+def _cylinder_depth(f_a: float, c: ContactParams, on_support: bool) -> float:
+    """Depth at which the tip's patch (a cylinder on the foundation: width (4/3) sqrt(2 r d), tissue.py)
+    holds f_a at rest: (E_m / h) w(d) ds d [+ (E_s / l_s) w(d) ds (d - h)] = f_a."""
+    r, h = SwabParams().radius, c.mucosa_thickness
+    ds = _tip_patch(contact=c) / (2.0 * r)
+
+    def force(d):
+        w = 2.0 * r * contact_width_factor(d, r) * ds
+        f = c.mucosa_modulus * w / h * d
+        return f + (c.support_modulus * w / c.base_length * (d - h) if on_support else 0.0)
+
+    lo, hi = (h, 2 * h) if on_support else (1e-9, h)
+    return float(scipy.optimize.brentq(lambda d: force(d) - f_a, lo, hi, xtol=1e-15))
+
+
 def mucosa_indentation(f_a: float = 0.05) -> list[dict]:
-    """Static indentation of the layer at rest: depth = f_a h / (E_m a) (relaxed foundation, tip patch a),
-    after several relaxation times."""
+    """Static indentation of the layer at rest against the foundation formula for a cylinder,
+    f_a = (E_m / h) (4/3) sqrt(2 r d) ds d, after several relaxation times."""
     c = ContactParams.preset("mucosa", relaxation_time=0.05, **_MUCOSA)
-    a = _tip_patch()
-    want = f_a * c.mucosa_thickness / (c.mucosa_modulus * a)
+    want = _cylinder_depth(f_a, c, on_support=False)
     got, r = _wall_indent(f_a, c)
     row = _row(f"mucosa: static indentation at {f_a:g} N (m), E_m 250 kPa, h 1 mm", want, got, 1e-3)
     row["passed"] = bool(row["passed"] and not r.escaped)
@@ -328,16 +343,11 @@ def mucosa_indentation(f_a: float = 0.05) -> list[dict]:
 
 
 def mucosa_support(f_a: float = 1.0) -> list[dict]:
-    """Compressed to its thickness the layer stiffens to the support: depth = h + (f_a - k h) / (k + k_s)
-    with k = E_m a / h, k_s = E_s a / l_s; no escape at the API's largest force."""
+    """Compressed to its thickness the layer stiffens to the support: at rest
+    f_a = (E_m / h) w ds d + (E_s / l_s) w ds (d - h), w the cylinder's contact width; no escape at the
+    API's largest force."""
     c = ContactParams.preset("mucosa", relaxation_time=0.05, **_MUCOSA)
-    a = _tip_patch()
-    k, ks, h = (
-        c.mucosa_modulus * a / c.mucosa_thickness,
-        c.support_modulus * a / c.base_length,
-        c.mucosa_thickness,
-    )
-    want = h + (f_a - k * h) / (k + ks)
+    want = _cylinder_depth(f_a, c, on_support=True)
     got, r = _wall_indent(f_a, c)
     row = _row(f"mucosa: depth at {f_a:g} N on the support (m), h 1 mm", want, got, 1e-3)
     row["passed"] = bool(row["passed"] and not r.escaped)
