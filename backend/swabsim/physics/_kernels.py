@@ -627,6 +627,16 @@ def field_tissue(F, L, points, thk, mod):
 
 
 @numba.njit(cache=True)
+def _surface(pts, d, n):
+    """The nearest tissue surface point of each point: x - d n (the layer is read where it is pressed)."""
+    out = np.empty_like(pts)
+    for i in range(pts.shape[0]):
+        for c in range(3):
+            out[i, c] = pts[i, c] - d[i] * n[i, c]
+    return out
+
+
+@numba.njit(cache=True)
 def _scatter_tissue(mask, thk, mod, sthk, smod, off):
     """sthk[b, off + p] = thk[r] for the mask's points in row-major order."""
     B, P = mask.shape
@@ -681,7 +691,7 @@ def run_steps(M, L, F, run, S, T, step0, step1):
             if mucosa:
                 tk = np.empty(nneed)
                 md = np.empty(nneed)
-                field_tissue(F, L, pts, tk, md)
+                field_tissue(F, L, _surface(pts, dflat, nflat), tk, md)
                 _scatter_tissue(S.needp, tk, md, S.thk, S.mod, 0)
         npr = probe_mask(
             S.world,
@@ -704,7 +714,7 @@ def run_steps(M, L, F, run, S, T, step0, step1):
             if mucosa:
                 tk = np.empty(npr)
                 md = np.empty(npr)
-                field_tissue(F, L, S.probe_pts[:npr], tk, md)
+                field_tissue(F, L, _surface(S.probe_pts[:npr], d2, n2), tk, md)
                 _scatter_tissue(S.probep, tk, md, S.thk, S.mod, P)
         step_post(M, L, run, S, T, step)
     return step1, False

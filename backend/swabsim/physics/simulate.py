@@ -435,8 +435,9 @@ class Engine:
                     d, n = field.query(pts)
                     S.dist[S.needp] = np.asarray(d, dtype=float).reshape(nneed)
                     S.nrm[S.needp] = np.asarray(n, dtype=float).reshape(nneed, 3)
-                    if mucosa:
-                        S.thk[:, :P][S.needp], S.mod[:, :P][S.needp] = _tissue_at(field, L, pts)
+                    if mucosa:  # the layer where it is pressed: the nearest surface point
+                        sp = pts - S.dist[S.needp][:, None] * S.nrm[S.needp]
+                        S.thk[:, :P][S.needp], S.mod[:, :P][S.needp] = _tissue_at(field, L, sp)
                 npr = probe_mask(
                     S.world, S.dist, S.nrm, S.needp, S.need, S.alive, S.move, M.radius, L.buffer, S.probep,
                     S.probe_pts,
@@ -446,9 +447,8 @@ class Engine:
                     S.dist2[S.probep] = np.asarray(d, dtype=float).reshape(npr)
                     S.nrm2[S.probep] = np.asarray(n, dtype=float).reshape(npr, 3)
                     if mucosa:
-                        S.thk[:, P:][S.probep], S.mod[:, P:][S.probep] = _tissue_at(
-                            field, L, S.probe_pts[:npr]
-                        )
+                        pp = S.probe_pts[:npr] - S.dist2[S.probep][:, None] * S.nrm2[S.probep]
+                        S.thk[:, P:][S.probep], S.mod[:, P:][S.probep] = _tissue_at(field, L, pp)
                 step_post(M, L, run, S, T, step)
                 if record_trace and step % stride == 0:
                     record(step)
