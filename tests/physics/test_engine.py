@@ -197,7 +197,7 @@ def test_contact_solve_is_a_full_complementarity_problem():
     """A point that is clear of tissue by itself but pushed in by another contact's force joins the
     solve: at the solution every point either carries f = lam * (end-of-step depth) > 0 or has f = 0
     and a non-positive end-of-step depth."""
-    from swabsim.physics._kernels import _solve_active
+    from swabsim.physics._contact_solve import _solve_active
 
     lam = 6283.0
     # two points coupled through the beam: a force at one moves the other the opposite way

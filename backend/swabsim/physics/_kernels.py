@@ -320,6 +320,9 @@ def step_pre(M, L, F, run, S, T, step):
                 S.tip_in[b] = True
             elif S.tip_in[b] and T.escape[b] == 0:
                 T.escape[b] = ESCAPE_DOMAIN
+                T.escape_step[b] = step
+                for c in range(3):
+                    T.escape_at[b, c] = S.world[b, P - 1, c]
         if step > 0 and run.t_mode != 0:
             rx, ry, rz = tx - t_par[0], ty - t_par[1], tz - t_par[2]
             if run.t_mode == 1:  # ellipse patch: basis rows a0, a1, normal in t_par[3:12]; sa, sb, tol
@@ -451,6 +454,9 @@ def step_post(M, L, run, S, T, step):
                         dot += S.nrm[b, p, c] * S.qnrm[b, p, c]
                     if dot < -0.5 and T.escape[b] == 0:
                         T.escape[b] = ESCAPE_MIDPLANE
+                        T.escape_step[b] = step
+                        for c in range(3):
+                            T.escape_at[b, c] = S.world[b, p, c]
                 S.qdist[b, p] = S.dist[b, p]
                 for c in range(3):
                     S.qpos[b, p, c] = S.world[b, p, c]
@@ -530,6 +536,9 @@ def step_post(M, L, run, S, T, step):
                             lim += LH[0, sl]
                         if g > lim and T.escape[b] == 0:
                             T.escape[b] = ESCAPE_SUPPORT
+                            T.escape_step[b] = step
+                            for c in range(3):
+                                T.escape_at[b, c] = S.world[b, pt[sl], c]
                     for p in range(P):
                         fx = out[0, p, 0] + out[0, P + p, 0]
                         fy = out[0, p, 1] + out[0, P + p, 1]

@@ -120,6 +120,8 @@ Stats = namedtuple(
         "max_depth",  # (B,) deepest slot into tissue, m
         "escape",  # (B,) 0: no; 1 through the support/wall; 2 across a wall's mid-plane; 3 left the domain
         "stopped",  # (B,) step at which the row was stopped at rest (-1: not)
+        "escape_step",  # (B,) step of the escape (-1: none)
+        "escape_at",  # (B, 3) where (the sample point, world frame)
     ],
 )
 
@@ -173,6 +175,8 @@ def new_stats(B: int) -> Stats:
         max_depth=np.zeros(B),
         escape=np.zeros(B, np.int64),
         stopped=np.full(B, -1, np.int64),
+        escape_step=np.full(B, -1, np.int64),
+        escape_at=np.full((B, 3), np.nan),
     )
 
 

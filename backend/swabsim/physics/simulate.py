@@ -129,6 +129,8 @@ class SimResult:
     escaped: bool = False  #: a point went through a wall or the tip left the anatomy
     escape_reason: str | None = None  #: one line, when escaped
     stopped_at_rest_s: float | None = None  #: when the engine ended the run early at rest (see REST_*)
+    escape_time_s: float | None = None  #: when it escaped
+    escape_point: list | None = None  #: where (world frame, m)
     trace: Trace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -158,6 +160,8 @@ class BatchResult:
     escaped: np.ndarray | None = None  # bool
     escape_code: np.ndarray | None = None  # 0 none, else a key of ESCAPE_REASONS
     stopped_at_rest_s: np.ndarray | None = None  # nan where the run was not stopped at rest
+    escape_time_s: np.ndarray | None = None  # nan where not escaped
+    escape_point: np.ndarray | None = None  # (B, 3) world point of the escape, nan where none
     traces: list[Trace] | None = None
 
     def __len__(self) -> int:
@@ -184,6 +188,8 @@ class BatchResult:
             "max_compression_mm": float(self.max_compression_mm[b]),
             "escaped": bool(self.escaped[b]),
             "escape_reason": ESCAPE_REASONS.get(int(self.escape_code[b])),
+            "escape_time_s": None if math.isnan(self.escape_time_s[b]) else float(self.escape_time_s[b]),
+            "escape_point": None if np.isnan(self.escape_point[b]).any() else self.escape_point[b].tolist(),
             "stopped_at_rest_s": None
             if math.isnan(self.stopped_at_rest_s[b])
             else float(self.stopped_at_rest_s[b]),
@@ -469,6 +475,7 @@ class Engine:
             max_strain_energy_J=T.U_max, contact_steps=T.csteps, steps=T.steps, diverged=T.diverged,
             final_tip=T.tip, max_compression_mm=T.max_depth * 1e3, escaped=T.escape > 0,
             escape_code=T.escape, stopped_at_rest_s=np.where(T.stopped >= 0, T.stopped * dt, np.nan),
+            escape_time_s=np.where(T.escape_step >= 0, T.escape_step * dt, np.nan), escape_point=T.escape_at,
             wall_time_s=time.perf_counter() - t_wall, traces=traces,
         )  # fmt: skip
 
@@ -648,5 +655,7 @@ def simulate(
         escaped=row["escaped"],
         escape_reason=row["escape_reason"],
         stopped_at_rest_s=row["stopped_at_rest_s"],
+        escape_time_s=row["escape_time_s"],
+        escape_point=row["escape_point"],
         trace=res.traces[0] if res.traces else None,
     )

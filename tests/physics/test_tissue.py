@@ -1,0 +1,119 @@
+"""The mucosa law (physics/tissue.py, the segment-pivoting solve in _contact_solve.py), the escape and
+compression statistics, and the early stop at rest (physics/_kernels.step_post)."""
+
+import numpy as np
+import pytest
+
+from swabsim.anatomy import get_anatomy
+from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
+from swabsim.physics.tissue import contact_width_factor, sls_relaxation
+from swabsim.physics.verify import CHECKS
+
+
+@pytest.mark.parametrize(
+    "check", ["mucosa_indentation", "mucosa_support", "mucosa_relaxation", "mucosa_energy", "mucosa_stability"]
+)
+def test_mucosa_verification_rows_pass(check):
+    """The swabsim verify rows of the mucosa law (analytic indentation of a cylinder on a foundation
+    to 1e-3, stiffening on the support at h to 1e-3, the standard linear solid's relaxation to 1e-9,
+    energy <= push work at 1 N, stability for E_m 10 kPa - 10 MPa at dt 1 ms)."""
+    rows = CHECKS[check]()
+    assert rows and all(r["passed"] for r in rows), rows
+
+
+def test_contact_width_is_a_cylinder_on_a_foundation():
+    r = 1e-3
+    for d in (0.1e-3, 0.25e-3, 0.5e-3):
+        assert contact_width_factor(d, r) == pytest.approx((4 / 3) * np.sqrt(2 * r * d) / (2 * r), rel=1e-12)
+    assert contact_width_factor(2e-3, r) == 1.0  # at most the swab's width
+    assert contact_width_factor(0.0, r) > 0.0  # a first touch is not free
+
+
+def test_relaxation_formula_limits():
+    f = sls_relaxation([0.0, 1e3], 1e-4, kinf=100.0, tau=0.5, phi=0.25)
+    assert f[0] == pytest.approx(1e-4 * 100.0 / 0.25) and f[1] == pytest.approx(1e-4 * 100.0)
+
+
+class _Slab:
+    """Air everywhere but a wall of thickness t at x in [a, a + t] (both faces open to air), exact signed
+    distance: a thin septum between two cavities."""
+
+    def __init__(self, a=0.02, t=1e-3, mucosa_thickness=None):
+        self.a, self.t = a, t
+        if mucosa_thickness is not None:
+            self.mucosa_thickness = mucosa_thickness
+
+    def query(self, points):
+        x = np.asarray(points, float)[:, 0]
+        front, back = self.a - x, x - (self.a + self.t)
+        d = np.maximum(front, back)
+        n = np.zeros((len(x), 3))
+        n[:, 0] = np.where(front >= back, -1.0, 1.0)
+        return d, n
+
+
+def test_soft_spring_goes_through_a_thin_wall_and_is_flagged():
+    """A bare soft spring (50 N/m) at 1 N: the swab punches through a 1 mm wall; the run says so."""
+    r = simulate([0, 0, 0], [0.1, 0, 0], 1.0, field=_Slab(), target=None, time_limit=0.5,
+                 contact=ContactParams(stiffness=50.0), record_trace=False)  # fmt: skip
+    assert r.final_tip[0] > 0.021  # beyond the wall
+    assert r.escaped and "mid-plane" in r.escape_reason
+
+
+def test_mucosa_over_its_support_holds_the_swab_at_a_thin_wall():
+    """The same push with the mucosa law (layer 0.25 mm, half the wall's half-thickness): the support
+    stops the swab, the tip stays in front of the wall, nothing is flagged, and the compression is
+    within the layer plus the support's give."""
+    r = simulate([0, 0, 0], [0.1, 0, 0], 1.0, field=_Slab(mucosa_thickness=0.25e-3), target=None,
+                 time_limit=0.5, contact=ContactParams.preset("mucosa"), record_trace=False)  # fmt: skip
+    assert not r.escaped and r.escape_reason is None
+    assert 0.25 < r.max_compression_mm < 0.25 + 0.1
+    assert r.final_tip[0] < 0.02 - SwabParams().radius + 0.4e-3
+
+
+def test_paper_law_compression_is_the_spring_force_over_lambda():
+    """Head-on against a wall at 0.08 N: the compression the paper's spring holds is f / lambda."""
+    from swabsim.physics.fields import HalfSpaceField
+
+    r = simulate([0, 0, 0], [0.1, 0, 0], 0.08, field=HalfSpaceField(point=(0.02, 0, 0), normal=(-1, 0, 0)),
+                 target=None, time_limit=1.0, record_trace=False)  # fmt: skip
+    lam = ContactParams().spring(SwabParams().area)
+    assert r.max_compression_mm * 1e-3 == pytest.approx(0.08 / lam, rel=0.05)  # the impact adds a little
+    assert not r.escaped
+
+
+def test_mucosa_single_equals_batched_bitwise():
+    """The layer's internal variables live per row: a batch gives each row exactly its single run."""
+    a = get_anatomy("bent_tube")
+    rng = np.random.default_rng(2)
+    s, e = a.nostril.sample(rng, 6), a.target_ellipse.sample(rng, 6)
+    f = rng.uniform(0.05, 1.0, 6)
+    c = ContactParams.preset("mucosa")
+    rb = simulate_batch(s, e, f, field=a.field(), target=a.target(), time_limit=1.0, contact=c)
+    assert (rb.contact_steps > 0).sum() >= 4
+    for i in (0, 3, 5):
+        r = simulate(s[i], e[i], f[i], field=a.field(), target=a.target(), time_limit=1.0, contact=c,
+                     record_trace=False)  # fmt: skip
+        assert r.steps == rb.steps[i] and r.objective == rb.objective[i]
+        assert r.max_compression_mm == rb.max_compression_mm[i]
+
+
+def test_early_stop_changes_no_objective_and_saves_steps():
+    """Phantom lines that wedge short of the target: stopping them at rest gives the same objective and
+    reached flag as running them to 7 s (and mean energies within 1e-8), and saves row-steps."""
+    a = get_anatomy("phantom")
+    rng = np.random.default_rng(0)
+    n = 24
+    s, e = a.nostril.sample(rng, n), a.target_ellipse.sample(rng, n)
+    f = rng.uniform(0.001, 0.2, n)
+    kw = dict(field=a.field(), target=a.target(), time_limit=7.0)
+    r1 = simulate_batch(s, e, f, early_stop=True, **kw)
+    r0 = simulate_batch(s, e, f, early_stop=False, **kw)
+    stopped = ~np.isnan(r1.stopped_at_rest_s)
+    assert stopped.sum() >= 3 and not (stopped & r1.reached).any()
+    np.testing.assert_array_equal(r1.reached, r0.reached)
+    np.testing.assert_array_equal(r1.objective, r0.objective)
+    np.testing.assert_array_equal(r1.steps, r0.steps)  # the stopped rows' steps are carried on
+    rel = np.abs(r1.mean_strain_energy_J - r0.mean_strain_energy_J) / np.maximum(r0.mean_strain_energy_J, 1e-300)
+    assert rel.max() < 1e-8
+    assert np.isnan(r0.stopped_at_rest_s).all()
