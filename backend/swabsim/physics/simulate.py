@@ -365,7 +365,10 @@ class Engine:
         max_steps = int(math.ceil(time_limit / dt - 1e-9))
         stride = max(1, int(round(trace_every / dt)))
         t_mode, t_par, generic_target = self._target_spec(target)
-        M, L = self.kmodel, self._law(field, early_stop)
+        M, L = (
+            self.kmodel,
+            self._law(field, early_stop and target is not None),
+        )  # (no target: nothing to miss)
         mucosa = L.code != LAW_PAPER
         faB = np.ascontiguousarray(forces[:, None] * self.beta0[None, :])
         run = Run(R=R, b0=b0, faB=faB, max_steps=max_steps, t_mode=t_mode, t_par=t_par)
