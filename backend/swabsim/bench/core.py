@@ -156,9 +156,21 @@ def single_vs_bare(quick: bool, progress=None) -> dict:
     eng = engine(SwabParams(nodes=31))
     T = 1.0 if quick else 7.0
     s, e = _contact_line(a, field, target, T)
-    simulate(s, e, 0.004, field=field, target=target, time_limit=0.05, record_trace=False)  # warm
+    simulate(
+        s, e, 0.004, field=field, target=target, time_limit=0.05, early_stop=False, record_trace=False
+    )  # warm
     t0 = time.perf_counter()
-    r = simulate(s, e, 0.004, field=field, target=target, time_limit=T, record_trace=False, progress=progress)
+    r = simulate(
+        s,
+        e,
+        0.004,
+        field=field,
+        target=target,
+        time_limit=T,
+        early_stop=False,
+        record_trace=False,
+        progress=progress,
+    )
     sim_s = time.perf_counter() - t0
     z = _state(1, 2 * eng.nq)
     out = np.empty_like(z)
@@ -200,9 +212,13 @@ def _batch(quick: bool, progress=None) -> dict:
         T = 1.0 if quick else 7.0
         s, e = _lines(a, B, seed=11)
         f = np.random.default_rng(12).uniform(0.001, 0.2, B)
-        simulate_batch(s[:2], e[:2], f[:2], field=field, target=target, time_limit=0.05)  # warm
+        simulate_batch(
+            s[:2], e[:2], f[:2], field=field, target=target, time_limit=0.05, early_stop=False
+        )  # warm
         t0 = time.perf_counter()
-        rb = simulate_batch(s, e, f, field=field, target=target, time_limit=T, progress=progress)
+        rb = simulate_batch(
+            s, e, f, field=field, target=target, time_limit=T, early_stop=False, progress=progress
+        )
         wall = time.perf_counter() - t0
         _BATCH[quick] = {
             "name": name,
@@ -236,7 +252,9 @@ def batched_vs_single(quick: bool, progress=None) -> dict:
     t0 = time.perf_counter()
     worst = 0.0
     for i in range(n_single):
-        r = simulate(s[i], e[i], f[i], field=field, target=target, time_limit=T, record_trace=False)
+        r = simulate(
+            s[i], e[i], f[i], field=field, target=target, time_limit=T, early_stop=False, record_trace=False
+        )
         ref = rb.objective[i]
         worst = max(worst, abs(r.objective - ref) / max(abs(ref), 1e-300))
         if progress is not None:
@@ -327,11 +345,22 @@ def _profile(eng, starts, ends, forces, field, target, T: float, progress=None) 
             saved[fname] = getattr(sim_mod, fname)
             setattr(sim_mod, fname, timed(saved[fname], key))
     try:
-        eng.run(starts[:1], ends[:1], forces[:1], _Timed(field, acc), target, time_limit=0.05)  # warm
+        eng.run(
+            starts[:1], ends[:1], forces[:1], _Timed(field, acc), target, time_limit=0.05, early_stop=False
+        )  # warm
         for k in acc:
             acc[k] = 0.0
         t0 = time.perf_counter()
-        r = eng.run(starts, ends, forces, _Timed(field, acc), target, time_limit=T, progress=progress)
+        r = eng.run(
+            starts,
+            ends,
+            forces,
+            _Timed(field, acc),
+            target,
+            time_limit=T,
+            early_stop=False,
+            progress=progress,
+        )
         total = time.perf_counter() - t0
     finally:
         for fname, func in saved.items():

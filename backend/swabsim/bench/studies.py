@@ -155,7 +155,7 @@ def _report(wall: float, n_sims: int, **extra) -> dict:
     }
 
 
-@row("sweep_4000_s", "s", goal=90.0)
+@row("sweep_4000_s", "s", goal=40.0)
 def sweep_4000_s(quick: bool, progress=None) -> dict:
     from ..studies.sweep import sweep
 
@@ -210,7 +210,7 @@ def optimize_s(quick: bool, progress=None) -> dict:
     )
 
 
-@row("contour_80x80_s", "s", goal=120.0)
+@row("contour_80x80_s", "s", goal=60.0)
 def contour_80x80_s(quick: bool, progress=None) -> dict:
     from ..studies.perturb import perturb
 

@@ -562,6 +562,7 @@ def step_post(M, L, run, S, T, step):
         relaxed = True
         if mucosa:  # the layer's internal variables over the step (tissue.law_update)
             for sl in range(S2):
+                u0, e0 = S.tu[b, sl], S.te[b, sl]
                 closed = False
                 u1 = 0.0
                 if solved and cand[0, sl]:
@@ -570,9 +571,14 @@ def step_post(M, L, run, S, T, step):
                     if u1 > LH[0, sl]:
                         f += LK[0, sl] * (u1 - LH[0, sl])
                     closed = f > 0.0
-                u0, e0 = S.tu[b, sl], S.te[b, sl]
-                S.tu[b, sl], S.te[b, sl] = law_update(closed, u1, u0, e0, L.g, L.eps, L.phi, M.dt, L.tau)
-                if abs(S.tu[b, sl] - S.te[b, sl]) > 1e-3 * abs(S.tu[b, sl]) + 1e-12:
+                if not closed and e0 == 0.0:
+                    S.tu[b, sl] = 0.0  # recovered (the free recovery reaches 0 by underflow)
+                    continue
+                un, en = law_update(closed, u1, u0, e0, L.g, L.eps, L.phi, L.eps_free)
+                if not closed and en < 1e-15:  # recovered to below a femtometre
+                    un, en = 0.0, 0.0
+                S.tu[b, sl], S.te[b, sl] = un, en
+                if abs(un - en) > 1e-3 * abs(un) + 1e-12:
                     relaxed = False
         # statistics and state update
         anyc_row = False

@@ -57,6 +57,7 @@ Law = namedtuple(
         "tau",  # relaxation time, s
         "eps",  # exp(-dt / tau)
         "g",  # tau (1 - eps) / dt
+        "eps_free",  # exp(-phi dt / tau): free recovery of an open contact over a step
         "ks_scale",  # support stiffness per unit patch area, E_s / l_s (N/m^3)
         "escape_depth",  # paper: a depth beyond this is through the wall; mucosa: beyond h + this, m
         "rest_steps",  # early stop: consecutive steps at rest (0: off)

@@ -336,6 +336,7 @@ class Engine:
             tau=float(c.relaxation_time),
             eps=float(eps),
             g=float(g),
+            eps_free=math.exp(-c.relaxed_fraction * self.dt / c.relaxation_time),
             ks_scale=float(c.support_modulus / c.base_length),
             escape_depth=float(c.base_length),
             rest_steps=REST_STEPS if early_stop else 0,

@@ -88,10 +88,11 @@ def law_affine(kinf, k1, g, eps, u0, e0):
 
 
 @numba.njit(cache=True)
-def law_update(in_contact, u1, u0, e0, g, eps, phi, dt, tau):
-    """Advance the dashpot state over the step: returns (u, e) at its end."""
+def law_update(in_contact, u1, u0, e0, g, eps, phi, eps_free):
+    """Advance the dashpot state over the step: returns (u, e) at its end. eps_free = exp(-phi dt / tau),
+    the free recovery of an open contact."""
     if in_contact:
         u = max(u1, 0.0)
         return u, e0 * eps + u * (1.0 - g) + u0 * (g - eps)
-    e = e0 * math.exp(-phi * dt / tau)
+    e = e0 * eps_free
     return (1.0 - phi) * e, e

@@ -369,7 +369,7 @@ def mucosa_relaxation(u0: float = 0.2e-3, steps: int = 3000, dt: float = 1e-3) -
         A, c = law_affine(kinf, k1, g, eps, u, e)
         f = A * u0 + c
         worst = max(worst, abs(f - exact[n]) / exact[n])
-        u, e = law_update(True, u0, u, e, g, eps, phi, dt, tau)
+        u, e = law_update(True, u0, u, e, g, eps, phi, np.exp(-phi * dt / tau))
     return [_row("mucosa: relaxation of the standard linear solid, largest rel. error over 3 s", 0.0, worst, 1e-9,
                  rel=worst)]  # fmt: skip
 
