@@ -38,9 +38,13 @@ from .importer import ImportRefused, SurfaceInput, register_reader
 __all__ = [
     "MAX_VOXELS",
     "LabelVolume",
+    "check_orientation",
     "close_septal_leaks",
+    "isotropic",
+    "label_text",
     "load_volume",
     "mask_of",
+    "parse_label",
     "read_volume",
     "surface_of_mask",
 ]
@@ -204,29 +208,218 @@ def load_volume(path) -> LabelVolume:
     return vol
 
 
+def parse_label(label) -> str | tuple[int, ...]:
+    """``label`` as "all" or a tuple of integers: an int, "3", "3,4,5" or a list [3, 4, 5]."""
+    if isinstance(label, str) and label.strip().lower() == "all":
+        return "all"
+    items = label if isinstance(label, (list, tuple)) else str(label).split(",")
+    out = []
+    for x in items:
+        try:
+            v = int(str(x).strip())
+        except (TypeError, ValueError):
+            raise ImportRefused(
+                f"label: {label!r} is not an integer, a comma list of integers (3,4,5) or 'all'"
+            ) from None
+        if v <= 0:
+            raise ImportRefused(f"label: {v} is not a label (labels are integers > 0; 0 is background)")
+        if v not in out:
+            out.append(v)
+    if not out:
+        raise ImportRefused("label: empty; give N, a comma list such as 3,4,5, or 'all'")
+    return tuple(out)
+
+
+def label_text(label) -> str:
+    lab = parse_label(label)
+    return "all" if lab == "all" else ",".join(str(x) for x in lab)
+
+
 def mask_of(vol: LabelVolume, label="1", name: str = "") -> np.ndarray:
-    """Boolean mask of ``label`` (an integer, or "all": every non-zero voxel)."""
+    """Boolean mask of ``label``: an integer, a set of them ("3,4,5" or a list), or "all" (every
+    non-zero voxel). Every label of a set must be present."""
     data = vol.data
-    if str(label).lower() == "all":
+    lab = parse_label(label)
+    if lab == "all":
         mask = data != 0
         what = "any non-zero label"
     else:
-        try:
-            lab = int(label)
-        except (TypeError, ValueError):
-            raise ImportRefused(f"label: {label!r} is not an integer or 'all'") from None
-        mask = data == lab
-        what = f"label {lab}"
-        if not mask.any():
-            present = np.unique(data)
-            present = [int(x) for x in present[present != 0][:20]]
+        present_all = np.unique(data)
+        present = [int(x) for x in present_all[present_all != 0]]
+        missing = [x for x in lab if x not in present]
+        if missing:
             raise ImportRefused(
-                f"label: {name or 'the volume'} has no voxel of label {lab}; labels present: "
-                f"{present or 'none (all background)'}; pass --label N or --label all"
+                f"label: {name or 'the volume'} has no voxel of label {','.join(map(str, missing))}; "
+                f"labels present: {present[:20] or 'none (all background)'}; pass --label with labels "
+                "that are present (e.g. 3,4,5) or --label all"
             )
+        mask = np.isin(data, lab)
+        what = f"label {','.join(map(str, lab))}"
     if not mask.any():
         raise ImportRefused(f"label: the mask of {what} is empty (the volume is all background)")
     return mask
+
+
+# ----------------------------------------------------------------------------------------------
+# header faults and anisotropic voxels
+
+PHARYNX_DROP_MIN_MM = 2.0  # the back of the airway must sit this much lower (or higher) to decide
+HEIGHT_OVER_LENGTH_MIN = 0.5  # an adult airway's height over its front-to-back length (NasalSeg: >= 0.54)
+
+
+def check_orientation(mask: np.ndarray, vol: LabelVolume, name: str = "") -> tuple[LabelVolume, dict]:
+    """Check the header against the anatomy and correct what can be told from the data.
+
+    - Up-down: the nasopharynx descends behind the nasal cavity, so the back quarter of the airway
+      (front-to-back) sits lower than its front half (NasalSeg: 4.9-27.8 mm lower on 91 correct
+      headers, the CBCT 20.6 mm). If it sits higher, the header's superior axis is reversed (the
+      voxels are in the usual order): the axis is flipped and the origin moved so that the volume
+      keeps its place.
+    - Slice spacing: the airway's height over its front-to-back length is at least 0.54 in every
+      NasalSeg case with a correct header (CBCT 1.22). Below ``HEIGHT_OVER_LENGTH_MIN`` the header's
+      spacing along up-down cannot be right (e.g. 1.0 mm written for 1.5 mm slices): refused with the
+      spacing that would make the airway plausible.
+    Returns (the volume with a corrected geometry, report)."""
+    ax = anatomical_axes(vol)
+    idx = np.argwhere(mask)
+    if len(idx) > 200_000:
+        idx = idx[:: len(idx) // 200_000 + 1]
+    w = vol.to_lps(idx)
+    ap, up = w[:, 1], w[:, 2]  # LPS: +y posterior, +z superior
+    lo, hi = np.quantile(ap, [0.01, 0.99])
+    front = ap < lo + 0.5 * (hi - lo)
+    back = ap > lo + 0.75 * (hi - lo)
+    drop = float(up[back].mean() - up[front].mean()) if back.any() and front.any() else 0.0
+    rep: dict = {"back_minus_front_height_mm": round(drop, 1)}
+    if drop > PHARYNX_DROP_MIN_MM:
+        si = ax["si"]
+        m = vol.ijk_to_lps.copy()
+        n = vol.data.shape[si] if vol.data is not None else mask.shape[si]
+        col = m[:3, si].copy()
+        m[:3, 3] = m[:3, 3] + col * (n - 1)
+        m[:3, si] = -col
+        src = dict(vol.source, ijk_to_lps_header=vol.ijk_to_lps.tolist(), ijk_to_lps=m.tolist())
+        vol = LabelVolume(vol.data, m, src)
+        rep["corrected"] = (
+            f"the header's up-down axis is reversed (the back of the airway, the nasopharynx, sat "
+            f"{drop:.1f} mm above its front): flipped it, keeping the volume in place"
+        )
+        log.info("%s: %s", name, rep["corrected"])
+        w = vol.to_lps(idx)
+        up = w[:, 2]
+    height = float(np.subtract(*np.quantile(up, [0.99, 0.01])))
+    length = float(hi - lo)
+    ratio = height / max(length, 1e-9)
+    rep["height_mm"], rep["length_mm"] = round(height, 1), round(length, 1)
+    rep["height_over_length"] = round(ratio, 3)
+    if ratio < HEIGHT_OVER_LENGTH_MIN:
+        s_si = float(vol.spacing[ax["si"]])
+        need = s_si * 0.65 / ratio
+        raise ImportRefused(
+            f"file: {name or 'the volume'}: spacing {s_si:g} mm along up-down makes the airway {height:.0f} mm "
+            f"tall over {length:.0f} mm front to back (height/length {ratio:.2f}, an adult airway has "
+            f"at least {HEIGHT_OVER_LENGTH_MIN:g}): the header's slice spacing is probably wrong (about "
+            f"{need:.1f} mm would be typical); fix 'space directions' (NRRD) or pixdim (NIfTI) and retry"
+        )
+    return vol, rep
+
+
+def isotropic(mask: np.ndarray, vol: LabelVolume, extra=()) -> tuple[np.ndarray, LabelVolume, dict]:
+    """Resample an anisotropic mask to cubic voxels of the smallest spacing (linear interpolation of
+    the mask, threshold 0.5), so that every later step works in isotropic index space. ``extra``:
+    more masks (sub-masks of ``mask``) resampled on the same grid; returned in ``report["extra"]``."""
+    sp = vol.spacing
+    if sp.max() / sp.min() < 1.01:
+        return mask, vol, ({"extra": list(extra)} if extra else {})
+    t0 = time.perf_counter()
+    iso = float(sp.min())
+    box = ndimage.find_objects(mask.astype(np.uint8))[0]
+    pad = [(max(s_.start - 2, 0), min(s_.stop + 2, n)) for s_, n in zip(box, mask.shape)]
+    factor = sp / iso
+
+    def resample(x):
+        out = x[tuple(slice(a, b) for a, b in pad)].astype(np.float32)
+        for axis, f in enumerate(factor):
+            if abs(f - 1.0) < 1e-6:
+                continue
+            n = out.shape[axis]
+            pos = np.arange(int(np.floor((n - 1) * f)) + 1) / f  # separable trilinear interpolation
+            i0 = np.minimum(np.floor(pos).astype(np.int64), n - 2)
+            shape = [1, 1, 1]
+            shape[axis] = len(pos)
+            wt = (pos - i0).astype(np.float32).reshape(shape)
+            out = np.take(out, i0, axis=axis) * (1 - wt) + np.take(out, i0 + 1, axis=axis) * wt
+        return out >= 0.5
+
+    out = resample(mask)
+    m = vol.ijk_to_lps.copy()
+    m[:3, 3] = vol.to_lps([a for a, _ in pad])
+    m[:3, :3] = m[:3, :3] / factor  # each axis's step, now iso mm long
+    new = LabelVolume(None, m, dict(vol.source))
+    rep = {
+        "resampled_to_mm": iso,
+        "from_spacing_mm": [round(float(s), 4) for s in sp],
+        "shape": list(out.shape),
+        "resample_s": round(time.perf_counter() - t0, 2),
+    }
+    if extra:
+        rep["extra"] = [resample(x) & out for x in extra]
+    return out, new, rep
+
+
+# ----------------------------------------------------------------------------------------------
+# labelled passages (NasalSeg-style: one label per nasal cavity and one for the nasopharynx)
+
+
+def label_parts(data: np.ndarray, labels, mask: np.ndarray, vol: LabelVolume) -> dict | None:
+    """Which labels of the selection are the right passage, the left passage and the pharynx.
+
+    Two labels whose centroids lie more than 3 mm either side of the mask's mid-line (left-right)
+    and in front of its middle are the passages; a label behind both and near the mid-line is the
+    pharynx. None if the selection is not made of such parts (one label, 'all', or other layouts)."""
+    if labels == "all" or len(labels) < 2:
+        return None
+    idx = np.argwhere(mask)
+    if len(idx) > 300_000:
+        idx = idx[:: len(idx) // 300_000 + 1]
+    lab = data[tuple(idx.T)]
+    w = vol.to_lps(idx)
+    mid_x = 0.5 * (np.quantile(w[:, 0], 0.02) + np.quantile(w[:, 0], 0.98))
+    info = {}
+    for v in labels:
+        sel = lab == v
+        if sel.sum() < 0.05 * len(lab):
+            continue
+        c = w[sel].mean(0)
+        info[v] = {"lat": float(c[0] - mid_x), "ap": float(c[1]), "n": int(sel.sum())}
+    right = [v for v, d in info.items() if d["lat"] < -3.0]
+    left = [v for v, d in info.items() if d["lat"] > 3.0]
+    if len(right) != 1 or len(left) != 1:
+        return None
+    r, lf = right[0], left[0]
+    behind = [
+        v
+        for v, d in info.items()
+        if v not in (r, lf) and d["ap"] > max(info[r]["ap"], info[lf]["ap"]) and abs(d["lat"]) <= 8.0
+    ]
+    return {"right": r, "left": lf, "pharynx": behind[0] if len(behind) == 1 else None}
+
+
+def wall_between_passages(right: np.ndarray, left: np.ndarray, sp: float) -> tuple[np.ndarray, dict]:
+    """Where the two passage labels touch (a septum thinner than a voxel), the right label's voxels
+    that touch the left (26-neighbours) become tissue: a wall of about one voxel. Returns (the voxels
+    set to tissue, report with each touching piece's depth-free size)."""
+    touch = right & ndimage.binary_dilation(left, structure=np.ones((3, 3, 3), bool))
+    lab, n = ndimage.label(touch, structure=np.ones((3, 3, 3), bool))
+    sizes = np.bincount(lab.ravel())[1:] if n else np.zeros(0, int)
+    rep = {
+        "method": "the right passage's voxels touching the left passage's label (26-neighbours) set to "
+        "tissue: a septum one voxel thick where the labels touch",
+        "pieces": int(n),
+        "walled_voxels": int(touch.sum()),
+        "largest_piece_mm2": round(float(sizes.max() * sp * sp), 1) if n else 0.0,
+    }
+    return touch, rep
 
 
 # ----------------------------------------------------------------------------------------------
@@ -293,6 +486,35 @@ def septum_midplane(
         res = p[:, 0] - np.c_[np.ones(len(p)), p[:, 1], p[:, 2]] @ coef
         keep = np.abs(res) <= max(2.0, 2.5 * np.std(res[keep]))
     return coef, int(n_lr)
+
+
+def choanae_depth(m, coef, tip: int, sgn: int, sp: float, lr_sign: int = 1, run_mm: float = 8.0):
+    """Depth behind the nose tip (mm) of the choanae: where the two passages merge behind the septum.
+
+    ``m``: the mask with axes (lr, ap, si); ``coef``: the septum's mid-plane (lr = a + b*ap + c*si,
+    voxels). Per coronal slice from 30 mm behind the tip, the share of the air's heights at which air
+    lies on the mid-plane (within 1 mm); the choanae are the first slice from which that share is at
+    least 0.5 over the next ``run_mm`` (contacts and leaks across a septum are short or low).
+    None if the passages never merge."""
+    n1 = m.shape[1]
+    js = np.arange(n1)
+    depth = (js - tip) * sgn * sp
+    share = np.zeros(n1)
+    ii = np.arange(m.shape[0])[:, None]
+    for j in np.flatnonzero((depth >= 30.0) & m.any(axis=(0, 2))):
+        sl = m[:, j, :]
+        ks = np.flatnonzero(sl.any(axis=0))
+        mid = coef[0] + coef[1] * j + coef[2] * ks
+        near = np.abs(ii - mid[None, :]) * sp <= 1.0
+        share[j] = (sl[:, ks] & near).any(axis=0).sum() / max(len(ks), 1)
+    run = max(1, int(round(run_mm / sp)))
+    order = js[np.argsort(depth)]
+    order = order[depth[order] >= 30.0]
+    ok = share[order] >= 0.5
+    for q in range(len(order) - run + 1):
+        if ok[q : q + run].all():
+            return float(depth[order[q]])
+    return None
 
 
 def close_septal_leaks(
@@ -554,6 +776,48 @@ def _decimate(v, f, budget, info):
 # the reader
 
 
+def _passages_from_labels(mask, extra, parts, axes, side, name):
+    """The septum and the sides from the passage labels: wall where they touch, keep the largest
+    piece, refuse if the modelled passage no longer reaches the rest; choanae from the pharynx label."""
+    right, left = extra[0] & mask, extra[1] & mask
+    sp = axes["sp"]
+    wall, rep = wall_between_passages(right, left, sp)
+    mask = mask & ~wall
+    right &= ~wall
+    n_r, n_l = int(right.sum()), int(left.sum())
+    mask, more = _largest(mask)
+    rep["dropped_voxels"] = more["dropped_voxels"]
+    right &= mask
+    left &= mask
+    rep["passages_from_labels"] = {k: (int(v) if v is not None else None) for k, v in parts.items()}
+    for which, before, after in (("right", n_r, int(right.sum())), ("left", n_l, int(left.sum()))):
+        if after < 0.5 * max(before, 1):
+            msg = (
+                f"the {which} nasal cavity (label {parts[which]}) does not connect to the rest of the "
+                "airway (the largest connected piece"
+                + (f", with the nasopharynx label {parts['pharynx']})" if parts["pharynx"] else ")")
+            )
+            if which == side:
+                raise ImportRefused(
+                    f"label: {name}: {msg}: no path from its nostril to the nasopharynx; import the "
+                    f"other side (--side {'left' if side == 'right' else 'right'}) or fix the labels"
+                )
+            rep.setdefault("notes", []).append(msg + "; its nostril is not used")
+    sides = np.zeros(mask.shape, np.int8)
+    sides[right] = -1
+    sides[left] = 1
+    ch = None
+    if len(extra) > 2:
+        ph = np.argwhere(extra[2] & mask)
+        if len(ph):
+            d = (ph[:, axes["ap"]] - axes["tip"]) * axes["ap_sign"] * sp
+            ch = float(np.quantile(d, 0.02))
+    rep["choanae_behind_tip_mm"] = ch
+    rep["choanae_method"] = "the front of the pharynx label (2 % quantile of its depth behind the tip)"
+    rep["closed"], rep["contacts"] = [], []
+    return mask, sides, rep
+
+
 def read_volume(
     path,
     label="1",
@@ -569,9 +833,23 @@ def read_volume(
     t0 = time.perf_counter()
     vol = load_volume(path)
     mask = mask_of(vol, label, path.name)
-    sp = float(vol.spacing.min())
     mask, piece_info = _largest(mask)
-    rep: dict = {"label": str(label), "voxels": int(mask.sum()), **piece_info}
+    vol, header = check_orientation(mask, vol, path.name)
+    parts = label_parts(vol.data, parse_label(label), mask, vol) if close_leaks else None
+    extra = []
+    if parts:
+        extra = [mask & (vol.data == parts["right"]), mask & (vol.data == parts["left"])]
+        if parts["pharynx"] is not None:
+            extra.append(mask & (vol.data == parts["pharynx"]))
+    mask, vol, resampled = isotropic(mask, vol, extra=extra)
+    extra = resampled.pop("extra", [])
+    if resampled:
+        mask, more = _largest(mask)
+        piece_info["dropped_voxels_after_resampling"] = more["dropped_voxels"]
+    sp = float(vol.spacing.min())
+    rep: dict = {"label": label_text(label), "voxels": int(mask.sum()), **piece_info, "header": header}
+    if resampled:
+        rep["resampled"] = resampled
     if rep["voxels"] < 1000:
         raise ImportRefused(
             f"label: the mask has only {rep['voxels']} voxels ({rep['voxels'] * sp**3:.3g} mm^3); "
@@ -594,7 +872,10 @@ def read_volume(
         "si_sign": ax["si_sign"],
     }
     sides = None
-    if close_leaks:
+    if parts:
+        mask, sides, leaks = _passages_from_labels(mask, extra, parts, axes, side, path.name)
+        rep["septal_leaks"] = leaks
+    elif close_leaks:
         mask, sides, leaks = close_septal_leaks(mask, axes)
         rep["septal_leaks"] = leaks
         mask, more = _largest(mask)

@@ -277,6 +277,19 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
     near = sinus_mask[max(q[0] - 6, 0) : q[0] + 7, max(q[1] - 6, 0) : q[1] + 7, max(q[2] - 6, 0) : q[2] + 7]
     report["target_sinus_voxels_within_3mm"] = int(near.sum())
     report["target_ijk"] = hit.tolist()
+    report["floor_passage"] = _floor_passage(
+        m,
+        np.moveaxis(sides, perm, (0, 1, 2)) if sides is not None else None,
+        sinus_mask,
+        s,
+        tip,
+        sgn,
+        sp,
+        floor_at,
+        si_sign,
+        tops[side]["behind_tip_mm"],
+        ch,
+    )
     report["septum_midplane_vox"] = [float(x) for x in coef]
     report["floor"] = {"slope": float(slope), "intercept_mm": float(icpt)}
     return marks, report
@@ -350,3 +363,33 @@ def _vestibule_top(m, sides_m, sinus_mask, s, lr_sign, coef, origin_idx, x_idx, 
             "height_range_mm": [float(V[piece].min()), float(V[piece].max())],
         }
     return None
+
+
+def _floor_passage(m, sides_m, sinus_mask, s, tip, sgn, sp, floor_at, si_sign, d0, d1, above_mm=2.0):
+    """The narrowest passage along the floor: in each coronal slice from the nostril ellipse (``d0`` mm
+    behind the tip) to the choanae (``d1``), the widest left-right run of the modelled side's air
+    ``above_mm`` over the floor; the smallest of those widths and its depth."""
+    widths = []
+    for d in np.arange(d0, d1, 1.0):
+        j = int(round(tip + sgn * d / sp))
+        k = int(round((floor_at(d) + above_mm) * si_sign / sp))
+        if not (0 <= j < m.shape[1] and 0 <= k < m.shape[2]):
+            widths.append((d, 0.0))
+            continue
+        row = m[:, j, k] & ~sinus_mask[:, j, k]
+        if sides_m is not None:
+            row &= sides_m[:, j, k] == s
+        best, run = 0, 0
+        for x in row:
+            run = run + 1 if x else 0
+            best = max(best, run)
+        widths.append((float(d), best * sp))
+    if not widths:
+        return None
+    d_min, w_min = min(widths, key=lambda t: t[1])
+    return {
+        "narrowest_width_mm": round(w_min, 2),
+        "at_behind_tip_mm": round(d_min, 1),
+        "above_floor_mm": above_mm,
+        "median_width_mm": round(float(np.median([w for _, w in widths])), 2),
+    }

@@ -16,7 +16,7 @@ from ._common import CLIError, format_validation_error
 __all__ = ["main"]
 
 # command-group modules, in help order; each defines register(subparsers)
-_GROUPS = ["physics", "anatomy", "studies", "service", "bench", "config"]
+_GROUPS = ["physics", "anatomy", "studies", "population", "service", "bench", "config"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -43,7 +43,13 @@ class ImportParams(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
     name: str = Field(pattern=_NAME, description="Name of the new anatomy.")
-    format: Literal["stl", "obj", "ply"]
+    format: Literal["stl", "obj", "ply", "nii", "nii.gz", "nrrd"]
+    label: str | None = Field(
+        None,
+        pattern=r"^(all|[0-9]+(,[0-9]+)*)$",
+        max_length=100,
+        description="Label volumes: the airway's label N, a comma list (3,4,5) or all (default 1).",
+    )
     units: Literal["mm", "cm", "m"] | None = Field(
         None, description="Units of the coordinates; None: guessed."
     )
@@ -52,7 +58,8 @@ class ImportParams(BaseModel):
         None, description="Landmark overrides (see `swabsim anatomy import`)."
     )
     upload: str = Field(
-        pattern=r"^[0-9a-f]{32}/source\.(stl|obj|ply)$", description="Server-side upload key."
+        pattern=r"^[0-9a-f]{32}/source\.(stl|obj|ply|nii|nii\.gz|nrrd)$",
+        description="Server-side upload key.",
     )
 
 
@@ -78,6 +85,9 @@ def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
     Raises :class:`UploadRefused`."""
     if size == 0:
         raise UploadRefused("file", "the upload is empty")
+    if fmt in VOLUME_FORMATS:
+        _sniff_volume(head, size, fmt)
+        return
     for magic, what in (
         (b"PK\x03\x04", "a ZIP archive"),
         (b"\x1f\x8b", "a gzip file"),
@@ -121,6 +131,37 @@ def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
     elif fmt == "ply":
         if not head.startswith(b"ply"):
             raise UploadRefused("file", "not a PLY mesh (it does not start with 'ply')")
+
+
+VOLUME_FORMATS = ("nii", "nii.gz", "nrrd")
+
+
+def _sniff_volume(head: bytes, size: int, fmt: str) -> None:
+    """Label volumes: NRRD starts with 'NRRD'; NIfTI-1/2 has a 348/540 header size; .nii.gz is gzip."""
+    sizes = (348, 540)
+    if fmt == "nrrd" and not head.startswith(b"NRRD"):
+        raise UploadRefused("file", "not an NRRD volume (it does not start with 'NRRD')")
+    if fmt == "nii.gz" and not head.startswith(b"\x1f\x8b"):
+        raise UploadRefused("file", "not a gzipped NIfTI volume (.nii.gz must be gzip)")
+    if fmt == "nii" and (
+        size < 348
+        or (struct.unpack("<i", head[:4])[0] not in sizes and struct.unpack(">i", head[:4])[0] not in sizes)
+    ):
+        raise UploadRefused("file", "not a NIfTI volume (its header size is not 348 or 540)")
+
+
+def validate_volume(path: Path, label) -> None:
+    """A label volume: readable, 3-D, sane spacing, an integer label image, the labels present
+    (fast: no surface is built here; the import job does that)."""
+    from ..anatomy.importer import ImportRefused
+    from ..anatomy.volume import load_volume, mask_of
+
+    try:
+        vol = load_volume(path)
+        mask_of(vol, label if label is not None else "1", "the upload")
+    except ImportRefused as exc:
+        field, _, msg = str(exc).partition(": ")
+        raise UploadRefused(field if msg and " " not in field else "file", msg or str(exc)) from None
 
 
 def validate_surface(path: Path, max_bytes: int, units: str | None = None, scale: float = 1.0) -> None:
@@ -182,8 +223,15 @@ def run_import(params: dict, *, data_dir: Path, progress, cancelled):
     if cancelled():
         raise JobCancelled("import cancelled")
     progress(0.05, "importing")
+    extra = {"reader_options": {"label": p.label or "1"}} if p.format in VOLUME_FORMATS else {}
     result = fn(
-        src, name=p.name, units=p.units, scale=p.scale, landmarks=p.landmarks, max_bytes=src.stat().st_size
+        src,
+        name=p.name,
+        units=p.units,
+        scale=p.scale,
+        landmarks=p.landmarks,
+        max_bytes=src.stat().st_size,
+        **extra,
     )
     progress(1.0, "imported")
     from ..anatomy import registry

@@ -228,7 +228,7 @@ upload_router = APIRouter(prefix="/anatomies", tags=["anatomies"])
 @upload_router.post(
     "",
     status_code=status.HTTP_202_ACCEPTED,
-    summary="Upload a mesh and import it (an `import` job)",
+    summary="Upload a mesh or a label volume and import it (an `import` job)",
     responses=error_responses(401, 413, 501),
     openapi_extra={
         "requestBody": {
@@ -242,7 +242,10 @@ async def upload_anatomy(
     config: ConfigDep,
     state: StateDep,
     name: Annotated[str, Query(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$", description="New anatomy's name.")],
-    format: Annotated[Literal["stl", "obj", "ply"], Query(description="File format.")] = "stl",
+    format: Annotated[
+        Literal["stl", "obj", "ply", "nii", "nii.gz", "nrrd"],
+        Query(description="File format: a mesh (stl, obj, ply) or a label volume (nii, nii.gz, nrrd)."),
+    ] = "stl",
     units: Annotated[
         Literal["mm", "cm", "m"] | None,
         Query(description="Units of the coordinates (default: guessed from the size)."),
@@ -250,6 +253,14 @@ async def upload_anatomy(
     scale: Annotated[float, Query(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0,
     landmarks: Annotated[
         str | None, Query(max_length=20_000, description="Landmark overrides, JSON.")
+    ] = None,
+    label: Annotated[
+        str | None,
+        Query(
+            max_length=100,
+            pattern=r"^(all|[0-9]+(,[0-9]+)*)$",
+            description="Label volumes: the airway's label N, a comma list such as 3,4,5, or all (default 1).",
+        ),
     ] = None,
 ) -> JobPublic:
     """The request body is the mesh file itself (``curl --data-binary @airway.stl
@@ -269,8 +280,10 @@ async def upload_anatomy(
         UploadRefused,
         check_stl_vertices,
         import_function,
+        VOLUME_FORMATS,
         sniff_upload,
         validate_surface,
+        validate_volume,
     )
 
     if name in await run_in_threadpool(names):
@@ -307,14 +320,19 @@ async def upload_anatomy(
         if format == "stl":
             await run_in_threadpool(check_stl_vertices, Path(tmp))
         os.replace(tmp, dest)
-        await run_in_threadpool(validate_surface, dest, config.max_upload_bytes, units, scale)
+        if format in VOLUME_FORMATS:
+            await run_in_threadpool(validate_volume, dest, label)
+        else:
+            if label is not None:
+                raise UploadRefused("label", "only label volumes (nii, nii.gz, nrrd) take a label")
+            await run_in_threadpool(validate_surface, dest, config.max_upload_bytes, units, scale)
     except UploadRefused as exc:
         import shutil
 
         shutil.rmtree(folder, ignore_errors=True)
         if exc.status == 413:
             raise HTTPException(413, detail=str(exc)) from None
-        where = "query" if exc.field in ("units", "scale", "landmarks") else "body"
+        where = "query" if exc.field in ("units", "scale", "landmarks", "label") else "body"
         raise FieldError((where, exc.field), str(exc)) from None
     except BaseException:
         import shutil
@@ -335,6 +353,7 @@ async def upload_anatomy(
         units=units,
         scale=scale,
         landmarks=marks,
+        label=label,
         upload=f"{job_id}/source.{format}",
     )
     row = crud.create_job(state.engine, "import", params.model_dump(mode="json"), job_id=job_id)

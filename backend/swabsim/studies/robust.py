@@ -1,0 +1,333 @@
+"""Robust optimisation: one insertion in clinical terms, applied to every anatomy through its own
+landmarks, optimised over a set of anatomies.
+
+The path (pitch_deg, yaw_deg, offset_fraction) is turned into a line per anatomy:
+
+- entry: on the nostril ellipse's chord at the floor line's height (2 mm above the palate plane,
+  :func:`swabsim.anatomy.landmarks.floor_line`), ``offset_fraction`` of the way from its medial end
+  (the columella side) to its lateral end (the ala side); 0.5 is the floor line's start;
+- direction: ``pitch_deg`` to the palate plane (negative = down) and ``yaw_deg`` to the septum plane
+  (positive = toward it), in the anatomy's clinical frame (:func:`swabsim.studies.paths.clinical_frame`);
+  the line ends where it meets the target ellipse's plane.
+
+Each anatomy's line is simulated at ``force`` (one insertion per anatomy: anatomies have different
+collision fields, so one batch cannot hold two of them; the anatomies run as parallel tasks on the
+worker pool). Score per anatomy: log10 of the paper's objective (the mean strain energy, J) if the
+tip reached the target, else 3 + (the final tip's distance to the target centre)/(0.1 m), so that a
+miss is always worse than any success and a nearer miss better than a farther one. The robust
+objective is the mean score: it ranks the highest success rate first, then the lowest mean strain
+energy. COBYLA (scipy) over scaled variables (10 deg, 10 deg, 0.25 per unit) within the bounds
+pitch, yaw in [-20, 20] deg and offset in [0.05, 0.95].
+
+Held-out check: with ``holdout`` > 0 the cases are split (seeded) into training and test; the optimum
+on the training cases is scored on the test cases, with a Wilson 95 % interval of the success rate.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import time
+
+import numpy as np
+from pydantic import Field
+
+from .kinds import kind
+from .params import LIMITS, EngineOptions, SimOptions
+from .runner import JobCancelled, JobOutput
+
+__all__ = ["RobustError", "RobustParams", "case_line", "robust", "run_robust"]
+
+BOUNDS = {"pitch_deg": (-20.0, 20.0), "yaw_deg": (-20.0, 20.0), "offset_fraction": (0.05, 0.95)}
+SCALE = np.array([10.0, 10.0, 0.25])
+FLOOR_ABOVE_M = 2e-3
+CLINICAL_ADVICE = {
+    "pitch_deg": 0.0,
+    "yaw_deg": 5.0,
+    "offset_fraction": 0.5,
+}  # along the floor, toward the septum
+
+
+class RobustError(ValueError):
+    """Bad input for a robust study (one line naming the field)."""
+
+
+class RobustParams(SimOptions):
+    """One insertion in clinical terms (pitch to the palate, yaw to the septum, entry from the columella
+    toward the ala) optimised over several anatomies for the highest success rate, then the lowest
+    mean strain energy; or, with evaluate_only, a given path scored on them."""
+
+    anatomies: str = Field(
+        ...,
+        min_length=1,
+        max_length=20_000,
+        pattern=r"^[A-Za-z0-9_.*,-]+$",
+        description="Comma list of anatomy names; PREFIX_* picks every stored match.",
+    )
+    force: float = Field(0.3, ge=0.001, le=LIMITS.max_force_N, description="Insertion force, N.")
+    evaluate_only: bool = Field(False, description="Score the given path only (no optimisation).")
+    pitch_deg: float = Field(
+        0.0, ge=-20.0, le=20.0, description="Pitch to the palate, deg (start or scored)."
+    )
+    yaw_deg: float = Field(0.0, ge=-20.0, le=20.0, description="Yaw to the septum, deg, + toward it.")
+    offset_fraction: float = Field(0.5, ge=0.0, le=1.0, description="Entry: columella 0 .. ala 1.")
+    max_evaluations: int = Field(40, ge=3, le=LIMITS.max_evaluations, description="COBYLA evaluations.")
+    holdout: float = Field(0.0, ge=0.0, le=0.9, description="Fraction of the cases held out for testing.")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="Seed of the train/test split.")
+
+
+def resolve_anatomies(spec) -> list[str]:
+    from ..anatomy import list_anatomies
+
+    items = spec if isinstance(spec, (list, tuple)) else str(spec).split(",")  # "A,B,C" or a list
+    items = [str(x).strip() for x in items if str(x).strip()]
+    known = list_anatomies()
+    out: list[str] = []
+    for it in items:
+        if "*" in it:
+            hit = sorted(n for n in known if fnmatch.fnmatchcase(n, it))
+            if not hit:
+                raise RobustError(f"anatomies: no stored anatomy matches {it!r}")
+            out.extend(h for h in hit if h not in out)
+        elif it not in known:
+            raise RobustError(
+                f"anatomies: unknown anatomy {it!r} (swabsim anatomy list shows the known ones)"
+            )
+        elif it not in out:
+            out.append(it)
+    if not out:
+        raise RobustError("anatomies: give at least one anatomy name")
+    return out
+
+
+def _chord_ends(meta: dict, z0: float):
+    """The nostril ellipse's chord at height z0 (clinical frame): (medial end, lateral end)."""
+    from ..anatomy.landmarks import _chord_midpoint
+
+    e = meta["nostril"]
+    c = np.asarray(e["center"], float)
+    a0, a1 = (np.asarray(x, float) for x in e["axes"])
+    s0, s1 = (float(x) for x in e["semi_axes"])
+    mid = _chord_midpoint(e, z0)
+    # the chord's direction: horizontal within the ellipse's plane
+    n = np.asarray(e["normal"], float)
+    d = np.cross(n, [0.0, 0.0, 1.0])
+    if np.linalg.norm(d) < 1e-9:
+        d = a1
+    d = d / np.linalg.norm(d)
+    # solve |(mid + t d - c) in ellipse coordinates| = 1 for t
+    r = mid - c
+    u0, w0 = r @ a0 / s0, r @ a1 / s1
+    du, dw = d @ a0 / s0, d @ a1 / s1
+    A, B, C = du * du + dw * dw, 2 * (u0 * du + w0 * dw), u0 * u0 + w0 * w0 - 1.0
+    disc = max(B * B - 4 * A * C, 0.0)
+    t1, t2 = (-B - np.sqrt(disc)) / (2 * A), (-B + np.sqrt(disc)) / (2 * A)
+    p1, p2 = mid + t1 * d, mid + t2 * d
+    medial = np.asarray(meta.get("medial_direction", [0.0, -1.0, 0.0]), float)
+    return (p1, p2) if (p1 - p2) @ medial > 0 else (p2, p1)
+
+
+def case_line(anatomy, pitch_deg: float, yaw_deg: float, offset_fraction: float):
+    """(start, end) in the anatomy's frame (m) for the clinical path, or None if it misses the target plane."""
+    from .paths import clinical_frame
+
+    meta = anatomy.metadata
+    pal = meta["palate_plane"]
+    z0 = float(np.asarray(pal["point"], float) @ np.asarray(pal["normal"], float)) + FLOOR_ABOVE_M
+    med_end, lat_end = _chord_ends(meta, z0)
+    start = med_end + float(offset_fraction) * (lat_end - med_end)
+    d = clinical_frame(anatomy).direction(pitch_deg, yaw_deg)
+    tgt = anatomy.target_ellipse
+    denom = d @ np.asarray(tgt.normal, float)
+    if abs(denom) < 1e-9:
+        return None
+    t = ((np.asarray(tgt.center, float) - start) @ np.asarray(tgt.normal, float)) / denom
+    if t <= 0:
+        return None
+    return start, start + t * d
+
+
+def _eval_case(opts, pitch, yaw, frac, force, *, should_stop=None, emit=None, progress=None):
+    """One anatomy (``opts``: its EngineOptions), one path (a map_tasks task): reached, objective,
+    strain energy, final distance."""
+    from ..physics import simulate_batch
+    from .parallel import setup
+
+    name = opts.anatomy
+    anatomy, field, target, swab, contact = setup(opts)
+    line = case_line(anatomy, pitch, yaw, frac)
+    if line is None:
+        return {
+            "anatomy": name,
+            "reached": False,
+            "objective": 1000.0,
+            "final_distance_mm": 100.0,
+            "mean_strain_energy_J": None,
+            "note": "the line never meets the target plane",
+        }
+    start, end = line
+    try:
+        res = simulate_batch(
+            start[None],
+            end[None],
+            np.array([force]),
+            field=field,
+            target=target,
+            swab=swab,
+            contact=contact,
+            dt=opts.dt,
+            time_limit=opts.time_limit,
+            should_stop=should_stop,
+        )
+    except InterruptedError:
+        raise JobCancelled("cancelled") from None
+    dist = float(np.linalg.norm(np.asarray(res.final_tip[0]) - np.asarray(anatomy.target_ellipse.center)))
+    reached = bool(res.reached[0])
+    return {
+        "anatomy": name,
+        "reached": reached,
+        "objective": float(res.objective[0]),
+        "mean_strain_energy_J": float(res.mean_strain_energy_J[0]),
+        "max_contact_force_N": float(res.max_contact_force_N[0]),
+        "final_distance_mm": round(dist * 1e3, 2),
+        "start": start.tolist(),
+        "end": end.tolist(),
+    }
+
+
+def _score(r) -> float:
+    if r["reached"]:
+        return float(np.log10(max(r["objective"], 1e-30)))
+    return 3.0 + min(float(r["final_distance_mm"]), 100.0) / 100.0
+
+
+def evaluate(names, theta, p: RobustParams, client=None, cancelled=None) -> list[dict]:
+    from .parallel import map_tasks
+
+    pitch, yaw, frac = (float(x) for x in theta)
+    items = [(EngineOptions.of(p, anatomy=n), pitch, yaw, frac, p.force) for n in names]
+    try:
+        return map_tasks(_eval_case, items, client=client, cancelled=cancelled)
+    except NotImplementedError as exc:
+        raise RobustError(f"tissue: {exc}".splitlines()[0]) from None
+
+
+def _summary(rows, theta) -> dict:
+    ok = [r for r in rows if r["reached"]]
+    e = [r["mean_strain_energy_J"] for r in ok]
+    return {
+        "pitch_deg": round(float(theta[0]), 3),
+        "yaw_deg": round(float(theta[1]), 3),
+        "offset_fraction": round(float(theta[2]), 4),
+        "success_rate": len(ok) / len(rows),
+        "mean_strain_energy_J": float(np.mean(e)) if e else None,
+        "per_anatomy": [
+            {
+                "anatomy": r["anatomy"],
+                "reached": r["reached"],
+                "objective": r["objective"],
+                "final_distance_mm": r["final_distance_mm"],
+                "mean_strain_energy_J": r["mean_strain_energy_J"],
+            }
+            for r in rows
+        ],
+    }
+
+
+def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
+    """Optimise (or, with ``evaluate_only``, score) one clinical path over ``p.anatomies``."""
+    from scipy.optimize import minimize
+
+    from .sweep import wilson_interval
+
+    t0 = time.perf_counter()
+    names = resolve_anatomies(p.anatomies)
+    progress = progress or (lambda f, m="": None)
+    train, test = list(names), []
+    if p.holdout > 0:
+        if len(names) < 2:
+            raise RobustError("holdout: needs at least two anatomies")
+        rng = np.random.default_rng(p.seed)
+        order = list(rng.permutation(len(names)))
+        n_test = min(max(1, round(p.holdout * len(names))), len(names) - 1)
+        test = [names[i] for i in sorted(order[:n_test])]
+        train = [names[i] for i in sorted(order[n_test:])]
+    theta0 = np.array([p.pitch_deg, p.yaw_deg, p.offset_fraction], float)
+    history: list[dict] = []
+
+    def run(theta):
+        rows = evaluate(train, theta, p, client=client, cancelled=cancelled)
+        j = float(np.mean([_score(r) for r in rows]))
+        history.append(
+            {
+                "theta": [float(x) for x in theta],
+                "score": j,
+                "success_rate": sum(r["reached"] for r in rows) / len(rows),
+                "rows": rows,
+            }
+        )
+        progress(min(len(history) / (1 if p.evaluate_only else p.max_evaluations), 0.99), "evaluating")
+        return j
+
+    if p.evaluate_only:
+        run(theta0)
+        best = history[0]
+    else:
+        lo = np.array([BOUNDS[k][0] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
+        hi = np.array([BOUNDS[k][1] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
+        x0 = np.clip(theta0, lo, hi) / SCALE
+        cons = [{"type": "ineq", "fun": (lambda x, i=i: x[i] - lo[i] / SCALE[i])} for i in range(3)] + [
+            {"type": "ineq", "fun": (lambda x, i=i: hi[i] / SCALE[i] - x[i])} for i in range(3)
+        ]
+        minimize(
+            lambda x: run(x * SCALE),
+            x0,
+            method="COBYLA",
+            constraints=cons,
+            options={"rhobeg": 0.5, "maxiter": p.max_evaluations, "tol": 1e-3},
+        )
+        best = min(history, key=lambda h: h["score"])
+    out = _summary(best["rows"], best["theta"])
+    out.update(
+        {
+            "evaluations": len(history),
+            "score": best["score"],
+            "anatomies": names,
+            "train": train,
+            "force_N": p.force,
+            "tissue": p.tissue,
+            "seed": p.seed,
+            "time_limit": p.time_limit,
+            "objective_note": "score per anatomy: log10(mean strain energy J) if reached, else 3 + final "
+            "distance to the target / 0.1 m; the optimum minimises the mean score",
+            "history": [{k: h[k] for k in ("theta", "score", "success_rate")} for h in history],
+        }
+    )
+    if test:
+        rows = evaluate(test, best["theta"], p, client=client, cancelled=cancelled)
+        k = sum(r["reached"] for r in rows)
+        lo_w, hi_w = wilson_interval(k, len(rows))
+        out["held_out"] = {
+            "anatomies": test,
+            "success_rate": k / len(rows),
+            "reached": int(k),
+            "n": len(rows),
+            "wilson_95": [float(lo_w), float(hi_w)],
+            "per_anatomy": _summary(rows, best["theta"])["per_anatomy"],
+        }
+    out["wall_s"] = round(time.perf_counter() - t0, 2)
+    progress(1.0, "done")
+    return out
+
+
+def check(kind_name: str, p) -> tuple[str, str] | None:
+    """The kind's pre-run check: every anatomy known (exit 2 / HTTP 422 naming ``anatomies``)."""
+    try:
+        resolve_anatomies(p.anatomies)
+    except RobustError as exc:
+        return "anatomies", str(exc)
+    return None
+
+
+@kind("robust", check=check)
+def run_robust(p: RobustParams, *, progress, cancelled, client=None) -> JobOutput:
+    return JobOutput(summary=robust(p, client=client, progress=progress, cancelled=cancelled))

@@ -1,0 +1,174 @@
+"""Label sets, NasalSeg-style volumes (anisotropic, cropped, touching cavity labels, islands, header
+faults) and the population import and report, on a small synthetic volume (tests/anatomy/nasalseg_like.py)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import nasalseg_like as ns
+from swabsim.anatomy.importer import ImportRefused
+from swabsim.anatomy.volume import LabelVolume, mask_of, parse_label, read_volume
+from swabsim.cli import main
+
+
+def run(capsys, *argv):
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture(scope="module")
+def volumes(tmp_path_factory):
+    d = tmp_path_factory.mktemp("nasalseg_like")
+    return {
+        f: ns.write_nrrd(d / f"{f or 'good'}.nrrd", fault=f) for f in (None, "reversed_z", "slice_spacing")
+    }
+
+
+@pytest.fixture(scope="module")
+def good(volumes):
+    return read_volume(volumes[None], label="3,4,5")
+
+
+def test_label_sets_are_parsed_and_checked():
+    assert parse_label("3,4,5") == (3, 4, 5)
+    assert parse_label(" 3 , 5,3") == (3, 5)
+    assert parse_label(2) == (2,)
+    assert parse_label([4, 5]) == (4, 5)
+    assert parse_label("ALL") == "all"
+    for bad in ("3,x", "", "0", "-1", "3,,4"):
+        with pytest.raises(ImportRefused, match="^label: "):
+            parse_label(bad)
+    vol = LabelVolume(np.array([[[0, 3], [4, 5]]], np.int16), np.eye(4))
+    assert mask_of(vol, "3,5").sum() == 2
+    assert mask_of(vol, "all").sum() == 3
+    with pytest.raises(ImportRefused, match=r"no voxel of label 7; labels present: \[3, 4, 5\]"):
+        mask_of(vol, "3,7")
+
+
+def test_nasalseg_like_volume_gets_its_landmarks(good):
+    rep = good.source["volume"]
+    lm = rep["landmarks"]
+    # anisotropic voxels resampled to cubes of the smallest spacing
+    assert rep["resampled"]["resampled_to_mm"] == pytest.approx(0.6)
+    # the touching cavity labels are walled off from each other; the detached island is dropped
+    assert rep["septal_leaks"]["walled_voxels"] > 100
+    assert rep["septal_leaks"]["passages_from_labels"] == {"right": 3, "left": 4, "pharynx": 5}
+    assert rep["dropped_voxels"] > 0
+    # the choanae at the front of the pharynx label (74 mm - tip 5 mm = 69 mm); the target on the
+    # posterior wall (96 mm - 5 mm = 91 mm behind the tip), within a voxel or two
+    assert lm["choanae_behind_tip_mm"] == pytest.approx(69.0, abs=1.5)
+    assert lm["target_behind_tip_mm"] == pytest.approx(91.0, abs=1.5)
+    marks = good.source["landmarks"]
+    assert set(marks) >= {"nostril", "other_nostril", "target", "palate_plane", "septum_plane"}
+    # the right nostril on the right (LPS: smaller x), the other on the left, the septum between
+    assert (
+        marks["nostril"]["center"][0]
+        < marks["septum_plane"]["point"][0]
+        < marks["other_nostril"]["center"][0]
+    )
+    length = np.linalg.norm(np.subtract(marks["target"]["center"], marks["nostril"]["center"]))
+    assert 75.0 < length < 90.0
+    # palate normal superior, septum normal left-right (the box is axis-aligned)
+    assert marks["palate_plane"]["normal"][2] > 0.99
+    assert abs(marks["septum_plane"]["normal"][0]) > 0.99
+    # the passage 2 mm above the floor is the slit's width (8.5 mm, the vestibule 6.5 mm)
+    assert 5.5 <= lm["floor_passage"]["narrowest_width_mm"] <= 9.0
+
+
+def test_reversed_up_down_header_is_corrected_from_the_anatomy(volumes, good):
+    flipped = read_volume(volumes["reversed_z"], label="3,4,5")
+    hdr = flipped.source["volume"]["header"]
+    assert "reversed" in hdr["corrected"]
+    assert (
+        hdr["back_minus_front_height_mm"] > 5
+        and good.source["volume"]["header"]["back_minus_front_height_mm"] < -5
+    )
+    a, b = good.source["landmarks"], flipped.source["landmarks"]
+    # the same anatomy up to a shift of the origin: identical vectors between landmarks
+    for key in ("target", "other_nostril"):
+        np.testing.assert_allclose(
+            np.subtract(a[key]["center"], a["nostril"]["center"]),
+            np.subtract(b[key]["center"], b["nostril"]["center"]),
+            atol=1e-6,
+        )
+    np.testing.assert_allclose(a["palate_plane"]["normal"], b["palate_plane"]["normal"], atol=1e-9)
+
+
+def test_wrong_slice_spacing_is_refused_with_a_reason(volumes):
+    with pytest.raises(ImportRefused, match=r"slice spacing is probably wrong \(about 1\.[4-7] mm"):
+        read_volume(volumes["slice_spacing"], label="3,4,5")
+
+
+def test_cavity_that_misses_the_pharynx_is_refused_for_its_side(tmp_path):
+    lab = ns.label_array()
+    y = (np.arange(lab.shape[1]) + 0.5) * ns.SPACING[1]
+    right = lab == 3
+    right[:, y > 68.0, :] = False  # the right cavity stops 6 mm before the pharynx
+    lab[(lab == 3) & ~right] = 0
+    path = ns.write_nrrd(tmp_path / "disc.nrrd", lab)
+    with pytest.raises(ImportRefused, match=r"right nasal cavity \(label 3\) does not connect.*--side left"):
+        read_volume(path, label="3,4,5")
+
+
+def test_population_import_cli_and_report(capsys, tmp_path, volumes):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    rc, _, err = run(capsys, "population", "import", str(empty))
+    assert rc == 2 and err.count("\n") == 1 and "holds no label volume" in err and "empty" in err
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "notes.txt").write_text("not a volume")
+    rc, _, err = run(capsys, "population", "import", str(junk))
+    assert rc == 2 and "of other kinds" in err
+    folder = tmp_path / "cases"
+    folder.mkdir()
+    for f in (None, "slice_spacing"):
+        (folder / f"C{1 if f is None else 2}_seg.nrrd").write_bytes(volumes[f].read_bytes())
+    rc, _, err = run(capsys, "population", "import", str(folder), "--label", "3,4,9", "--workers", "0")
+    assert rc == 2 and "no voxel of label 9" in err and "nothing imported" in err
+    rc, out, _ = run(capsys, "anatomy", "list", "--json")
+    assert not [r for r in json.loads(out)["anatomies"] if r["name"].startswith("pt_")]
+    rc, out, err = run(
+        capsys,
+        "population",
+        "import",
+        str(folder),
+        "--prefix",
+        "pt",
+        "--workers",
+        "0",
+        "--no-fields",
+        "--json",
+    )
+    assert rc == 0, err
+    res = json.loads(out)
+    assert [r["name"] for r in res["imported"]] == ["pt_C1"]
+    row = res["imported"][0]
+    assert row["file"] == "C1_seg.nrrd" and row["seconds"] > 0 and row["plausible"]
+    assert 75.0 < row["nostril_to_target_mm"] < 90.0
+    assert [r["file"] for r in res["refused"]] == ["C2_seg.nrrd"]
+    assert "slice spacing" in res["refused"][0]["reason"]
+    assert res["credit"] == "NasalSeg, Zhang Y. et al. 2024, CC BY 4.0"
+    rc, out, _ = run(capsys, "anatomy", "list", "--json")
+    names = [r["name"] for r in json.loads(out)["anatomies"]]
+    assert "pt_C1" in names and "pt_C2" not in names
+    rc, out, _ = run(
+        capsys, "population", "report", "--prefix", "pt", "--json", "--plot", str(tmp_path / "p.png")
+    )
+    rep = json.loads(out)
+    assert rep["cases"][0]["nostril_to_target_mm"] == pytest.approx(row["nostril_to_target_mm"])
+    assert rep["published"]["swab_length_to_posterior_nasopharyngeal_wall_mm"]["mean"] == 94.0
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+    rc, out, _ = run(capsys, "population", "report", "--prefix", "pt", "--csv")
+    lines = out.strip().splitlines()
+    assert lines[0].startswith("name,file,nostril_to_target_mm") and lines[1].startswith("pt_C1,")
+    assert lines[-1] == "# NasalSeg, Zhang Y. et al. 2024, CC BY 4.0"
+    rc, _, err = run(capsys, "population", "report", "--prefix", "nobody")
+    assert rc == 2 and "no stored anatomy" in err
