@@ -374,9 +374,8 @@ def isotropic(mask: np.ndarray, vol: LabelVolume, extra=()) -> tuple[np.ndarray,
 def label_parts(data: np.ndarray, labels, mask: np.ndarray, vol: LabelVolume) -> dict | None:
     """Which labels of the selection are the right passage, the left passage and the pharynx.
 
-    Two labels whose centroids lie more than 3 mm either side of the mask's mid-line (left-right)
-    and in front of its middle are the passages; a label behind both and near the mid-line is the
-    pharynx. None if the selection is not made of such parts (one label, 'all', or other layouts)."""
+    A label whose centroid lies more than 10 mm behind every other's is the pharynx; the two other
+    labels, side by side (centroids more than 6 mm apart left-right), are the right and left passages. None if the selection is not made of such parts (one label, 'all', or other layouts)."""
     if labels == "all" or len(labels) < 2:
         return None
     idx = np.argwhere(mask)
@@ -392,16 +391,19 @@ def label_parts(data: np.ndarray, labels, mask: np.ndarray, vol: LabelVolume) ->
             continue
         c = w[sel].mean(0)
         info[v] = {"lat": float(c[0] - mid_x), "ap": float(c[1]), "n": int(sel.sum())}
-    right = [v for v, d in info.items() if d["lat"] < -3.0]
-    left = [v for v, d in info.items() if d["lat"] > 3.0]
-    if len(right) != 1 or len(left) != 1:
+    # the pharynx: a label whose centroid lies more than 10 mm behind every other label's
+    pharynx = None
+    if len(info) >= 3:
+        back = max(info, key=lambda v: info[v]["ap"])
+        if all(info[back]["ap"] > d["ap"] + 10.0 for v, d in info.items() if v != back):
+            pharynx = back
+    rest = [v for v in info if v != pharynx]
+    if len(rest) != 2:
         return None
-    r, lf = right[0], left[0]
-    behind = [
-        v
-        for v, d in info.items()
-        if v not in (r, lf) and d["ap"] > max(info[r]["ap"], info[lf]["ap"]) and abs(d["lat"]) <= 8.0
-    ]
+    r, lf = sorted(rest, key=lambda v: info[v]["lat"])
+    if info[lf]["lat"] - info[r]["lat"] < 6.0:  # not side by side
+        return None
+    behind = [pharynx] if pharynx is not None else []
     return {"right": r, "left": lf, "pharynx": behind[0] if len(behind) == 1 else None}
 
 
@@ -785,6 +787,7 @@ def _passages_from_labels(mask, extra, parts, axes, side, name):
     mask = mask & ~wall
     right &= ~wall
     n_r, n_l = int(right.sum()), int(left.sum())
+    septum_mask = mask.copy()  # both passages, for the septum's plane
     mask, more = _largest(mask)
     rep["dropped_voxels"] = more["dropped_voxels"]
     right &= mask
@@ -815,7 +818,9 @@ def _passages_from_labels(mask, extra, parts, axes, side, name):
     rep["choanae_behind_tip_mm"] = ch
     rep["choanae_method"] = "the front of the pharynx label (2 % quantile of its depth behind the tip)"
     rep["closed"], rep["contacts"] = [], []
-    return mask, sides, rep
+    # the septum's plane from both passages only where the other passage was dropped (else, as
+    # everywhere, from the kept airway)
+    return mask, sides, rep, (septum_mask if rep.get("notes") else None)
 
 
 def read_volume(
@@ -872,8 +877,9 @@ def read_volume(
         "si_sign": ax["si_sign"],
     }
     sides = None
+    septum_mask = None
     if parts:
-        mask, sides, leaks = _passages_from_labels(mask, extra, parts, axes, side, path.name)
+        mask, sides, leaks, septum_mask = _passages_from_labels(mask, extra, parts, axes, side, path.name)
         rep["septal_leaks"] = leaks
     elif close_leaks:
         mask, sides, leaks = close_septal_leaks(mask, axes)
@@ -906,6 +912,7 @@ def read_volume(
         axes,
         side=side,
         sides=sides,
+        septum_mask=septum_mask,
         choana_mm=rep["septal_leaks"]["choanae_behind_tip_mm"] if close_leaks else None,
     )
     rep["landmarks"] = lm_report

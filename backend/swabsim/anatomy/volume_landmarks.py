@@ -52,7 +52,9 @@ def _unit(v):
     return v / np.linalg.norm(v)
 
 
-def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", choana_mm=None, sides=None):
+def volume_landmarks(
+    mask: np.ndarray, vol, axes: dict, side: str = "right", choana_mm=None, sides=None, septum_mask=None
+):
     """(overrides in LPS mm, report) for the mask (array axes as in the file)."""
     from .volume import septum_midplane
 
@@ -60,7 +62,8 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
     perm = (lr, ap, si)
     m = np.moveaxis(mask, perm, (0, 1, 2))
     n0, n1, n2 = m.shape
-    coef, _ = septum_midplane(mask, lr, ap, si, tip, sgn, sp)
+    # the septum from both passages, even one that is not part of the modelled airway (septum_mask)
+    coef, _ = septum_midplane(mask if septum_mask is None else septum_mask, lr, ap, si, tip, sgn, sp)
     lr_sign = 1 if vol.ijk_to_lps[0, lr] > 0 else -1  # +1: increasing lr index is toward patient left
     si_sign = 1 if vol.ijk_to_lps[2, si] > 0 else -1
 
@@ -234,27 +237,36 @@ def volume_landmarks(mask: np.ndarray, vol, axes: dict, side: str = "right", cho
     s = -1 if side == "right" else 1
     sel = (depth >= 39) & (depth < 41) & (s * lat_mm > 0) & (np.abs(lat_mm) <= FLOOR_LATERAL_MM)
     i0 = float(np.median(ii[sel])) if sel.any() else coef[0] + s * lr_sign * 3.0 / sp
-    h0 = floor_at(40.0) + TARGET_ABOVE_FLOOR_MM
     step = 0.25
     ds = np.arange(40.0, 160.0, step)
     jv = tip + sgn * ds / sp
-    kv = (floor_at(40.0) + slope * (ds - 40.0) + TARGET_ABOVE_FLOOR_MM) * si_sign / sp
-    iv = np.full_like(ds, i0)
-    q = np.rint(np.stack([iv, jv, kv], 1)).astype(int)
-    ok = ((q >= 0) & (q < m.shape)).all(axis=1)
-    air = np.zeros(len(ds), bool)
-    air[ok] = m[q[ok, 0], q[ok, 1], q[ok, 2]]
-    # the wall: an air -> tissue crossing behind the choanae followed by >= 5 mm of tissue
-    run = int(round(5.0 / step))
+    run = round(5.0 / step)
     hit = None
-    for n_ in range(1, len(ds) - 1):
-        if ds[n_] > ch + 2.0 and air[n_ - 1] and not air[n_] and not air[n_ : n_ + run].any():
-            hit = np.array([iv[n_ - 1], jv[n_ - 1], kv[n_ - 1]], float)
-            d = float(ds[n_ - 1])
+    # the modelled passage's line first; if it finds no wall (the passage ends at the side of a narrow
+    # pharynx), the same line moved toward the septum's mid-plane (the pharynx is central), 2 mm at a time
+    i_mid = coef[0] + coef[1] * (tip + sgn * 60.0 / sp) + coef[2] * (floor_at(60.0) * si_sign / sp)
+    shifts = np.linspace(0.0, 1.0, max(2, int(abs(i0 - i_mid) * sp / 2.0) + 2))
+    for frac in shifts:
+        i_line = i0 + frac * (i_mid - i0)
+        kv = (floor_at(40.0) + slope * (ds - 40.0) + TARGET_ABOVE_FLOOR_MM) * si_sign / sp
+        iv = np.full_like(ds, i_line)
+        q = np.rint(np.stack([iv, jv, kv], 1)).astype(int)
+        ok = ((q >= 0) & (q < m.shape)).all(axis=1)
+        air = np.zeros(len(ds), bool)
+        air[ok] = m[q[ok, 0], q[ok, 1], q[ok, 2]]
+        # the wall: an air -> tissue crossing behind the choanae followed by >= 5 mm of tissue
+        for n_ in range(1, len(ds) - 1):
+            if ds[n_] > ch + 2.0 and air[n_ - 1] and not air[n_] and not air[n_ : n_ + run].any():
+                hit = np.array([iv[n_ - 1], jv[n_ - 1], kv[n_ - 1]], float)
+                d = float(ds[n_ - 1])
+                break
+        if hit is not None:
+            report["target_line_shift_mm"] = round(float(frac * (i_mid - i0) * sp), 1)
             break
     if hit is None:
         raise ImportRefused(
-            "target: no posterior nasopharyngeal wall behind the choanae along the floor line"
+            "target: no posterior nasopharyngeal wall behind the choanae along the floor line (nor along "
+            "it moved to the mid-plane); pass the target with --landmarks"
         )
     report["target_behind_tip_mm"] = round(float(d), 1)
     lo = np.maximum(np.floor(hit).astype(int) - 8, 0)
@@ -367,29 +379,38 @@ def _vestibule_top(m, sides_m, sinus_mask, s, lr_sign, coef, origin_idx, x_idx, 
 
 def _floor_passage(m, sides_m, sinus_mask, s, tip, sgn, sp, floor_at, si_sign, d0, d1, above_mm=2.0):
     """The narrowest passage along the floor: in each coronal slice from the nostril ellipse (``d0`` mm
-    behind the tip) to the choanae (``d1``), the widest left-right run of the modelled side's air
-    ``above_mm`` over the floor; the smallest of those widths and its depth."""
-    widths = []
-    for d in np.arange(d0, d1, 1.0):
-        j = int(round(tip + sgn * d / sp))
-        k = int(round((floor_at(d) + above_mm) * si_sign / sp))
-        if not (0 <= j < m.shape[1] and 0 <= k < m.shape[2]):
-            widths.append((d, 0.0))
+    behind the tip) to the choanae (``d1``), the modelled side's air (no sinus), its local floor (the
+    lowest air of the slice), and the widest left-right run of air ``above_mm`` over it; the smallest
+    of those widths and its depth, up to 2 mm before the choanae (slices without air of that side
+    are counted, not measured). (``floor_at``: the fitted palate line, reported for reference.)"""
+    widths, empty = [], 0
+    for d in np.arange(d0, d1 - 2.0, 1.0):
+        j = round(tip + sgn * d / sp)
+        if not (0 <= j < m.shape[1]):
             continue
-        row = m[:, j, k] & ~sinus_mask[:, j, k]
+        sl = m[:, j, :] & ~sinus_mask[:, j, :]
         if sides_m is not None:
-            row &= sides_m[:, j, k] == s
+            sl &= sides_m[:, j, :] == s
+        ks = np.flatnonzero(sl.any(axis=0))
+        if len(ks) == 0:  # no air of this side (the label ends before the choanae): not a passage
+            empty += 1
+            continue
+        k_floor = ks.max() if si_sign < 0 else ks.min()
+        k = round(k_floor + si_sign * above_mm / sp)
+        row = sl[:, k] if 0 <= k < m.shape[2] else np.zeros(m.shape[0], bool)
         best, run = 0, 0
         for x in row:
             run = run + 1 if x else 0
             best = max(best, run)
-        widths.append((float(d), best * sp))
+        widths.append((float(d), best * sp, float(k_floor * si_sign * sp - floor_at(d))))
     if not widths:
         return None
-    d_min, w_min = min(widths, key=lambda t: t[1])
+    d_min, w_min, f_min = min(widths, key=lambda t: t[1])
     return {
         "narrowest_width_mm": round(w_min, 2),
         "at_behind_tip_mm": round(d_min, 1),
+        "local_floor_minus_palate_line_mm": None if f_min is None else round(f_min, 1),
         "above_floor_mm": above_mm,
-        "median_width_mm": round(float(np.median([w for _, w in widths])), 2),
+        "median_width_mm": round(float(np.median([w for _, w, _ in widths])), 2),
+        "slices_without_air": empty,
     }

@@ -30,7 +30,7 @@ __all__ = ["ROWS", "row", "run_benchmarks"]
 log = logging.getLogger(__name__)
 
 # modules that register rows (imported lazily by run_benchmarks)
-_MODULES = ["core", "anatomy", "studies", "service", "tissue"]
+_MODULES = ["core", "anatomy", "studies", "service", "tissue", "population"]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,105 @@
+"""Population benchmark rows (NasalSeg, Zhang Y. et al. 2024, CC BY 4.0; ``../shared/anatomy/nasalseg``).
+
+- ``population_import_s_per_case`` (goal 20 s): ``swabsim population import`` of the first cases of
+  the shared folder (sorted by name; 10, ``--quick``: 2) with labels 3,4,5, in-process (one case at a
+  time, so each case's seconds are its own), with the collision grid, into empty data and cache
+  folders: the median wall seconds per imported case (and the median CPU seconds, the cost without
+  the machine's load).
+- ``robust_optimize_s`` (goal 600 s): ``swabsim robust`` over 30 imported cases (``--quick``: 3) at
+  0.3 N with the paper's tissue, 30 COBYLA evaluations (``--quick``: 4), on a LocalCluster of 2
+  workers; the cases are imported (with grids) first, outside the timing.
+NaN, with the reason, when the shared data are absent.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from . import row
+
+__all__ = ["population_import_s_per_case", "robust_optimize_s"]
+
+NASALSEG = Path(__file__).resolve().parents[4] / "shared" / "anatomy" / "nasalseg"
+
+
+def _env(tmp: str) -> dict:
+    old = {k: os.environ.get(k) for k in ("SWABSIM_DATA_DIR", "SWABSIM_CACHE_DIR")}
+    os.environ["SWABSIM_DATA_DIR"] = str(Path(tmp) / "data")
+    os.environ["SWABSIM_CACHE_DIR"] = str(Path(tmp) / "cache")
+    from ..anatomy import registry
+
+    registry.clear_cache()
+    return old
+
+
+def _restore(old: dict) -> None:
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+    from ..anatomy import registry
+
+    registry.clear_cache()
+
+
+@row("population_import_s_per_case", unit="s", goal=20.0)
+def population_import_s_per_case(quick: bool) -> dict:
+    from ..studies.population import import_population
+
+    if not NASALSEG.is_dir():
+        return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
+    n = 2 if quick else 10
+    with tempfile.TemporaryDirectory(prefix="swabsim-bench-pop-") as tmp:
+        old = _env(tmp)
+        try:
+            res = import_population(NASALSEG, label="3,4,5", prefix="bench", limit=n)
+        finally:
+            _restore(old)
+    return {
+        "value": res["median_seconds"] if res["median_seconds"] is not None else float("nan"),
+        "median_cpu_s": res["median_cpu_s"],
+        "cases": n,
+        "imported": len(res["imported"]),
+        "refused": [r["file"] for r in res["refused"]],
+        "with_grid": True,
+        "credit": res["credit"],
+    }
+
+
+@row("robust_optimize_s", unit="s", goal=600.0)
+def robust_optimize_s(quick: bool) -> dict:
+    from ..cli.studies import _client
+    from ..studies.params import RobustParams
+    from ..studies.population import import_population
+    from ..studies.robust import robust
+
+    if not NASALSEG.is_dir():
+        return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
+    n, evals = (3, 4) if quick else (30, 30)
+    with tempfile.TemporaryDirectory(prefix="swabsim-bench-robust-") as tmp:
+        old = _env(tmp)
+        try:
+            with _client(2) as client:
+                imp = import_population(NASALSEG, label="3,4,5", prefix="rb", limit=n + 3, client=client)
+                names = [r["name"] for r in imp["imported"]][:n]
+                p = RobustParams(anatomies=names, force=0.3, max_evaluations=evals)
+                t0 = time.perf_counter()
+                res = robust(p, client=client)
+                wall = time.perf_counter() - t0
+        finally:
+            _restore(old)
+    return {
+        "value": wall,
+        "anatomies": len(names),
+        "evaluations": res["evaluations"],
+        "success_rate": res["success_rate"],
+        "pitch_deg": res["pitch_deg"],
+        "yaw_deg": res["yaw_deg"],
+        "offset_fraction": res["offset_fraction"],
+        "force_N": 0.3,
+        "tissue": "paper",
+    }
