@@ -172,3 +172,69 @@ def test_population_import_cli_and_report(capsys, tmp_path, volumes):
     assert lines[-1] == "# NasalSeg, Zhang Y. et al. 2024, CC BY 4.0"
     rc, _, err = run(capsys, "population", "report", "--prefix", "nobody")
     assert rc == 2 and "no stored anatomy" in err
+
+
+def test_robust_scores_one_clinical_path_on_several_anatomies(capsys):
+    rc, _, err = run(capsys, "robust", "--anatomies", "phantom,nosuch", "--evaluate-only", "--json")
+    assert rc == 2 and err.count("\n") == 1 and "anatomies: unknown anatomy 'nosuch'" in err
+    rc, out, err = run(
+        capsys,
+        "robust",
+        "--anatomies",
+        "phantom,phantom_narrow",
+        "--force",
+        "0.08",
+        "--time-limit",
+        "2",
+        "--evaluate-only",
+        "--pitch",
+        "0",
+        "--yaw",
+        "0",
+        "--offset-fraction",
+        "0.5",
+        "--workers",
+        "0",
+        "--json",
+    )
+    assert rc == 0, err
+    res = json.loads(out)
+    assert res["evaluations"] == 1 and (res["pitch_deg"], res["yaw_deg"], res["offset_fraction"]) == (
+        0,
+        0,
+        0.5,
+    )
+    rows = {r["anatomy"]: r for r in res["per_anatomy"]}
+    assert set(rows) == {"phantom", "phantom_narrow"}
+    # the floor line of both phantoms reaches at 0.08 N (docs/studies.md); strain energies of the
+    # paper's order for lines in contact
+    assert all(r["reached"] for r in rows.values())
+    assert res["success_rate"] == 1.0
+    assert 1e-9 < res["mean_strain_energy_J"] < 1e-3
+    assert res["mean_strain_energy_J"] == pytest.approx(np.mean([r["objective"] for r in rows.values()]))
+
+
+def test_air_touching_across_a_voxel_edge_gives_a_manifold_surface():
+    from skimage.measure import marching_cubes
+
+    from swabsim.anatomy.volume import _fill_diagonal_gaps, _nonmanifold_edges, surface_of_mask
+
+    # a 4 x 4 x 4 block of P018's resampled mask where marching cubes puts four faces on one edge
+    block = np.array(
+        [
+            [[0, 0, 0, 0], [0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 1, 1]],
+            [[1, 1, 0, 0], [0, 0, 1, 1], [1, 1, 0, 0], [1, 1, 1, 1]],
+            [[0, 0, 0, 0], [1, 1, 0, 0], [0, 0, 0, 0], [1, 1, 0, 0]],
+            [[0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]],
+        ],
+        bool,
+    )
+    m = np.pad(block, 2)
+    _, faces, _, _ = marching_cubes(np.pad(m, 1).astype(np.float32), 0.5, allow_degenerate=False)
+    assert _nonmanifold_edges(faces) > 0
+    filled, added = _fill_diagonal_gaps(np.pad(m, 1))
+    assert 0 < added <= 8
+    _, faces, _, _ = marching_cubes(filled.astype(np.float32), 0.5, allow_degenerate=False)
+    assert _nonmanifold_edges(faces) == 0
+    v, f, info = surface_of_mask(m, np.eye(4), face_budget=10**6)
+    assert info["filled_diagonal_voxels"] == added and _nonmanifold_edges(f) == 0

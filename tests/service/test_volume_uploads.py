@@ -47,7 +47,7 @@ def test_volume_uploads_are_checked_before_queueing(api_sqlite, nrrd_bytes):
 def test_population_import_job_refuses_an_empty_folder(api_sqlite, tmp_path):
     r = api_sqlite.post("/api/v1/jobs/population_import", json={"folder": str(tmp_path)})
     assert r.status_code == 422 and "holds no label volume" in r.text
-    r = api_sqlite.post("/api/v1/jobs/robust", json={"anatomies": ["nosuch_case"]})
+    r = api_sqlite.post("/api/v1/jobs/robust", json={"anatomies": "phantom,nosuch_case"})
     assert r.status_code == 422 and "unknown anatomy 'nosuch_case'" in r.text
     assert api_sqlite.get("/api/v1/jobs").json()["total"] == 0
 

@@ -696,7 +696,14 @@ def surface_of_mask(
     crop = np.pad(mask[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]], 1)
     t0 = time.perf_counter()
     verts, faces, _, _ = marching_cubes(crop.astype(np.float32), level=0.5, allow_degenerate=False)
-    info = {"marching_cubes_faces": int(len(faces)), "marching_cubes_s": round(time.perf_counter() - t0, 2)}
+    info = {}
+    if _nonmanifold_edges(faces):
+        # two voxels of air that touch along an edge only: marching cubes joins their sheets at that
+        # edge (four faces on one edge); one of the two empty voxels of each such 2 x 2 block is made air
+        crop, added = _fill_diagonal_gaps(crop)
+        info["filled_diagonal_voxels"] = added
+        verts, faces, _, _ = marching_cubes(crop.astype(np.float32), level=0.5, allow_degenerate=False)
+    info.update({"marching_cubes_faces": len(faces), "marching_cubes_s": round(time.perf_counter() - t0, 2)})
     verts = verts - 1 + lo
     lab = meshops.components(faces, len(verts))
     cnt = np.bincount(lab)
@@ -730,6 +737,45 @@ def surface_of_mask(
         f = f[:, ::-1]
     info["faces"] = int(len(f))
     return v, np.ascontiguousarray(f, dtype=np.int64), info
+
+
+def _nonmanifold_edges(faces) -> int:
+    from . import meshops
+
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, _, _, counts = meshops.unique_rows(e)
+    return int((counts > 2).sum())
+
+
+def _fill_diagonal_gaps(m: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, int]:
+    """Fill, in every 2 x 2 block of every axis-aligned plane, one empty voxel where air touches air
+    across the diagonal only (the configuration that makes marching cubes non-manifold)."""
+    m = m.copy()
+    added = 0
+    for _ in range(rounds):
+        n0 = added
+        for ax in range(3):
+            a, b = [x for x in range(3) if x != ax]
+            sl = [slice(None)] * 3
+
+            def v(da, db, _a=a, _b=b, _sl=sl):
+                q = list(_sl)
+                q[_a] = slice(da, m.shape[_a] - 1 + da)
+                q[_b] = slice(db, m.shape[_b] - 1 + db)
+                return tuple(q)
+
+            p00, p11, p01, p10 = m[v(0, 0)], m[v(1, 1)], m[v(0, 1)], m[v(1, 0)]
+            diag = p00 & p11 & ~p01 & ~p10
+            anti = p01 & p10 & ~p00 & ~p11
+            if diag.any():
+                m[v(0, 1)] |= diag
+                added += int(diag.sum())
+            if anti.any():
+                m[v(0, 0)] |= anti
+                added += int(anti.sum())
+        if added == n0:
+            break
+    return m, added
 
 
 def _separate_coincident(v, f, info):

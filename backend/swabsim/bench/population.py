@@ -73,9 +73,8 @@ def population_import_s_per_case(quick: bool) -> dict:
 @row("robust_optimize_s", unit="s", goal=600.0)
 def robust_optimize_s(quick: bool) -> dict:
     from ..cli.studies import _client
-    from ..studies.params import RobustParams
     from ..studies.population import import_population
-    from ..studies.robust import robust
+    from ..studies.robust import RobustParams, robust
 
     if not NASALSEG.is_dir():
         return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
@@ -86,7 +85,7 @@ def robust_optimize_s(quick: bool) -> dict:
             with _client(2) as client:
                 imp = import_population(NASALSEG, label="3,4,5", prefix="rb", limit=n + 3, client=client)
                 names = [r["name"] for r in imp["imported"]][:n]
-                p = RobustParams(anatomies=names, force=0.3, max_evaluations=evals)
+                p = RobustParams(anatomies=",".join(names), force=0.3, max_evaluations=evals)
                 t0 = time.perf_counter()
                 res = robust(p, client=client)
                 wall = time.perf_counter() - t0

@@ -73,7 +73,8 @@ def register(sub) -> None:
     q.add_argument(
         "--label",
         default="1",
-        help="label volumes (.nii, .nii.gz, .nrrd): the airway's label N, or 'all' for every non-zero voxel (default 1)",
+        help="label volumes (.nii, .nii.gz, .nrrd): the airway's label N, a comma list such as 3,4,5 "
+        "(their union), or 'all' for every non-zero voxel (default 1)",
     )
     q.add_argument("--overwrite", action="store_true", help="replace a stored anatomy of that name")
     q.add_argument(
