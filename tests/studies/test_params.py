@@ -58,6 +58,7 @@ SMALL = {
     "sweep": {**FAST, "samples": 3, "bins": 2, "time_limit": 0.3, "seed": 3},
     "perturb": {**FAST, "grid": 2, "modes": ["translate"], "time_limit": 0.3, "center": CENTER},
     "spans": {**FAST, "samples": 3, "thresholds": [0.1], "time_limit": 0.3, "seed": 3},
+    "robust": {"anatomies": "phantom", "nodes": 11, "time_limit": 0.3, "force": 0.08, "evaluate_only": True},
 }
 
 

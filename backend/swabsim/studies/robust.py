@@ -294,7 +294,6 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "anatomies": names,
             "train": train,
             "force_N": p.force,
-            "tissue": p.tissue,
             "seed": p.seed,
             "time_limit": p.time_limit,
             "objective_note": "score per anatomy: log10(mean strain energy J) if reached, else 3 + final "
@@ -314,17 +313,26 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "wilson_95": [float(lo_w), float(hi_w)],
             "per_anatomy": _summary(rows, best["theta"])["per_anatomy"],
         }
-    out["wall_s"] = round(time.perf_counter() - t0, 2)
+    from .simulate_job import run_record
+
+    out.update(run_record(p))  # the tissue and swab the run used
+    out["wall_time_s"] = round(time.perf_counter() - t0, 2)
     progress(1.0, "done")
     return out
 
 
 def check(kind_name: str, p) -> tuple[str, str] | None:
-    """The kind's pre-run check: every anatomy known (exit 2 / HTTP 422 naming ``anatomies``)."""
+    """The kind's pre-run check: every anatomy known (exit 2 / HTTP 422 naming ``anatomies``) and the
+    swab fitting each one's nostril (naming ``swab_radius``)."""
+    from ..anatomy import get_anatomy
+    from .kinds import check_swab_fits
+
     try:
-        resolve_anatomies(p.anatomies)
+        names = resolve_anatomies(p.anatomies)
     except RobustError as exc:
         return "anatomies", str(exc)
+    for n in names:
+        check_swab_fits(get_anatomy(n), p.swab_radius)
     return None
 
 
