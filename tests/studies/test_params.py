@@ -151,8 +151,7 @@ def test_perturb_without_centre_optimises_with_the_runs_tissue(monkeypatch):
 
 
 def test_mucosa_reaches_the_engine(monkeypatch):
-    """Until the mucosa kernel lands the engine refuses law="mucosa"; the request still arrives with
-    its values (the plumbing), and the job fails loudly rather than running the paper law."""
+    """A mucosa run reaches the engine with its values and records them."""
     from swabsim import physics
 
     seen = []
@@ -163,14 +162,12 @@ def test_mucosa_reaches_the_engine(monkeypatch):
         return real(*a, **kw)
 
     monkeypatch.setattr(physics, "simulate", spy)
-    try:
-        out = run_job("simulate", {**SMALL["simulate"], **MUCOSA})
-    except NotImplementedError:
-        out = None
+    out = run_job("simulate", {**SMALL["simulate"], **MUCOSA})
     c = seen[0]
     assert (c.law, c.mucosa_modulus, c.mucosa_thickness, c.relaxation_time) == ("mucosa", 1.2e5, 2e-3, 0.5)
-    if out is not None:  # the kernel has landed
-        assert out.summary["tissue"]["law"] == "mucosa"
+    t = out.summary["tissue"]
+    assert (t["law"], t["mucosa_modulus"], t["mucosa_thickness"]) == ("mucosa", 1.2e5, 2e-3)
+    assert out.summary["escaped"] is False
 
 
 FORCE_FIELDS = [
