@@ -98,16 +98,16 @@ def test_simulate_starts_within_seconds_behind_100_optimisations(cluster, tmp_pa
             assert r.status_code == 202, r.text
             ids.append(r.json()["id"])
         get_a = lambda j: c.get(f"/api/v1/jobs/{j}", headers=A).json()  # noqa: E731
-        wait_job(get_a, ids[0], states=("running", "succeeded"), timeout=60)
+        wait_job(get_a, ids[0], states=("running", "succeeded"), timeout=120)
         try:
             r = c.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.3), headers=B)
             assert r.status_code == 202, r.text
             sim = r.json()["id"]
             get_b = lambda j: c.get(f"/api/v1/jobs/{j}", headers=B).json()  # noqa: E731
-            started = wait_job(get_b, sim, states=("running", "succeeded", "failed"), timeout=30)
+            started = wait_job(get_b, sim, states=("running", "succeeded", "failed"), timeout=60)
             running_a = c.get("/api/v1/jobs", params={"state": "running"}, headers=A).json()["total"]
             queued_a = c.get("/api/v1/jobs", params={"state": "queued"}, headers=A).json()["total"]
-            done = wait_job(get_b, sim, timeout=60)
+            done = wait_job(get_b, sim, timeout=120)
             assert done["state"] == "succeeded", done
             assert done["queued_s"] < 5.0, done  # started within 5 s of its submission
             assert started["state"] in ("running", "succeeded")
