@@ -53,6 +53,8 @@ LINE_KEYS = (
     "contact_steps",
     "steps",
     "diverged",
+    "max_compression_mm",
+    "escaped",
 )
 
 DEFAULT_CHUNK = 128

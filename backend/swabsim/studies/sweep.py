@@ -142,6 +142,14 @@ class SweepResult:
             "bins": [b.to_json() for b in self.bins],
             **pl,
             "diverged": int(np.sum(self.lines["diverged"])),
+            # runs that went through a wall or left the anatomy (never a quiet result), per force bin
+            "escaped": int(np.sum(self.lines["escaped"])),
+            "escaped_by_bin": [
+                int(np.sum(self.lines["escaped"][(f >= b.force_min_N) & (f <= b.force_max_N)]))
+                for f in [np.asarray(self.lines["forces"])]
+                for b in self.bins
+            ],
+            "max_compression_mm": float(np.max(self.lines["max_compression_mm"], initial=0.0)),
             "wall_time_s": self.wall_time_s,
             "engine_time_s": float(self.lines["wall_time_s"]),
         }
