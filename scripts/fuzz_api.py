@@ -263,11 +263,11 @@ class _Sampler:
                         self.slow.append((time.strftime("%H:%M:%S", time.gmtime()), round(dt, 3)))
                     if r.status_code != 200:
                         self.health_errors.append(f"status {r.status_code}")
-                except Exception as exc:  # noqa: BLE001 - recorded, not raised
+                except Exception as exc:
                     self.health_errors.append(f"{type(exc).__name__}: {exc}"[:200])
                 try:
                     self.unfinished.append(_unfinished(c.get(self.url + "/metrics").text))
-                except Exception:  # noqa: BLE001 - a missed sample of the queue
+                except Exception:
                     pass
 
     def __enter__(self):

@@ -14,4 +14,7 @@ python3 -m venv .venv
 # compile the engine's kernels once: a cold compile holds the GIL for 10-20 s in whichever service
 # worker first runs a job (its cancel monitor would stall); afterwards every process loads the cache
 .venv/bin/swabsim warmup
+# lint: the tree must be clean under the project's ruff rules (pyproject.toml) and formatted
+.venv/bin/ruff check .
+.venv/bin/ruff format --check .
 exec .venv/bin/python -m pytest "$@"

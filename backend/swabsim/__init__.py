@@ -14,14 +14,14 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 __all__ = [
-    "__version__",
-    "simulate",
-    "simulate_batch",
-    "optimize",
-    "SwabParams",
     "ContactParams",
+    "SwabParams",
+    "__version__",
     "get_anatomy",
     "list_anatomies",
+    "optimize",
+    "simulate",
+    "simulate_batch",
 ]
 
 

@@ -2,4 +2,4 @@
 
 from .service.client import ApiError, Client, JobFailed
 
-__all__ = ["Client", "ApiError", "JobFailed"]
+__all__ = ["ApiError", "Client", "JobFailed"]

@@ -229,7 +229,7 @@ class DisplayPanel(Panel):
                             thickness_units="screen",
                         ),
                     )
-            except Exception as exc:  # noqa: BLE001 - the clipped mesh is still drawn
+            except Exception as exc:
                 log.info("section: %s", exc)
         if keep.any():
             self.scene.put(

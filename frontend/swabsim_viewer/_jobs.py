@@ -76,13 +76,13 @@ class JobRunner:
         if self.job_id is not None:
             try:
                 self.client.cancel(self.job_id)
-            except Exception as exc:  # noqa: BLE001 - the job may have finished meanwhile
+            except Exception as exc:
                 log.info("cancel %s: %s", self.job_id, exc)
 
     def _run(self) -> None:
         try:
             self.job_id = self._submit(self.client)
-        except Exception as exc:  # noqa: BLE001 - reported to the tab, never raised into viser
+        except Exception as exc:
             self.cb.failed(f"{self.kind} refused: {api_message(exc)}")
             return
         self.cb.submitted(self.job_id)
@@ -90,7 +90,7 @@ class JobRunner:
             self.cancel()
         try:
             job = self.client.wait(self.job_id, progress=self.cb.progress, poll=5.0)
-        except Exception as exc:  # noqa: BLE001 - reported to the tab, never raised into viser
+        except Exception as exc:
             self.cb.failed(f"{self.kind} {self.job_id[:8]}: {api_message(exc)}")
             return
         if job["state"] == "succeeded":

@@ -121,7 +121,7 @@ class PathPanel(Panel):
         st = self.state
         try:
             out = self.api.clearance(anatomy, start, end)
-        except Exception as exc:  # noqa: BLE001 - shown in the tab, which keeps working
+        except Exception as exc:
             if not self.session.closed:
                 self.clearance_html.content = (
                     f"<small>clearance unavailable: {html.escape(api_message(exc))}</small>"
@@ -206,7 +206,7 @@ class PathPanel(Panel):
                 return
             self.draw_line(start, end, None)
             self.clearance_worker.submit((st.anatomy, tuple(start), tuple(end)))
-        except Exception as exc:  # noqa: BLE001 - shown in the tab, which keeps working
+        except Exception as exc:
             self.say(f"dragging {which}: {api_message(exc)}", "error")
 
     # --------------------------------------------------------------------------------- inputs

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 from swabsim.physics.fields import CollisionField
@@ -126,16 +125,15 @@ def test_grid_query_is_vectorised_and_consistent_in_batches(phantom):
     perm = rng.permutation(len(big))
     d_perm, n_perm = grid.query(big[perm])
     assert np.array_equal(d_perm, d_big[perm]) and np.array_equal(n_perm, n_big[perm])
-    d_one, n_one = grid.query(swab)
+    d_one, _n_one = grid.query(swab)
     assert np.array_equal(d_one, grid.query(np.concatenate([swab, big[:7]]))[0][:61])
     assert np.allclose(np.linalg.norm(n_big, axis=1), 1.0)
 
 
 def test_grid_is_cached_by_mesh_hash(phantom, tissue, airway):
+    import swabsim.anatomy.sdf as sdf_module
     from swabsim.anatomy.store import grid_of
     from swabsim.settings import get_settings
-
-    import swabsim.anatomy.sdf as sdf_module
 
     def no_build(*_a, **_k):
         raise AssertionError("the grid was rebuilt instead of read from the cache")

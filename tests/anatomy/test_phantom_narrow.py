@@ -85,7 +85,7 @@ def test_turbinate_lower_edge_and_common_meatus(narrow_mesh):
     # the common meatus (turbinate to septum) keeps the default's 2.5 mm
     widths = []
     for z in np.arange(ZF + 3 * MM, ZF + 12 * MM, 0.1 * MM):
-        first = [iv for iv in air_intervals_on_line(v, f, 40 * MM, z) if iv[0] + iv[1] > 2 * YMID][0]
+        first = next(iv for iv in air_intervals_on_line(v, f, 40 * MM, z) if iv[0] + iv[1] > 2 * YMID)
         widths.append(first[1] - first[0])
     assert min(widths) == pytest.approx(P.common_meatus_gap, abs=0.15 * MM)
 

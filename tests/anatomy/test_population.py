@@ -216,7 +216,6 @@ def test_robust_scores_one_clinical_path_on_several_anatomies(capsys):
 
 def test_air_touching_across_a_voxel_edge_gives_a_manifold_surface():
     from skimage.measure import marching_cubes
-
     from swabsim.anatomy.volume import _fill_diagonal_gaps, _nonmanifold_edges, surface_of_mask
 
     # a 4 x 4 x 4 block of P018's resampled mask where marching cubes puts four faces on one edge
@@ -236,5 +235,5 @@ def test_air_touching_across_a_voxel_edge_gives_a_manifold_surface():
     assert 0 < added <= 8
     _, faces, _, _ = marching_cubes(filled.astype(np.float32), 0.5, allow_degenerate=False)
     assert _nonmanifold_edges(faces) == 0
-    v, f, info = surface_of_mask(m, np.eye(4), face_budget=10**6)
+    _v, f, info = surface_of_mask(m, np.eye(4), face_budget=10**6)
     assert info["filled_diagonal_voxels"] == added and _nonmanifold_edges(f) == 0

@@ -11,8 +11,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 REAL = ROOT.parent / "shared" / "anatomy" / "cbct_upper_airway_label.nii.gz"
@@ -39,7 +39,7 @@ def main() -> None:
     mask, sides, leaks = close_septal_leaks(raw, axes)
     marks, rep = volume_landmarks(mask, vol, axes, sides=sides, choana_mm=leaks["choanae_behind_tip_mm"])
     hand = json.loads((Path(__file__).with_name("hand_landmarks.json")).read_text())
-    ijk = lambda p: np.asarray(p, float) / 0.5  # noqa: E731 - LPS mm -> voxel (this case)
+    ijk = lambda p: np.asarray(p, float) / 0.5
     closed = raw & ~mask
     OUT.mkdir(parents=True, exist_ok=True)
 
@@ -146,7 +146,7 @@ def main() -> None:
     # 4. the insertion ellipse: the coronal section at the top of the right vestibule
     e = marks["nostril"]
     c = ijk(e["center"])
-    j = int(round(c[1]))
+    j = round(c[1])
     fig, a = plt.subplots(1, 1, figsize=(6, 6))
     show(
         a,

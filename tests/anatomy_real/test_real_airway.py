@@ -74,7 +74,7 @@ def test_sides_are_separated_in_front_of_the_choanae(real_path):
         "si_sign": 1,
     }
     before = ndimage.label(mask[:, : 50 + 2 * 55, :], structure=np.ones((3, 3, 3)))[1]
-    out, sides, rep = close_septal_leaks(mask, axes)
+    out, _sides, rep = close_septal_leaks(mask, axes)
     wall = int(50 + 2 * rep["septum_wall_to_mm"]) - 1
     lab, n = ndimage.label(out[:, :wall, :], structure=np.ones((3, 3, 3)))
     sizes = np.sort(np.bincount(lab.ravel())[1:])[::-1]
@@ -85,7 +85,7 @@ def test_sides_are_separated_in_front_of_the_choanae(real_path):
 def test_landmarks_match_the_hand_checked_set(real_import):
     meta = real_import[0].metadata
     hand = json.loads(HAND.read_text())
-    lps = lambda ijk: 0.5 * np.asarray(ijk, float)  # noqa: E731 - the case's affine
+    lps = lambda ijk: 0.5 * np.asarray(ijk, float)
     errs = {}
     # the openings on the underside of the vestibules (the insertion ellipses are the coronal sections
     # at the top of the vestibules: test_real_insertion.py)

@@ -5,7 +5,6 @@ import os
 
 import numpy as np
 import pytest
-
 from swabsim import bench
 from swabsim.bench import ROWS, row, run_benchmarks
 

@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy import get_anatomy
 from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
 from swabsim.physics.beam import BeamModel
@@ -184,7 +183,7 @@ def test_bad_swab_parameters_name_the_field(kwargs, field):
 
 
 def test_bad_inputs_name_the_field(tube):
-    a, fld, target = tube
+    _a, fld, target = tube
     with pytest.raises(ValueError, match="^end:"):
         simulate([0, 0, 0], [0, 0, 0], 0.08, field=fld, target=target)
     with pytest.raises(ValueError, match="^force:"):

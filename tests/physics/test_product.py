@@ -4,7 +4,6 @@ import platform
 
 import numpy as np
 import pytest
-
 from swabsim.physics import SwabParams, _product
 from swabsim.physics.integrator import propagator
 

@@ -3,7 +3,6 @@ compression statistics, and the early stop at rest (physics/_kernels.step_post).
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy import get_anatomy
 from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
 from swabsim.physics.tissue import contact_width_factor, sls_relaxation

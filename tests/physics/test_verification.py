@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from swabsim.physics import verify
 
 
@@ -23,8 +22,8 @@ def test_bending_frequencies_within_0p1_percent_and_axial_within_0p5(nodes):
 
 def test_frequency_check_detects_a_wrong_model():
     # a deliberately wrong stiffness must fail the same check (the test can fail)
-    from swabsim.physics.beam import BeamModel, SwabParams
     import scipy.linalg
+    from swabsim.physics.beam import BeamModel, SwabParams
 
     p = SwabParams(nodes=31, youngs_modulus=3.3e9)
     m = BeamModel(p)

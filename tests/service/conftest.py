@@ -8,7 +8,6 @@ import os
 import uuid
 
 import pytest
-
 from swabsim.service.core.config import load_config
 from swabsim.settings import Settings
 
@@ -52,7 +51,6 @@ def _pg_create() -> tuple[str, str]:
 
 def _pg_drop(name: str) -> None:
     import psycopg
-
     from swabsim.service.db import dispose_engines
 
     dispose_engines()
@@ -86,7 +84,6 @@ def make_config(tmp_path, database_url: str | None = None, **kw):
 def app_client(config, scheduler):
     """A TestClient context on an app using ``scheduler``; waits for the worker pool."""
     from fastapi.testclient import TestClient
-
     from swabsim.service.main import create_app
 
     app = create_app(config, scheduler=scheduler)

@@ -10,7 +10,6 @@ import threading
 
 import pytest
 from fastapi.testclient import TestClient
-
 from swabsim.service.admission import DEFAULT_MAX_JOB_COST, estimate_cost
 from swabsim.service.core.config import load_config, parse_tokens
 from swabsim.settings import Settings

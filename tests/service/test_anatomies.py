@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy import get_anatomy, list_anatomies
 
 

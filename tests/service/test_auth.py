@@ -9,7 +9,6 @@ import secrets
 
 import pytest
 from fastapi.routing import iter_route_contexts
-
 from swabsim.service.core.config import load_config
 from swabsim.settings import Settings
 

@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-
 from swabsim.client import ApiError, Client
 
 from .conftest import make_config
@@ -22,7 +21,6 @@ TOKEN = secrets.token_urlsafe(24)
 @pytest.fixture(scope="module")
 def live_server(cluster, tmp_path_factory):
     import uvicorn
-
     from swabsim.service.main import create_app
 
     app = create_app(

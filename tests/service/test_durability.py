@@ -13,7 +13,6 @@ import time
 
 import httpx
 import pytest
-
 from swabsim.service import crud, db
 from swabsim.service.worker import execute_job
 
@@ -84,7 +83,7 @@ def test_api_killed_mid_job_then_restarted_completes(tmp_path, service_env):
     proc, url, _ = _start_server(data, port)
     try:
         jid = httpx.post(url + "/api/v1/jobs/simulate", json=long_simulate_body(2.0), timeout=10).json()["id"]
-        get = lambda j: httpx.get(f"{url}/api/v1/jobs/{j}", timeout=10).json()  # noqa: E731
+        get = lambda j: httpx.get(f"{url}/api/v1/jobs/{j}", timeout=10).json()
         wait_job(get, jid, states=("running",), cond=_running, timeout=60)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the API, its scheduler and its workers: a crash
@@ -95,7 +94,7 @@ def test_api_killed_mid_job_then_restarted_completes(tmp_path, service_env):
 
     proc2, url, log2 = _start_server(data, free_port())
     try:
-        get = lambda j: httpx.get(f"{url}/api/v1/jobs/{j}", timeout=10).json()  # noqa: E731
+        get = lambda j: httpx.get(f"{url}/api/v1/jobs/{j}", timeout=10).json()
         job = wait_job(get, jid, timeout=120)
         assert job["state"] == "succeeded", job
         assert job["attempts"] == 2  # claimed by the first worker, resubmitted after the restart
@@ -103,7 +102,7 @@ def test_api_killed_mid_job_then_restarted_completes(tmp_path, service_env):
         assert summary["steps"] > 0
         # the restarted server logs JSON lines carrying the job id
         lines = [ln for ln in open(log2).read().splitlines() if jid in ln]
-        assert any('"job_id":"%s"' % jid in ln for ln in lines), lines[:5]
+        assert any(f'"job_id":"{jid}"' in ln for ln in lines), lines[:5]
     finally:
         proc2.send_signal(signal.SIGTERM)  # graceful: API, cluster and workers all stop
         try:

@@ -97,13 +97,13 @@ def test_simulate_starts_within_seconds_behind_100_optimisations(cluster, tmp_pa
             r = c.post("/api/v1/jobs/optimize", json=_optimize(i), headers=A)
             assert r.status_code == 202, r.text
             ids.append(r.json()["id"])
-        get_a = lambda j: c.get(f"/api/v1/jobs/{j}", headers=A).json()  # noqa: E731
+        get_a = lambda j: c.get(f"/api/v1/jobs/{j}", headers=A).json()
         wait_job(get_a, ids[0], states=("running", "succeeded"), timeout=120)
         try:
             r = c.post("/api/v1/jobs/simulate", json=simulate_body(time_limit=0.3), headers=B)
             assert r.status_code == 202, r.text
             sim = r.json()["id"]
-            get_b = lambda j: c.get(f"/api/v1/jobs/{j}", headers=B).json()  # noqa: E731
+            get_b = lambda j: c.get(f"/api/v1/jobs/{j}", headers=B).json()
             started = wait_job(get_b, sim, states=("running", "succeeded", "failed"), timeout=60)
             running_a = c.get("/api/v1/jobs", params={"state": "running"}, headers=A).json()["total"]
             queued_a = c.get("/api/v1/jobs", params={"state": "queued"}, headers=A).json()["total"]

@@ -8,7 +8,6 @@ import json
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from swabsim.studies.params import JOB_MODELS
 
 from .conftest import make_config
@@ -35,7 +34,6 @@ values = st.one_of(
 @pytest.fixture(scope="module")
 def offline_api(tmp_path_factory):
     from fastapi.testclient import TestClient
-
     from swabsim.service.main import create_app
 
     app = create_app(make_config(tmp_path_factory.mktemp("fuzz")), scheduler="tcp://127.0.0.1:9")

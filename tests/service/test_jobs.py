@@ -27,7 +27,7 @@ def test_simulate_lifecycle(api):
     assert job["state"] == "succeeded", job
     assert job["progress"] == 1.0 and job["attempts"] == 1 and job["error"] is None
     assert job["started_at"] and job["finished_at"] and job["run_s"] > 0 and job["queued_s"] >= 0
-    assert [m["text"] for m in job["messages"]][0] == "queued" and job["messages"][-1]["text"] == "succeeded"
+    assert next(m["text"] for m in job["messages"]) == "queued" and job["messages"][-1]["text"] == "succeeded"
     assert job["result"]["trace"] is True and "trace.json" in job["result"]["files"]
 
     # the same job run directly gives the same summary (the keys of `swabsim simulate --json`)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 
 from prometheus_client.parser import text_string_to_metric_families
-
 from swabsim.service import db
 
 from .conftest import make_config
@@ -31,7 +30,6 @@ def test_health_ready_metrics(api):
 
 def test_not_ready_without_workers(tmp_path):
     from fastapi.testclient import TestClient
-
     from swabsim.service.main import create_app
 
     app = create_app(make_config(tmp_path), scheduler="tcp://127.0.0.1:9")  # nothing listens there
@@ -82,7 +80,6 @@ def test_openapi(api_sqlite):
 def test_migrations_match_the_models(tmp_path, pg_url):
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext
-
     from swabsim.service.core.config import normalise_database_url
     from swabsim.service.models import metadata
 

@@ -10,7 +10,6 @@ import zipfile
 import numpy as np
 import pytest
 
-
 from .utils.factories import wait_job
 
 URL = "/api/v1/anatomies"

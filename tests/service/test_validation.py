@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from swabsim.studies.params import LIMITS
 
 from .utils.factories import simulate_body

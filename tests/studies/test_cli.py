@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-
 from swabsim.cli import main
 
 FAST_ARGS = ["--anatomy", "bent_tube", "--nodes", "11", "--time-limit", "1.5", "--no-progress"]
@@ -167,7 +166,7 @@ def test_clinical_start_pitch_yaw_as_initial_path(capsys):
     ],
 )
 def test_bad_input_exits_2_naming_the_field(capsys, argv, field):
-    rc, out, err = _run(capsys, argv[0], *FAST_ARGS, "--workers", "0", *argv[1:])
+    rc, _out, err = _run(capsys, argv[0], *FAST_ARGS, "--workers", "0", *argv[1:])
     assert rc == 2
     assert field in err and len(err.strip().splitlines()) == 1
 

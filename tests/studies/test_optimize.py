@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy import get_anatomy
 from swabsim.physics import simulate
 from swabsim.studies.optimize import (
@@ -30,7 +30,7 @@ def test_line_parameterisation_round_trip_and_projection():
     s, e, feasible = line_from_params(a, x)
     assert feasible
     np.testing.assert_allclose(params_from_line(a, s, e), x, atol=1e-12)
-    s2, e2, feasible = line_from_params(a, [3.0, 4.0, 0.0, 0.0])  # outside the nostril ellipse
+    s2, _e2, feasible = line_from_params(a, [3.0, 4.0, 0.0, 0.0])  # outside the nostril ellipse
     assert not feasible
     np.testing.assert_allclose(a.nostril.coords(s2), [0.6, 0.8], atol=1e-12)  # radial projection
     assert a.nostril.contains(s2, tol=1e-9)[0]
@@ -50,7 +50,7 @@ def test_history_is_recorded_once_per_evaluation(single_run):
     assert [e.index for e in res.history] == list(range(res.evaluations))
     assert [e.objective for e in seen] == [e.objective for e in res.history]
     best = [e.best_objective for e in res.history]
-    assert all(b2 <= b1 for b1, b2 in zip(best, best[1:]))
+    assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
     assert best[-1] == min(e.objective for e in res.history)
     with pytest.raises(dataclasses.FrozenInstanceError):
         res.history[0].objective = 0.0

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
+from typing import ClassVar
 
 import numpy as np
-
 from swabsim.anatomy import get_anatomy
 from swabsim.studies.output import anatomy_hash, provenance, write_output
 from swabsim.studies.params import SweepParams
@@ -24,7 +24,7 @@ def test_anatomy_hash_is_stable_and_prefers_the_mesh_hash():
     assert anatomy_hash(get_anatomy("narrow_tube"))[0] != h1
 
     class Meshed:
-        metadata = {"mesh_sha256": "ab" * 32}
+        metadata: ClassVar[dict] = {"mesh_sha256": "ab" * 32}
 
     assert anatomy_hash(Meshed()) == ("ab" * 32, "mesh_sha256")
 
@@ -56,7 +56,6 @@ def test_write_output_layout(tmp_path):
 
 def test_a_worker_with_another_anatomy_version_is_refused():
     import pytest
-
     from swabsim.studies.parallel import anatomy_sha256, check_same_anatomy, engine_options
 
     opts = engine_options(SweepParams(anatomy="bent_tube"))

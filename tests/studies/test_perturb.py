@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from swabsim.anatomy import get_anatomy
 from swabsim.physics import simulate
 from swabsim.studies.parallel import engine_options, setup

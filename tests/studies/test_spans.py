@@ -7,7 +7,6 @@ import io
 import numpy as np
 import pytest
 import trimesh
-
 from swabsim.studies.runner import run_job
 from swabsim.studies.spans import DEGENERATE_PAD_M, hull_mesh, spans
 

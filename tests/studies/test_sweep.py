@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.stats as st
-
 from swabsim.studies.runner import JobCancelled
 from swabsim.studies.sweep import bin_sweep, plateau_force, sample_lines, sweep, wilson_interval
 
@@ -138,7 +137,6 @@ def test_sweep_cancellation_in_process_and_on_dask(dask_client):
 def _job_on_a_worker(params):
     # what the service's worker does: the job is a Dask task and fans out through worker_client()
     from distributed import worker_client
-
     from swabsim.studies.runner import run_job
 
     with worker_client(separate_thread=True) as client:

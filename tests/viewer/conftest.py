@@ -68,7 +68,7 @@ def api_url(tmp_path_factory):
     }
     env.pop("SWABSIM_API_TOKEN", None)
     env.pop("SWABSIM_DASK_SCHEDULER", None)
-    log = open(data / "api.log", "wb")  # noqa: SIM115 - the server's log, closed at teardown
+    log = open(data / "api.log", "wb")
     cmd = [sys.executable, "-c", "from swabsim.cli import main; raise SystemExit(main())"]
     proc = subprocess.Popen(
         cmd + ["serve", "--workers", "1", "--no-viewer", "--port", str(port)],

@@ -47,7 +47,7 @@ def _clearance_api(anatomy, start, end, **options) -> dict:
 
 # The submodule of the same name is light (numpy only): load it now, then bind the function. Loaded
 # later, its import would rebind swabsim.anatomy.clearance to the module and break this API.
-from . import clearance as _clearance_module  # noqa: E402
+from . import clearance as _clearance_module  # noqa: F401  (loaded for its side effect, see above)
 
 clearance = _clearance_api
 clearance.__name__ = clearance.__qualname__ = "clearance"

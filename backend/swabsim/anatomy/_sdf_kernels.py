@@ -63,7 +63,7 @@ def shell_scan(tri, fn, origin, shape, h, best_d, best_t):
     at -1 (flat node ids, C order over ``shape``). Per triangle, the nodes of its bounding box grown
     by h are visited in columns along the normal's dominant axis, only those within h of its plane
     (a degenerate triangle: its whole box), and the exact distance decides."""
-    nx, ny, nz = shape[0], shape[1], shape[2]
+    ny, nz = shape[1], shape[2]
     nyz = ny * nz
     lo = np.empty(3, np.int64)
     hi = np.empty(3, np.int64)
@@ -76,8 +76,8 @@ def shell_scan(tri, fn, origin, shape, h, best_d, best_t):
         for k in range(3):
             mn = min(tri[t, 0, k], tri[t, 1, k], tri[t, 2, k])
             mx = max(tri[t, 0, k], tri[t, 1, k], tri[t, 2, k])
-            lo[k] = max(int(math.ceil((mn - h - origin[k]) / h)), 0)
-            hi[k] = min(int(math.floor((mx + h - origin[k]) / h)), shape[k] - 1)
+            lo[k] = max(math.ceil((mn - h - origin[k]) / h), 0)
+            hi[k] = min(math.floor((mx + h - origin[k]) / h), shape[k] - 1)
             if hi[k] < lo[k]:
                 empty = True
         if empty:
@@ -101,8 +101,8 @@ def shell_scan(tri, fn, origin, shape, h, best_d, best_t):
                     a_d = tri[t, 0, dom]
                     xd = a_d - (fn[t, ua] * (pu - tri[t, 0, ua]) + fn[t, wa] * (pw - tri[t, 0, wa])) / nd
                     half = h / abs(nd)
-                    k0 = max(k0, int(math.ceil((xd - half - origin[dom]) / h)))
-                    k1 = min(k1, int(math.floor((xd + half - origin[dom]) / h)))
+                    k0 = max(k0, math.ceil((xd - half - origin[dom]) / h))
+                    k1 = min(k1, math.floor((xd + half - origin[dom]) / h))
                 for kd in range(k0, k1 + 1):
                     idx[dom] = kd
                     idx[ua] = iu

@@ -113,7 +113,7 @@ def _read_trimesh(path: Path, fmt: str, **_options) -> SurfaceInput:
 
     try:
         loaded = trimesh.load(str(path), file_type=fmt, force="mesh", process=False)
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds of errors on garbage
+    except Exception as exc:
         raise ImportRefused(
             f"file: {path.name} is not a readable {fmt.upper()} mesh ({type(exc).__name__}: {str(exc)[:120]})"
         ) from None
@@ -654,4 +654,4 @@ def build_phantom(params, name: str, overwrite: bool = False, build_fields: bool
 
 
 # the label-volume readers (.nii, .nii.gz, .nrrd) register themselves
-from . import volume as _volume  # noqa: E402,F401
+from . import volume as _volume  # noqa: F401

@@ -139,7 +139,7 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
             attach(g, meta, focus=focus)  # the mucosa map (table columns 4, 5), cached like the grid
         except ValueError:
             raise  # bad overrides in metadata['mucosa']: the message names the key
-        except Exception as exc:  # noqa: BLE001 - the paper law needs no map: keep the field usable
+        except Exception as exc:
             log.warning("anatomy %s: no mucosa map (%s); the mucosa law's defaults apply", meta["name"], exc)
             g.mucosa_summary = {"error": f"no mucosa map: {exc}; the mucosa law's defaults apply"}
         return g

@@ -85,7 +85,7 @@ def _nifti(path: Path) -> LabelVolume:
         img = nib.load(str(path))
         hdr_dtype = img.get_data_dtype()
         shape = img.shape
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise ImportRefused(
             f"file: {path.name} is not a readable NIfTI image ({type(exc).__name__}: {exc})"[:300]
         ) from None
@@ -94,7 +94,7 @@ def _nifti(path: Path) -> LabelVolume:
     lps = np.diag([-1.0, -1.0, 1.0, 1.0]) @ ras
     try:
         data = np.asarray(img.dataobj)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise ImportRefused(
             f"file: {path.name}: the image data cannot be read ({type(exc).__name__})"
         ) from None
@@ -115,14 +115,14 @@ def _nrrd(path: Path) -> LabelVolume:
 
     try:
         hdr = nrrd.read_header(str(path))
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise ImportRefused(
             f"file: {path.name} is not a readable NRRD image ({type(exc).__name__}: {exc})"[:300]
         ) from None
     _check_shape(path, tuple(int(s) for s in hdr.get("sizes", ())))
     try:
         data, hdr = nrrd.read(str(path))
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise ImportRefused(
             f"file: {path.name}: the NRRD data cannot be read ({type(exc).__name__})"
         ) from None
@@ -446,9 +446,9 @@ def septum_midplane(
     m = np.moveaxis(mask, (lr_axis, ap_axis, si_axis), (0, 1, 2))
     n_lr = m.shape[0]
     pts = []
-    band = max(2, int(round(4.0 / sp)))
+    band = max(2, round(4.0 / sp))
     for d in np.arange(depth_mm[0], depth_mm[1], 2.0):
-        j = int(round(tip + ap_sign * d / sp))
+        j = round(tip + ap_sign * d / sp)
         if not (0 <= j < m.shape[1]):
             continue
         sl = m[:, j, :]
@@ -462,7 +462,7 @@ def septum_midplane(
             idx = np.flatnonzero(prof)
             lo, hi = idx.min(), idx.max()
             cen = 0.5 * (lo + hi)
-            win = int(round(8.0 / sp))
+            win = round(8.0 / sp)
             a, b = int(max(lo, cen - win)), int(min(hi, cen + win))
             if b - a < 3:
                 continue
@@ -509,7 +509,7 @@ def choanae_depth(m, coef, tip: int, sgn: int, sp: float, lr_sign: int = 1, run_
         mid = coef[0] + coef[1] * j + coef[2] * ks
         near = np.abs(ii - mid[None, :]) * sp <= 1.0
         share[j] = (sl[:, ks] & near).any(axis=0).sum() / max(len(ks), 1)
-    run = max(1, int(round(run_mm / sp)))
+    run = max(1, round(run_mm / sp))
     order = js[np.argsort(depth)]
     order = order[depth[order] >= 30.0]
     ok = share[order] >= 0.5
@@ -542,7 +542,7 @@ def close_septal_leaks(
     lr, ap, si, tip, sgn, sp = (axes[k] for k in ("lr", "ap", "si", "tip", "ap_sign", "sp"))
     coef, _ = septum_midplane(mask, lr, ap, si, tip, sgn, sp)
     m = np.moveaxis(mask, (lr, ap, si), (0, 1, 2))
-    n0, n1, n2 = m.shape
+    _n0, n1, _n2 = m.shape
     depth = (np.arange(n1) - tip) * sgn * sp
     jsel = np.flatnonzero((depth >= -1.0) & (depth <= depth_limit_mm))
     j0, j1 = int(jsel.min()), int(jsel.max()) + 1
@@ -589,7 +589,7 @@ def close_septal_leaks(
                     "behind_tip_mm": round(float((c[1] - tip) * sgn * sp), 1),
                     "from_mm": round(float((zz[:, 1].min() + lo[1] - tip) * sgn * sp), 1),
                     "to_mm": round(float((zz[:, 1].max() + lo[1] - tip) * sgn * sp), 1),
-                    "centre_index": [int(round(x)) for x in c],
+                    "centre_index": [round(x) for x in c],
                     "voxels": int(counts[q]),
                     "area_mm2": round(area, 2),
                 }
@@ -735,7 +735,7 @@ def surface_of_mask(
     v = v @ ijk_to_lps[:3, :3].T + ijk_to_lps[:3, 3]
     if np.linalg.det(ijk_to_lps[:3, :3]) < 0:
         f = f[:, ::-1]
-    info["faces"] = int(len(f))
+    info["faces"] = len(f)
     return v, np.ascontiguousarray(f, dtype=np.int64), info
 
 
@@ -787,7 +787,7 @@ def _separate_coincident(v, f, info):
     q = np.round(v * 1e6)
     _, _, inv, cnt = meshops.unique_rows(q)
     dup = np.flatnonzero(cnt[inv] > 1)
-    info["separated_pinch_vertices"] = int(len(dup))
+    info["separated_pinch_vertices"] = len(dup)
     if len(dup) == 0:
         return v
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])

@@ -61,7 +61,7 @@ def volume_landmarks(
     lr, ap, si, tip, sgn, sp = (axes[k] for k in ("lr", "ap", "si", "tip", "ap_sign", "sp"))
     perm = (lr, ap, si)
     m = np.moveaxis(mask, perm, (0, 1, 2))
-    n0, n1, n2 = m.shape
+    n0, n1, _n2 = m.shape
     # the septum from both passages, even one that is not part of the modelled airway (septum_mask)
     coef, _ = septum_midplane(mask if septum_mask is None else septum_mask, lr, ap, si, tip, sgn, sp)
     lr_sign = 1 if vol.ijk_to_lps[0, lr] > 0 else -1  # +1: increasing lr index is toward patient left
@@ -95,7 +95,7 @@ def volume_landmarks(
     if len(fx) < 6:
         raise ImportRefused("palate_plane: too few floor points to fit the palate; pass it with --landmarks")
     slope, icpt = np.polyfit(fx, fz, 1)
-    floor_at = lambda d: icpt + slope * d  # noqa: E731
+    floor_at = lambda d: icpt + slope * d
     report["palate_slope_deg"] = round(float(np.degrees(np.arctan(slope))), 2)
 
     # choanae: where the passages meet (from the leak report if present, else the first 3 mm of
@@ -129,7 +129,7 @@ def volume_landmarks(
             continue
         kmin = np.quantile(kk[sel] * si_sign, 0.001) * si_sign
         kcut = kmin + si_sign * NOSTRIL_ABOVE_MM / sp
-        ksl = int(round(kcut))
+        ksl = round(kcut)
         sec = m[:, :, ksl].copy()
         jgrid = np.arange(n1)
         dgrid = (jgrid - tip) * sgn * sp
@@ -345,7 +345,7 @@ def _vestibule_top(m, sides_m, sinus_mask, s, lr_sign, coef, origin_idx, x_idx, 
         sec, c = section(d)
         if sec.sum() < 10 or V[sec].max() <= VESTIBULE_ROOF_MM:
             continue
-        lab, n = ndimage.label(sec)
+        lab, _n = ndimage.label(sec)
         areas = np.bincount(lab.ravel())[1:]
         band = np.unique(lab[sec & (np.abs(V) <= FLOOR_BAND_MM)])
         band = band[band > 0]

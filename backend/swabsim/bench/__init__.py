@@ -105,7 +105,7 @@ def _machine() -> dict:
 
         llvm_cpu = llvm.get_host_cpu_name()
         feats = {k for k, v in llvm.get_host_cpu_features().items() if v}
-    except Exception:  # noqa: BLE001 - the report only loses a field
+    except Exception:
         llvm_cpu, feats = None, set()
     simd = simd_level(flags, feats)
     try:
@@ -119,7 +119,7 @@ def _machine() -> dict:
             ),
             None,
         )
-    except Exception:  # noqa: BLE001
+    except Exception:
         blas = None
     return {
         "platform": platform.platform(),

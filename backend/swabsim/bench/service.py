@@ -170,7 +170,7 @@ def get_job_p95_ms(quick: bool) -> dict:
         for j in ids:
             c.cancel(j)
     lat.sort()
-    p95 = lat[min(len(lat) - 1, int(round(0.95 * (len(lat) - 1))))]
+    p95 = lat[min(len(lat) - 1, round(0.95 * (len(lat) - 1)))]
     return {
         "value": p95,
         "p50_ms": round(statistics.median(lat), 3),
@@ -186,7 +186,7 @@ def _optimize_params(seed: int) -> dict:
 
 def _p(values: list[float], q: float) -> float:
     v = sorted(values)
-    return v[min(len(v) - 1, int(round(q * (len(v) - 1))))]
+    return v[min(len(v) - 1, round(q * (len(v) - 1)))]
 
 
 @row("submit_p95_ms_under_load", unit="ms", goal=200.0)

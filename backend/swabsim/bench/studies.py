@@ -22,21 +22,22 @@ import os
 import statistics
 import threading
 import time
+from typing import ClassVar
 
 from . import row
 
-__all__ = ["sweep_4000_s", "optimize_s", "contour_80x80_s", "study_peak_memory_GB"]
+__all__ = ["contour_80x80_s", "optimize_s", "study_peak_memory_GB", "sweep_4000_s"]
 
 
 class _State:
     anatomy: str | None = None
-    single_s: dict = {}
+    single_s: ClassVar[dict] = {}
     cluster = None
     client = None
     cluster_start_s: float | None = None
     sampler: _Sampler | None = None
     optimum: tuple | None = None
-    ran: set = set()
+    ran: ClassVar[set] = set()
 
 
 class _Sampler:

@@ -7,7 +7,7 @@ import math
 import sys
 from typing import Any
 
-__all__ = ["CLIError", "parse_vec3", "emit", "format_validation_error", "to_jsonable"]
+__all__ = ["CLIError", "emit", "format_validation_error", "parse_vec3", "to_jsonable"]
 
 
 class CLIError(Exception):

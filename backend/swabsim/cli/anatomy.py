@@ -119,7 +119,7 @@ def _list(args) -> int:
     for n in list_anatomies():
         try:
             a = _get(n)
-        except Exception as exc:  # noqa: BLE001 - a broken stored anatomy must not hide the others
+        except Exception as exc:
             rows.append({"name": n, "kind": "unreadable", "provenance": str(exc)})
             continue
         rows.append(

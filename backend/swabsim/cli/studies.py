@@ -293,7 +293,7 @@ def _run(args) -> int:
 
     def progress(fraction: float, message: str) -> None:
         if bar is not None:
-            n = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+            n = round(1000 * min(max(fraction, 0.0), 1.0))
             bar.set_postfix_str(message, refresh=False)
             bar.update(max(n - bar.n, 0))  # redraws at most every mininterval
 

@@ -7,18 +7,18 @@ from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .simulate import BatchResult, Engine, SimResult, Trace, engine, simulate, simulate_batch
 
 __all__ = [
-    "SwabParams",
-    "ContactParams",
+    "BatchResult",
     "BeamModel",
+    "CollisionField",
+    "ContactParams",
+    "EllipseTarget",
     "Engine",
+    "PlaneTarget",
+    "SimResult",
+    "SwabParams",
+    "Target",
+    "Trace",
     "engine",
     "simulate",
     "simulate_batch",
-    "SimResult",
-    "BatchResult",
-    "Trace",
-    "CollisionField",
-    "Target",
-    "EllipseTarget",
-    "PlaneTarget",
 ]

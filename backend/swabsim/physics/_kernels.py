@@ -529,8 +529,7 @@ def step_post(M, L, run, S, T, step):
                         if fn <= 0.0:
                             continue
                         g = gout[0, sl] if mucosa else (fn / L.lam if M.implicit else depth[0, sl])
-                        if g > T.max_depth[b]:
-                            T.max_depth[b] = g
+                        T.max_depth[b] = max(T.max_depth[b], g)
                         lim = L.escape_depth
                         if mucosa:
                             lim += LH[0, sl]

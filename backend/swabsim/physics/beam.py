@@ -47,7 +47,7 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["SwabParams", "BeamModel", "hermite", "hermite_d", "paper_energy_matrix"]
+__all__ = ["BeamModel", "SwabParams", "hermite", "hermite_d", "paper_energy_matrix"]
 
 DOF_PER_NODE = 5
 S, V, PHI, W, THETA = range(5)
@@ -313,7 +313,7 @@ class BeamModel:
         gx, gw = np.polynomial.legendre.leggauss(3)
         elems, locs = self.sample_elements
         l = self.params.element_length
-        rows_v, rows_w, weights = [], [], []
+        rows_v, rows_w = [], []
         cache: dict[tuple[int, float], int] = {}
 
         def interval(e: int, b: float) -> list[tuple[int, float]]:
@@ -323,7 +323,7 @@ class BeamModel:
                 xi = 0.5 * b * (x + 1.0)
                 key = (e, round(xi, 15))
                 if key not in cache:
-                    s_idx, v_idx, w_idx = self._element_dofs(e)
+                    _s_idx, v_idx, w_idx = self._element_dofs(e)
                     d = hermite_d(np.array([xi]), l)[0]
                     rv = np.zeros(self.nq)
                     rw = np.zeros(self.nq)

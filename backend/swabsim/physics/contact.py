@@ -40,7 +40,7 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["ContactParams", "QUERY_BUFFER", "TISSUE_LAWS"]
+__all__ = ["QUERY_BUFFER", "TISSUE_LAWS", "ContactParams"]
 
 #: a point whose distance lower bound exceeds r + this cannot touch tissue within one step
 #: (it would have to move faster than 1 m/s; the terminal speed at the largest allowed force is 1.25 m/s

@@ -23,14 +23,14 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 __all__ = [
-    "CollisionField",
-    "Target",
-    "HalfSpaceField",
     "BentTubeField",
-    "NarrowTubeField",
-    "SlitField",
+    "CollisionField",
     "EllipseTarget",
+    "HalfSpaceField",
+    "NarrowTubeField",
     "PlaneTarget",
+    "SlitField",
+    "Target",
 ]
 
 

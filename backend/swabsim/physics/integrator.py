@@ -25,7 +25,7 @@ from threadpoolctl import threadpool_limits
 from ..cache import cache_key, cached_arrays
 from .beam import BeamModel, SwabParams
 
-__all__ = ["Propagator", "propagator", "continuous_system"]
+__all__ = ["Propagator", "continuous_system", "propagator"]
 
 
 def continuous_system(model: BeamModel) -> tuple[np.ndarray, np.ndarray]:

@@ -363,8 +363,8 @@ class Engine:
         R = np.ascontiguousarray(insertion_frame(starts, ends))  # (B, 3, 3) rows i, j, k
         b0 = np.ascontiguousarray(starts - self.swab.length * R[:, 0])
         P, dt = self.P, self.dt
-        max_steps = int(math.ceil(time_limit / dt - 1e-9))
-        stride = max(1, int(round(trace_every / dt)))
+        max_steps = math.ceil(time_limit / dt - 1e-9)
+        stride = max(1, round(trace_every / dt))
         t_mode, t_par, generic_target = self._target_spec(target)
         M, L = (
             self.kmodel,

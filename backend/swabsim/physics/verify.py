@@ -18,7 +18,7 @@ from .integrator import continuous_system, propagator
 from .simulate import simulate, simulate_batch
 from .tissue import contact_width_factor, law_affine, law_update, sls_coefficients
 
-__all__ = ["run_verification", "CHECKS"]
+__all__ = ["CHECKS", "run_verification"]
 
 BETA_L = (1.8751040687, 4.6940911330, 7.8547574382)
 
@@ -76,7 +76,7 @@ def energy_matrix_factor(nodes: int = 31) -> list[dict]:
     ax = np.zeros_like(k)
     ax[0::5] = k[0::5]
     be = k - ax
-    U = lambda x: 0.5 * x @ m.K_kappa @ x  # noqa: E731
+    U = lambda x: 0.5 * x @ m.K_kappa @ x
     return [
         _row("paper k^T Q k / U, axial-only state", 1.0, (ax @ Q @ ax) / U(ax), 1e-12),
         _row("paper k^T Q k / U, bending-only state", 2.0, (be @ Q @ be) / U(be), 1e-12),
@@ -110,7 +110,7 @@ def integrator_vs_ivp(
     dt = 1e-3
     prop = propagator(p, dt)
     z = z0.copy()
-    for _ in range(int(round(t_end / dt))):
+    for _ in range(round(t_end / dt)):
         z = prop.Phi @ z + prop.beta @ F
     bF = Bm @ F
     sol = solve_ivp(
@@ -147,7 +147,7 @@ def energy_conservation(nodes: int = 31, steps: int = 10_000) -> list[dict]:
     f[m.dof(nodes - 1, 1) - 1] = 1e-3
     z[1:n] = np.linalg.solve(m.K_kappa, f)
     z[n:] = rng.normal(size=n) * 1e-4
-    E = lambda z: 0.5 * z[n:] @ m.M @ z[n:] + 0.5 * z[:n] @ m.K @ z[:n]  # noqa: E731
+    E = lambda z: 0.5 * z[n:] @ m.M @ z[n:] + 0.5 * z[:n] @ m.K @ z[:n]
     E0 = E(z)
     worst = 0.0
     for _ in range(steps):
@@ -239,7 +239,7 @@ def stability(
         cases = [
             (lam, dt) for lam in (1.0, 10.0, 100.0, 1e3, 6283.0, 1e4, 1e5) for dt in (1e-4, 5e-4, 1e-3, 2e-3)
         ]
-    field, tgt, c = _bent_tube_case()
+    field, tgt, _c = _bent_tube_case()
     start = np.array([0.02, 0.0, 0.0])
     ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles_deg])
     starts = np.repeat(start[None], len(ends), axis=0)
@@ -282,7 +282,7 @@ def convergence(f_a: float = 0.08) -> list[dict]:
         f_a,
         field=field,
         target=tgt,
-        swab=SwabParams(nodes=N),  # noqa: E731
+        swab=SwabParams(nodes=N),
         dt=dt,
         record_trace=False,
     )
@@ -379,7 +379,7 @@ def mucosa_energy(f_a: float = 1.0) -> list[dict]:
     force with the mucosa law: it never stores more strain energy than the push has supplied (the work
     f_a times the grasp's travel), and no point escapes."""
     rows = []
-    field, tgt, _c = _bent_tube_case()
+    field, _tgt, _c = _bent_tube_case()
     cases = (("bent tube", field, [0.0, 0, 0], [0.07, 0.0, 0.01]), ("1.9 mm slit", SlitField(1.9e-3),
              [0.002, 0, 0], [0.1 * np.cos(0.14), 0.1 * np.sin(0.14), 0.0]))  # fmt: skip
     for name, fld, start, end in cases:
@@ -400,7 +400,7 @@ def mucosa_energy(f_a: float = 1.0) -> list[dict]:
 def mucosa_stability(moduli=(1e4, 1e5, 1e6, 1e7), angles_deg=(-8, 0, 8, 12)) -> list[dict]:
     """The mucosa law inside the implicit contact solve at dt = 1 ms, E_m from 10 kPa to 10 MPa: the
     bent-tube insertions of :func:`stability` (pushed at 1 N) stay bounded, never diverge, never escape."""
-    field, tgt, c = _bent_tube_case()
+    field, tgt, _c = _bent_tube_case()
     start = np.array([0.02, 0.0, 0.0])
     ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles_deg])
     starts = np.repeat(start[None], len(ends), axis=0)

@@ -7,7 +7,7 @@ Public names: :func:`create_app`, :class:`Client` (also ``swabsim.client.Client`
 
 from __future__ import annotations
 
-__all__ = ["create_app", "Client", "serve"]
+__all__ = ["Client", "create_app", "serve"]
 
 
 def __getattr__(name):  # lazy: importing the client must not import FastAPI or Dask

@@ -30,20 +30,20 @@ from ..studies.params import DT, TIME_LIMIT, OptimizeParams, PerturbParams, Swee
 from .api.errors import FieldError
 
 __all__ = [
-    "JobCost",
-    "estimate_cost",
-    "check_cost",
-    "admit_and_create",
+    "DEFAULT_MAX_JOB_COST",
+    "DEFAULT_MAX_QUEUED",
+    "DEFAULT_MAX_QUEUED_PER_TOKEN",
     "INTERACTIVE_KINDS",
-    "is_interactive",
+    "RETRY_AFTER_S",
+    "JobCost",
+    "admit_and_create",
+    "check_cost",
     "current_owner",
+    "estimate_cost",
+    "is_interactive",
+    "owner_filter",
     "set_owner",
     "visible",
-    "owner_filter",
-    "DEFAULT_MAX_JOB_COST",
-    "DEFAULT_MAX_QUEUED_PER_TOKEN",
-    "DEFAULT_MAX_QUEUED",
-    "RETRY_AFTER_S",
 ]
 
 #: the largest job (insertion-steps) the API accepts by default: 200 million. The README's examples

@@ -12,11 +12,11 @@ from __future__ import annotations
 import io
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Self
 
 import httpx
 
-__all__ = ["Client", "ApiError", "JobFailed", "TERMINAL"]
+__all__ = ["TERMINAL", "ApiError", "Client", "JobFailed"]
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -66,7 +66,7 @@ class Client:
         self._http.close()
         self._root.close()
 
-    def __enter__(self) -> Client:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 
-__all__ = ["get_engine", "make_engine", "migrate", "dispose_engines", "SQLITE_BUSY_TIMEOUT_MS", "is_sqlite"]
+__all__ = ["SQLITE_BUSY_TIMEOUT_MS", "dispose_engines", "get_engine", "is_sqlite", "make_engine", "migrate"]
 
 log = logging.getLogger(__name__)
 

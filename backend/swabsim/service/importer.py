@@ -14,14 +14,14 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
-    "ImportParams",
-    "import_function",
-    "validate_surface",
-    "sniff_upload",
-    "run_import",
-    "UploadRefused",
     "MAX_FACES",
     "UPLOAD_FORMATS",
+    "ImportParams",
+    "UploadRefused",
+    "import_function",
+    "run_import",
+    "sniff_upload",
+    "validate_surface",
 ]
 
 MAX_FACES = 5_000_000
@@ -126,11 +126,10 @@ def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
             )
     elif fmt == "obj":
         text = head[:4096]
-        if b"\x00" in text or not re.search(rb"^\s*v\s", text, re.M):
+        if b"\x00" in text or not re.search(rb"^\s*v\s", text, re.MULTILINE):
             raise UploadRefused("file", "not an OBJ mesh (no 'v x y z' vertex lines at the start)")
-    elif fmt == "ply":
-        if not head.startswith(b"ply"):
-            raise UploadRefused("file", "not a PLY mesh (it does not start with 'ply')")
+    elif fmt == "ply" and not head.startswith(b"ply"):
+        raise UploadRefused("file", "not a PLY mesh (it does not start with 'ply')")
 
 
 VOLUME_FORMATS = ("nii", "nii.gz", "nrrd")

@@ -39,9 +39,9 @@ def warm_anatomies() -> None:
             try:
                 a = get_anatomy(name)
                 clearance(a, a.nostril.center, a.target_ellipse.center)
-            except Exception as exc:  # noqa: BLE001 - a warm-up only; the request reports errors
+            except Exception as exc:
                 log.info("warm-up of anatomy %s skipped: %s", name, exc)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         log.info("anatomy warm-up skipped: %s", exc)
 
 

@@ -11,7 +11,7 @@ from sqlalchemy import select
 from . import crud
 from .models import jobs
 
-__all__ = ["make_registry", "DURATION_BUCKETS"]
+__all__ = ["DURATION_BUCKETS", "make_registry"]
 
 DURATION_BUCKETS = (0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0, 1800.0, 7200.0)
 

@@ -14,18 +14,18 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import JSON, Boolean, Column, Float, Index, Integer, MetaData, String, Table, Text
 
 __all__ = [
-    "metadata",
-    "jobs",
-    "JobState",
     "ACTIVE_STATES",
+    "MAX_MESSAGES",
     "TERMINAL_STATES",
-    "JobBase",
-    "JobPublic",
-    "JobsPublic",
     "JobArtifacts",
+    "JobBase",
     "JobCostPublic",
     "JobMessage",
-    "MAX_MESSAGES",
+    "JobPublic",
+    "JobState",
+    "JobsPublic",
+    "jobs",
+    "metadata",
 ]
 
 MAX_MESSAGES = 50
@@ -76,7 +76,7 @@ TERMINAL_STATES = (JobState.succeeded.value, JobState.failed.value, JobState.can
 
 
 def _iso(t: float | None) -> str | None:
-    return None if t is None else _dt.datetime.fromtimestamp(t, _dt.timezone.utc).isoformat()
+    return None if t is None else _dt.datetime.fromtimestamp(t, _dt.UTC).isoformat()
 
 
 class JobMessage(BaseModel):

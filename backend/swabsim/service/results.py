@@ -14,7 +14,6 @@ import contextlib
 import hashlib
 import io
 import json
-import math
 import os
 import re
 import shutil
@@ -25,20 +24,20 @@ from typing import Any
 import numpy as np
 
 __all__ = [
-    "write_results",
-    "read_artifact",
+    "TRACE_FILES",
     "ArtifactIntegrityError",
+    "discard_run",
     "jsonable",
     "prune_runs",
-    "discard_run",
-    "TRACE_FILES",
+    "read_artifact",
+    "write_results",
 ]
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 TRACE_FILES = ("trace.json",)
 
 
-from ..studies.output import jsonable  # noqa: E402  (one definition, in the studies layer)
+from ..studies.output import jsonable
 
 
 class ArtifactIntegrityError(RuntimeError):
@@ -95,7 +94,7 @@ def write_results(results_dir: Path, job_id: str, run_id: str, output) -> dict:
             **_atomic_write(run_dir / "arrays.npz", buf.getvalue()),
         }
     for name, png in (output.figures or {}).items():
-        key = _check_name(name[:-4] if name.endswith(".png") else name)
+        key = _check_name(name.removesuffix(".png"))
         rel = f"figures/{key}.png"
         manifest["figures"][key] = {"file": rel, **_atomic_write(run_dir / rel, bytes(png))}
     for name, data in (output.files or {}).items():

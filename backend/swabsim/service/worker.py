@@ -24,7 +24,7 @@ from .db import get_engine
 from .models import MAX_MESSAGES, JobState
 from .results import discard_run, jsonable, prune_runs, write_results
 
-__all__ = ["execute_job", "SERVICE_KINDS", "JobSuperseded"]
+__all__ = ["SERVICE_KINDS", "JobSuperseded", "execute_job"]
 
 log = logging.getLogger(__name__)
 

@@ -11,13 +11,13 @@ import io
 import numpy as np
 
 __all__ = [
-    "optimize_history",
     "optimize_force_table",
-    "sweep_success",
-    "sweep_contact",
+    "optimize_history",
     "perturb_contour",
-    "span_view",
     "png",
+    "span_view",
+    "sweep_contact",
+    "sweep_success",
 ]
 
 DPI = 120
@@ -191,7 +191,7 @@ def span_view(res, anatomy, view: str) -> bytes:
                 v = v[np.random.default_rng(0).choice(len(v), 30000, replace=False)]
             pv = proj(v)
             ax.scatter(pv[:, 0], pv[:, 1], s=0.2, color="0.75", rasterized=True)
-        except Exception:  # noqa: BLE001 - the background is decoration only
+        except Exception:
             pass
     for e, name in ((anatomy.nostril, "nostril S"), (anatomy.target_ellipse, "target E")):
         pe = proj(_ellipse_outline(e))

@@ -31,7 +31,6 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .params import OptimizeParams, PathSpec
 from .parallel import (
     anatomy_sha256,
     check_same_anatomy,
@@ -42,20 +41,21 @@ from .parallel import (
     n_workers,
     setup,
 )
+from .params import OptimizeParams, PathSpec
 from .paths import describe_path, resolve_path
 from .runner import JobCancelled, JobOutput, kind
 from .summaries import OptimizeSummary
 
 __all__ = [
-    "optimize",
     "Evaluation",
-    "RunResult",
     "ForceOptimum",
     "OptimizeResult",
+    "RunResult",
     "Status",
-    "run_optimize",
     "line_from_params",
+    "optimize",
     "params_from_line",
+    "run_optimize",
 ]
 
 
@@ -342,7 +342,7 @@ def _lockstep(p: OptimizeParams, specs: list[_RunSpec], *, should_stop=None, emi
             )
         except _Abort:
             pass
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the calling thread
+        except BaseException as exc:
             errors[i] = exc
         finally:
             with cond:

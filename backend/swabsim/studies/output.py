@@ -29,7 +29,7 @@ import numpy as np
 
 from .runner import JobOutput
 
-__all__ = ["provenance", "anatomy_hash", "write_output", "jsonable"]
+__all__ = ["anatomy_hash", "jsonable", "provenance", "write_output"]
 
 
 def jsonable(obj: Any) -> Any:

@@ -28,16 +28,16 @@ from .params import EngineOptions
 from .runner import JobCancelled
 
 __all__ = [
-    "engine_options",
-    "setup",
-    "evaluate_lines",
-    "run_lines",
-    "map_tasks",
-    "dask_client",
-    "n_workers",
     "LINE_KEYS",
     "anatomy_sha256",
     "check_same_anatomy",
+    "dask_client",
+    "engine_options",
+    "evaluate_lines",
+    "map_tasks",
+    "n_workers",
+    "run_lines",
+    "setup",
 ]
 
 #: per-insertion arrays returned by :func:`evaluate_lines` / :func:`run_lines` (shape (B,))
@@ -143,7 +143,7 @@ def n_workers(client) -> int:
         return 1
     try:
         return max(1, len(client.scheduler_info()["workers"]))
-    except Exception:  # noqa: BLE001 - an unusual client: assume one worker
+    except Exception:
         return 1
 
 

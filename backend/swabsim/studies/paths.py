@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ClinicalFrame", "clinical_frame", "resolve_path", "describe_path", "PathError"]
+__all__ = ["ClinicalFrame", "PathError", "clinical_frame", "describe_path", "resolve_path"]
 
 
 class PathError(ValueError):

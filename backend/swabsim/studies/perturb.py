@@ -29,20 +29,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import PerturbParams
 from .parallel import engine_options, run_lines, setup
+from .params import PerturbParams
 from .paths import clinical_frame, describe_path, resolve_path
 from .runner import JobOutput, kind
 from .summaries import PerturbSummary
 
 __all__ = [
+    "AXIS_LABELS",
+    "RISE_RADIUS",
+    "ModeGrid",
+    "PerturbResult",
     "perturb",
     "perturbation_lines",
-    "PerturbResult",
-    "ModeGrid",
     "run_perturb",
-    "RISE_RADIUS",
-    "AXIS_LABELS",
 ]
 
 RISE_RADIUS = {"rotate_start": 1.0, "rotate_end": 1.0, "translate": 2.0}

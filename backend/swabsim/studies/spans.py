@@ -20,24 +20,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import EngineOptions, SpansParams
 from .parallel import engine_options, run_lines, setup
+from .params import EngineOptions, SpansParams
 from .paths import resolve_path
 from .runner import JobOutput, kind
 from .summaries import SpansSummary
 from .sweep import sample_lines
 
 __all__ = [
-    "spans",
-    "build_spans",
-    "spans_from_sweep",
-    "spans_output",
-    "hull_mesh",
-    "SpansResult",
-    "Span",
-    "run_spans",
     "DEGENERATE_PAD_M",
     "SPAN_COLORS",
+    "Span",
+    "SpansResult",
+    "build_spans",
+    "hull_mesh",
+    "run_spans",
+    "spans",
+    "spans_from_sweep",
+    "spans_output",
 ]
 
 DEGENERATE_PAD_M = 0.25e-3
@@ -82,8 +82,8 @@ class Span:
             "lines": self.lines,
             "dilated": self.dilated,
             "volume_m3": float(m.volume) if m is not None else None,
-            "vertices": int(len(m.vertices)) if m is not None else 0,
-            "faces": int(len(m.faces)) if m is not None else 0,
+            "vertices": len(m.vertices) if m is not None else 0,
+            "faces": len(m.faces) if m is not None else 0,
             "bounds_m": m.bounds.tolist() if m is not None else None,
             "file": f"{self.name}.stl" if m is not None else None,
             "color": self.color,
@@ -101,7 +101,7 @@ class SpansResult:
 
     def to_json(self) -> dict:
         return {
-            "samples": int(len(self.lines["forces"])),
+            "samples": len(self.lines["forces"]),
             "force_range_N": [float(self.lines["forces"].min()), float(self.lines["forces"].max())],
             "reached": int(np.sum(self.lines["reached"])),
             "spans": [s.to_json() for s in self.spans],

@@ -26,20 +26,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import SweepParams
 from .parallel import engine_options, run_lines, setup
+from .params import SweepParams
 from .runner import JobOutput, kind
 from .summaries import SweepSummary
 
 __all__ = [
-    "sweep",
-    "SweepResult",
     "SweepBin",
-    "wilson_interval",
-    "plateau_force",
-    "sample_lines",
-    "run_sweep",
+    "SweepResult",
     "bin_sweep",
+    "plateau_force",
+    "run_sweep",
+    "sample_lines",
+    "sweep",
+    "wilson_interval",
 ]
 
 Z95 = 1.959963984540054  #: two-sided 95 % normal quantile
@@ -137,7 +137,7 @@ class SweepResult:
         reached = self.lines["reached"]
         pl = {k: v for k, v in self.plateau.items() if not k.startswith("fit_")}
         return {
-            "samples": int(len(reached)),
+            "samples": len(reached),
             "success_rate": float(np.mean(reached)),
             "bins": [b.to_json() for b in self.bins],
             **pl,

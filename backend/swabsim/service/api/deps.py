@@ -15,12 +15,12 @@ from ..core.config import ServiceConfig
 from ..executor import Executor
 
 __all__ = [
+    "SAFE_METHODS",
+    "ConfigDep",
+    "EngineDep",
     "ServiceState",
     "StateDep",
-    "EngineDep",
-    "ConfigDep",
     "check_token",
-    "SAFE_METHODS",
 ]
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})

@@ -15,7 +15,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..results import ArtifactIntegrityError
 
-__all__ = ["FieldError", "install_error_handlers", "format_errors"]
+__all__ = ["FieldError", "format_errors", "install_error_handlers"]
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +58,7 @@ def format_errors(errors: list[dict]) -> str:
         return "invalid request"
     e = errors[0]
     msg = e["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, ") :]
+    msg = msg.removeprefix("Value error, ")
     ctx = e.get("ctx") or {}
     limit = ", ".join(f"{k}={ctx[k]}" for k in _LIMIT_KEYS if k in ctx)
     field = _field(e["loc"])

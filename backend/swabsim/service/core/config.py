@@ -10,13 +10,13 @@ from pathlib import Path
 from ...settings import Settings, get_settings
 
 __all__ = [
+    "DEFAULT_TOKEN_NAME",
+    "MIN_TOKEN_LENGTH",
+    "PLACEHOLDER_TOKENS",
     "ServiceConfig",
     "load_config",
     "normalise_database_url",
     "parse_tokens",
-    "PLACEHOLDER_TOKENS",
-    "MIN_TOKEN_LENGTH",
-    "DEFAULT_TOKEN_NAME",
 ]
 
 PLACEHOLDER_TOKENS = frozenset({"changethis", "changeme", "change-me", "secret", "token", "password", "xxx"})

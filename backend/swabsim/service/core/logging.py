@@ -14,7 +14,7 @@ import json
 import logging
 import sys
 
-__all__ = ["JsonFormatter", "RedactFilter", "job_context", "configure_logging", "current_job_id"]
+__all__ = ["JsonFormatter", "RedactFilter", "configure_logging", "current_job_id", "job_context"]
 
 _JOB_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar("swabsim_job_id", default=None)
 
@@ -59,9 +59,7 @@ class JsonFormatter(logging.Formatter):
 
     def format(self, record: logging.LogRecord) -> str:
         out = {
-            "ts": _dt.datetime.fromtimestamp(record.created, _dt.timezone.utc).isoformat(
-                timespec="milliseconds"
-            ),
+            "ts": _dt.datetime.fromtimestamp(record.created, _dt.UTC).isoformat(timespec="milliseconds"),
             "level": record.levelname,
             "logger": record.name,
             "message": record.getMessage(),

@@ -7,7 +7,6 @@ in the data folder)."""
 from __future__ import annotations
 
 from alembic import context
-
 from swabsim.service.models import metadata
 
 config = context.config

@@ -276,11 +276,11 @@ async def upload_anatomy(
     from ....anatomy import list_anatomies as names
     from ... import crud
     from ...importer import (
+        VOLUME_FORMATS,
         ImportParams,
         UploadRefused,
         check_stl_vertices,
         import_function,
-        VOLUME_FORMATS,
         sniff_upload,
         validate_surface,
         validate_volume,

@@ -78,7 +78,7 @@ def get_arrays(job_id: JobId, engine: EngineDep, config: ConfigDep) -> Response:
 )
 def get_figure(job_id: JobId, name: Name, engine: EngineDep, config: ConfigDep) -> Response:
     row = _succeeded(engine, job_id)
-    key = name[:-4] if name.endswith(".png") else name
+    key = name.removesuffix(".png")
     return Response(_artifact(config, row, "figures", key, f"figure {name!r}"), media_type="image/png")
 
 
