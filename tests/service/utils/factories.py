@@ -29,9 +29,17 @@ def simulate_body(anatomy: str = "bent_tube", **kw) -> dict:
 
 def long_simulate_body(time_limit: float = 20.0) -> dict:
     """A simulation that runs for seconds: 101 nodes pushing against the half-space wall, which never
-    arrives, so it runs to ``time_limit`` (about 2 s of wall time per simulated second on the 2-core
-    machine)."""
-    return simulate_body("halfspace", time_limit=time_limit, trace_every=0.1, nodes=101)
+    arrives, so it runs to ``time_limit``. On the mucosa law with a 1000 s relaxation time: the engine
+    ends a swab at rest early only once its tissue has relaxed, which this one never does within the run
+    (on the paper's law it came to rest and ended within a second)."""
+    return simulate_body(
+        "halfspace",
+        time_limit=time_limit,
+        trace_every=0.1,
+        nodes=101,
+        tissue="mucosa",
+        relaxation_time=1000.0,
+    )
 
 
 def wait_job(get, job_id: str, states=TERMINAL, timeout: float = 60.0, cond=None) -> dict:
