@@ -52,6 +52,13 @@ def test_population_import_job_refuses_an_empty_folder(api_sqlite, tmp_path):
     assert api_sqlite.get("/api/v1/jobs").json()["total"] == 0
 
 
+def test_population_import_refuses_an_unreadable_folder_name(api_sqlite):
+    """A folder name too long for the file system (the live fuzz's 500) is a 422 naming the field."""
+    r = api_sqlite.post("/api/v1/jobs/population_import", json={"folder": "0" * 900})
+    assert r.status_code == 422 and "folder" in r.text and "cannot be read" in r.text, r.text
+    assert api_sqlite.get("/api/v1/jobs").json()["total"] == 0
+
+
 @pytest.mark.slow
 def test_upload_and_import_a_label_volume(api_sqlite, nrrd_bytes):
     r = api_sqlite.post(

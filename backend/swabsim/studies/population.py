@@ -95,7 +95,11 @@ class PopulationImportParams(_Model):
 
 def list_volumes(folder) -> list[Path]:
     folder = Path(folder)
-    if not folder.is_dir():
+    try:
+        is_dir = folder.is_dir()
+    except OSError as e:  # e.g. a name too long for the file system (found by the live fuzz: a 500)
+        raise PopulationError(f"folder: cannot be read ({e.strerror or e})") from None
+    if not is_dir:
         raise PopulationError(f"folder: {folder} is not a folder")
     files = sorted(p for p in folder.iterdir() if p.is_file() and p.name.lower().endswith(VOLUME_SUFFIXES))
     if not files:
