@@ -27,10 +27,10 @@ def _angle(a, b):
     return float(np.degrees(np.arccos(min(1.0, c))))
 
 
-def test_real_case_imports_in_time(real_import):
+def test_real_case_import_metadata(real_import):
+    # how long the import takes is the bench row real_import_s, not an assert (machines differ)
     res, (wall, cpu) = real_import
     print(f"import without the grid: {wall:.1f} s wall, {cpu:.1f} s CPU")
-    assert cpu <= 60.0 and wall <= 180.0, f"import took {wall:.1f} s wall, {cpu:.1f} s CPU"
     meta = res.metadata
     vol = meta["source"]["volume"]
     assert meta["source"]["format"] == "nifti" and meta["source"]["orientation"] == "LPS"
