@@ -58,6 +58,10 @@ def test_soft_spring_goes_through_a_thin_wall_and_is_flagged():
                  contact=ContactParams(stiffness=50.0), record_trace=False)  # fmt: skip
     assert r.final_tip[0] > 0.021  # beyond the wall
     assert r.escaped and "through" in r.escape_reason  # deeper than l_t first, then across the mid-plane
+    # when and where: the sphere centre at the step it was found, within two radii of the wall's
+    # front face (x = 20 mm; measured 18.3 mm: the predicted compression passed l_t there)
+    assert 0.0 < r.escape_time_s <= 0.5
+    assert 0.02 - 2 * SwabParams().radius <= r.escape_point[0] <= 0.021 + SwabParams().radius
 
 
 def test_mucosa_over_its_support_holds_the_swab_at_a_thin_wall():

@@ -104,6 +104,10 @@ def test_small_sweep_on_bent_tube(small_sweep):
     ok = res.lines["reached"]
     assert np.all(res.lines["objective"][~ok] == 1000.0)
     assert np.all(res.lines["objective"][ok] == res.lines["mean_strain_energy_J"][ok])
+    # escapes are counted per line and per bin (none in the bent tube at <= 0.2 N with the paper law)
+    assert js["escaped"] == int(res.lines["escaped"].sum()) == sum(js["escaped_by_bin"]) == 0
+    assert len(js["escaped_by_bin"]) == len(js["bins"])
+    assert 0.0 < js["max_compression_mm"] == res.lines["max_compression_mm"].max() < 0.5
 
 
 def test_sweep_is_independent_of_chunking(small_sweep):
