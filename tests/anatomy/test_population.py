@@ -216,7 +216,7 @@ def test_robust_scores_one_clinical_path_on_several_anatomies(capsys):
 
 def test_air_touching_across_a_voxel_edge_gives_a_manifold_surface():
     from skimage.measure import marching_cubes
-    from swabsim.anatomy.volume import _fill_diagonal_gaps, _nonmanifold_edges, surface_of_mask
+    from swabsim.anatomy.volume_surface import _fill_diagonal_gaps, _nonmanifold_edges, surface_of_mask
 
     # a 4 x 4 x 4 block of P018's resampled mask where marching cubes puts four faces on one edge
     block = np.array(

@@ -20,8 +20,9 @@ OUT = ROOT / "docs" / "figures"
 
 
 def main() -> None:
-    from swabsim.anatomy.volume import anatomical_axes, close_septal_leaks, load_volume, mask_of
+    from swabsim.anatomy.volume import anatomical_axes, load_volume, mask_of
     from swabsim.anatomy.volume_landmarks import volume_landmarks
+    from swabsim.anatomy.volume_septum import close_septal_leaks
 
     vol = load_volume(REAL)
     raw = mask_of(vol, 1)

@@ -58,7 +58,8 @@ def test_septal_leaks_are_closed_and_reported(real_import):
 
 def test_sides_are_separated_in_front_of_the_choanae(real_path):
     from scipy import ndimage
-    from swabsim.anatomy.volume import anatomical_axes, close_septal_leaks, load_volume, mask_of
+    from swabsim.anatomy.volume import anatomical_axes, load_volume, mask_of
+    from swabsim.anatomy.volume_septum import close_septal_leaks
 
     vol = load_volume(real_path)
     mask = mask_of(vol, 1)

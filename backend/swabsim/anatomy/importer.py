@@ -4,8 +4,9 @@ Steps (:func:`import_mesh`), each refusing with a message that says what is wron
 fixes it; nothing is stored unless every step succeeds:
 
 1. read: a *reader* per format turns the file into a :class:`SurfaceInput` (vertices, faces, in the
-   file's units). STL, OBJ and PLY are read with trimesh. Label volumes (NIfTI, NRRD) will be one more
-   reader (marching cubes) feeding the same steps: see :func:`register_reader`;
+   file's units): STL, OBJ and PLY with trimesh (:mod:`swabsim.anatomy.readers`), label volumes
+   (NIfTI, NRRD) by marching cubes (:func:`swabsim.anatomy.volume.read_volume`); :func:`register_reader`
+   adds a format;
 2. validate: not empty, finite coordinates, within the size and face limits;
 3. units: ``--units mm|cm|m`` (or guessed from the size when not given: a nasal airway is 3-30 cm
    long), then ``--scale``; the result must be 3-30 cm across;
@@ -28,7 +29,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +37,10 @@ import numpy as np
 from . import landmarks as lm
 from . import meshops
 from .phantom import PhantomParams, generate_phantom
+from .readers import ImportRefused, SurfaceInput, read_mesh
 from .store import anatomies_dir, check_new_name, save_anatomy, tissue_of
 from .tissue import TissueOptions
+from .volume import read_volume
 
 __all__ = [
     "MAX_FACES",
@@ -61,19 +64,6 @@ SIZE_RANGE_M = (0.03, 0.30)  # the largest extent of a nasal airway, after units
 SPECK_FRACTION = 0.01
 
 
-class ImportRefused(ValueError):
-    """The file cannot be imported; the message names the problem and the option that would fix it."""
-
-
-@dataclass
-class SurfaceInput:
-    """A surface as read: vertices (V, 3) in the file's units, faces (F, 3), and where it came from."""
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    source: dict = field(default_factory=dict)
-
-
 @dataclass
 class ImportResult:
     name: str
@@ -86,50 +76,13 @@ class ImportResult:
 # readers
 
 
-def _check_stl(path: Path) -> None:
-    """A binary STL's size must match its triangle count (random bytes usually do not)."""
-    size = path.stat().st_size
-    with open(path, "rb") as fh:
-        head = fh.read(4096)
-    if head[:5].lower() == b"solid" and b"facet" in head.lower():
-        return  # ASCII
-    if size < 84:
-        raise ImportRefused(
-            f"file: {path.name} is not a readable STL mesh ({size} bytes, shorter than a binary STL header)"
-        )
-    n = int.from_bytes(head[80:84], "little")
-    if size != 84 + 50 * n:
-        raise ImportRefused(
-            f"file: {path.name} is not a readable STL mesh (its header says {n:,} triangles, "
-            f"{84 + 50 * n:,} bytes, but the file has {size:,}); truncated or not an STL"
-        )
-
-
-def _read_trimesh(path: Path, fmt: str, **_options) -> SurfaceInput:
-    import trimesh
-
-    if fmt == "stl":
-        _check_stl(path)
-
-    try:
-        loaded = trimesh.load(str(path), file_type=fmt, force="mesh", process=False)
-    except Exception as exc:
-        raise ImportRefused(
-            f"file: {path.name} is not a readable {fmt.upper()} mesh ({type(exc).__name__}: {str(exc)[:120]})"
-        ) from None
-    if not isinstance(loaded, trimesh.Trimesh):
-        raise ImportRefused(f"file: {path.name} holds no triangle mesh")
-    return SurfaceInput(
-        np.asarray(loaded.vertices, dtype=np.float64),
-        np.asarray(loaded.faces, dtype=np.int64),
-        {"format": fmt},
-    )
-
-
 READERS: dict[str, Callable[..., SurfaceInput]] = {
-    "stl": lambda p, **o: _read_trimesh(p, "stl", **o),
-    "obj": lambda p, **o: _read_trimesh(p, "obj", **o),
-    "ply": lambda p, **o: _read_trimesh(p, "ply", **o),
+    "stl": lambda p, **o: read_mesh(p, "stl", **o),
+    "obj": lambda p, **o: read_mesh(p, "obj", **o),
+    "ply": lambda p, **o: read_mesh(p, "ply", **o),
+    "nii": read_volume,
+    "nii.gz": read_volume,
+    "nrrd": read_volume,
 }
 
 
@@ -651,7 +604,3 @@ def build_phantom(params, name: str, overwrite: bool = False, build_fields: bool
     fields = _prepare_fields(meta, ph.stl, build_fields)
     path = save_anatomy(name, ph.stl, meta, overwrite=overwrite)
     return ImportResult(name, path, meta, {"changed": changed, **fields, "total_s": time.perf_counter() - t0})
-
-
-# the label-volume readers (.nii, .nii.gz, .nrrd) register themselves
-from . import volume as _volume  # noqa: F401

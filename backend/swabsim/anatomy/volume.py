@@ -8,7 +8,8 @@ non-zero voxel), and then, on the voxel mask:
 1. checks it: 3-D, an integer label image (a float image with non-integer values is refused), sane
    spacing (0.05-5 mm), at most ``MAX_VOXELS`` voxels, the label present and not empty;
 2. drops specks (connected pieces under ``SPECK_VOXELS``) and keeps the largest piece;
-3. closes septal leaks (:func:`close_septal_leaks`): the nasal air is split into a right and a left
+3. closes septal leaks (:func:`swabsim.anatomy.volume_septum.close_septal_leaks`; with one label
+   per passage, :func:`~swabsim.anatomy.volume_septum.wall_between_passages` instead): the nasal air is split into a right and a left
    part by a watershed of its distance transform; where the parts meet in front of the choanae the
    meeting surface is set to tissue, and each piece is reported (position behind the nose tip,
    voxels, area; at most ``LEAK_MAX_MM2``: a leak, larger: a contact, walled off too);
@@ -16,7 +17,8 @@ non-zero voxel), and then, on the voxel mask:
    ``CUT_MIN_MM2`` of air in its last slice) at the bottom is left open, so that the importer keeps it
    as a free outlet (the open pharynx); other flat cuts are closed (tissue);
 5. marching cubes (scikit-image) at the voxel size, Taubin smoothing (volume preserving, trimesh),
-   decimation to the face budget (manifold3d ``simplify``), in LPS mm (``source['units'] = 'mm'``).
+   decimation to the face budget (manifold3d ``simplify``), in LPS mm (``source['units'] = 'mm'``):
+   :mod:`swabsim.anatomy.volume_surface`.
 
 The landmarks for real anatomy come from the volume too (:mod:`swabsim.anatomy.volume_landmarks`),
 computed on the nasal airway without the sinuses, and passed to the pipeline as overrides in the same
@@ -30,23 +32,27 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import nibabel as nib
+import nrrd
 import numpy as np
 from scipy import ndimage
 
-from .importer import ImportRefused, SurfaceInput, register_reader
+from .readers import ImportRefused, SurfaceInput
+from .volume_landmarks import volume_landmarks
+from .volume_septum import close_septal_leaks, label_parts, wall_between_passages
+from .volume_surface import DEFAULT_FACE_BUDGET, surface_of_mask
 
 __all__ = [
     "MAX_VOXELS",
     "LabelVolume",
+    "anatomical_axes",
     "check_orientation",
-    "close_septal_leaks",
     "isotropic",
     "label_text",
     "load_volume",
     "mask_of",
     "parse_label",
     "read_volume",
-    "surface_of_mask",
 ]
 
 log = logging.getLogger(__name__)
@@ -55,8 +61,6 @@ MAX_VOXELS = 400_000_000
 SPACING_RANGE_MM = (0.05, 5.0)
 SPECK_VOXELS = 64
 CUT_MIN_MM2 = 20.0
-DEFAULT_FACE_BUDGET = 250_000
-LEAK_MAX_MM2 = 12.0  # a leak is a connection across the septum's mid-plane of at most this area
 
 
 @dataclass
@@ -79,8 +83,6 @@ class LabelVolume:
 
 
 def _nifti(path: Path) -> LabelVolume:
-    import nibabel as nib
-
     try:
         img = nib.load(str(path))
         hdr_dtype = img.get_data_dtype()
@@ -111,8 +113,6 @@ def _nifti(path: Path) -> LabelVolume:
 
 
 def _nrrd(path: Path) -> LabelVolume:
-    import nrrd
-
     try:
         hdr = nrrd.read_header(str(path))
     except Exception as exc:
@@ -368,283 +368,7 @@ def isotropic(mask: np.ndarray, vol: LabelVolume, extra=()) -> tuple[np.ndarray,
 
 
 # ----------------------------------------------------------------------------------------------
-# labelled passages (NasalSeg-style: one label per nasal cavity and one for the nasopharynx)
-
-
-def label_parts(data: np.ndarray, labels, mask: np.ndarray, vol: LabelVolume) -> dict | None:
-    """Which labels of the selection are the right passage, the left passage and the pharynx.
-
-    A label whose centroid lies more than 10 mm behind every other's is the pharynx; the two other
-    labels, side by side (centroids more than 6 mm apart left-right), are the right and left passages. None if the selection is not made of such parts (one label, 'all', or other layouts)."""
-    if labels == "all" or len(labels) < 2:
-        return None
-    idx = np.argwhere(mask)
-    if len(idx) > 300_000:
-        idx = idx[:: len(idx) // 300_000 + 1]
-    lab = data[tuple(idx.T)]
-    w = vol.to_lps(idx)
-    mid_x = 0.5 * (np.quantile(w[:, 0], 0.02) + np.quantile(w[:, 0], 0.98))
-    info = {}
-    for v in labels:
-        sel = lab == v
-        if sel.sum() < 0.05 * len(lab):
-            continue
-        c = w[sel].mean(0)
-        info[v] = {"lat": float(c[0] - mid_x), "ap": float(c[1]), "n": int(sel.sum())}
-    # the pharynx: a label whose centroid lies more than 10 mm behind every other label's
-    pharynx = None
-    if len(info) >= 3:
-        back = max(info, key=lambda v: info[v]["ap"])
-        if all(info[back]["ap"] > d["ap"] + 10.0 for v, d in info.items() if v != back):
-            pharynx = back
-    rest = [v for v in info if v != pharynx]
-    if len(rest) != 2:
-        return None
-    r, lf = sorted(rest, key=lambda v: info[v]["lat"])
-    if info[lf]["lat"] - info[r]["lat"] < 6.0:  # not side by side
-        return None
-    behind = [pharynx] if pharynx is not None else []
-    return {"right": r, "left": lf, "pharynx": behind[0] if len(behind) == 1 else None}
-
-
-def wall_between_passages(right: np.ndarray, left: np.ndarray, sp: float) -> tuple[np.ndarray, dict]:
-    """Where the two passage labels touch (a septum thinner than a voxel), the right label's voxels
-    that touch the left (26-neighbours) become tissue: a wall of about one voxel. Returns (the voxels
-    set to tissue, report with each touching piece's depth-free size)."""
-    touch = right & ndimage.binary_dilation(left, structure=np.ones((3, 3, 3), bool))
-    lab, n = ndimage.label(touch, structure=np.ones((3, 3, 3), bool))
-    sizes = np.bincount(lab.ravel())[1:] if n else np.zeros(0, int)
-    rep = {
-        "method": "the right passage's voxels touching the left passage's label (26-neighbours) set to "
-        "tissue: a septum one voxel thick where the labels touch",
-        "pieces": int(n),
-        "walled_voxels": int(touch.sum()),
-        "largest_piece_mm2": round(float(sizes.max() * sp * sp), 1) if n else 0.0,
-    }
-    return touch, rep
-
-
-# ----------------------------------------------------------------------------------------------
-# septal leaks
-
-
-def septum_midplane(
-    mask: np.ndarray,
-    lr_axis: int,
-    ap_axis: int,
-    si_axis: int,
-    tip: int,
-    ap_sign: int,
-    sp: float,
-    depth_mm=(5.0, 55.0),
-):
-    """The septum's mid-plane as lr = a + b*ap + c*si (voxel units), from the valley between the passages.
-
-    For each coronal slice from ``depth_mm[0]`` to ``depth_mm[1]`` behind the tip and each 4 mm band of
-    height, the column counts of air along left-right have two peaks (the passages) and a valley (the
-    septum) near the centre; the valleys are fitted by a plane (least squares, trimmed)."""
-    m = np.moveaxis(mask, (lr_axis, ap_axis, si_axis), (0, 1, 2))
-    n_lr = m.shape[0]
-    pts = []
-    band = max(2, round(4.0 / sp))
-    for d in np.arange(depth_mm[0], depth_mm[1], 2.0):
-        j = round(tip + ap_sign * d / sp)
-        if not (0 <= j < m.shape[1]):
-            continue
-        sl = m[:, j, :]
-        ks = np.flatnonzero(sl.any(axis=0))
-        if len(ks) == 0:
-            continue
-        for k0 in range(ks.min(), ks.max() + 1, band):
-            prof = sl[:, k0 : k0 + band].sum(axis=1).astype(float)
-            if prof.sum() < 4 * band:
-                continue
-            idx = np.flatnonzero(prof)
-            lo, hi = idx.min(), idx.max()
-            cen = 0.5 * (lo + hi)
-            win = round(8.0 / sp)
-            a, b = int(max(lo, cen - win)), int(min(hi, cen + win))
-            if b - a < 3:
-                continue
-            seg = ndimage.uniform_filter1d(prof[a : b + 1], 3)
-            # the valley must have air on both sides
-            i_min = int(np.argmin(seg))
-            if (
-                seg[:i_min].max(initial=0) > seg[i_min] + 1
-                and seg[i_min + 1 :].max(initial=0) > seg[i_min] + 1
-            ):
-                zero = np.flatnonzero(seg == seg[i_min])
-                pts.append((a + zero.mean(), j, k0 + 0.5 * band))
-    if len(pts) < 10:
-        raise ImportRefused(
-            "landmarks: could not find the septum between the two nasal passages; pass septum_plane "
-            "with --landmarks"
-        )
-    p = np.asarray(pts)
-    keep = np.ones(len(p), bool)
-    for _ in range(3):
-        A = np.c_[np.ones(keep.sum()), p[keep, 1], p[keep, 2]]
-        coef, *_ = np.linalg.lstsq(A, p[keep, 0], rcond=None)
-        res = p[:, 0] - np.c_[np.ones(len(p)), p[:, 1], p[:, 2]] @ coef
-        keep = np.abs(res) <= max(2.0, 2.5 * np.std(res[keep]))
-    return coef, int(n_lr)
-
-
-def choanae_depth(m, coef, tip: int, sgn: int, sp: float, lr_sign: int = 1, run_mm: float = 8.0):
-    """Depth behind the nose tip (mm) of the choanae: where the two passages merge behind the septum.
-
-    ``m``: the mask with axes (lr, ap, si); ``coef``: the septum's mid-plane (lr = a + b*ap + c*si,
-    voxels). Per coronal slice from 30 mm behind the tip, the share of the air's heights at which air
-    lies on the mid-plane (within 1 mm); the choanae are the first slice from which that share is at
-    least 0.5 over the next ``run_mm`` (contacts and leaks across a septum are short or low).
-    None if the passages never merge."""
-    n1 = m.shape[1]
-    js = np.arange(n1)
-    depth = (js - tip) * sgn * sp
-    share = np.zeros(n1)
-    ii = np.arange(m.shape[0])[:, None]
-    for j in np.flatnonzero((depth >= 30.0) & m.any(axis=(0, 2))):
-        sl = m[:, j, :]
-        ks = np.flatnonzero(sl.any(axis=0))
-        mid = coef[0] + coef[1] * j + coef[2] * ks
-        near = np.abs(ii - mid[None, :]) * sp <= 1.0
-        share[j] = (sl[:, ks] & near).any(axis=0).sum() / max(len(ks), 1)
-    run = max(1, round(run_mm / sp))
-    order = js[np.argsort(depth)]
-    order = order[depth[order] >= 30.0]
-    ok = share[order] >= 0.5
-    for q in range(len(order) - run + 1):
-        if ok[q : q + run].all():
-            return float(depth[order[q]])
-    return None
-
-
-def close_septal_leaks(
-    mask: np.ndarray,
-    axes: dict,
-    max_area_mm2: float = LEAK_MAX_MM2,
-    marker_lateral_mm: float = 8.0,
-    depth_limit_mm: float = 85.0,
-):
-    """Close the small connections of air through the septum (segmentation leaks) by morphology.
-
-    ``axes``: {"lr", "ap", "si": array axes; "tip": ap index of the nose tip; "ap_sign": +1 if
-    posterior is increasing index; "sp": voxel size mm}. The nasal air from the tip to
-    ``depth_limit_mm`` is split into a left and a right part by a watershed of its distance transform,
-    flooded from markers more than ``marker_lateral_mm`` either side of the septum's mid-plane (so the
-    split follows a deviated septum and runs through the narrowest necks). Where the two parts meet,
-    the meeting surface (the watershed line) falls into connected pieces: the large one, behind, is the
-    choanae (the passages really meet there); every piece in front of it with a cross-section of at
-    most ``max_area_mm2`` is a leak and is set to tissue. Returns (mask, sides, report): ``sides`` is
-    an int8 volume, -1 right, +1 left, 0 elsewhere (the passages, for the landmarks)."""
-    from skimage.segmentation import watershed
-
-    lr, ap, si, tip, sgn, sp = (axes[k] for k in ("lr", "ap", "si", "tip", "ap_sign", "sp"))
-    coef, _ = septum_midplane(mask, lr, ap, si, tip, sgn, sp)
-    m = np.moveaxis(mask, (lr, ap, si), (0, 1, 2))
-    _n0, n1, _n2 = m.shape
-    depth = (np.arange(n1) - tip) * sgn * sp
-    jsel = np.flatnonzero((depth >= -1.0) & (depth <= depth_limit_mm))
-    j0, j1 = int(jsel.min()), int(jsel.max()) + 1
-    idx = np.argwhere(m[:, j0:j1, :])
-    lo, hi = idx.min(0), idx.max(0) + 1
-    lo[1] += j0
-    hi[1] += j0
-    sub = m[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
-    ii, jj, kk = np.meshgrid(
-        np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1]), np.arange(lo[2], hi[2]), indexing="ij"
-    )
-    lr_world = 1.0 if axes.get("lr_sign", 1) > 0 else -1.0  # +1: index toward patient left
-    lat = (ii - (coef[0] + coef[1] * jj + coef[2] * kk)) * sp * lr_world
-    dsub = (jj - tip) * sgn * sp
-    markers = np.zeros(sub.shape, np.int32)
-    front = sub & (dsub <= 0.75 * depth_limit_mm)
-    markers[front & (lat > marker_lateral_mm)] = 2  # left
-    markers[front & (lat < -marker_lateral_mm)] = 1  # right
-    # the vestibules are narrow: seed them too, from the first 6 mm on either side of the columella
-    markers[sub & (dsub <= 6.0) & (lat > 1.0)] = 2
-    markers[sub & (dsub <= 6.0) & (lat < -1.0)] = 1
-    dist = ndimage.distance_transform_edt(sub)
-    lab = watershed(-dist, markers, mask=sub, connectivity=3)
-    # the meeting surface: voxels of the right part with a left neighbour (26-connected), thickened
-    # by the left voxels face-adjacent to it, so that a closed leak is a wall of about 1 mm
-    meet = (lab == 1) & ndimage.binary_dilation(lab == 2, structure=np.ones((3, 3, 3), bool))
-    meet2 = meet | (
-        ndimage.binary_dilation(meet, structure=ndimage.generate_binary_structure(3, 1)) & (lab == 2)
-    )
-    plab, n = ndimage.label(meet2, structure=np.ones((3, 3, 3), bool))
-    closed, kept = [], []
-    pieces = []
-    if n:
-        counts = np.bincount(plab.ravel())[1:]
-        objs = ndimage.find_objects(plab)
-        for q in range(n):
-            sl = objs[q]
-            area = float((meet[sl] & (plab[sl] == q + 1)).sum()) * sp * sp
-            zz = np.argwhere(plab[sl] == q + 1) + [s_.start for s_ in sl]
-            c = zz.mean(0) + lo
-            pieces.append(
-                {
-                    "q": q + 1,
-                    "behind_tip_mm": round(float((c[1] - tip) * sgn * sp), 1),
-                    "from_mm": round(float((zz[:, 1].min() + lo[1] - tip) * sgn * sp), 1),
-                    "to_mm": round(float((zz[:, 1].max() + lo[1] - tip) * sgn * sp), 1),
-                    "centre_index": [round(x) for x in c],
-                    "voxels": int(counts[q]),
-                    "area_mm2": round(area, 2),
-                }
-            )
-    # the choanae: just in front of where the pharynx drops below the nasal floor (the posterior
-    # edge of the palate): the first coronal slice with air 10 mm below the floor, minus 6 mm
-    si_up = 1 if axes.get("si_sign", 1) > 0 else -1
-    hgt = kk * sp * si_up
-    nasal = sub & (dsub >= 25.0) & (dsub <= 55.0)
-    if nasal.sum() < 50:
-        raise ImportRefused("septum: too little air 25-55 mm behind the nose tip to find the nasal floor")
-    floor = float(np.quantile(hgt[nasal], 0.01))
-    low = sub & (hgt < floor - 10.0) & (dsub > 30.0)
-    if not low.any():
-        raise ImportRefused(
-            "septum: no pharynx below the nasal floor behind the nose (the choanae cannot be placed)"
-        )
-    choana = float(dsub[low].min()) - 6.0
-    wall_to = choana - 2.0
-    out = m.copy()
-    in_front = dsub < wall_to
-    for p in sorted(pieces, key=lambda d: d["behind_tip_mm"]):
-        q = p.pop("q")
-        if p["from_mm"] >= wall_to:
-            continue
-        cut = (plab == q) & in_front
-        out[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]][cut] = False
-        p["closed_voxels"] = int(cut.sum())
-        (closed if p["area_mm2"] <= max_area_mm2 else kept).append(p)
-    sides = np.zeros(m.shape, np.int8)
-    sides[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]][lab == 1] = -1
-    sides[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]][lab == 2] = 1
-    sides[~out] = 0
-    report = {
-        "method": "watershed of the distance transform of the nasal air (markers "
-        f"> {marker_lateral_mm:g} mm either side of the septum's mid-plane); every piece of the "
-        f"left/right meeting surface in front of the choanae set to tissue: 'closed' lists the leaks (at most "
-        f"{max_area_mm2:g} mm^2 each), 'contacts' the larger meeting areas also walled off (a septum may "
-        "not be crossed anywhere in front of the choanae)",
-        "septum_midplane_vox": [float(c) for c in coef],
-        "choanae_behind_tip_mm": choana,
-        "closed": closed,
-        "contacts": kept,
-        "septum_wall_to_mm": wall_to,
-        "closed_voxels": int(m.sum() - out.sum()),
-    }
-    return (
-        np.moveaxis(out, (0, 1, 2), (lr, ap, si)),
-        np.moveaxis(sides, (0, 1, 2), (lr, ap, si)),
-        report,
-    )
-
-
-# ----------------------------------------------------------------------------------------------
-# surface
+# pieces and axes
 
 
 def _largest(mask: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -674,150 +398,6 @@ def anatomical_axes(vol: LabelVolume) -> dict:
             "file: the voxel axes are too oblique to tell left-right, front-back and up-down apart"
         )
     return out
-
-
-def surface_of_mask(
-    mask: np.ndarray,
-    ijk_to_lps: np.ndarray,
-    open_faces=(),
-    face_budget: int = DEFAULT_FACE_BUDGET,
-    smooth_iterations: int = 10,
-) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Marching cubes of the mask, Taubin smoothing, decimation to ``face_budget``, then each
-    bounding-box face in ``open_faces`` ((axis, 'lo'|'hi')) cut open by a plane one voxel inside it
-    (the importer keeps such an opening as a free outlet); vertices in LPS mm."""
-    import trimesh
-    from skimage.measure import marching_cubes
-
-    from . import meshops
-
-    idx = np.argwhere(mask)
-    lo, hi = idx.min(0), idx.max(0) + 1
-    crop = np.pad(mask[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]], 1)
-    t0 = time.perf_counter()
-    verts, faces, _, _ = marching_cubes(crop.astype(np.float32), level=0.5, allow_degenerate=False)
-    info = {}
-    if _nonmanifold_edges(faces):
-        # two voxels of air that touch along an edge only: marching cubes joins their sheets at that
-        # edge (four faces on one edge); one of the two empty voxels of each such 2 x 2 block is made air
-        crop, added = _fill_diagonal_gaps(crop)
-        info["filled_diagonal_voxels"] = added
-        verts, faces, _, _ = marching_cubes(crop.astype(np.float32), level=0.5, allow_degenerate=False)
-    info.update({"marching_cubes_faces": len(faces), "marching_cubes_s": round(time.perf_counter() - t0, 2)})
-    verts = verts - 1 + lo
-    lab = meshops.components(faces, len(verts))
-    cnt = np.bincount(lab)
-    info["mesh_specks_dropped"] = int(len(cnt) - 1)
-    mesh = trimesh.Trimesh(verts, faces, process=False)
-    mesh.update_faces(lab == int(np.argmax(cnt)))
-    mesh.remove_unreferenced_vertices()
-    t0 = time.perf_counter()
-    trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=smooth_iterations)
-    info["smooth_s"] = round(time.perf_counter() - t0, 2)
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    if len(f) > face_budget:
-        v, f = _decimate(v, f, face_budget, info)
-    for axis, end in open_faces:
-        normal = np.zeros(3)
-        normal[axis] = 1.0 if end == "lo" else -1.0
-        origin = np.zeros(3)
-        origin[axis] = lo[axis] + 1.0 if end == "lo" else hi[axis] - 2.0
-        # drop the faces with a vertex beyond the plane (the opening's rim stays within a voxel of it)
-        side = (v - origin) @ normal
-        keep = (side[f] >= 0).all(axis=1)
-        f = f[keep]
-        used = np.unique(f)
-        remap = np.full(len(v), -1, np.int64)
-        remap[used] = np.arange(len(used))
-        v, f = v[used], remap[f]
-        info.setdefault("opened", []).append({"axis": int(axis), "end": end, "index": float(origin[axis])})
-    v = _separate_coincident(v, f, info)
-    v = v @ ijk_to_lps[:3, :3].T + ijk_to_lps[:3, 3]
-    if np.linalg.det(ijk_to_lps[:3, :3]) < 0:
-        f = f[:, ::-1]
-    info["faces"] = len(f)
-    return v, np.ascontiguousarray(f, dtype=np.int64), info
-
-
-def _nonmanifold_edges(faces) -> int:
-    from . import meshops
-
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    _, _, _, counts = meshops.unique_rows(e)
-    return int((counts > 2).sum())
-
-
-def _fill_diagonal_gaps(m: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, int]:
-    """Fill, in every 2 x 2 block of every axis-aligned plane, one empty voxel where air touches air
-    across the diagonal only (the configuration that makes marching cubes non-manifold)."""
-    m = m.copy()
-    added = 0
-    for _ in range(rounds):
-        n0 = added
-        for ax in range(3):
-            a, b = [x for x in range(3) if x != ax]
-            sl = [slice(None)] * 3
-
-            def v(da, db, _a=a, _b=b, _sl=sl):
-                q = list(_sl)
-                q[_a] = slice(da, m.shape[_a] - 1 + da)
-                q[_b] = slice(db, m.shape[_b] - 1 + db)
-                return tuple(q)
-
-            p00, p11, p01, p10 = m[v(0, 0)], m[v(1, 1)], m[v(0, 1)], m[v(1, 0)]
-            diag = p00 & p11 & ~p01 & ~p10
-            anti = p01 & p10 & ~p00 & ~p11
-            if diag.any():
-                m[v(0, 1)] |= diag
-                added += int(diag.sum())
-            if anti.any():
-                m[v(0, 0)] |= anti
-                added += int(anti.sum())
-        if added == n0:
-            break
-    return m, added
-
-
-def _separate_coincident(v, f, info):
-    """Distinct vertices at one position (pinches of marching cubes, where two sheets of air touch
-    at a voxel corner) are moved 1e-4 voxel apart along their own normals, so that the importer's
-    vertex merge does not join the sheets into a non-manifold edge."""
-    from . import meshops
-
-    q = np.round(v * 1e6)
-    _, _, inv, cnt = meshops.unique_rows(q)
-    dup = np.flatnonzero(cnt[inv] > 1)
-    info["separated_pinch_vertices"] = len(dup)
-    if len(dup) == 0:
-        return v
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(vn, f[:, c], fn)
-    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-    v = v.copy()
-    v[dup] -= 1e-4 * vn[dup]
-    return v
-
-
-def _decimate(v, f, budget, info):
-    from . import meshops
-
-    t0 = time.perf_counter()
-    if meshops.signed_volume(v, f) < 0:
-        f = f[:, ::-1]
-    man = meshops.to_manifold(v, f)
-    # one simplification of the full mesh at a tolerance guessed from the face ratio (about 0.17
-    # voxel halves a marching-cubes surface), raised by 25 % until the budget is met
-    tol = float(np.clip(0.17 * (len(f) / (1.7 * budget)) ** 0.5, 0.02, 1.0))
-    out = man.simplify(tol)
-    while out.num_tri() > budget and tol < 1.0:
-        tol *= 1.25
-        out = man.simplify(tol)
-    v2, f2 = meshops.from_manifold(out)
-    info["decimate_s"] = round(time.perf_counter() - t0, 2)
-    info["decimate_tolerance_vox"] = round(tol, 3)
-    return v2, f2
 
 
 # ----------------------------------------------------------------------------------------------
@@ -878,8 +458,6 @@ def read_volume(
     **_options,
 ) -> SurfaceInput:
     """Reader for the import pipeline: the label's surface in LPS mm, with the volume's landmarks."""
-    from .volume_landmarks import volume_landmarks
-
     path = Path(path)
     t0 = time.perf_counter()
     vol = load_volume(path)
@@ -969,11 +547,3 @@ def read_volume(
     rep["read_s"] = round(time.perf_counter() - t0, 2)
     src = dict(vol.source, units="mm", volume=rep, landmarks=marks, frame_of_file="patient LPS, mm")
     return SurfaceInput(v, f, src)
-
-
-def _reader(path, **options):
-    return read_volume(path, **options)
-
-
-for _suffix in ("nii", "nii.gz", "nrrd"):
-    register_reader(_suffix, _reader)

@@ -3,7 +3,7 @@
 Everything is computed on the voxel mask in index space (left-right, front-back, up-down axes found from
 the orientation) and returned in patient LPS mm, as landmark overrides for the import pipeline:
 
-- septum plane: the valley between the two passages (:func:`swabsim.anatomy.volume.septum_midplane`);
+- septum plane: the valley between the two passages (:func:`swabsim.anatomy.volume_septum.septum_midplane`);
 - sinuses: air more than ``SINUS_LATERAL_MM`` from the septum's mid-plane in front of the choanae (the
   maxillary sinuses and lateral ethmoid cells), or more than ``SINUS_ABOVE_FLOOR_MM`` above the nasal
   floor (frontal, upper ethmoid and sphenoid); they stay free space in the surface, but no landmark
@@ -34,7 +34,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from .importer import ImportRefused
+from .readers import ImportRefused
+from .volume_septum import septum_midplane
 
 SINUS_LATERAL_MM = 12.0
 SINUS_ABOVE_FLOOR_MM = 38.0
@@ -56,8 +57,6 @@ def volume_landmarks(
     mask: np.ndarray, vol, axes: dict, side: str = "right", choana_mm=None, sides=None, septum_mask=None
 ):
     """(overrides in LPS mm, report) for the mask (array axes as in the file)."""
-    from .volume import septum_midplane
-
     lr, ap, si, tip, sgn, sp = (axes[k] for k in ("lr", "ap", "si", "tip", "ap_sign", "sp"))
     perm = (lr, ap, si)
     m = np.moveaxis(mask, perm, (0, 1, 2))
