@@ -1,8 +1,6 @@
 """Figures of the viewer: uPlot series for time histories, plotly figures for the studies, and PNG
 renderings (matplotlib) of what the server has no figure for.
 
-plotly is optional: :func:`plotly_available` says whether it is installed; without it the studies
-panels show the server's PNG figures instead.
 """
 
 from __future__ import annotations
@@ -14,20 +12,11 @@ import numpy as np
 __all__ = [
     "contour_figure",
     "objective_history_png",
-    "plotly_available",
     "sweep_force_box_figure",
     "sweep_success_figure",
     "time_history_png",
     "uplot_series",
 ]
-
-
-def plotly_available() -> bool:
-    try:
-        import plotly  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def uplot_series(x_label: str, *series: tuple[str, str]) -> tuple[dict, ...]:

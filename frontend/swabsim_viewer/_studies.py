@@ -11,11 +11,10 @@ from typing import Any
 
 import numpy as np
 import trimesh
-from PIL import Image
 
 from . import _geometry as geo
 from ._panel import JobControls, Panel, guarded
-from ._plots import contour_figure, plotly_available, sweep_force_box_figure, sweep_success_figure
+from ._plots import contour_figure, sweep_force_box_figure, sweep_success_figure
 from ._validate import parse_list
 
 __all__ = ["StudiesPanel"]
@@ -101,10 +100,6 @@ class StudiesPanel(Panel):
         }
         return s
 
-    def _png_panel(self, job_id: str, name: str):
-        img = np.asarray(Image.open(io.BytesIO(self.api.figure(job_id, name))).convert("RGB"))
-        return self.gui.add_image(img, label=name, format="png")
-
     # ------------------------------------------------------------------------- perturbation
     @guarded
     def _on_perturb(self, _event) -> None:
@@ -127,18 +122,15 @@ class StudiesPanel(Panel):
         self.pert_panels = []
         with self.pert_folder:
             for mode, info in s["modes"].items():
-                if plotly_available():
-                    fig = contour_figure(
-                        mode,
-                        arrays[f"{mode}_x"],
-                        arrays[f"{mode}_y"],
-                        arrays[f"{mode}_objective"],
-                        arrays[f"{mode}_reached"],
-                        info.get("unit", ""),
-                    )
-                    self.pert_panels.append(self.gui.add_plotly(fig, aspect=1.3))
-                else:
-                    self.pert_panels.append(self._png_panel(job_id, f"contour_{mode}"))
+                fig = contour_figure(
+                    mode,
+                    arrays[f"{mode}_x"],
+                    arrays[f"{mode}_y"],
+                    arrays[f"{mode}_objective"],
+                    arrays[f"{mode}_reached"],
+                    info.get("unit", ""),
+                )
+                self.pert_panels.append(self.gui.add_plotly(fig, aspect=1.3))
         self.say(f"perturbation {job_id[:8]}: three contour panels", "ok")
 
     # -------------------------------------------------------------------------------- sweep
@@ -160,14 +152,8 @@ class StudiesPanel(Panel):
         self.sweep_panels = []
         gui = self.gui
         with self.sweep_folder:
-            if plotly_available():
-                self.sweep_panels.append(gui.add_plotly(sweep_success_figure(s["bins"]), aspect=1.3))
-                self.sweep_panels.append(gui.add_plotly(sweep_force_box_figure(s["bins"]), aspect=1.3))
-            else:
-                self.sweep_panels += [
-                    self._png_panel(job_id, "success_rate"),
-                    self._png_panel(job_id, "contact_force"),
-                ]
+            self.sweep_panels.append(gui.add_plotly(sweep_success_figure(s["bins"]), aspect=1.3))
+            self.sweep_panels.append(gui.add_plotly(sweep_force_box_figure(s["bins"]), aspect=1.3))
             self.sweep_panels.append(
                 gui.add_html(
                     f"<small>overall success {s['success_rate'] * 100:.0f} % of {s['samples']}; plateau "

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from swabsim.anatomy import clearance as clearance_api
-from swabsim.anatomy.clearance import clearance
+from swabsim.anatomy import clearance
 
 MM = 1e-3
 
@@ -69,7 +68,7 @@ def test_clearance_of_random_lines_is_consistent(phantom):
 
 
 def test_package_entry_point_and_analytic_anatomies():
-    out = clearance_api("narrow_tube", (0.0, 0.0, 0.0), (0.09, 0.0, 0.0))
+    out = clearance("narrow_tube", (0.0, 0.0, 0.0), (0.09, 0.0, 0.0))
     # the 1.6 mm throat of the narrowing tube leaves 0.6 mm around a 1 mm swab
     assert out["clearance_m"] == pytest.approx(0.6 * MM, abs=0.01 * MM)
     assert out["method"].startswith("sampled")
@@ -90,15 +89,17 @@ def test_bad_input(phantom, kwargs, field):
         clearance(phantom, args.pop("start"), args.pop("end"), **args)
 
 
-def test_package_level_clearance_stays_a_function_after_its_submodule_is_imported():
-    """``swabsim.anatomy.clearance`` is the API function; importing the submodule of the same name
-    (as the CLI and the bench do) used to rebind it to the module ("'module' object is not
-    callable" in whichever test ran later)."""
+def test_package_level_clearance_stays_a_function_after_every_submodule_is_imported():
+    """``swabsim.anatomy.clearance`` is the API function whatever was imported before it: no submodule
+    of that name exists to rebind it ("'module' object is not callable" in whichever test ran later,
+    when the implementation was a submodule called clearance)."""
     import importlib
+    import pkgutil
 
     import swabsim.anatomy as pkg
 
-    importlib.import_module("swabsim.anatomy.clearance")
+    for info in pkgutil.iter_modules(pkg.__path__):
+        importlib.import_module(f"swabsim.anatomy.{info.name}")
     from swabsim.anatomy import clearance as fn
 
     assert callable(fn) and pkg.clearance is fn

@@ -3,18 +3,12 @@ exact field gives the same insertion (objectives within 5 %)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import pytest
 from swabsim.cli import main
 
 MM = 1e-3
-
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("swabsim.cli.physics") is None,
-    reason="this build has no `swabsim simulate` command (the simulation core's CLI)",
-)
 
 
 def _simulate(capsys, start, end, field):

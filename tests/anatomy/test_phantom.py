@@ -196,7 +196,7 @@ def test_choana_and_the_shared_nasopharynx(airway):
 
 
 def test_floor_line_is_near_feasible_and_steep_lines_hit_turbinates(phantom):
-    from swabsim.anatomy.clearance import clearance
+    from swabsim.anatomy import clearance
 
     end_x = phantom.target_ellipse.center[0]
     floor = clearance(phantom, (0.0, -2 * MM, -3 * MM), (end_x, -2 * MM, -3 * MM))

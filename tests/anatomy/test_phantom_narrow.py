@@ -111,7 +111,7 @@ def test_no_straight_line_clears_the_swab(narrow):
     Nelder-Mead from the 4 best, checked with the exact clearance): it still penetrates. Measured:
     best -0.30 mm (docs/anatomy.md); the default phantom's best line clears by +0.81 mm."""
     from scipy.optimize import minimize
-    from swabsim.anatomy.clearance import clearance
+    from swabsim.anatomy import clearance
 
     rng = np.random.default_rng(0)
     r, th = np.sqrt(rng.random((2000, 2))), 2 * np.pi * rng.random((2000, 2))
@@ -138,7 +138,7 @@ def test_no_straight_line_clears_the_swab(narrow):
 
 
 def test_floor_and_centre_lines_touch(narrow):
-    from swabsim.anatomy.clearance import clearance
+    from swabsim.anatomy import clearance
     from swabsim.anatomy.landmarks import floor_line
 
     tx = narrow.target_ellipse.center[0]

@@ -107,10 +107,6 @@ def test_commands_parse_with_the_programs_own_parsers(compose):
 
 def test_viewer_accepts_its_command_line(compose):
     """The viewer (another package of this repository) takes the flags the compose file gives it."""
-    import importlib.util
-
-    if importlib.util.find_spec("swabsim_viewer") is None:
-        pytest.skip("the viewer package (frontend/swabsim_viewer) is not installed in this build")
     out = subprocess.run(
         [sys.executable, "-m", "swabsim_viewer", "--help"], capture_output=True, text=True, timeout=120
     )

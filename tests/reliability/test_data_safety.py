@@ -18,7 +18,7 @@ import sys
 import pytest
 from reliability_harness import BENT_TUBE_END, normalise_arrays, normalise_summary
 
-#: crashes inside ``swabsim.service.results._atomic_write`` (call k of arrays, trace, manifest) and
+#: crashes inside ``swabsim.service.results.atomic_write`` (call k of arrays, trace, manifest) and
 #: around the commit (``crud.finish_job``)
 CRASH_POINTS = [
     f"write:{k}:{stage}" for k in (1, 2, 3) for stage in ("partial", "before_replace", "after_replace")
@@ -46,7 +46,7 @@ def plant(point):
     if where == "write":
         k, stage = rest.split(":")
         k = int(k)
-        original = results._atomic_write
+        original = results.atomic_write
         calls = [0]
 
         def atomic_write(path, data):
@@ -67,7 +67,7 @@ def plant(point):
             die()
             return out
 
-        results._atomic_write = atomic_write
+        results.atomic_write = atomic_write
     else:
         original_finish = crud.finish_job
 

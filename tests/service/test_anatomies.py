@@ -3,9 +3,12 @@ path resolution in both forms."""
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
-from swabsim.anatomy import get_anatomy, list_anatomies
+import trimesh
+from swabsim.anatomy import clearance, get_anatomy, list_anatomies
 
 
 def test_list_and_metadata(api_sqlite):
@@ -24,14 +27,7 @@ def test_mesh(api_sqlite):
     r = api_sqlite.get("/api/v1/anatomies/bent_tube/mesh")
     assert r.status_code == 404 and "no mesh" in r.json()["detail"]
     assert api_sqlite.get("/api/v1/anatomies/bent_tube/mesh", params={"format": "obj"}).status_code == 422
-    meshed = [n for n in list_anatomies() if get_anatomy(n).mesh_path is not None]
-    if not meshed:
-        pytest.skip("no mesh anatomy (phantom) in this build yet")
-    import io
-
-    import trimesh
-
-    name = meshed[0]
+    name = "phantom"  # shipped with its mesh
     stl = api_sqlite.get(f"/api/v1/anatomies/{name}/mesh", params={"format": "stl"})
     assert stl.status_code == 200 and stl.headers["content-type"] == "model/stl"
     glb = api_sqlite.get(f"/api/v1/anatomies/{name}/mesh", params={"format": "glb"})
@@ -75,30 +71,22 @@ def test_pick(api_sqlite):
 
 
 def test_clearance(api_sqlite):
-    from swabsim.service.api.routes.anatomies import _clearance_function
-
-    fn = _clearance_function()
     target = get_anatomy("bent_tube").target_ellipse.center
     r = api_sqlite.post(
         "/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": list(target)}
     )
-    if fn is None:
-        assert r.status_code == 501 and "clearance" in r.json()["detail"]
-    else:
-        assert r.status_code == 200, r.text
-        out = r.json()
-        assert out["clearance_m"] == pytest.approx(
-            fn(get_anatomy("bent_tube"), [0, 0, 0], target)["clearance_m"]
-        )
-        r = api_sqlite.post(
-            "/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": [1e-7, 0, 0]}
-        )
-        assert r.status_code == 422 and r.json()["message"].startswith("end:")
-        r = api_sqlite.post(
-            "/api/v1/anatomies/bent_tube/clearance",
-            json={"start": [0, 0, 0], "end": list(target), "radius": 0.5},
-        )
-        assert r.status_code == 422 and r.json()["message"].startswith("radius:")
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["clearance_m"] == pytest.approx(clearance("bent_tube", [0, 0, 0], target)["clearance_m"])
+    r = api_sqlite.post(
+        "/api/v1/anatomies/bent_tube/clearance", json={"start": [0, 0, 0], "end": [1e-7, 0, 0]}
+    )
+    assert r.status_code == 422 and r.json()["message"].startswith("end:")
+    r = api_sqlite.post(
+        "/api/v1/anatomies/bent_tube/clearance",
+        json={"start": [0, 0, 0], "end": list(target), "radius": 0.5},
+    )
+    assert r.status_code == 422 and r.json()["message"].startswith("radius:")
 
 
 def test_paths_resolve_both_forms(api_sqlite):

@@ -127,8 +127,6 @@ def test_upload_and_import_the_phantom_mesh(api_sqlite):
     import swabsim
 
     stl = Path(swabsim.__file__).resolve().parents[2] / "meshes" / "phantom.stl"
-    if not stl.exists():
-        pytest.skip("no shipped phantom mesh in this build")
     name = "uploaded_phantom"
     r = api_sqlite.post(URL, params={"name": name, "units": "m"}, content=stl.read_bytes())
     assert r.status_code == 202, r.text

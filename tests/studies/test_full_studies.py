@@ -15,8 +15,7 @@ pytestmark = pytest.mark.benchmark
 def phantom():
     from swabsim.anatomy import list_anatomies
 
-    if "phantom" not in list_anatomies():
-        pytest.skip("the phantom anatomy is not installed")
+    assert "phantom" in list_anatomies()  # shipped in meshes/
     return "phantom"
 
 

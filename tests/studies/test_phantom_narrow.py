@@ -16,8 +16,7 @@ pytestmark = pytest.mark.slow
 def anatomies():
     from swabsim.anatomy import list_anatomies
 
-    if not {"phantom", "phantom_narrow"} <= set(list_anatomies()):
-        pytest.skip("the shipped phantoms are not installed")
+    assert {"phantom", "phantom_narrow"} <= set(list_anatomies())  # shipped in meshes/
 
 
 def test_the_optimum_at_0_08_N_reaches_and_touches(anatomies):

@@ -3,9 +3,11 @@ collision fields and clinical landmarks.
 
 Public entry points: :func:`get_anatomy` / :func:`list_anatomies` (by name), :func:`import_mesh`
 (the import pipeline), :func:`build_phantom` (store a phantom variant), :func:`clearance` (rigid-line
-clearance). Heavy dependencies (trimesh, manifold3d, python-fcl) load only when these are used.
+clearance). Heavy dependencies (trimesh, manifold3d, python-fcl, the label-volume readers) load only
+when these are used: ``import_mesh`` and ``build_phantom`` import the pipeline on their first call.
 """
 
+from ._clearance import clearance
 from .base import Anatomy, Ellipse
 from .registry import UnknownAnatomyError, get_anatomy, list_anatomies
 
@@ -33,21 +35,3 @@ def build_phantom(params, name: str, **options):
     from .importer import build_phantom as _impl
 
     return _impl(params, name=name, **options)
-
-
-def _clearance_api(anatomy, start, end, **options) -> dict:
-    """Rigid-line clearance; see :func:`swabsim.anatomy.clearance.clearance`. ``anatomy``: an
-    Anatomy or its name."""
-    from .clearance import clearance as _impl
-
-    if isinstance(anatomy, str):
-        anatomy = get_anatomy(anatomy)
-    return _impl(anatomy, start, end, **options)
-
-
-# The submodule of the same name is light (numpy only): load it now, then bind the function. Loaded
-# later, its import would rebind swabsim.anatomy.clearance to the module and break this API.
-from . import clearance as _clearance_module  # noqa: F401  (loaded for its side effect, see above)
-
-clearance = _clearance_api
-clearance.__name__ = clearance.__qualname__ = "clearance"

@@ -54,6 +54,7 @@ __all__ = [
     "import_surface",
     "read_surface",
     "register_reader",
+    "units_factor",
 ]
 
 log = logging.getLogger(__name__)
@@ -146,7 +147,9 @@ def read_surface(path, max_bytes: int | None = None, reader_options: dict | None
 # units and repair
 
 
-def _units_factor(v: np.ndarray, units: str | None, scale: float) -> tuple[float, str, bool]:
+def units_factor(v: np.ndarray, units: str | None, scale: float) -> tuple[float, str, bool]:
+    """Step 3's rule: the factor from the file's units to metres for vertices ``v`` (``units`` None:
+    guessed from the size), times ``scale``; (factor, units, guessed). Refuses an absurd size."""
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise ImportRefused("scale: must be a finite number > 0")
     extent = float((v.max(axis=0) - v.min(axis=0)).max())
@@ -471,7 +474,7 @@ def import_surface(
     if not (0.1e-3 <= voxel <= 2e-3):
         raise ImportRefused("voxel: must be between 0.1 and 2 mm")
     units = units or surf.source.get("units")
-    factor, units, guessed = _units_factor(surf.vertices[np.unique(surf.faces)], units, scale)
+    factor, units, guessed = units_factor(surf.vertices[np.unique(surf.faces)], units, scale)
     overrides = parse_overrides(landmarks, factor)
     v = surf.vertices * factor
     v, f, repair = _repair(v, surf.faces, keep_largest)

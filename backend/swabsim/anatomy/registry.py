@@ -19,10 +19,8 @@ class UnknownAnatomyError(KeyError):
 def _providers():
     """name -> constructor, in precedence order: analytic, then mesh-based (shipped, stored)."""
     names = dict(analytic_anatomies())
-    try:
-        from .store import mesh_anatomies  # mesh-backed anatomies (phantom, built, imported)
-    except ImportError:
-        return names
+    from .store import mesh_anatomies  # mesh-backed anatomies (phantom, built, imported)
+
     names.update(mesh_anatomies())
     return names
 

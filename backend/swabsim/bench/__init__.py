@@ -29,7 +29,7 @@ __all__ = ["ROWS", "row", "run_benchmarks"]
 
 log = logging.getLogger(__name__)
 
-# modules that register rows (imported lazily by run_benchmarks)
+# modules that register rows; imported by run_benchmarks, since each imports row() from this package
 _MODULES = ["core", "anatomy", "studies", "service", "tissue", "population"]
 
 
@@ -55,11 +55,7 @@ def row(name: str, unit: str, goal: float | None, better: str = "lower"):
 
 def _load_all() -> None:
     for m in _MODULES:
-        try:
-            importlib.import_module(f"{__name__}.{m}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__name__}.{m}":
-                raise
+        importlib.import_module(f"{__name__}.{m}")
 
 
 #: SIMD extensions from the widest down: (name in the report, /proc/cpuinfo flag, LLVM feature)

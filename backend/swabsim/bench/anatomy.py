@@ -3,7 +3,7 @@
 - ``sdf_build_s`` (goal 60 s): from the shipped airway, derive the tissue and build the signed-
   distance grid at the shipped voxel (0.5 mm), bypassing every cache. ``--quick``: a 1 mm voxel.
 - ``clearance_query_ms`` (goal 10 ms): the median time of the rigid-line clearance
-  (:func:`swabsim.anatomy.clearance.clearance`) over random lines from the nostril ellipse to the
+  (:func:`swabsim.anatomy.clearance`) over random lines from the nostril ellipse to the
   target ellipse of the phantom (seed 0), fields loaded beforehand. 200 lines; ``--quick``: 20.
 - ``real_import_s`` (goal 60 s): ``swabsim anatomy import`` of the real CBCT airway
   (``../shared/anatomy/cbct_upper_airway_label.nii.gz`` beside the repository), wall clock of the
@@ -59,8 +59,7 @@ def sdf_build_s(quick: bool) -> dict:
 def clearance_query_ms(quick: bool) -> dict:
     import numpy as np
 
-    from ..anatomy import get_anatomy
-    from ..anatomy.clearance import clearance
+    from ..anatomy import clearance, get_anatomy
 
     a = get_anatomy("phantom")
     a.field("grid")

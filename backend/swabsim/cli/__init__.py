@@ -7,33 +7,27 @@ stderr that names the field and the limit; progress bars (tqdm) go to stderr.
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import sys
 
+from pydantic import ValidationError
+
+from . import anatomy, bench, physics, population, service, studies
 from ._common import CLIError, format_validation_error
 
 __all__ = ["main"]
 
 # command-group modules, in help order; each defines register(subparsers)
-_GROUPS = ["physics", "anatomy", "studies", "population", "service", "bench", "config"]
+_GROUPS = (physics, anatomy, studies, population, service, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swabsim", description=__doc__.splitlines()[0])
     parser.add_argument("--log-level", default="WARNING", help="logging level (default WARNING)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in _GROUPS:
-        try:
-            module = importlib.import_module(f"{__name__}.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"{__name__}.{name}":
-                continue  # group not present in this build
-            raise
+    for module in _GROUPS:
         module.register(sub)
-    from .studies import register_remaining
-
-    register_remaining(sub)  # a command for every other study kind of the job-kind table
+    studies.register_remaining(sub)  # a command for every other study kind of the job-kind table
     return parser
 
 
@@ -46,12 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     except CLIError as exc:
         print(f"swabsim {args.command}: {exc}", file=sys.stderr)
         return 2
-    except Exception as exc:  # pydantic ValidationError and friends
-        from pydantic import ValidationError
-
-        if isinstance(exc, ValidationError):
-            print(f"swabsim {args.command}: {format_validation_error(exc)}", file=sys.stderr)
-            return 2
+    except ValidationError as exc:
+        print(f"swabsim {args.command}: {format_validation_error(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:
         if isinstance(exc, (ValueError, KeyError, NotImplementedError)) and getattr(
             args, "_user_error_ok", True
         ):  # NotImplementedError: e.g. a tissue law this engine does not have (its message names the field)

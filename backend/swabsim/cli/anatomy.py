@@ -205,7 +205,7 @@ def _remove(args) -> int:
 
 
 def _clearance(args) -> int:
-    from ..anatomy.clearance import clearance
+    from ..anatomy import clearance
 
     start = parse_vec3(args.start, "start")
     end = parse_vec3(args.end, "end")

@@ -11,14 +11,19 @@ import struct
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from ..anatomy import registry
+from ..anatomy.importer import ImportRefused, import_mesh, read_surface, units_factor
+from ..anatomy.volume import load_volume, mask_of
+from ..studies.runner import JobCancelled, JobOutput
 
 __all__ = [
     "MAX_FACES",
     "UPLOAD_FORMATS",
     "ImportParams",
     "UploadRefused",
-    "import_function",
     "run_import",
     "sniff_upload",
     "validate_surface",
@@ -61,22 +66,6 @@ class ImportParams(BaseModel):
         pattern=r"^[0-9a-f]{32}/source\.(stl|obj|ply|nii|nii\.gz|nrrd)$",
         description="Server-side upload key.",
     )
-
-
-def import_function():
-    """The anatomy package's import entry point, or None if this build has none."""
-    try:
-        from .. import anatomy as pkg
-    except ImportError:  # pragma: no cover
-        return None
-    fn = getattr(pkg, "import_mesh", None) or getattr(pkg, "import_anatomy", None)
-    if fn is None:
-        try:
-            from ..anatomy import importer as mod  # type: ignore[attr-defined]
-        except ImportError:
-            return None
-        fn = getattr(mod, "import_mesh", None) or getattr(mod, "import_anatomy", None)
-    return fn
 
 
 def sniff_upload(head: bytes, size: int, fmt: str, tail_reader=None) -> None:
@@ -152,9 +141,6 @@ def _sniff_volume(head: bytes, size: int, fmt: str) -> None:
 def validate_volume(path: Path, label) -> None:
     """A label volume: readable, 3-D, sane spacing, an integer label image, the labels present
     (fast: no surface is built here; the import job does that)."""
-    from ..anatomy.importer import ImportRefused
-    from ..anatomy.volume import load_volume, mask_of
-
     try:
         vol = load_volume(path)
         mask_of(vol, label if label is not None else "1", "the upload")
@@ -169,10 +155,6 @@ def validate_surface(path: Path, max_bytes: int, units: str | None = None, scale
     ``scale``, or the guessed units, must be that of a nasal airway), so that such problems are
     refused at upload instead of failing the import job later."""
     try:
-        from ..anatomy.importer import ImportRefused, read_surface
-    except ImportError:  # pragma: no cover - this build has no import pipeline
-        return
-    try:
         surf = read_surface(path, max_bytes=max_bytes)
         _check_size(surf, units, scale)
     except ImportRefused as exc:
@@ -182,19 +164,11 @@ def validate_surface(path: Path, max_bytes: int, units: str | None = None, scale
 
 def _check_size(surf, units: str | None, scale: float) -> None:
     """The import's own units and size rule (step 3), on the vertices the faces use."""
-    try:
-        from ..anatomy.importer import _units_factor
-    except ImportError:  # pragma: no cover - an anatomy package without the rule
-        return
-    import numpy as np
-
-    _units_factor(surf.vertices[np.unique(surf.faces)], units, scale)
+    units_factor(surf.vertices[np.unique(surf.faces)], units, scale)
 
 
 def check_stl_vertices(path: Path) -> None:
     """Binary STL: every vertex finite (NaN or infinite coordinates are refused)."""
-    import numpy as np
-
     with open(path, "rb") as fh:
         head = fh.read(84)
         if head[:5].lower() == b"solid" and b"facet" in fh.read(4096).lower():
@@ -212,18 +186,13 @@ def check_stl_vertices(path: Path) -> None:
 def run_import(params: dict, *, data_dir: Path, progress, cancelled):
     """The job body (on a worker): the anatomy package's import of the upload stored under
     ``data_dir/uploads``."""
-    from ..studies.runner import JobCancelled, JobOutput
-
     p = ImportParams.model_validate(params)
-    fn = import_function()
-    if fn is None:
-        raise RuntimeError("import: this build's swabsim.anatomy has no mesh import function")
     src = Path(data_dir) / "uploads" / p.upload
     if cancelled():
         raise JobCancelled("import cancelled")
     progress(0.05, "importing")
     extra = {"reader_options": {"label": p.label or "1"}} if p.format in VOLUME_FORMATS else {}
-    result = fn(
+    result = import_mesh(
         src,
         name=p.name,
         units=p.units,
@@ -233,7 +202,5 @@ def run_import(params: dict, *, data_dir: Path, progress, cancelled):
         **extra,
     )
     progress(1.0, "imported")
-    from ..anatomy import registry
-
     registry.clear_cache()
     return JobOutput(summary={"name": p.name, "metadata": result.metadata, "report": result.report})

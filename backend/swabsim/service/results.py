@@ -23,9 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from ..studies.output import jsonable
+
 __all__ = [
     "TRACE_FILES",
     "ArtifactIntegrityError",
+    "atomic_write",
     "discard_run",
     "jsonable",
     "prune_runs",
@@ -35,9 +38,6 @@ __all__ = [
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 TRACE_FILES = ("trace.json",)
-
-
-from ..studies.output import jsonable
 
 
 class ArtifactIntegrityError(RuntimeError):
@@ -50,7 +50,7 @@ def _check_name(name: str) -> str:
     return name
 
 
-def _atomic_write(path: Path, data: bytes) -> dict:
+def atomic_write(path: Path, data: bytes) -> dict:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -91,19 +91,19 @@ def write_results(results_dir: Path, job_id: str, run_id: str, output) -> dict:
         manifest["arrays"] = {
             "file": "arrays.npz",
             "names": names,
-            **_atomic_write(run_dir / "arrays.npz", buf.getvalue()),
+            **atomic_write(run_dir / "arrays.npz", buf.getvalue()),
         }
     for name, png in (output.figures or {}).items():
         key = _check_name(name.removesuffix(".png"))
         rel = f"figures/{key}.png"
-        manifest["figures"][key] = {"file": rel, **_atomic_write(run_dir / rel, bytes(png))}
+        manifest["figures"][key] = {"file": rel, **atomic_write(run_dir / rel, bytes(png))}
     for name, data in (output.files or {}).items():
         key = _check_name(name)
         rel = f"files/{key}"
-        manifest["files"][key] = {"file": rel, **_atomic_write(run_dir / rel, bytes(data))}
+        manifest["files"][key] = {"file": rel, **atomic_write(run_dir / rel, bytes(data))}
         if key in TRACE_FILES and manifest["trace"] is None:
             manifest["trace"] = key
-    _atomic_write(run_dir / "manifest.json", json.dumps(manifest, indent=1).encode())
+    atomic_write(run_dir / "manifest.json", json.dumps(manifest, indent=1).encode())
     for d in {run_dir, run_dir / "figures", run_dir / "files"}:
         if d.exists():
             _fsync_dir(d)

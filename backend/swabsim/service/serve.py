@@ -4,7 +4,6 @@ on Ctrl-C or SIGTERM."""
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import os
 import signal
@@ -20,14 +19,7 @@ __all__ = ["serve"]
 log = logging.getLogger(__name__)
 
 
-def _start_viewer(api_url: str, port: int) -> subprocess.Popen | None:
-    try:
-        spec = importlib.util.find_spec("swabsim_viewer")
-    except (ImportError, ValueError):
-        spec = None
-    if spec is None or importlib.util.find_spec("swabsim_viewer.__main__") is None:
-        log.warning("the viewer (swabsim_viewer) is not installed; continuing without it")
-        return None
+def _start_viewer(api_url: str, port: int) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "swabsim_viewer", "--api", api_url, "--port", str(port)]
     log.info("starting the viewer", extra={"port": port})
     return subprocess.Popen(cmd, env=os.environ.copy())

@@ -109,7 +109,6 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         413: "Request body over the size limit.",
         429: "Queue full (SWABSIM_MAX_QUEUED_PER_TOKEN or SWABSIM_MAX_QUEUED): nothing stored; see Retry-After.",
         500: "A stored result failed its integrity check.",
-        501: "This server lacks the feature (a module it needs is not installed).",
         503: "Not ready (database or workers unavailable).",
     }
     return {c: {"description": text[c]} for c in codes}

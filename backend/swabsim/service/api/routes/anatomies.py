@@ -4,17 +4,35 @@ ellipses, rigid-line clearance, and upload-and-import (which runs the import pip
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
+import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
+import trimesh
 from fastapi import APIRouter, HTTPException, Query, Request, Response, status
 from fastapi import Path as PathParam
+from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict, Field
 
+from .... import anatomy
 from ....studies.params import Vec3
+from ... import crud
+from ...importer import (
+    VOLUME_FORMATS,
+    ImportParams,
+    UploadRefused,
+    check_stl_vertices,
+    sniff_upload,
+    validate_surface,
+    validate_volume,
+)
 from ...models import JobPublic
+from ...results import atomic_write, jsonable
 from ...validation import load_anatomy
 from ..deps import ConfigDep, StateDep
 from ..errors import FieldError, error_responses
@@ -68,13 +86,10 @@ def _anatomy_or_404(name: str):
 
 @router.get("", summary="List the anatomies")
 def list_anatomies() -> list[AnatomySummary]:
-    from ....anatomy import get_anatomy
-    from ....anatomy import list_anatomies as names
-
     out = []
-    for n in names():
+    for n in anatomy.list_anatomies():
         try:
-            a = get_anatomy(n)
+            a = anatomy.get_anatomy(n)
         except Exception as exc:  # one broken stored anatomy must not hide the others
             log.warning("anatomy %s unreadable: %s", n, exc)
             continue
@@ -103,10 +118,6 @@ def get_anatomy_metadata(name: AnatomyName) -> dict[str, Any]:
 
 
 def _glb_bytes(config, mesh_path: str) -> bytes:
-    import trimesh
-
-    from ...results import _atomic_write
-
     src = open(mesh_path, "rb").read()
     key = hashlib.sha256(src).hexdigest()[:32]
     cached = config.cache_dir / "glb" / f"{key}.glb"
@@ -114,7 +125,7 @@ def _glb_bytes(config, mesh_path: str) -> bytes:
         return cached.read_bytes()
     mesh = trimesh.load(mesh_path, file_type="stl", force="mesh")
     data = trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh))
-    _atomic_write(cached, data)
+    atomic_write(cached, data)
     return data
 
 
@@ -181,42 +192,25 @@ def pick(name: AnatomyName, body: PickRequest) -> PickResponse:
     )
 
 
-def _clearance_function():
-    try:
-        from .... import anatomy as pkg
-    except ImportError:  # pragma: no cover
-        return None
-    fn = getattr(pkg, "clearance", None)  # the package keeps it bound to the function (see its __init__)
-    return fn if callable(fn) else None
-
-
 @router.post(
     "/{name}/clearance",
     summary="Clearance of the rigid line start-end",
-    responses=error_responses(401, 404, 501),
+    responses=error_responses(401, 404),
 )
 def clearance(name: AnatomyName, body: ClearanceRequest) -> dict[str, Any]:
     """The rigid straight line's clearance from the tissue (the anatomy package's clearance query)."""
     a = _anatomy_or_404(name)
-    fn = _clearance_function()
-    if fn is None:
-        raise HTTPException(
-            status.HTTP_501_NOT_IMPLEMENTED,
-            detail="clearance: this build's swabsim.anatomy has no clearance function",
-        )
     if np.linalg.norm(np.subtract(body.end, body.start)) < 1e-9:
         raise FieldError(("body", "end"), "end: must differ from start")
-    from ...results import jsonable
-
     try:
-        out = fn(a, np.asarray(body.start, float), np.asarray(body.end, float), radius=body.radius)
+        out = anatomy.clearance(
+            a, np.asarray(body.start, float), np.asarray(body.end, float), radius=body.radius
+        )
     except ValueError as exc:
         head = str(exc).partition(": ")[0]
         raise FieldError(
             ("body", head if head in ClearanceRequest.model_fields else "end"), str(exc)
         ) from None
-    if not isinstance(out, dict):
-        out = {"clearance_m": out}
     return jsonable(out)
 
 
@@ -229,7 +223,7 @@ upload_router = APIRouter(prefix="/anatomies", tags=["anatomies"])
     "",
     status_code=status.HTTP_202_ACCEPTED,
     summary="Upload a mesh or a label volume and import it (an `import` job)",
-    responses=error_responses(401, 413, 501),
+    responses=error_responses(401, 413),
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -267,26 +261,7 @@ async def upload_anatomy(
     '.../api/v1/anatomies?name=patient7&units=mm'``), at most ``SWABSIM_MAX_UPLOAD_BYTES``. Empty,
     truncated or archived files, NaN vertices and meshes over the face limit are refused here (4xx);
     the import pipeline then runs on a worker as a job of kind ``import``."""
-    import json
-    import os
-    import tempfile
-
-    from fastapi.concurrency import run_in_threadpool
-
-    from ....anatomy import list_anatomies as names
-    from ... import crud
-    from ...importer import (
-        VOLUME_FORMATS,
-        ImportParams,
-        UploadRefused,
-        check_stl_vertices,
-        import_function,
-        sniff_upload,
-        validate_surface,
-        validate_volume,
-    )
-
-    if name in await run_in_threadpool(names):
+    if name in await run_in_threadpool(anatomy.list_anatomies):
         raise FieldError(("query", "name"), f"name: an anatomy called {name!r} already exists")
     marks = None
     if landmarks:
@@ -327,26 +302,14 @@ async def upload_anatomy(
                 raise UploadRefused("label", "only label volumes (nii, nii.gz, nrrd) take a label")
             await run_in_threadpool(validate_surface, dest, config.max_upload_bytes, units, scale)
     except UploadRefused as exc:
-        import shutil
-
         shutil.rmtree(folder, ignore_errors=True)
         if exc.status == 413:
             raise HTTPException(413, detail=str(exc)) from None
         where = "query" if exc.field in ("units", "scale", "landmarks", "label") else "body"
         raise FieldError((where, exc.field), str(exc)) from None
     except BaseException:
-        import shutil
-
         shutil.rmtree(folder, ignore_errors=True)
         raise
-    if import_function() is None:
-        import shutil
-
-        shutil.rmtree(folder, ignore_errors=True)
-        raise HTTPException(
-            status.HTTP_501_NOT_IMPLEMENTED,
-            detail="import: this build's swabsim.anatomy has no mesh import function",
-        )
     params = ImportParams(
         name=name,
         format=format,

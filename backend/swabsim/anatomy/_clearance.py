@@ -22,6 +22,9 @@ import time
 
 import numpy as np
 
+from .base import Anatomy
+from .registry import get_anatomy
+
 __all__ = ["SWAB_RADIUS", "clearance"]
 
 SWAB_RADIUS = 1e-3
@@ -35,7 +38,7 @@ def _unit(v):
 
 def _capsule_distance(exact, a: np.ndarray, b: np.ndarray, radius: float) -> float:
     """fcl distance between the capsule (a, b, radius) and the tissue mesh (<= 0 when they touch)."""
-    import fcl
+    import fcl  # python-fcl loads on the first capsule query (see the package docstring)
 
     axis, length = _unit(b - a)
     z = np.array([0.0, 0.0, 1.0])
@@ -54,10 +57,18 @@ def _capsule_distance(exact, a: np.ndarray, b: np.ndarray, radius: float) -> flo
 
 
 def clearance(
-    anatomy, start, end, radius: float = SWAB_RADIUS, stop_short: float | None = None, step: float = 0.25e-3
+    anatomy: Anatomy | str,
+    start,
+    end,
+    radius: float = SWAB_RADIUS,
+    stop_short: float | None = None,
+    step: float = 0.25e-3,
 ) -> dict:
     """Clearance of the rigid swab from ``start`` toward ``end`` (m, the anatomy's frame); a dict with
-    clearance_m, feasible, the closest point and where along the line it is, and how it was found."""
+    clearance_m, feasible, the closest point and where along the line it is, and how it was found.
+    ``anatomy``: an Anatomy or its name."""
+    if isinstance(anatomy, str):
+        anatomy = get_anatomy(anatomy)
     kinds = anatomy.field_kinds
     fast = anatomy.field("grid" if "grid" in kinds else anatomy.default_field)  # built/loaded once, not timed
     exact = anatomy.field("exact") if "exact" in kinds else None
