@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
-from swabsim.anatomy import get_anatomy, list_anatomies
+from swabsim.anatomy import UnknownAnatomyError, get_anatomy, list_anatomies
 from swabsim.anatomy.importer import ImportRefused, build_phantom, import_mesh
 from swabsim.anatomy.phantom import generate_phantom
-from swabsim.anatomy.store import anatomies_dir
+from swabsim.anatomy.store import anatomies_dir, remove_anatomy
 
 MM = 1e-3
 
@@ -256,9 +256,13 @@ def test_names_are_checked_first(airway, tmp_path, name, message):
 
 def test_existing_names_need_overwrite():
     build_phantom({}, name="twice", build_fields=False)
+    assert get_anatomy("twice").metadata["params"]["scale"] == 1.0  # loaded (and cached) before the overwrite
     with pytest.raises(ValueError, match="already exists"):
         build_phantom({}, name="twice", build_fields=False)
     res = build_phantom({"scale": 1.05}, name="twice", overwrite=True, build_fields=False)
     assert get_anatomy("twice").metadata["params"]["scale"] == 1.05
     assert res.path.name == "twice"
     assert not [p for p in anatomies_dir().iterdir() if p.name.startswith(".")]
+    remove_anatomy("twice")
+    with pytest.raises(UnknownAnatomyError, match="twice"):
+        get_anatomy("twice")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 
+from . import store
 from .analytic import analytic_anatomies
 from .base import Anatomy
 
@@ -19,9 +20,7 @@ class UnknownAnatomyError(KeyError):
 def _providers():
     """name -> constructor, in precedence order: analytic, then mesh-based (shipped, stored)."""
     names = dict(analytic_anatomies())
-    from .store import mesh_anatomies  # mesh-backed anatomies (phantom, built, imported)
-
-    names.update(mesh_anatomies())
+    names.update(store.mesh_anatomies())  # mesh-backed anatomies (phantom, built, imported)
     return names
 
 
@@ -30,8 +29,14 @@ def _load(name: str) -> Anatomy:
     return _providers()[name]()
 
 
+_loaded_at = [store.generation()]
+
+
 def get_anatomy(name: str) -> Anatomy:
-    """The anatomy called ``name``; raises :class:`UnknownAnatomyError` naming the known ones."""
+    """The anatomy called ``name``; raises :class:`UnknownAnatomyError` naming the known ones. An
+    anatomy stored or removed since (in this process) is loaded afresh."""
+    if store.generation() != _loaded_at[0]:
+        clear_cache()
     known = _providers()
     if name not in known:
         raise UnknownAnatomyError(f"anatomy: unknown anatomy {name!r}; known: {', '.join(sorted(known))}")
@@ -43,4 +48,6 @@ def list_anatomies() -> list[str]:
 
 
 def clear_cache() -> None:
+    """Forget the loaded anatomies (after another process stored one under a name loaded here)."""
+    _loaded_at[0] = store.generation()
     _load.cache_clear()

@@ -6,6 +6,9 @@ A stored anatomy is a folder holding ``airway.stl`` (the airway surface, clinica
 content hash (:func:`swabsim.cache.cached_arrays`): the tissue solid (namespace ``tissue``) and the
 signed-distance grid (namespace ``sdf``). Folders are written atomically (a temporary folder renamed
 into place), so a failed build or import stores nothing.
+
+trimesh (reading an STL) and scipy.optimize (regenerating a phantom) are imported where they are used,
+so that ``import swabsim.anatomy`` stays light for the analytic anatomies.
 """
 
 from __future__ import annotations
@@ -24,13 +27,20 @@ import numpy as np
 
 from ..cache import cache_key, cached_arrays
 from ..settings import get_settings
+from . import meshops
+from .analytic import analytic_anatomies
 from .base import Anatomy
+from .exact import ExactField
+from .mucosa import attach
+from .sdf import GridField, GridSpec, build_sdf
+from .tissue import TissueOptions, derive_tissue
 
 __all__ = [
     "NAME_PATTERN",
     "anatomies_dir",
     "anatomy_from_files",
     "check_new_name",
+    "generation",
     "grid_of",
     "mesh_anatomies",
     "read_stl",
@@ -46,6 +56,18 @@ log = logging.getLogger(__name__)
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$"
 _SHIPPED = ("phantom", "phantom_narrow")  # meshes/<name>.stl + <name>.json (phantom.SHIPPED_VARIANTS)
 TISSUE_VERSION = 1
+_generation = 0  # bumped whenever this process stores or removes an anatomy
+
+
+def generation() -> int:
+    """How many times this process has stored or removed an anatomy: the registry drops the anatomies
+    it has loaded when this changes."""
+    return _generation
+
+
+def _changed() -> None:
+    global _generation
+    _generation += 1
 
 
 def anatomies_dir() -> Path:
@@ -64,9 +86,7 @@ def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     mesh = trimesh.load(str(path), file_type="stl", force="mesh", process=False)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
-    from .meshops import unique_rows
-
-    uniq, _, inv, _ = unique_rows(v)
+    uniq, _, inv, _ = meshops.unique_rows(v)
     return uniq, inv[f]
 
 
@@ -80,8 +100,6 @@ def _sha256_file(path: Path) -> str:
 
 def tissue_of(meta: dict, airway_path: Path, mesh_sha: str) -> tuple[np.ndarray, np.ndarray]:
     """The tissue surface derived from the airway (cached by the airway's hash and the options)."""
-    from .tissue import TissueOptions, derive_tissue
-
     opts = TissueOptions(**meta.get("tissue", {}).get("options", {}))
     nostrils = [meta["nostril"]] + ([meta["other_nostril"]] if meta.get("other_nostril") else [])
     outlets = meta.get("outlets", [])
@@ -106,9 +124,6 @@ def tissue_of(meta: dict, airway_path: Path, mesh_sha: str) -> tuple[np.ndarray,
 
 def grid_of(tissue_v: np.ndarray, tissue_f: np.ndarray, voxel: float, focus: np.ndarray | None = None):
     """The grid field of a tissue surface (cached by the mesh hash, the build spec and the focus)."""
-    from . import meshops
-    from .sdf import GridField, GridSpec, build_sdf
-
     spec = GridSpec(voxel=voxel)
     payload = {"tissue": meshops.mesh_sha256(tissue_v, tissue_f), "spec": dict(spec)}
     if focus is not None:
@@ -130,8 +145,6 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
         return state["tissue"]
 
     def grid():
-        from .mucosa import attach
-
         voxel = float(meta.get("grid", {}).get("voxel_m", 0.5e-3))
         focus = read_stl(airway_path)[0]
         g = grid_of(*tissue(), voxel, focus=focus)
@@ -145,8 +158,6 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
         return g
 
     def exact():
-        from .exact import ExactField
-
         screen = anatomy.field("grid")
         f = ExactField(*tissue(), screen=screen)
         f.query_tissue = screen.query_tissue  # the mucosa map is the grid's (swabsim.anatomy.mucosa)
@@ -166,7 +177,7 @@ def _phantom(name: str = "phantom") -> Anatomy:
         meta = json.loads(js.read_text())
         return anatomy_from_files(meta, stl)
     # an installed package without the source tree: regenerate (deterministic) into the cache
-    from .phantom import generate_shipped
+    from .phantom import generate_shipped  # scipy.optimize: only on this path
 
     ph = generate_shipped(name)
     path = get_settings().resolved_cache_dir / "phantom" / f"{ph.metadata['mesh_sha256'][:32]}.stl"
@@ -214,8 +225,6 @@ def mesh_anatomies() -> dict:
 
 def check_new_name(name: str, overwrite: bool = False) -> None:
     """Refuse a name that is malformed, shipped or analytic, or taken (unless ``overwrite``)."""
-    from .analytic import analytic_anatomies
-
     if not isinstance(name, str) or not re.match(NAME_PATTERN, name):
         raise ValueError(
             f"name: {name!r} must start with a letter and use only letters, digits, '_', '.', '-' "
@@ -248,9 +257,7 @@ def save_anatomy(name: str, stl_bytes: bytes, metadata: dict, overwrite: bool = 
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    from . import registry
-
-    registry.clear_cache()
+    _changed()
     return root / name
 
 
@@ -259,6 +266,4 @@ def remove_anatomy(name: str) -> None:
     if name in _SHIPPED or not re.match(NAME_PATTERN, name) or not folder.is_dir():
         raise ValueError(f"name: no stored anatomy called {name!r}")
     shutil.rmtree(folder)
-    from . import registry
-
-    registry.clear_cache()
+    _changed()
