@@ -59,7 +59,7 @@ def make_app(workdir: Path, token: str):
     from swabsim.service.main import create_app
     from swabsim.service.worker import execute_job
     from swabsim.settings import Settings
-    from swabsim.studies.params import JOB_MODELS
+    from swabsim.studies import kinds
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from reliability_harness import BENT_TUBE_END
@@ -90,7 +90,7 @@ def make_app(workdir: Path, token: str):
             {"anatomy": "bent_tube", "samples": 6, "time_limit": 0.1, "bins": 2, "nodes": 11, "seed": 1},
         ),
     ):
-        params = JOB_MODELS[kind].model_validate(body).model_dump(mode="json")
+        params = kinds.get(kind).params.model_validate(body).model_dump(mode="json")
         row = crud.create_job(engine, kind, params)
         assert execute_job(row["id"], cfg.database_url, str(cfg.results_dir)) == "succeeded"
         seeded[kind] = row["id"]

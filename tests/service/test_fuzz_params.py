@@ -8,7 +8,7 @@ import json
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from swabsim.studies.params import JOB_MODELS
+from swabsim.studies import kinds
 
 from .conftest import make_config
 from .utils.factories import simulate_body
@@ -41,9 +41,9 @@ def offline_api(tmp_path_factory):
         yield c
 
 
-@pytest.mark.parametrize("kind", sorted(JOB_MODELS))
+@pytest.mark.parametrize("kind", sorted(kinds.names()))
 def test_any_body_is_queued_or_refused_with_422(offline_api, kind):
-    fields = sorted(JOB_MODELS[kind].model_fields)
+    fields = sorted(kinds.get(kind).params.model_fields)
     base = simulate_body() if kind == "simulate" else {"anatomy": "bent_tube"}
 
     @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck), database=None)
@@ -60,6 +60,6 @@ def test_any_body_is_queued_or_refused_with_422(offline_api, kind):
         if r.status_code == 422:
             assert out["message"] and ":" in out["message"], out
         else:
-            JOB_MODELS[kind].model_validate(out["params"])  # what was stored is valid
+            kinds.get(kind).params.model_validate(out["params"])  # what was stored is valid
 
     check()

@@ -142,11 +142,6 @@ OTHER_KINDS = {
 
 @pytest.mark.parametrize("kind", sorted(OTHER_KINDS))
 def test_other_kinds_lifecycle(api, kind):
-    from swabsim.studies.runner import KINDS, _load_kinds
-
-    _load_kinds()
-    if kind not in KINDS:
-        pytest.skip(f"job kind {kind!r} is not implemented in swabsim.studies yet")
     body = dict(OTHER_KINDS[kind])
     if kind == "perturb":
         from .utils.factories import target_center

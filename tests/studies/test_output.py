@@ -7,14 +7,14 @@ from typing import ClassVar
 
 import numpy as np
 from swabsim.anatomy import get_anatomy
+from swabsim.studies import kinds
+from swabsim.studies.kinds import JobOutput
 from swabsim.studies.output import anatomy_hash, provenance, write_output
 from swabsim.studies.params import SweepParams
-from swabsim.studies.runner import KINDS, JobOutput, _load_kinds
 
 
 def test_every_study_kind_is_registered():
-    _load_kinds()
-    assert {"simulate", "optimize", "sweep", "perturb", "spans"} <= set(KINDS)
+    assert {"simulate", "optimize", "sweep", "perturb", "spans"} <= set(kinds.names())
 
 
 def test_anatomy_hash_is_stable_and_prefers_the_mesh_hash():

@@ -80,7 +80,7 @@ def _fsync_dir(path: Path) -> None:
 
 
 def write_results(results_dir: Path, job_id: str, run_id: str, output) -> dict:
-    """Write a :class:`~swabsim.studies.runner.JobOutput`'s arrays, figures and files; returns the
+    """Write a :class:`~swabsim.studies.kinds.JobOutput`'s arrays, figures and files; returns the
     manifest (relative paths, sizes, SHA-256) to store with the job."""
     run_dir = Path(results_dir) / job_id / run_id
     manifest: dict[str, Any] = {"run": run_id, "arrays": None, "figures": {}, "files": {}, "trace": None}

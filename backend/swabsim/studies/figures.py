@@ -10,7 +10,10 @@ import io
 
 import numpy as np
 
+from .paths import clinical_frame
+
 __all__ = [
+    "AXIS_LABELS",
     "optimize_force_table",
     "optimize_history",
     "perturb_contour",
@@ -21,6 +24,12 @@ __all__ = [
 ]
 
 DPI = 120
+#: the perturbation modes' axes (a contour's x and y labels)
+AXIS_LABELS = {
+    "rotate_start": ("yaw change about s* (deg, + towards septum)", "pitch change about s* (deg, + up)"),
+    "rotate_end": ("yaw change about e* (deg, + towards septum)", "pitch change about e* (deg, + up)"),
+    "translate": ("transverse offset (mm, + towards septum)", "transverse offset (mm, + superior)"),
+}
 
 
 def _figure(w=6.4, h=4.2):
@@ -134,8 +143,6 @@ def sweep_contact(res) -> bytes:
 
 def perturb_contour(grid) -> bytes:
     """Fig. 8: log10 objective over one perturbation grid; non-reaching points masked (hatched)."""
-    from .perturb import AXIS_LABELS
-
     fig = _figure(5.6, 4.8)
     ax = fig.add_subplot()
     X, Y = np.meshgrid(grid.x, grid.y)
@@ -166,9 +173,7 @@ def _ellipse_outline(e, n=120):
 def span_view(res, anatomy, view: str) -> bytes:
     """Fig. 6: the span hulls projected on the clinical top (posterior-medial) or side (posterior-up)
     plane, with the nostril and target ellipses (and the anatomy's mesh vertices when it has one)."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    from .paths import clinical_frame
+    from scipy.spatial import ConvexHull, QhullError  # scipy.spatial: on use (see the package docstring)
 
     frame = clinical_frame(anatomy)
     origin = np.asarray(anatomy.nostril.center)

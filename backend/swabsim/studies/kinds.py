@@ -27,18 +27,21 @@ import pkgutil
 import threading
 import typing
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from pydantic import BaseModel
 
 from .params import LIMITS, PARAMETERS, EngineOptions, PathSpec, SimOptions
+from .paths import PathError, resolve_path
 from .summaries import Summary
 
 __all__ = [
+    "JobCancelled",
     "JobInputError",
     "JobKind",
+    "JobOutput",
     "check_job",
     "check_swab_fits",
     "describe",
@@ -54,6 +57,26 @@ Runner = Callable[..., Any]
 _TABLE: dict[str, JobKind] = {}
 _LOCK = threading.Lock()
 _LOADED = False
+
+
+class JobCancelled(Exception):
+    """Raised inside a job when its ``cancelled()`` callback turns true."""
+
+
+@dataclass
+class JobOutput:
+    """What a job produces.
+
+    summary: JSON-able result (for ``simulate``: the keys of ``swabsim simulate --json``).
+    arrays: named numpy arrays (stored together as one NPZ).
+    figures: name -> PNG bytes.
+    files: name -> other artifacts (hull meshes .stl/.glb, trace .json, ...).
+    """
+
+    summary: dict[str, Any]
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    figures: dict[str, bytes] = field(default_factory=dict)
+    files: dict[str, bytes] = field(default_factory=dict)
 
 
 class JobInputError(ValueError):
@@ -237,8 +260,7 @@ def check_job(kind_name: str, params: BaseModel, anatomy=None) -> None:
     stored: the anatomy exists, it has the requested field, the swab fits its nostril, and every
     insertion line starts on the nostril ellipse and ends on the target ellipse (skipped when the
     parameters say ``check_path: false``). Raises :class:`JobInputError`."""
-    from ..anatomy import UnknownAnatomyError, get_anatomy
-    from .paths import PathError, resolve_path
+    from ..anatomy import UnknownAnatomyError, get_anatomy  # the engine: see the package docstring
 
     k = get(kind_name)
     if k.check is not None:

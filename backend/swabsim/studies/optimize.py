@@ -31,6 +31,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from . import figures
+from .output import provenance
 from .parallel import (
     anatomy_sha256,
     check_same_anatomy,
@@ -541,9 +543,6 @@ def optimize(
     description="COBYLA-optimise the insertion line (Algorithm 1 objective)",
 )
 def run_optimize(p: OptimizeParams, *, progress, cancelled, client=None) -> JobOutput:
-    from . import figures
-    from .output import provenance
-
     anatomy = setup(engine_options(p))[0]
     n_runs = (len(p.forces) if p.forces else 1) * p.starts
     budget = n_runs * p.max_evaluations

@@ -6,7 +6,7 @@ name and hash, the software versions and the UTC time. The anatomy hash is the m
 metadata JSON (analytic anatomies); ``anatomy_hash_source`` says which.
 
 Folder layout written by :func:`write_output` (the CLI's ``--out DIR``; the service stores the same
-:class:`~swabsim.studies.runner.JobOutput` with its own writer)::
+:class:`~swabsim.studies.kinds.JobOutput` with its own writer)::
 
     DIR/summary.json      the JSON summary (the ``--json`` document)
     DIR/arrays.npz        named arrays
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import importlib.metadata
 import io
 import json
 import math
@@ -27,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from .runner import JobOutput
+from .. import __version__
+from .kinds import JobOutput
 
 __all__ = ["anatomy_hash", "jsonable", "provenance", "write_output"]
 
@@ -60,11 +62,6 @@ def anatomy_hash(anatomy) -> tuple[str, str]:
 
 def provenance(kind: str, p, anatomy, **extra) -> dict:
     """The provenance block of a study summary (see the module docstring)."""
-    import numpy
-    import scipy
-
-    from .. import __version__
-
     sha, source = anatomy_hash(anatomy)
     return {
         "kind": kind,
@@ -75,8 +72,8 @@ def provenance(kind: str, p, anatomy, **extra) -> dict:
         "anatomy_hash_source": source,
         "field": p.field or anatomy.default_field,
         "swabsim_version": __version__,
-        "numpy_version": numpy.__version__,
-        "scipy_version": scipy.__version__,
+        "numpy_version": np.__version__,
+        "scipy_version": importlib.metadata.version("scipy"),
         "python_version": platform.python_version(),
         "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         **extra,

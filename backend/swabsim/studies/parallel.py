@@ -24,8 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from .kinds import JobCancelled
+from .output import anatomy_hash
 from .params import EngineOptions
-from .runner import JobCancelled
+from .simulate_job import simulation_setup
 
 __all__ = [
     "LINE_KEYS",
@@ -68,16 +70,12 @@ def engine_options(p) -> EngineOptions:
 @functools.lru_cache(maxsize=8)
 def setup(opts: EngineOptions):
     """(anatomy, field, target, swab, contact) for these engine options, built once per process."""
-    from .simulate_job import simulation_setup
-
     return simulation_setup(opts)
 
 
 @functools.lru_cache(maxsize=8)
 def anatomy_sha256(opts: EngineOptions) -> str:
     """The hash of the anatomy this process simulates for ``opts`` (see :func:`output.anatomy_hash`)."""
-    from .output import anatomy_hash
-
     return anatomy_hash(setup(opts)[0])[0]
 
 

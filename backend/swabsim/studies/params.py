@@ -20,7 +20,6 @@ queued.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
@@ -31,7 +30,6 @@ __all__ = [
     "DT",
     "FORCE",
     "FRICTION",
-    "JOB_MODELS",
     "LENGTH",
     "LIMITS",
     "MUCOSA_MODULUS",
@@ -390,25 +388,3 @@ class SpansParams(EngineOptions):
         if top <= self.force_min:
             raise ValueError("force_max: must be greater than force_min (default: the largest threshold)")
         return self
-
-
-class _JobModels(Mapping):
-    """kind name -> parameter model, read from the job-kind table (:mod:`swabsim.studies.kinds`)."""
-
-    def _table(self):
-        from .kinds import load
-
-        return load()
-
-    def __getitem__(self, name: str) -> type[BaseModel]:
-        return self._table()[name].params
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._table())
-
-    def __len__(self) -> int:
-        return len(self._table())
-
-
-#: kind -> parameter model (a view of the job-kind table; kept for callers of the old dict)
-JOB_MODELS: Mapping[str, type[BaseModel]] = _JobModels()

@@ -29,6 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import figures
+from .optimize import optimize
+from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import PerturbParams
 from .paths import clinical_frame, describe_path, resolve_path
@@ -36,7 +39,6 @@ from .runner import JobOutput, kind
 from .summaries import PerturbSummary
 
 __all__ = [
-    "AXIS_LABELS",
     "RISE_RADIUS",
     "ModeGrid",
     "PerturbResult",
@@ -46,11 +48,6 @@ __all__ = [
 ]
 
 RISE_RADIUS = {"rotate_start": 1.0, "rotate_end": 1.0, "translate": 2.0}
-AXIS_LABELS = {
-    "rotate_start": ("yaw change about s* (deg, + towards septum)", "pitch change about s* (deg, + up)"),
-    "rotate_end": ("yaw change about e* (deg, + towards septum)", "pitch change about e* (deg, + up)"),
-    "translate": ("transverse offset (mm, + towards septum)", "transverse offset (mm, + superior)"),
-}
 
 
 def _unit(v):
@@ -209,8 +206,6 @@ def perturb(
     if p.center is not None:
         s0, e0 = resolve_path(anatomy, p.center)
     else:
-        from .optimize import optimize
-
         opt_share = 0.2
         res = optimize(
             **opts.model_dump(),  # the run's anatomy, engine, swab and tissue
@@ -287,9 +282,6 @@ def perturb(
     description="objective contours about an optimum (Fig. 7, 8)",
 )
 def run_perturb(p: PerturbParams, *, progress, cancelled, client=None) -> JobOutput:
-    from . import figures
-    from .output import provenance
-
     anatomy = setup(engine_options(p))[0]
     res = perturb(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "perturbing"))
     summary = res.to_json()

@@ -5,55 +5,18 @@ callbacks, results go out as a :class:`JobOutput`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 from pydantic import BaseModel
 
 from . import kinds as _kinds
-from .kinds import kind
+from .kinds import JobCancelled, JobOutput, kind
+from .simulate_job import run_record
 
-__all__ = ["KINDS", "JobCancelled", "JobOutput", "ProgressFn", "kind", "run_job"]
+__all__ = ["JobCancelled", "JobOutput", "ProgressFn", "kind", "run_job"]
 
 ProgressFn = Callable[[float, str], None]
-
-
-class JobCancelled(Exception):
-    """Raised inside a job when its ``cancelled()`` callback turns true."""
-
-
-@dataclass
-class JobOutput:
-    """What a job produces.
-
-    summary: JSON-able result (for ``simulate``: the keys of ``swabsim simulate --json``).
-    arrays: named numpy arrays (stored together as one NPZ).
-    figures: name -> PNG bytes.
-    files: name -> other artifacts (hull meshes .stl/.glb, trace .json, ...).
-    """
-
-    summary: dict[str, Any]
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    figures: dict[str, bytes] = field(default_factory=dict)
-    files: dict[str, bytes] = field(default_factory=dict)
-
-
-class _RunFunctions(Mapping):
-    """kind name -> run function (a view of the job-kind table, :mod:`swabsim.studies.kinds`)."""
-
-    def __getitem__(self, name: str):
-        return _kinds.load()[name].run
-
-    def __iter__(self):
-        return iter(_kinds.load())
-
-    def __len__(self) -> int:
-        return len(_kinds.load())
-
-
-KINDS: Mapping[str, Callable[..., JobOutput]] = _RunFunctions()
 
 
 def run_job(
@@ -73,8 +36,6 @@ def run_job(
         params = k.params.model_validate(params)
     out = k.run(params, progress=progress or _noop, cancelled=cancelled or _never, client=client)
     if k.simulates:
-        from .simulate_job import run_record
-
         out.summary.update(run_record(params))  # the engine's values, whatever the kind wrote there
     return out
 
@@ -85,8 +46,3 @@ def _noop(_fraction: float, _message: str) -> None:
 
 def _never() -> bool:
     return False
-
-
-def _load_kinds() -> None:
-    """Import every study module (each registers its kinds); see :func:`swabsim.studies.kinds.load`."""
-    _kinds.load()

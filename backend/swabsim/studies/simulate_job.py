@@ -5,10 +5,9 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 
-from .kinds import check_swab_fits, kind
+from .kinds import JobCancelled, JobOutput, check_swab_fits, kind
 from .params import SimulateParams
 from .paths import describe_path, resolve_path
-from .runner import JobCancelled, JobOutput
 from .summaries import SimulateSummary
 
 __all__ = ["contact_params", "run_record", "run_simulate", "simulation_setup", "swab_params"]

@@ -14,12 +14,16 @@ all of them (``spans.glb``, one named, coloured node per hull), in the anatomy's
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from . import figures
+from .output import anatomy_hash, provenance
 from .parallel import engine_options, run_lines, setup
 from .params import EngineOptions, SpansParams
 from .paths import resolve_path
@@ -224,9 +228,6 @@ def spans(
 
 def spans_output(res: SpansResult, anatomy, p: SpansParams, **provenance_extra) -> JobOutput:
     """The job output (summary with provenance, arrays, figures, meshes) of a spans result."""
-    from . import figures
-    from .output import provenance
-
     summary = res.to_json()
     summary["provenance"] = provenance("spans", p, anatomy, **provenance_extra)
     figs = {
@@ -240,9 +241,6 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
     """Spans from a finished sweep's output folder (``swabsim sweep --out DIR``) without simulating
     again: its lines, outcomes, anatomy and engine options (from its provenance). The output's
     provenance carries ``from_sweep`` (the folder and the sweep's provenance)."""
-    import json
-    from pathlib import Path
-
     folder = Path(folder)
     try:
         summary = json.loads((folder / "summary.json").read_text())
@@ -262,8 +260,6 @@ def spans_from_sweep(folder, thresholds=None, optimized=()) -> JobOutput:
     fields["optimized"] = list(optimized)
     p = SpansParams.model_validate(fields)
     anatomy = setup(engine_options(p))[0]
-    from .output import anatomy_hash
-
     if prov.get("anatomy_sha256") not in (None, anatomy_hash(anatomy)[0]):
         raise ValueError(f"from_sweep: the sweep ran on a different {p.anatomy!r} (anatomy hash differs)")
     lines = {

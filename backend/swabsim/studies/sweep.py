@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import figures
+from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import SweepParams
 from .runner import JobOutput, kind
@@ -254,9 +256,6 @@ def sweep(
     description="force sweep: success rate and contact forces against f_a (Fig. 3, 4)",
 )
 def run_sweep(p: SweepParams, *, progress, cancelled, client=None) -> JobOutput:
-    from . import figures
-    from .output import provenance
-
     anatomy = setup(engine_options(p))[0]
     res = sweep(p, client=client, cancelled=cancelled, progress=lambda f: progress(f, "sweeping"))
     summary = res.to_json()
