@@ -87,8 +87,11 @@ def test_paper_explicit_scheme_blows_up_where_implicit_is_stable(tube):
         s, e, f, field=field, target=target, time_limit=1.5, contact=ContactParams(scheme="explicit")
     )
     implicit = simulate_batch(s, e, f, field=field, target=target, time_limit=1.5)
-    assert explicit.diverged.any()
-    assert not implicit.diverged.any()
+    # the explicit scheme's instability throws points through the tube's wall: those rows end there,
+    # flagged escaped (through the wall, deeper than the swab's radius), before their energy diverges
+    assert (explicit.diverged | explicit.escaped).any()
+    assert explicit.max_compression_mm.max() > 1.0  # deeper than the swab's radius (1 mm)
+    assert not implicit.diverged.any() and not implicit.escaped.any()
     assert np.nanmax(implicit.max_strain_energy_J) < 1e-3
 
 
@@ -350,7 +353,8 @@ def test_swab_jammed_in_a_slit_narrower_than_itself_stays_calm(angle_deg, dt):
     assert U < 3e-5 and back < 0.5e-3, runs
     assert SwabParams().stiffness_damping == 5e-5
     if dt == 1e-3:
-        assert runs[0.0][0] > 1e-3  # the failure this guards against
+        # the failure this guards against (measured 6.3e-4 J; 1.6e-3 J before the stop behind the walls)
+        assert runs[0.0][0] > 3e-4
 
 
 def test_warmup_command_compiles_every_engine_path():

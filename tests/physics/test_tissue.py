@@ -53,15 +53,26 @@ class _Slab:
 
 
 def test_soft_spring_goes_through_a_thin_wall_and_is_flagged():
-    """A bare soft spring (50 N/m) at 1 N: the swab punches through a 1 mm wall; the run says so."""
+    """A bare soft spring (50 N/m) at 1 N with nothing behind it (wall_stop=False, the paper's field):
+    the swab punches through a 1 mm wall; the run says so and ends there."""
     r = simulate([0, 0, 0], [0.1, 0, 0], 1.0, field=_Slab(), target=None, time_limit=0.5,
-                 contact=ContactParams(stiffness=50.0), record_trace=False)  # fmt: skip
-    assert r.final_tip[0] > 0.021  # beyond the wall
-    assert r.escaped and "through" in r.escape_reason  # deeper than l_t first, then across the mid-plane
+                 contact=ContactParams(stiffness=50.0, wall_stop=False), record_trace=False)  # fmt: skip
+    assert r.escaped and "through" in r.escape_reason  # deeper than the swab's radius
     # when and where: the sphere centre at the step it was found, within two radii of the wall's
-    # front face (x = 20 mm; measured 18.3 mm: the predicted compression passed l_t there)
+    # front face (x = 20 mm)
     assert 0.0 < r.escape_time_s <= 0.5
     assert 0.02 - 2 * SwabParams().radius <= r.escape_point[0] <= 0.021 + SwabParams().radius
+    assert r.steps < 500  # the run ended at the escape
+
+
+def test_the_stop_holds_a_soft_spring_in_front_of_a_thin_wall():
+    """The same push with the stop behind the wall (the default): no point deeper than 0.9 r (plus
+    1 N over the bone's 1e8 N/m), the tip in front of the wall, nothing flagged."""
+    r = simulate([0, 0, 0], [0.1, 0, 0], 1.0, field=_Slab(), target=None, time_limit=0.5,
+                 contact=ContactParams(stiffness=50.0), record_trace=False)  # fmt: skip
+    assert not r.escaped and r.steps == 500
+    assert 0.89 < r.max_compression_mm < 0.91
+    assert r.final_tip[0] < 0.02 - SwabParams().radius + 0.91e-3
 
 
 def test_mucosa_over_its_support_holds_the_swab_at_a_thin_wall():

@@ -162,24 +162,42 @@ def _lcp_near(W, ids, n, dpred, lam, inS, m):
 
 
 @numba.njit(cache=True)
-def _law_force(d, A, c, h, ks):
-    """The mucosa law's end-of-step force at end-of-step depth d (tissue.py): never pulls."""
+def _law_force(d, A, c, h, ks, h2, kb):
+    """The mucosa law's end-of-step force at end-of-step depth d (tissue.py): the layer A d + c, the
+    support ks (d - h) past h, the stop kb (d - h2) past h2; never pulls."""
     f = A * d + c
     if d > h:
         f += ks * (d - h)
+    if d > h2:
+        f += kb * (d - h2)
     return max(f, 0.0)
 
 
 @numba.njit(cache=True)
-def _law_segment(d, A, c, h, ks):
-    """0: open (no force), 1: in the layer, 2: on the support."""
-    if _law_force(d, A, c, h, ks) <= 0.0:
+def _law_segment(d, A, c, h, ks, h2, kb):
+    """0: open (no force), 1: in the layer, 2: on the support, 3: at the stop."""
+    if _law_force(d, A, c, h, ks, h2, kb) <= 0.0:
         return 0
+    if d > h2:
+        return 3
     return 2 if d > h else 1
 
 
 @numba.njit(cache=True)
-def _solve_law_on(C, rhs, seg, A, c, h, ks, f):
+def _segment_affine(s, A, c, h, ks, h2, kb):
+    """(slope, intercept) of segment s (1-3) of the law: f = slope d + intercept."""
+    a, b = A, c
+    if s >= 2:
+        a += ks
+        b -= ks * h
+    if s == 3:
+        a += kb
+        b -= kb * h2
+    return a, b
+
+
+@numba.njit(cache=True)
+def _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f):
     """f on the closed points for their segments' affine laws f = a (rhs - C f) + b, i.e. the symmetric
     positive definite (diag(1/a) + C_SS) f_S = rhs_S + b_S / a_S; 0 on the open points."""
     idx = np.nonzero(seg)[0]
@@ -191,8 +209,7 @@ def _solve_law_on(C, rhs, seg, A, c, h, ks, f):
     r = np.empty(na)
     for i in range(na):
         k = idx[i]
-        a = A[k] + (ks[k] if seg[k] == 2 else 0.0)
-        b = c[k] - (ks[k] * h[k] if seg[k] == 2 else 0.0)
+        a, b = _segment_affine(seg[k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
         r[i] = rhs[k] + b / a
         for j in range(na):
             M[i, j] = C[k, idx[j]]
@@ -203,32 +220,34 @@ def _solve_law_on(C, rhs, seg, A, c, h, ks, f):
 
 
 @numba.njit(cache=True)
-def _scalar_law(r, ckk, A, c, h, ks):
-    """The force f = phi(r - ckk f) of one point against the rest held fixed (projected Gauss-Seidel)."""
-    fl = (A * r + c) / (1.0 + A * ckk)  # in the layer
-    if fl > 0.0 and r - ckk * fl <= h:
-        return fl
-    a2 = A + ks
-    fs = (a2 * r + c - ks * h) / (1.0 + a2 * ckk)  # on the support
-    if fs > 0.0 and r - ckk * fs > h:
-        return fs
+def _scalar_law(r, ckk, A, c, h, ks, h2, kb):
+    """The force f = phi(r - ckk f) of one point against the rest held fixed (projected Gauss-Seidel):
+    the segment whose affine law puts the end-of-step depth inside it."""
+    for s in range(1, 4):
+        a, b = _segment_affine(s, A, c, h, ks, h2, kb)
+        fs = (a * r + b) / (1.0 + a * ckk)
+        g = r - ckk * fs
+        lo = -np.inf if s == 1 else (h if s == 2 else h2)
+        hi = h if s == 1 else (h2 if s == 2 else np.inf)
+        if fs > 0.0 and lo < g <= hi:
+            return fs
     return 0.0
 
 
 @numba.njit(cache=True)
-def _solve_law(C, rhs, A, c, h, ks, m):
+def _solve_law(C, rhs, A, c, h, ks, h2, kb, m):
     """Normal forces of the mucosa law's complementarity problem: for every point k,
-    f_k = phi_k(rhs_k - (C f)_k) with phi_k the piecewise affine, convex, increasing layer-and-support
-    law (tissue.py). Segment pivoting (each point's segment from its end-of-step depth, as block
-    principal pivoting does for the paper's law), then projected Gauss-Seidel on the scalar laws from
-    the last iterate if it cycles."""
+    f_k = phi_k(rhs_k - (C f)_k) with phi_k the piecewise affine, convex, increasing law of layer,
+    support and stop (tissue.py). Segment pivoting (each point's segment from its end-of-step depth, as
+    block principal pivoting does for the paper's law), then projected Gauss-Seidel on the scalar laws
+    from the last iterate if it cycles."""
     seg = np.zeros(m, np.int64)
     for k in range(m):
-        seg[k] = _law_segment(rhs[k], A[k], c[k], h[k], ks[k])
+        seg[k] = _law_segment(rhs[k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
     f = np.zeros(m)
     tol = 1e-12
     for _it in range(3 * m + 3):
-        _solve_law_on(C, rhs, seg, A, c, h, ks, f)
+        _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f)
         changed = False
         for k in range(m):
             if seg[k] > 0 and f[k] < 0.0:
@@ -238,7 +257,7 @@ def _solve_law(C, rhs, A, c, h, ks, m):
             g = rhs[k]
             for l in range(m):
                 g -= C[k, l] * f[l]
-            s = _law_segment(g, A[k], c[k], h[k], ks[k])
+            s = _law_segment(g, A[k], c[k], h[k], ks[k], h2[k], kb[k])
             if seg[k] == 0 and s > 0 and A[k] * g + c[k] <= tol * (A[k] * abs(rhs[k]) + abs(c[k]) + 1e-12):
                 s = 0  # rounding at the threshold: stays open (as _solve_active's tolerance)
             if s != seg[k]:
@@ -255,7 +274,7 @@ def _solve_law(C, rhs, A, c, h, ks, m):
             for l in range(m):
                 if l != k:
                     r -= C[k, l] * f[l]
-            new = _scalar_law(r, C[k, k], A[k], c[k], h[k], ks[k])
+            new = _scalar_law(r, C[k, k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
             delta = max(delta, abs(new - f[k]))
             f[k] = new
         if delta <= 1e-14:
@@ -264,7 +283,7 @@ def _solve_law(C, rhs, A, c, h, ks, m):
 
 
 @numba.njit(cache=True)
-def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, inS, m):
+def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, h2, kb, inS, m):
     """_lcp_near for the mucosa law: the working set inS grows while the solution pushes another near
     point into tissue (a positive force of its law at its predicted depth)."""
     f = np.zeros(m)
@@ -290,10 +309,13 @@ def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, inS, m):
         cs = np.empty(ms)
         hs = np.empty(ms)
         kss = np.empty(ms)
+        h2s = np.empty(ms)
+        kbs = np.empty(ms)
         for a in range(ms):
-            rhs[a] = dpred[S[a]]
-            As[a], cs[a], hs[a], kss[a] = A[S[a]], c[S[a]], h[S[a]], ks[S[a]]
-        fS = _solve_law(C, rhs, As, cs, hs, kss, ms)
+            k = S[a]
+            rhs[a] = dpred[k]
+            As[a], cs[a], hs[a], kss[a], h2s[a], kbs[a] = A[k], c[k], h[k], ks[k], h2[k], kb[k]
+        fS = _solve_law(C, rhs, As, cs, hs, kss, h2s, kbs, ms)
         for a in range(ms):
             f[S[a]] = fS[a]
         added = False
@@ -311,7 +333,7 @@ def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, inS, m):
                     for d in range(3):
                         s += n[k, ci] * W[pk + ci, pl + d] * n[S[a], d]
                 g -= s * fS[a]
-            if _law_force(g, A[k], c[k], h[k], ks[k]) > 0.0:
+            if _law_force(g, A[k], c[k], h[k], ks[k], h2[k], kb[k]) > 0.0:
                 inS[k] = True
                 added = True
         if not added:
@@ -320,9 +342,28 @@ def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, inS, m):
 
 
 @numba.njit(cache=True)
+def _paper_stop(depth, ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m):
+    """The paper's spring with the stop behind it, as a law of _solve_law: lam d, + kstop (d - s) past
+    s = max(stop, depth now - recovery) (a point found past the stop is let out gently)."""
+    for k in range(m):
+        s = max(stop, depth[ids[k]] - recovery)
+        la[k], lc[k], lh[k], lk[k], lh2[k], lb[k] = lam, 0.0, s, kstop, np.inf, 0.0
+
+
+@numba.njit(cache=True)
+def _exceeds(fn, lam, stop, m):
+    """Whether a paper-law force puts its point deeper than the stop (depth f / lam at the step's end)."""
+    for k in range(m):
+        if fn[k] > lam * stop:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
 def contact_forces(
-    implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt, law, LA, LC, LH, LK, gout, capped
-):
+    implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt, law, LA, LC, LH, LK, LH2, LB,
+    stop, recovery, kstop, gout, capped,
+):  # fmt: skip
     """Point forces (local frame) for rows of a batch.
 
     depth (B, P) current penetration; nrm (B, P, 3) local outward normals; dpos (B, P, 3) free-step
@@ -332,10 +373,17 @@ def contact_forces(
     one per wall of a slit). Writes out (B, P, 3) per slot and returns the number of active contacts
     per row.
 
-    law: LAW_PAPER (force lam * depth) or LAW_MUCOSA (per slot the end-of-step layer law
-    f = max(0, LA d + LC + LK max(0, d - LH)), see tissue.py). gout (B, P): predicted end-of-step depth
-    of each candidate slot (the mucosa law's state update). capped (B,): number of points whose
-    friction hit the Coulomb limit (sliding)."""
+    law: LAW_PAPER (force lam * depth) or LAW_MUCOSA (per slot the end-of-step law
+    f = max(0, LA d + LC + LK max(0, d - LH) + LB max(0, d - LH2)), see tissue.py). gout (B, P):
+    predicted end-of-step depth of each candidate slot (the mucosa law's state update, the compression
+    statistics). capped (B,): number of points whose friction hit the Coulomb limit (sliding).
+
+    The stop (implicit scheme, both laws): no point's end-of-step depth goes past ``stop`` (m; or, for
+    a point already past it, its depth now less ``recovery``: a stiff stop that threw it out within one
+    step would kick the swab with kstop times the overshoot) but by force / kstop (kstop per slot: LB for the mucosa law, the scalar ``kstop`` for the paper's). The
+    paper law is solved as the paper has it; only where that solution puts a point past the stop is
+    the row solved again with the stop as a second segment (so a run that never reaches it keeps its
+    bits)."""
     B, P = depth.shape
     nact = np.zeros(B, np.int64)
     for b in range(B):
@@ -360,7 +408,7 @@ def contact_forces(
                 if law == LAW_PAPER:
                     fn = lam * max(depth[b, p], 0.0)
                 else:
-                    fn = _law_force(depth[b, p], LA[b, p], LC[b, p], LH[b, p], LK[b, p])
+                    fn = _law_force(depth[b, p], LA[b, p], LC[b, p], LH[b, p], LK[b, p], LH2[b, p], LB[b, p])
                 if fn <= 0.0:
                     continue
                 vn = vnow[b, p, 0] * n[k, 0] + vnow[b, p, 1] * n[k, 1] + vnow[b, p, 2] * n[k, 2]
@@ -382,19 +430,33 @@ def contact_forces(
         lc = np.empty(m)
         lh = np.empty(m)
         lk = np.empty(m)
-        if law != LAW_PAPER:
+        lh2 = np.empty(m)
+        lb = np.empty(m)
+        use_law = law != LAW_PAPER
+        if use_law:
             for k in range(m):
                 p = ids[k]
-                la[k], lc[k], lh[k], lk[k] = LA[b, p], LC[b, p], LH[b, p], LK[b, p]
+                la[k], lc[k], lh[k], lk[k], lh2[k], lb[k] = (
+                    LA[b, p],
+                    LC[b, p],
+                    LH[b, p],
+                    LK[b, p],
+                    LH2[b, p],
+                    LB[b, p],
+                )
         for k in range(m):
-            if law == LAW_PAPER:
-                inS[k] = dpred[k] > 0.0
+            if use_law:
+                inS[k] = _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
             else:
-                inS[k] = _law_force(dpred[k], la[k], lc[k], lh[k], lk[k]) > 0.0
-        if law == LAW_PAPER:
-            fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+                inS[k] = dpred[k] > 0.0
+        if use_law:
+            fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
         else:
-            fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, inS, m)
+            fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+            if _exceeds(fn, lam, stop, m):  # the paper's spring with the stop behind it
+                use_law = True
+                _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
+                fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
         ff = np.zeros((m, 3))
         anyf = False
         for k in range(m):
@@ -442,14 +504,18 @@ def contact_forces(
                         for d in range(3):
                             s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
                 dpred[k] -= s
-                if law == LAW_PAPER:
-                    inS[k] = inS[k] or dpred[k] > 0.0
+                if use_law:
+                    inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
                 else:
-                    inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k]) > 0.0
-            if law == LAW_PAPER:
-                fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+                    inS[k] = inS[k] or dpred[k] > 0.0
+            if use_law:
+                fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
             else:
-                fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, inS, m)
+                fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+                if _exceeds(fn, lam, stop, m):
+                    use_law = True
+                    _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
+                    fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]
@@ -458,7 +524,7 @@ def contact_forces(
                     scale = lim / fm if fm > 0 else 0.0
                     for c in range(3):
                         ff[k, c] *= scale
-        if law != LAW_PAPER:  # predicted end-of-step depths (the layer's state update)
+        if use_law:  # predicted end-of-step depths (the layer's state update, the compression)
             for k in range(m):
                 pk = 3 * pid[k]
                 g = dpred[k]
@@ -472,6 +538,9 @@ def contact_forces(
                             s += n[k, c] * W[pk + c, pl + d] * n[l, d]
                     g -= s * fn[l]
                 gout[b, ids[k]] = g
+        else:  # the paper's spring: the depth at the end of the step is f / lam
+            for k in range(m):
+                gout[b, ids[k]] = fn[k] / lam
         for k in range(m):
             if fn[k] <= 0.0 and ff[k, 0] == 0.0 and ff[k, 1] == 0.0 and ff[k, 2] == 0.0:
                 continue

@@ -16,7 +16,7 @@ __all__ = ["FIELD_GRID", "field_query", "grid_query", "probe_mask", "run_steps",
 
 #: escape codes (Stats.escape; SimResult.escape_reason says them in words)
 ESCAPE_NONE = 0
-ESCAPE_SUPPORT = 1  #: a point went deeper than the wall allows (through the support / the paper's l_t)
+ESCAPE_SUPPORT = 1  #: a point went deeper than the swab's radius: its axis inside a wall, past the stop
 ESCAPE_MIDPLANE = 2  #: a point inside tissue crossed the wall's mid-plane (its nearest surface turned round)
 ESCAPE_DOMAIN = 3  #: the tip left the collision field's domain after being inside it
 
@@ -375,9 +375,10 @@ def step_pre(M, L, F, run, S, T, step):
 
 
 @numba.njit(cache=True)
-def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK):
+def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK, LH2, LB):
     """The mucosa law's end-of-step coefficients of slot sl (point p, depth d0 now) of row b (tissue.py):
-    the patch is the cylinder's contact width on the foundation at the slot's present compression."""
+    the patch is the cylinder's contact width on the foundation at the slot's present compression; the
+    support from min(h, stop), the stop at L.stop_depth."""
     h = L.h_override if L.h_override > 0.0 else S.thk[b, sl]
     E = L.E_override if L.E_override > 0.0 else S.mod[b, sl]
     patch = M.patch[p] * contact_width_factor(max(d0, S.tu[b, sl]), M.radius)
@@ -386,8 +387,72 @@ def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK):
     A, c = law_affine(kinf, k1, L.g, L.eps, S.tu[b, sl], S.te[b, sl])
     LA[0, sl] = A
     LC[0, sl] = c
-    LH[0, sl] = h
+    stop = max(L.stop_depth, d0 - L.stop_recovery)  # a point found past the stop is let out gently
+    LH[0, sl] = min(h, stop)
     LK[0, sl] = L.ks_scale * patch
+    LH2[0, sl] = stop
+    LB[0, sl] = L.kb_scale * patch
+
+
+MEMORY_COS = 0.866  #: cos MEMORY_ANGLE (30 degrees): a queried normal turned further names another face
+MEMORY_OPPOSITE = -0.5  #: turned by more than 120 degrees: the wall across a passage (the probe's)
+
+
+@numba.njit(cache=True)
+def _mem_depth(S, b, p, radius):
+    """Depth of point p of row b into the tangent plane of the face it remembers."""
+    s = S.mem_dist[b, p]
+    for c in range(3):
+        s += S.mem_nrm[b, p, c] * (S.world[b, p, c] - S.mem_pos[b, p, c])
+    return radius - s
+
+
+@numba.njit(cache=True)
+def _swap_slots(S, b, i, j):
+    """Exchange the tissue state and map values of slots i and j of row b."""
+    S.tu[b, i], S.tu[b, j] = S.tu[b, j], S.tu[b, i]
+    S.te[b, i], S.te[b, j] = S.te[b, j], S.te[b, i]
+    S.thk[b, i], S.thk[b, j] = S.thk[b, j], S.thk[b, i]
+    S.mod[b, i], S.mod[b, j] = S.mod[b, j], S.mod[b, i]
+
+
+@numba.njit(cache=True)
+def _remember(S, b, p, P, radius, margin, deep, mucosa):
+    """Point p of row b was queried again (S.dist, S.nrm new; S.qdist, S.qnrm, S.qpos its last query):
+    keep, drop or take up the face it remembers (see step_post)."""
+    q = 2 * P + p
+    if S.mem[b, p]:
+        far = 0.0
+        for c in range(3):
+            far += (S.world[b, p, c] - S.mem_pos[b, p, c]) ** 2
+        if _mem_depth(S, b, p, radius) < -margin or far > radius * radius:
+            S.mem[b, p] = False  # clear of that face, or gone from where it was
+            S.tu[b, q], S.te[b, q] = 0.0, 0.0
+    if not np.isfinite(S.qdist[b, p]) or radius - S.qdist[b, p] <= deep:
+        return  # the last query was not pressed deep into a face: nothing to remember
+    dot = 0.0
+    for c in range(3):
+        dot += S.nrm[b, p, c] * S.qnrm[b, p, c]
+    if dot >= MEMORY_COS or dot < MEMORY_OPPOSITE:
+        return  # the same face; or the wall across a slit, which the probe holds (probe_mask)
+    back = False  # the new nearest face is the remembered one
+    if S.mem[b, p]:
+        dm = 0.0
+        for c in range(3):
+            dm += S.nrm[b, p, c] * S.mem_nrm[b, p, c]
+        back = dm >= MEMORY_COS
+    if mucosa:
+        if back:
+            _swap_slots(S, b, p, q)  # slot p takes the remembered face's state, the memory the face left
+        else:
+            S.tu[b, q], S.te[b, q] = S.tu[b, p], S.te[b, p]
+            S.thk[b, q], S.mod[b, q] = S.thk[b, p], S.mod[b, p]
+            S.tu[b, p], S.te[b, p] = 0.0, 0.0
+    S.mem[b, p] = True
+    S.mem_dist[b, p] = S.qdist[b, p]
+    for c in range(3):
+        S.mem_pos[b, p, c] = S.qpos[b, p, c]
+        S.mem_nrm[b, p, c] = S.qnrm[b, p, c]
 
 
 @numba.njit(cache=True)
@@ -399,7 +464,18 @@ def step_post(M, L, run, S, T, step):
 
     Where S.probep, the far side of a point's sphere (world + r n) was queried too (dist2, nrm2): a
     second constraint of depth -dist2 along that probe's normal, the opposite wall of a passage
-    narrower than the swab (see probe_mask)."""
+    narrower than the swab (see probe_mask).
+
+    Where L.memory, a third constraint per point: the wall face it has just left. The distance field
+    names only a sphere's nearest face; in a corner or a pocket (two faces at an angle, as where the
+    tip meets the end of the nasal valve's slit) the nearest face alternates from step to step, and
+    each step's solve, seeing one face, pushes the sphere into the other (measured on the CBCT case: a
+    period-2 oscillation of the tip between the two faces, its centre then inside the wall). So when a
+    point pressed deeper than L.memory_depth into a face (half the radius; the paper's law on
+    the phantoms never presses that deep, so its results keep their bits) finds its queried normal
+    turned by more than MEMORY_ANGLE from its last query's, the face it left is kept as a constraint, its tangent plane at the last query (depth r - (d0 + n0 . (x - x0))), until
+    the point is clear of that plane by the margin or has moved r away from where it was; if the new
+    nearest face is the remembered one, the two swap (with the tissue states of their slots)."""
     Z, Zfree = S.Z, S.Zfree
     B = Z.shape[0]
     P = S.world.shape[1]
@@ -410,7 +486,7 @@ def step_post(M, L, run, S, T, step):
     vnowf = np.empty(3 * P)
     vfreef = np.empty(3 * P)
     dq = np.empty(nq)
-    S2 = 2 * P  # constraint slots: p (nearest wall) and P + p (the wall across, from the probe)
+    S2 = 3 * P  # constraint slots: p (nearest wall), P + p (the wall across), 2P + p (the face left)
     depth = np.empty((1, S2))
     nl = np.empty((1, S2, 3))
     dpos = np.empty((1, S2, 3))
@@ -422,6 +498,9 @@ def step_post(M, L, run, S, T, step):
     LC = np.zeros((1, S2))
     LH = np.ones((1, S2))
     LK = np.zeros((1, S2))
+    LH2 = np.full((1, S2), np.inf)
+    LB = np.zeros((1, S2))
+    kstop = L.kb_scale * np.max(M.patch)  # the paper law's stop stiffness (its spring has no patch)
     gout = np.zeros((1, S2))
     capped = np.zeros(1, np.int64)
     pt = np.empty(S2, np.int64)
@@ -429,6 +508,7 @@ def step_post(M, L, run, S, T, step):
     for p in range(P):
         pt[p] = p
         pt[P + p] = p
+        pt[2 * P + p] = p
     for b in range(B):
         S.ftot[b] = 0.0
         for p in range(P):
@@ -445,18 +525,32 @@ def step_post(M, L, run, S, T, step):
             near = False
             for p in range(P):
                 if not S.needp[b, p]:
+                    if S.mem[b, p]:  # not queried: clear of tissue by the margin, the face too
+                        S.mem[b, p] = False
+                        S.tu[b, 2 * P + p], S.te[b, 2 * P + p] = 0.0, 0.0
                     continue
-                d_now = radius - S.dist[b, p]
-                # across a wall's mid-plane: a centre inside tissue whose nearest surface turned round
+                # a centre inside tissue whose nearest surface turned: with L.memory it keeps the face
+                # it went in by (the distance field inside a wall names the nearest surface, which
+                # past a thin wall's mid-plane is the far one); without, across the mid-plane it escaped
                 if S.qdist[b, p] < 0.0 and np.isfinite(S.qdist[b, p]):
                     dot = 0.0
                     for c in range(3):
                         dot += S.nrm[b, p, c] * S.qnrm[b, p, c]
-                    if dot < -0.5 and T.escape[b] == 0:
+                    if L.memory and dot < MEMORY_COS:
+                        ext = S.qdist[b, p]
+                        for c in range(3):
+                            ext += S.qnrm[b, p, c] * (S.world[b, p, c] - S.qpos[b, p, c])
+                        S.dist[b, p] = ext
+                        for c in range(3):
+                            S.nrm[b, p, c] = S.qnrm[b, p, c]
+                    elif dot < -0.5 and T.escape[b] == 0:
                         T.escape[b] = ESCAPE_MIDPLANE
                         T.escape_step[b] = step
                         for c in range(3):
                             T.escape_at[b, c] = S.world[b, p, c]
+                if L.memory:
+                    _remember(S, b, p, P, radius, margin, L.memory_depth, mucosa)
+                d_now = radius - S.dist[b, p]
                 S.qdist[b, p] = S.dist[b, p]
                 for c in range(3):
                     S.qpos[b, p, c] = S.world[b, p, c]
@@ -475,9 +569,17 @@ def step_post(M, L, run, S, T, step):
                     if sl < P:
                         ok = S.needp[b, p]
                         dd = radius - S.dist[b, p] if ok else -np.inf
-                    else:
+                    elif sl < 2 * P:
                         ok = S.probep[b, p]
                         dd = -S.dist2[b, p] if ok else -np.inf
+                    else:
+                        ok = S.mem[b, p]
+                        if ok and S.probep[b, p]:  # the probe holds that face already
+                            dup = 0.0
+                            for c in range(3):
+                                dup += S.nrm2[b, p, c] * S.mem_nrm[b, p, c]
+                            ok = dup < MEMORY_COS
+                        dd = _mem_depth(S, b, p, radius) if ok else -np.inf
                     if not ok:
                         depth[0, sl] = -np.inf
                         cand[0, sl] = False
@@ -489,6 +591,12 @@ def step_post(M, L, run, S, T, step):
                                 S.nrm[b, p, 0] * R[b, c, 0]
                                 + S.nrm[b, p, 1] * R[b, c, 1]
                                 + S.nrm[b, p, 2] * R[b, c, 2]
+                            )
+                        elif sl >= 2 * P:
+                            nl[0, sl, c] = (
+                                S.mem_nrm[b, p, 0] * R[b, c, 0]
+                                + S.mem_nrm[b, p, 1] * R[b, c, 1]
+                                + S.mem_nrm[b, p, 2] * R[b, c, 2]
                             )
                         else:
                             nl[0, sl, c] = (
@@ -508,16 +616,16 @@ def step_post(M, L, run, S, T, step):
                         M.implicit and (pred > 0.0 or depth[0, sl] > -margin)
                     )
                     if mucosa and cand[0, sl]:
-                        _slot_law(M, L, S, b, sl, p, depth[0, sl], LA, LC, LH, LK)
+                        _slot_law(M, L, S, b, sl, p, depth[0, sl], LA, LC, LH, LK, LH2, LB)
                     anyc = anyc or cand[0, sl]
                 if anyc:
                     contact_forces(
                         M.implicit, L.lam, M.mu, depth, nl, dpos, vnow, vfree, M.W, M.V, cand, out, pt,
-                        L.code, LA, LC, LH, LK, gout, capped,
+                        L.code, LA, LC, LH, LK, LH2, LB, L.stop_depth, L.stop_recovery, kstop, gout, capped,
                     )  # fmt: skip
                     solved = True
-                    # compression the tissue holds at the end of the step (closed slots): the paper's
-                    # spring f / lambda, the mucosa's solved depth; a wall allows only so much
+                    # compression the tissue holds at the end of the step (closed slots, the solved
+                    # depth); past the swab's radius its axis would be inside the wall
                     for sl in range(S2):
                         if not cand[0, sl]:
                             continue
@@ -528,22 +636,20 @@ def step_post(M, L, run, S, T, step):
                         )
                         if fn <= 0.0:
                             continue
-                        g = gout[0, sl] if mucosa else (fn / L.lam if M.implicit else depth[0, sl])
+                        g = gout[0, sl] if M.implicit else depth[0, sl]
                         T.max_depth[b] = max(T.max_depth[b], g)
-                        lim = L.escape_depth
-                        if mucosa:
-                            lim += LH[0, sl]
-                        if g > lim and T.escape[b] == 0:
+                        if g > L.escape_depth and T.escape[b] == 0:
                             T.escape[b] = ESCAPE_SUPPORT
                             T.escape_step[b] = step
                             for c in range(3):
                                 T.escape_at[b, c] = S.world[b, pt[sl], c]
                     for p in range(P):
-                        fx = out[0, p, 0] + out[0, P + p, 0]
-                        fy = out[0, p, 1] + out[0, P + p, 1]
-                        fz = out[0, p, 2] + out[0, P + p, 2]
+                        q = 2 * P + p
+                        fx = out[0, p, 0] + out[0, P + p, 0] + out[0, q, 0]
+                        fy = out[0, p, 1] + out[0, P + p, 1] + out[0, q, 1]
+                        fz = out[0, p, 2] + out[0, P + p, 2] + out[0, q, 2]
                         mag = 0.0
-                        for sl in (p, P + p):
+                        for sl in (p, P + p, q):
                             mag += np.sqrt(out[0, sl, 0] ** 2 + out[0, sl, 1] ** 2 + out[0, sl, 2] ** 2)
                         if mag == 0.0:
                             continue
@@ -569,6 +675,8 @@ def step_post(M, L, run, S, T, step):
                     f = LA[0, sl] * u1 + LC[0, sl]
                     if u1 > LH[0, sl]:
                         f += LK[0, sl] * (u1 - LH[0, sl])
+                    if u1 > LH2[0, sl]:
+                        f += LB[0, sl] * (u1 - LH2[0, sl])
                     closed = f > 0.0
                 if not closed and e0 == 0.0:
                     S.tu[b, sl] = 0.0  # recovered (the free recovery reaches 0 by underflow)
@@ -604,6 +712,9 @@ def step_post(M, L, run, S, T, step):
             Z[b, j] = Zfree[b, j]
             vmax = max(vmax, abs(Z[b, j]))
         S.move[b] = mv * M.move_gain
+        if T.escape[b] != 0:  # an escaped run ends there (it has left the airway): statistics up to now
+            S.alive[b] = False
+            continue
         # early stop: a row at rest (every sample point still to rounding: the friction holds; the
         # contact set unchanged; the tissue relaxed) under a constant push in a stationary field is at a
         # fixed point of the step map and stays there: it cannot arrive. (Whether a contact's friction

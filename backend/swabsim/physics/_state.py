@@ -59,7 +59,12 @@ Law = namedtuple(
         "g",  # tau (1 - eps) / dt
         "eps_free",  # exp(-phi dt / tau): free recovery of an open contact over a step
         "ks_scale",  # support stiffness per unit patch area, E_s / l_s (N/m^3)
-        "escape_depth",  # paper: a depth beyond this is through the wall; mucosa: beyond h + this, m
+        "stop_depth",  # the stop: no point's depth past this but by force / stop stiffness (tissue.py), m
+        "stop_recovery",  # m per step: the paper law's stop lets a point found past it out this fast
+        "kb_scale",  # the stop's stiffness per unit patch area, E_b / l_b (N/m^3)
+        "memory",  # bool: a point keeps the wall face it left as a constraint (_kernels.step_post)
+        "memory_depth",  # m: only a face pressed deeper than this is remembered
+        "escape_depth",  # a depth beyond this (the swab's radius: its axis inside the wall) is an escape, m
         "rest_steps",  # early stop: consecutive steps at rest (0: off)
         "rest_move",  # early stop: largest sample-point displacement per step at rest, m
         "buffer",  # query buffer, m (contact.QUERY_BUFFER)
@@ -90,6 +95,10 @@ State = namedtuple(
         "dist2",  # (B, P)
         "nrm2",  # (B, P, 3)
         "probe_pts",  # (B P, 3) scratch
+        "mem",  # (B, P) bool: the point remembers the wall face it left (slot 2P + p; see step_post)
+        "mem_pos",  # (B, P, 3) where that face was queried
+        "mem_dist",  # (B, P) its distance then
+        "mem_nrm",  # (B, P, 3) its normal then (the face's tangent plane)
         "thk",  # (B, S) mucosa thickness at each slot's query, m
         "mod",  # (B, S) mucosa modulus at each slot's query, Pa
         "tu",  # (B, S) tissue compression of each slot (mucosa), m
@@ -128,7 +137,7 @@ Stats = namedtuple(
 
 
 def new_state(B: int, P: int, n: int, field_present: bool) -> State:
-    S2 = 2 * P
+    S2 = 3 * P  # contact slots: nearest wall, wall across (probe), remembered face
     return State(
         Z=np.zeros((B, n)),
         Zfree=np.zeros((B, n)),
@@ -146,6 +155,10 @@ def new_state(B: int, P: int, n: int, field_present: bool) -> State:
         dist2=np.zeros((B, P)),
         nrm2=np.zeros((B, P, 3)),
         probe_pts=np.zeros((B * P, 3)),
+        mem=np.zeros((B, P), bool),
+        mem_pos=np.zeros((B, P, 3)),
+        mem_dist=np.zeros((B, P)),
+        mem_nrm=np.zeros((B, P, 3)),
         thk=np.zeros((B, S2)),
         mod=np.zeros((B, S2)),
         tu=np.zeros((B, S2)),

@@ -58,6 +58,13 @@ MUCOSA_THICKNESS = 1e-3  #: m; the anatomy's map gives 0.5-5 mm per region (Saun
 SUPPORT_MODULUS = 2.7e6  #: Pa; septal cartilage in compression (Griffin et al. 2015); bone is stiffer
 RELAXATION_TIME = 1.0  #: s; standard linear solid relaxation time (soft tissue: 0.1-10 s)
 RELAXED_FRACTION = 0.5  #: long-term over instantaneous modulus of the standard linear solid
+STOP_FRACTION = 0.9  #: the stop: no point of the swab presses deeper than this times its radius (tissue.py)
+STOP_MODULUS = 10e9  #: Pa; what answers past the stop: bone (cortical bone 10-20 GPa), over STOP_LENGTH
+STOP_LENGTH = 1e-3  #: m
+#: m/s: the paper law's stop lets a point found past it (a step's linearisation missed a corner) out this
+#: fast; thrown out within one step, its stiffness kicked the swab with tens of kN (measured on real1)
+STOP_RECOVERY = 0.1
+MEMORY_DEPTH_FRACTION = 0.5  #: a face pressed deeper than this times the radius is remembered (face_memory)
 
 
 @dataclass(frozen=True)
@@ -80,6 +87,12 @@ class ContactParams:
     relaxation_time: float = RELAXATION_TIME  #: tau, s (mucosa law)
     relaxed_fraction: float = RELAXED_FRACTION  #: E_inf / E_0 of the standard linear solid (mucosa law)
     support_modulus: float = SUPPORT_MODULUS  #: Pa, the support under the layer (mucosa law)
+    #: the stop at STOP_FRACTION r behind both laws (implicit scheme): no point of the swab goes through a
+    #: wall. False: the paper's spring with nothing behind it, penetrable without limit (as published)
+    wall_stop: bool = True
+    #: a point keeps the wall face it has just left as a second constraint (corners, pockets; see
+    #: _kernels.step_post). False: one face per point, as the paper has it
+    face_memory: bool = True
 
     def __post_init__(self):
         if self.scheme not in ("implicit", "explicit"):

@@ -33,7 +33,17 @@ from ._kernels import (
 from ._product import CHUNK_ROWS, planes
 from ._state import Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
 from .beam import BeamModel, SwabParams
-from .contact import MUCOSA_MODULUS, MUCOSA_THICKNESS, QUERY_BUFFER, ContactParams
+from .contact import (
+    MEMORY_DEPTH_FRACTION,
+    MUCOSA_MODULUS,
+    MUCOSA_THICKNESS,
+    QUERY_BUFFER,
+    STOP_FRACTION,
+    STOP_LENGTH,
+    STOP_MODULUS,
+    STOP_RECOVERY,
+    ContactParams,
+)
 from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
 from .tissue import LAW_MUCOSA, LAW_PAPER, sls_coefficients
@@ -50,7 +60,7 @@ REST_STEPS = 100
 REST_MOVE = 1e-10  #: m per step
 COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
 ESCAPE_REASONS = {
-    ESCAPE_SUPPORT: "a point of the swab went deeper into the wall than the tissue allows (through it)",
+    ESCAPE_SUPPORT: "a point of the swab went into a wall deeper than its radius, past the stop (through it)",
     ESCAPE_MIDPLANE: "a point of the swab crossed the mid-plane of a wall (it went through the tissue)",
     ESCAPE_DOMAIN: "the swab tip left the anatomy's collision domain (outside the head)",
 }
@@ -338,7 +348,12 @@ class Engine:
             g=float(g),
             eps_free=math.exp(-c.relaxed_fraction * self.dt / c.relaxation_time),
             ks_scale=float(c.support_modulus / c.base_length),
-            escape_depth=float(c.base_length),
+            stop_depth=float(STOP_FRACTION * self.radius) if c.wall_stop else math.inf,
+            stop_recovery=float(STOP_RECOVERY * self.dt),
+            kb_scale=float(STOP_MODULUS / STOP_LENGTH),
+            memory=bool(c.face_memory),
+            memory_depth=float(MEMORY_DEPTH_FRACTION * self.radius),
+            escape_depth=float(self.radius),
             rest_steps=REST_STEPS if early_stop else 0,
             rest_move=REST_MOVE,
             buffer=QUERY_BUFFER,
@@ -458,7 +473,9 @@ class Engine:
                     S.nrm2[S.probep] = np.asarray(n, dtype=float).reshape(npr, 3)
                     if mucosa:
                         pp = S.probe_pts[:npr] - S.dist2[S.probep][:, None] * S.nrm2[S.probep]
-                        S.thk[:, P:][S.probep], S.mod[:, P:][S.probep] = _tissue_at(field, L, pp)
+                        S.thk[:, P : 2 * P][S.probep], S.mod[:, P : 2 * P][S.probep] = _tissue_at(
+                            field, L, pp
+                        )
                 step_post(M, L, run, S, T, step)
                 if record_trace and step % stride == 0:
                     record(step)

@@ -27,10 +27,29 @@ it. So, per contact constraint (a sphere of radius r at a sample point of the sw
 - **Support**: compressed beyond h, the layer is bottomed out on cartilage or bone: an extra spring
   k_s = E_s a / l_s (E_s = 2.7 MPa, septal cartilage in compression, Griffin et al. 2015; l_s = the
   paper's l_t, 0.5 mm) acts on d - h. At the largest force the API accepts (1 N) a single point then
-  goes at most 1 N / k_s = 0.07 mm past h, so no point of the swab goes through a wall, provided h is
-  no thicker than the tissue there (the anatomy's mucosa map caps it; see anatomy/mucosa.py).
+  goes 1 N / k_s = 0.02-0.07 mm past h. But a swab's contact forces are not bounded by the push:
+  bending a stiff swab through an S-shaped passage takes 10-50 N at single points (measured on the
+  CBCT case), and a 3.5 mm layer (septum, valve) lets a sphere sink past its own radius, so that its
+  centre, inside the wall, can cross the wall's mid-plane where the distance field turns round.
+- **Stop** (both laws, implicit scheme): no point presses deeper than d_stop = 0.9 r (STOP_FRACTION):
+  the swab's axis stays in the airway, where the distance field and its normal are those of the wall
+  it touches. Past d_stop the wall answers with bone's stiffness, k_b = E_b a / l_b (E_b = 10 GPa,
+  l_b = 1 mm: 1e8 N/m for a full patch), so a point goes 0.01 mm past the stop at 1000 N; the support
+  starts at min(h, d_stop). A thicker layer (h > d_stop) is thus as soft as its thickness makes it up
+  to 0.9 r of compression and then bottoms out: a documented simplification of the layer's steep
+  stiffening as it is squeezed out from under the swab (a foundation model has no such limit). The
+  paper's law gets the same stop behind its spring (its phantom runs compress 0.02-0.08 mm and never
+  reach it, so their results keep their bits; ``ContactParams(wall_stop=False)`` removes it).
+  A point that a step's linearisation carried past the stop (a corner it met within the step) is let
+  out at STOP_RECOVERY (0.1 m/s): thrown out within one step, the bone's stiffness kicked the swab
+  with up to 3e4 N (measured on NasalSeg cases). A point deeper than r (its axis inside the wall) is
+  flagged ``escaped`` and the run ends there (its statistics up to then, the penalty).
+- **Corners** (both laws; ``ContactParams.face_memory``): a point pressed deeper than r / 2 whose
+  nearest face turns by more than 30 degrees keeps the face it left as a constraint, and a centre
+  inside tissue keeps the face it went in by (see _kernels.step_post). The paper's law on the
+  phantoms never presses that deep, so its results keep their bits.
 
-The end-of-step law is piecewise affine, convex and increasing in the end-of-step depth, so the
+The end-of-step law (layer, support, stop) is piecewise affine, convex and increasing in the end-of-step depth, so the
 implicit contact solve stays a monotone complementarity problem (solved per segment, see
 _contact_solve.solve_law); it is unconditionally stable at dt = 1 ms for any E_m (verified from
 10 kPa to 10 MPa, `swabsim verify`).

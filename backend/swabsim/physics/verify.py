@@ -12,7 +12,7 @@ import scipy.optimize
 from scipy.integrate import solve_ivp
 
 from .beam import BeamModel, SwabParams, paper_energy_matrix
-from .contact import ContactParams
+from .contact import STOP_FRACTION, ContactParams
 from .fields import BentTubeField, EllipseTarget, HalfSpaceField, SlitField
 from .integrator import continuous_system, propagator
 from .simulate import simulate, simulate_batch
@@ -346,11 +346,12 @@ def mucosa_support(f_a: float = 1.0) -> list[dict]:
     """Compressed to its thickness the layer stiffens to the support: at rest
     f_a = (E_m / h) w ds d + (E_s / l_s) w ds (d - h), w the cylinder's contact width; no escape at the
     API's largest force."""
-    c = ContactParams.preset("mucosa", relaxation_time=0.05, **_MUCOSA)
+    # a layer thinner than the stop (0.9 r), so that the support's segment is there to be verified
+    c = ContactParams.preset("mucosa", relaxation_time=0.05, mucosa_modulus=250e3, mucosa_thickness=0.5e-3)
     want = _cylinder_depth(f_a, c, on_support=True)
     got, r = _wall_indent(f_a, c)
-    row = _row(f"mucosa: depth at {f_a:g} N on the support (m), h 1 mm", want, got, 1e-3)
-    row["passed"] = bool(row["passed"] and not r.escaped)
+    row = _row(f"mucosa: depth at {f_a:g} N on the support (m), h 0.5 mm", want, got, 1e-3)
+    row["passed"] = bool(row["passed"] and not r.escaped and want < STOP_FRACTION * SwabParams().radius)
     return [row]
 
 
