@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import os
+import socket
 import tempfile
 import time
 from collections.abc import Callable
@@ -50,6 +51,7 @@ __all__ = [
     "ImportResult",
     "SurfaceInput",
     "build_phantom",
+    "clean_staged",
     "import_mesh",
     "import_surface",
     "read_surface",
@@ -427,6 +429,62 @@ def _float32_surface(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return meshops.canonical(uniq.astype(np.float64), f[ok])
 
 
+STAGED_PREFIX = ".staged."
+STAGED_MAX_AGE_S = 6 * 3600.0  # staged files of another host, or of the old name form, older than this
+
+
+def _host() -> str:
+    return socket.gethostname().replace(".", "_") or "host"
+
+
+def _staged_prefix() -> str:
+    return f"{STAGED_PREFIX}{_host()}.{os.getpid()}."
+
+
+def clean_staged(root: Path | None = None, now: float | None = None) -> list[str]:
+    """Remove the staged airways (``.staged.HOST.PID.*.stl``) that killed imports left in the anatomy
+    folder: those of a process of this host that no longer runs, and any older than
+    ``STAGED_MAX_AGE_S`` (another host's, or the older ``.staged.*.stl`` form). Returns their names.
+    Every import calls it before staging its own file."""
+    root = Path(root) if root is not None else anatomies_dir()
+    now = time.time() if now is None else now
+    host = _host()
+    removed = []
+    try:
+        entries = list(root.glob(f"{STAGED_PREFIX}*.stl"))
+    except OSError:
+        return removed
+    for p in entries:
+        parts = p.name[len(STAGED_PREFIX) :].split(".")
+        stale = False
+        if len(parts) >= 3 and parts[0] == host and parts[1].isdigit():
+            stale = not _process_alive(int(parts[1]))
+        if not stale:
+            try:
+                stale = now - p.stat().st_mtime > STAGED_MAX_AGE_S
+            except OSError:
+                continue
+        if stale:
+            try:
+                p.unlink()
+                removed.append(p.name)
+            except OSError:
+                pass
+    if removed:
+        log.info("removed %d staged file(s) left by killed imports: %s", len(removed), removed)
+    return removed
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
 def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
     """Derive the tissue (and the grid) from the staged airway; refuse if the tissue is not one solid."""
     from .store import grid_of, read_stl
@@ -434,7 +492,8 @@ def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
     info: dict = {}
     root = anatomies_dir()
     root.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=root, prefix=".staged.", suffix=".stl")
+    clean_staged(root)
+    fd, tmp = tempfile.mkstemp(dir=root, prefix=_staged_prefix(), suffix=".stl")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(stl)

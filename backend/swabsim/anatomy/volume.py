@@ -45,7 +45,9 @@ from .volume_surface import DEFAULT_FACE_BUDGET, surface_of_mask
 __all__ = [
     "MAX_VOXELS",
     "LabelVolume",
+    "SideRefused",
     "anatomical_axes",
+    "check_labels_connect",
     "check_orientation",
     "isotropic",
     "label_text",
@@ -327,7 +329,8 @@ def check_orientation(mask: np.ndarray, vol: LabelVolume, name: str = "") -> tup
 def isotropic(mask: np.ndarray, vol: LabelVolume, extra=()) -> tuple[np.ndarray, LabelVolume, dict]:
     """Resample an anisotropic mask to cubic voxels of the smallest spacing (linear interpolation of
     the mask, threshold 0.5), so that every later step works in isotropic index space. ``extra``:
-    more masks (sub-masks of ``mask``) resampled on the same grid; returned in ``report["extra"]``."""
+    more masks resampled on the same grid (cropped to the mask's bounding box, 2 voxels padded);
+    returned in ``report["extra"]``."""
     sp = vol.spacing
     if sp.max() / sp.min() < 1.01:
         return mask, vol, ({"extra": list(extra)} if extra else {})
@@ -362,8 +365,8 @@ def isotropic(mask: np.ndarray, vol: LabelVolume, extra=()) -> tuple[np.ndarray,
         "shape": list(out.shape),
         "resample_s": round(time.perf_counter() - t0, 2),
     }
-    if extra:
-        rep["extra"] = [resample(x) & out for x in extra]
+    if extra:  # a sub-mask stays a sub-mask (interpolation is monotone); others are cropped to the box
+        rep["extra"] = [resample(x) for x in extra]
     return out, new, rep
 
 
@@ -404,7 +407,74 @@ def anatomical_axes(vol: LabelVolume) -> dict:
 # the reader
 
 
-def _passages_from_labels(mask, extra, parts, axes, side, name):
+PHARYNX_KEPT_MIN = 0.05  # the share of the pharynx label that must be part of the airway
+
+
+class SideRefused(ImportRefused):
+    """The modelled side's nasal cavity does not reach the nasopharynx; ``other`` names the side
+    that does (``swabsim population import`` then imports that side, with a note)."""
+
+    def __init__(self, message: str, other: str):
+        super().__init__(message)
+        self.other = other
+
+
+def _gap_mm(data: np.ndarray, spacing, a: int, b: int) -> float:
+    """The least distance (mm, voxel centres) from a voxel of label ``a`` to one of label ``b``."""
+    sel_b = data == b
+    box = ndimage.find_objects((sel_b | (data == a)).astype(np.uint8))[0]
+    dist = ndimage.distance_transform_edt(data[box] != a, sampling=spacing)
+    return float(dist[sel_b[box]].min())
+
+
+def check_labels_connect(vol: LabelVolume, parts: dict, kept: np.ndarray, side: str, name: str) -> dict:
+    """Refuse, with the gap in mm, a selection whose largest connected piece (``kept``) leaves no
+    path from the modelled side's nostril to the nasopharynx label: the pharynx not in it at all
+    (:class:`ImportRefused`: no side can be imported), or the modelled side's cavity not in it
+    (:class:`SideRefused`, naming the other side when that one is in it). Returns a report of the
+    cavities left out (the other side's: its nostril is not used)."""
+    data, sp = vol.data, vol.spacing
+    ph = parts.get("pharynx")
+    rep: dict = {}
+    if ph is None:
+        return rep
+
+    def inside(v, share=0.5):
+        n = int((data == v).sum())
+        return int((kept & (data == v)).sum()) >= share * max(n, 1)
+
+    # the pharynx in the piece at all (P080: 13 % of its label, the rest an island behind it)
+    if not inside(ph, PHARYNX_KEPT_MIN):
+        gaps = {w: _gap_mm(data, sp, parts[w], ph) for w in ("right", "left")}
+        raise ImportRefused(
+            f"label: {name}: the nasopharynx (label {ph}) touches neither nasal cavity (label "
+            f"{parts['right']} {gaps['right']:.1f} mm, label {parts['left']} {gaps['left']:.1f} mm away, "
+            "voxel centres): no path from a nostril to the target, on either side, and --landmarks "
+            "cannot add one; join the labels at the choanae and retry"
+        )
+    other = "left" if side == "right" else "right"
+    for which in ("right", "left"):
+        if inside(parts[which]):
+            continue
+        gap = _gap_mm(data, sp, parts[which], ph)
+        msg = (
+            f"the {which} nasal cavity (label {parts[which]}) does not connect to the nasopharynx "
+            f"(label {ph}; {gap:.1f} mm apart at the nearest, voxel centres)"
+        )
+        if which == side:
+            if inside(parts[other]):
+                raise SideRefused(
+                    f"label: {name}: {msg}: no path from its nostril to the target; import the "
+                    f"{other} side (--side {other}; swabsim population import does so by itself) "
+                    "or join the labels",
+                    other,
+                )
+            raise ImportRefused(f"label: {name}: {msg}, nor does the {other} one; join the labels")
+        rep.setdefault("notes", []).append(msg + "; its nostril is not used")
+    return rep
+
+
+def _passages_from_labels(mask, extra, parts, axes, side, name, notes=()):
     """The septum and the sides from the passage labels: wall where they touch, keep the largest
     piece, refuse if the modelled passage no longer reaches the rest; choanae from the pharynx label."""
     right, left = extra[0] & mask, extra[1] & mask
@@ -413,23 +483,29 @@ def _passages_from_labels(mask, extra, parts, axes, side, name):
     mask = mask & ~wall
     right &= ~wall
     n_r, n_l = int(right.sum()), int(left.sum())
-    septum_mask = mask.copy()  # both passages, for the septum's plane
+    # both passages, for the septum's plane (with a cavity that is not part of the airway)
+    septum_mask = (mask | extra[0] | extra[1]) & ~wall
     mask, more = _largest(mask)
     rep["dropped_voxels"] = more["dropped_voxels"]
     right &= mask
     left &= mask
     rep["passages_from_labels"] = {k: (int(v) if v is not None else None) for k, v in parts.items()}
+    if notes:  # cavities left out of the largest piece (check_labels_connect)
+        rep["notes"] = list(notes)
     for which, before, after in (("right", n_r, int(right.sum())), ("left", n_l, int(left.sum()))):
-        if after < 0.5 * max(before, 1):
+        if before and after < 0.5 * before:  # cut off by the wall between the passages
             msg = (
                 f"the {which} nasal cavity (label {parts[which]}) does not connect to the rest of the "
                 "airway (the largest connected piece"
                 + (f", with the nasopharynx label {parts['pharynx']})" if parts["pharynx"] else ")")
             )
             if which == side:
-                raise ImportRefused(
+                other = "left" if side == "right" else "right"
+                raise SideRefused(
                     f"label: {name}: {msg}: no path from its nostril to the nasopharynx; import the "
-                    f"other side (--side {'left' if side == 'right' else 'right'}) or fix the labels"
+                    f"other side (--side {other}; swabsim population import does so by itself) or fix "
+                    "the labels",
+                    other,
                 )
             rep.setdefault("notes", []).append(msg + "; its nostril is not used")
     sides = np.zeros(mask.shape, np.int8)
@@ -461,15 +537,19 @@ def read_volume(
     path = Path(path)
     t0 = time.perf_counter()
     vol = load_volume(path)
-    mask = mask_of(vol, label, path.name)
-    mask, piece_info = _largest(mask)
+    full = mask_of(vol, label, path.name)
+    mask, piece_info = _largest(full)
     vol, header = check_orientation(mask, vol, path.name)
-    parts = label_parts(vol.data, parse_label(label), mask, vol) if close_leaks else None
+    # the parts from every voxel of the selection (a cavity left out of the largest piece included)
+    parts = label_parts(vol.data, parse_label(label), full, vol) if close_leaks else None
     extra = []
     if parts:
-        extra = [mask & (vol.data == parts["right"]), mask & (vol.data == parts["left"])]
+        piece_info["left_out"] = check_labels_connect(vol, parts, mask, side, path.name)
+        # the passages whole (a dropped cavity still shapes the septum); the pharynx in the piece
+        extra = [full & (vol.data == parts["right"]), full & (vol.data == parts["left"])]
         if parts["pharynx"] is not None:
             extra.append(mask & (vol.data == parts["pharynx"]))
+    del full
     mask, vol, resampled = isotropic(mask, vol, extra=extra)
     extra = resampled.pop("extra", [])
     if resampled:
@@ -503,7 +583,9 @@ def read_volume(
     sides = None
     septum_mask = None
     if parts:
-        mask, sides, leaks, septum_mask = _passages_from_labels(mask, extra, parts, axes, side, path.name)
+        mask, sides, leaks, septum_mask = _passages_from_labels(
+            mask, extra, parts, axes, side, path.name, piece_info["left_out"].get("notes", ())
+        )
         rep["septal_leaks"] = leaks
     elif close_leaks:
         mask, sides, leaks = close_septal_leaks(mask, axes)

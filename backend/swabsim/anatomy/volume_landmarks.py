@@ -48,6 +48,22 @@ VESTIBULE_SEARCH_MM = (2.0, 35.0)
 FLOOR_BAND_MM = 3.0
 
 
+HINT_EXAMPLES = {
+    "palate_plane": '{"palate_plane": {"point": [x, y, z], "normal": [nx, ny, nz]}}',
+    "septum_plane": '{"septum_plane": {"point": [x, y, z], "normal": [nx, ny, nz]}}',
+    "nostril": '{"nostril": {"center": [x, y, z], "normal": [nx, ny, nz], "semi_axes": [a, b]}}',
+    "target": '{"target": {"center": [x, y, z], "normal": [nx, ny, nz], "semi_axes": [a, b]}}',
+}
+
+
+def landmark_hint(key: str) -> str:
+    """How to supply ``key`` by hand (the end of a refusal's one line)."""
+    return (
+        f"pass {key} with --landmarks '{HINT_EXAMPLES[key]}' (the volume's patient LPS mm, after any "
+        "header correction; the landmarks not given are then estimated from the surface)"
+    )
+
+
 def _unit(v):
     v = np.asarray(v, float)
     return v / np.linalg.norm(v)
@@ -83,16 +99,25 @@ def volume_landmarks(
     height = kk * si_sign * sp  # mm, + superior
     report: dict = {}
 
-    # the floor and the palate, near the septum, from 25 to 55 mm
+    # the floor and the palate, near the septum, from 25 to 55 mm. Each side of the mid-plane, or,
+    # where one cavity is not part of the airway (septum_mask given), each side's own labelled air
+    # (P098: the other side of the mid-plane holds only the kept cavity's roof, leaning over the septum)
+    own = None
+    if septum_mask is not None and sides is not None:
+        own = np.moveaxis(sides, perm, (0, 1, 2))[ii, jj, kk]
     fx, fz = [], []
     for s in (-1, 1):
+        side_s = (own == s) if own is not None else (s * lat_mm > 0)
         for d0 in np.arange(25.0, 55.0, 2.0):
-            sel = (depth >= d0) & (depth < d0 + 2) & (s * lat_mm > 0) & (np.abs(lat_mm) <= FLOOR_LATERAL_MM)
+            sel = (depth >= d0) & (depth < d0 + 2) & side_s & (np.abs(lat_mm) <= FLOOR_LATERAL_MM)
             if sel.sum() >= 5:
                 fx.append(d0 + 1.0)
                 fz.append(np.quantile(height[sel], 0.02))
     if len(fx) < 6:
-        raise ImportRefused("palate_plane: too few floor points to fit the palate; pass it with --landmarks")
+        raise ImportRefused(
+            f"palate_plane: too few floor points ({len(fx)} of 6) 25-55 mm behind the nose tip to fit "
+            f"the palate; {landmark_hint('palate_plane')}"
+        )
     slope, icpt = np.polyfit(fx, fz, 1)
     floor_at = lambda d: icpt + slope * d
     report["palate_slope_deg"] = round(float(np.degrees(np.arctan(slope))), 2)
@@ -218,7 +243,7 @@ def volume_landmarks(
         raise ImportRefused(
             f"nostril: no coronal section of the {side} vestibule found (the passage never rises "
             f"{VESTIBULE_ROOF_MM:g} mm above the floor within {VESTIBULE_SEARCH_MM[1]:g} mm of the tip); "
-            "pass the nostril with --landmarks"
+            + landmark_hint("nostril")
         )
     for which, e in tops.items():
         marks["nostril" if which == side else "other_nostril"] = {
@@ -265,7 +290,7 @@ def volume_landmarks(
     if hit is None:
         raise ImportRefused(
             "target: no posterior nasopharyngeal wall behind the choanae along the floor line (nor along "
-            "it moved to the mid-plane); pass the target with --landmarks"
+            "it moved to the mid-plane); " + landmark_hint("target")
         )
     report["target_behind_tip_mm"] = round(float(d), 1)
     lo = np.maximum(np.floor(hit).astype(int) - 8, 0)

@@ -67,6 +67,7 @@ REPORT_KEYS = (
     "narrowest_floor_mm",
     "narrowest_floor_at_mm",
     "choanae_behind_tip_mm",
+    "side",
 )
 
 
@@ -169,6 +170,7 @@ def case_figures(meta: dict) -> dict:
     return {
         "name": meta.get("name"),
         "file": (meta.get("source") or {}).get("file"),
+        "side": meta.get("side", "right"),
         "nostril_to_target_mm": round(float(np.linalg.norm(c1 - c0)) * 1e3, 2),
         "tip_to_target_mm": tip_to_target,
         "floor_line_mm": round(float(np.linalg.norm(np.subtract(e, s))) * 1e3, 2),
@@ -188,25 +190,41 @@ def case_figures(meta: dict) -> dict:
 def _import_case(
     path, name, label, side, overwrite, build_fields, *, should_stop=None, emit=None, progress=None
 ):
-    """One case (a map_tasks task, module-level for Dask): {"imported": row} or {"refused": ...}."""
+    """One case (a map_tasks task, module-level for Dask): {"imported": row} or {"refused": ...}.
+
+    A case whose ``side`` cavity does not reach the nasopharynx while the other one does
+    (:class:`swabsim.anatomy.volume.SideRefused`) is imported from the other side, with a note."""
     from ..anatomy.importer import ImportRefused, import_mesh
+    from ..anatomy.volume import SideRefused
 
     t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        res = import_mesh(
+    note = None
+
+    def one(which):
+        return import_mesh(
             path,
             name=name,
-            side=side,
+            side=which,
             overwrite=overwrite,
             build_fields=build_fields,
             reader_options={"label": label},
         )
+
+    try:
+        try:
+            res = one(side)
+        except SideRefused as exc:
+            note = f"{str(exc).splitlines()[0]} -> imported the {exc.other} side"
+            side = exc.other
+            res = one(side)
     except ImportRefused as exc:
         return {"refused": {"file": Path(path).name, "name": name, "reason": str(exc).splitlines()[0]}}
     except Exception as exc:  # one broken case must not stop the population
         log.exception("population import of %s failed", path)
         return {"refused": {"file": Path(path).name, "name": name, "reason": f"{type(exc).__name__}: {exc}"}}
     row = case_figures(res.metadata)
+    if note:
+        row["note"] = note
     row["seconds"] = round(time.perf_counter() - t0, 2)
     row["cpu_s"] = round(time.process_time() - c0, 2)  # this process's CPU time: the cost without the load
     row["stage_s"] = {
