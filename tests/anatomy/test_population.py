@@ -13,7 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import nasalseg_like as ns
 from swabsim.anatomy.importer import ImportRefused
-from swabsim.anatomy.volume import LabelVolume, mask_of, parse_label, read_volume
+from swabsim.anatomy.volume import LabelVolume, SideRefused, mask_of, parse_label, read_volume
 from swabsim.cli import main
 
 
@@ -115,6 +115,118 @@ def test_cavity_that_misses_the_pharynx_is_refused_for_its_side(tmp_path):
     path = ns.write_nrrd(tmp_path / "disc.nrrd", lab)
     with pytest.raises(ImportRefused, match=r"right nasal cavity \(label 3\) does not connect.*--side left"):
         read_volume(path, label="3,4,5")
+
+
+def _cut(lab, value, y_max):
+    """``lab`` with label ``value`` stopped at ``y_max`` mm behind the volume's front."""
+    y = (np.arange(lab.shape[1]) + 0.5) * ns.SPACING[1]
+    cut = (lab == value) & (y[None, :, None] > y_max)
+    lab = lab.copy()
+    lab[cut] = 0
+    return lab
+
+
+def test_a_cavity_apart_from_the_pharynx_is_imported_from_the_other_side(tmp_path):
+    # P098: the right cavity touches neither the left one nor the nasopharynx (1.2 mm of background)
+    lab = _cut(ns.label_array(touching=False), 3, 70.0)
+    path = ns.write_nrrd(tmp_path / "apart.nrrd", lab)
+    with pytest.raises(
+        SideRefused,
+        match=r"right nasal cavity \(label 3\) does not connect to the "
+        r"nasopharynx \(label 5; 4\.[0-9] mm apart.*--side left",
+    ) as exc:
+        read_volume(path, label="3,4,5")
+    assert exc.value.other == "left" and str(exc.value).count("\n") == 0
+    left = read_volume(path, label="3,4,5", side="left")
+    lm = left.source["volume"]["landmarks"]
+    # the floor and the target as for the whole volume (floor at 15 mm, the wall 91 mm behind the tip)
+    assert lm["target_behind_tip_mm"] == pytest.approx(91.0, abs=1.5)
+    assert abs(lm["palate_slope_deg"]) < 1.0
+    notes = left.source["volume"]["septal_leaks"]["notes"]
+    assert len(notes) == 1 and "right nasal cavity (label 3)" in notes[0] and "not used" in notes[0]
+    assert "other_nostril" not in left.source["landmarks"]
+
+
+def test_a_pharynx_apart_from_both_cavities_is_refused_with_the_gap(tmp_path):
+    # P101: neither cavity label touches the nasopharynx label (1.8 mm); no side, no landmark helps
+    lab = _cut(_cut(ns.label_array(touching=True), 3, 72.0), 4, 72.0)
+    path = ns.write_nrrd(tmp_path / "pharynx_apart.nrrd", lab)
+    for side in ("right", "left"):
+        with pytest.raises(
+            ImportRefused,
+            match=r"nasopharynx \(label 5\) touches neither nasal cavity "
+            r"\(label 3 2\.[0-9] mm, label 4 2\.[0-9] mm away.*join the labels",
+        ) as exc:
+            read_volume(path, label="3,4,5", side=side)
+        assert not isinstance(exc.value, SideRefused)
+
+
+def test_landmarks_given_by_hand_rescue_a_volume_and_replace_those_they_name(tmp_path, monkeypatch, good):
+    import swabsim.anatomy.volume_landmarks as vl
+    from swabsim.anatomy import volume
+    from swabsim.anatomy.importer import import_mesh
+
+    path = ns.write_nrrd(tmp_path / "v.nrrd")
+    marks = good.source["landmarks"]
+    # the volume's own target moved 2 mm forward (LPS -y) by hand: that one is replaced, the rest kept
+    moved = dict(marks["target"], center=list(np.add(marks["target"]["center"], [0.0, -2.0, 0.0])))
+    auto = import_mesh(path, name="lm_auto", reader_options={"label": "3,4,5"}, build_fields=False)
+    hand = import_mesh(
+        path,
+        name="lm_hand",
+        reader_options={"label": "3,4,5"},
+        build_fields=False,
+        landmarks={"target": moved},
+    )
+    a, h = auto.metadata, hand.metadata
+    np.testing.assert_allclose(h["nostril"]["center"], a["nostril"]["center"], atol=1e-12)
+    np.testing.assert_allclose(h["palate_plane"]["normal"], a["palate_plane"]["normal"], atol=1e-12)
+    assert np.linalg.norm(np.subtract(h["target"]["center"], a["target"]["center"])) == pytest.approx(
+        2e-3, abs=1e-6
+    )
+
+    # the volume's palate cannot be fitted: refused, saying how to give it; given, the import goes on
+    def fail(*_a, **_k):
+        raise ImportRefused("palate_plane: too few floor points (test); " + vl.landmark_hint("palate_plane"))
+
+    monkeypatch.setattr(volume, "volume_landmarks", fail)
+    with pytest.raises(ImportRefused, match=r"pass palate_plane with --landmarks '\{\"palate_plane\""):
+        import_mesh(path, name="lm_fail", reader_options={"label": "3,4,5"}, build_fields=False)
+    res = import_mesh(
+        path,
+        name="lm_given",
+        reader_options={"label": "3,4,5"},
+        build_fields=False,
+        landmarks={k: marks[k] for k in ("palate_plane", "septum_plane", "nostril", "target")},
+    )
+    vrep = res.metadata["source"]["volume"]["landmarks"]
+    assert vrep["failed"].startswith("palate_plane:") and "palate_plane" in vrep["given"]
+    np.testing.assert_allclose(res.metadata["target"]["center"], a["target"]["center"], atol=1e-9)
+
+
+def test_the_next_import_removes_staged_files_of_killed_imports(tmp_path):
+    import os
+    import subprocess
+    import time
+
+    from swabsim.anatomy.importer import STAGED_MAX_AGE_S, _host, _staged_prefix, clean_staged
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    files = {
+        "dead": tmp_path / f".staged.{_host()}.{dead.pid}.abc.stl",
+        "mine": tmp_path / f"{_staged_prefix()}def.stl",
+        "old_form": tmp_path / ".staged.k2j3h4.stl",
+        "new_old_form": tmp_path / ".staged.q8w7e6.stl",
+        "other_host": tmp_path / ".staged.elsewhere.12.xyz.stl",
+    }
+    for p in files.values():
+        p.write_bytes(b"solid")
+    old = time.time() - STAGED_MAX_AGE_S - 60
+    os.utime(files["old_form"], (old, old))
+    removed = clean_staged(tmp_path)
+    assert sorted(removed) == sorted([files["dead"].name, files["old_form"].name])
+    assert all(files[k].exists() for k in ("mine", "new_old_form", "other_host"))
 
 
 def test_population_import_cli_and_report(capsys, tmp_path, volumes):

@@ -302,10 +302,10 @@ def _vec(x, where: str) -> np.ndarray:
     return a
 
 
-def parse_overrides(marks, factor: float) -> dict:
-    """Landmark overrides in the file's coordinates and units -> metres (same frame)."""
+def load_overrides(marks) -> dict | None:
+    """Landmark overrides as given (a dict, JSON text or a JSON file path) -> a dict, unchecked."""
     if marks is None:
-        return {}
+        return None
     if isinstance(marks, (str, Path)):
         text = str(marks)
         p = Path(text)
@@ -317,6 +317,14 @@ def parse_overrides(marks, factor: float) -> dict:
             raise ImportRefused(f"landmarks: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(marks, dict):
         raise ImportRefused("landmarks: must be a JSON object")
+    return marks
+
+
+def parse_overrides(marks, factor: float) -> dict:
+    """Landmark overrides in the file's coordinates and units -> metres (same frame)."""
+    marks = load_overrides(marks)
+    if not marks:
+        return {}
     unknown = set(marks) - set(lm.OVERRIDABLE)
     if unknown:
         raise ImportRefused(
@@ -617,12 +625,16 @@ def import_mesh(
     ``landmarks``: overrides (a dict, JSON text or a JSON file path) in the file's coordinates and
     units. Raises :class:`ImportRefused` (a ValueError) and stores nothing on any problem."""
     check_new_name(name, overwrite)
-    surf = read_surface(path, max_bytes=max_bytes, reader_options={"side": side, **(reader_options or {})})
+    given = load_overrides(landmarks)
+    options = {"side": side, **(reader_options or {})}
+    if given:  # a label-volume reader then carries on without its own landmarks if they fail
+        options["given_landmarks"] = sorted(given)
+    surf = read_surface(path, max_bytes=max_bytes, reader_options=options)
     # a label-volume reader estimates the landmarks on the volume (swabsim.anatomy.volume_landmarks);
-    # a --landmarks file given by the user replaces them
+    # the ones the user gives (--landmarks) replace those of the same name
     from_volume = surf.source.pop("landmarks", None)
-    if landmarks is None and from_volume:
-        landmarks = from_volume
+    if from_volume:
+        landmarks = {**from_volume, **(given or {})}
     return import_surface(
         surf,
         name,

@@ -531,9 +531,14 @@ def read_volume(
     face_budget: int = DEFAULT_FACE_BUDGET,
     close_leaks: bool = True,
     side: str = "right",
+    given_landmarks=(),
     **_options,
 ) -> SurfaceInput:
-    """Reader for the import pipeline: the label's surface in LPS mm, with the volume's landmarks."""
+    """Reader for the import pipeline: the label's surface in LPS mm, with the volume's landmarks.
+
+    ``given_landmarks``: the names of the landmarks the user passes (--landmarks); if any is given and
+    the volume's landmarks cannot be placed, the surface is returned without them (reported in
+    ``source.volume.landmarks.failed``) and the pipeline uses the given ones and its surface estimates."""
     path = Path(path)
     t0 = time.perf_counter()
     vol = load_volume(path)
@@ -612,15 +617,22 @@ def read_volume(
                 if bottom:
                     open_faces.append((axis, end))
     rep["field_of_view_cuts"] = cuts
-    marks, lm_report = volume_landmarks(
-        mask,
-        vol,
-        axes,
-        side=side,
-        sides=sides,
-        septum_mask=septum_mask,
-        choana_mm=rep["septal_leaks"]["choanae_behind_tip_mm"] if close_leaks else None,
-    )
+    try:
+        marks, lm_report = volume_landmarks(
+            mask,
+            vol,
+            axes,
+            side=side,
+            sides=sides,
+            septum_mask=septum_mask,
+            choana_mm=rep["septal_leaks"]["choanae_behind_tip_mm"] if close_leaks else None,
+        )
+    except ImportRefused as exc:
+        if not given_landmarks:
+            raise
+        # the user gave landmarks (--landmarks): they and the surface's estimates are used instead
+        marks, lm_report = {}, {"failed": str(exc), "given": list(given_landmarks)}
+        log.info("%s: the volume's landmarks failed (%s); using the given ones", path.name, exc)
     rep["landmarks"] = lm_report
     v, f, surf_info = surface_of_mask(
         mask, vol.ijk_to_lps, open_faces=tuple(open_faces), face_budget=face_budget
