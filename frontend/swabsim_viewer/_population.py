@@ -1,7 +1,9 @@
 """The Population tab: a case picker over the imported anatomies, and the import of a new case from a
 mesh (stl, obj, ply) or a label volume (NIfTI ``.nii`` / ``.nii.gz``, NRRD ``.nrrd``) with the label
 set of the airway (``1``, ``3,4,5`` or ``all``), through ``POST /api/v1/anatomies`` and its ``import``
-job. Results from NasalSeg cases carry its credit line.
+job; and the robust view (:mod:`._robust`): one clinical path scored or optimised over several
+cases, the outcome per case, and each case's line of it. Results from NasalSeg cases carry its
+credit line.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import html
 import re
 
 from ._panel import JobControls, Panel, from_user, guarded
+from ._robust import RobustPanel
 from ._validate import InputError
 
 __all__ = ["MESH_FORMATS", "VOLUME_FORMATS", "PopulationPanel", "upload_format"]
@@ -69,6 +72,9 @@ class PopulationPanel(Panel):
             )
             self.job = JobControls(self, "import", "Import", cancel=False)
             self.job.button.visible = False  # the upload button starts the job
+        with gui.add_folder("Robust path over cases"):
+            self.robust = RobustPanel(self.session)
+            self.robust.build()
         self.case.on_update(self._on_case)
         self.refresh_btn.on_click(lambda _: self.refresh())
         self.upload.on_upload(self._on_upload)
@@ -91,6 +97,7 @@ class PopulationPanel(Panel):
         self.case.value = current if current in cases else self.case.options[0]
 
     def clear(self) -> None:
+        self.robust.clear()
         meta = self.state.meta
         self._sync()
         if meta.get("kind") == "imported":

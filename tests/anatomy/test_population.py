@@ -320,10 +320,114 @@ def test_robust_scores_one_clinical_path_on_several_anatomies(capsys):
     assert set(rows) == {"phantom", "phantom_narrow"}
     # the floor line of both phantoms reaches at 0.08 N (docs/studies.md); strain energies of the
     # paper's order for lines in contact
-    assert all(r["reached"] for r in rows.values())
-    assert res["success_rate"] == 1.0
+    assert all(r["reached"] and r["success"] and not r["escaped"] for r in rows.values())
+    assert res["success_rate"] == 1.0 and (res["successes"], res["n"], res["escaped"]) == (2, 2, 0)
+    assert res["wilson_95"] == pytest.approx([0.342, 1.0], abs=1e-3)
     assert 1e-9 < res["mean_strain_energy_J"] < 1e-3
     assert res["mean_strain_energy_J"] == pytest.approx(np.mean([r["objective"] for r in rows.values()]))
+    # CVaR at 80 % of two successes: the larger energy
+    assert res["cvar_strain_energy_J"] == pytest.approx(max(r["objective"] for r in rows.values()))
+    # each case's own line of the path: on its nostril ellipse, 2 mm above its palate plane
+    for name, r in rows.items():
+        from swabsim.anatomy import get_anatomy
+
+        a = get_anatomy(name)
+        assert a.nostril.contains(np.asarray(r["start"]), tol=1e-6)[0]
+        pal = a.metadata["palate_plane"]
+        height = (np.asarray(r["start"]) - pal["point"]) @ np.asarray(pal["normal"])
+        assert height == pytest.approx(2e-3, abs=1e-9)
+    assert "credit" not in res  # no NasalSeg case
+
+
+def test_robust_scores_escapes_as_failures_and_cvar_is_the_worst_share():
+    from swabsim.studies.robust import ESCAPED_SCORE, _score, cvar
+
+    ok = {"reached": True, "escaped": False, "success": True, "objective": 1e-5, "final_distance_mm": 1.0}
+    through = {**ok, "escaped": True, "success": False}
+    short = {**ok, "reached": False, "success": False, "final_distance_mm": 30.0}
+    assert _score(ok) == pytest.approx(-5.0)
+    assert _score(short) == pytest.approx(3.3)
+    assert _score(through) == ESCAPED_SCORE > _score(short) > _score(ok)
+    assert cvar([1.0, 2.0, 3.0, 4.0, 5.0]) == 5.0  # the top 20 % of five: one
+    assert cvar(list(range(1, 11))) == pytest.approx(9.5)  # of ten: two
+    assert cvar([]) is None and cvar([None, 2.0]) == 2.0
+
+
+def test_robust_holds_out_cases_and_scores_the_reference_paths(capsys):
+    rc, out, err = run(
+        capsys,
+        "robust",
+        "--anatomies",
+        "phantom,phantom_narrow",
+        "--force",
+        "0.08",
+        "--time-limit",
+        "1",
+        "--max-evaluations",
+        "3",
+        "--holdout",
+        "0.5",
+        "--seed",
+        "3",
+        "--workers",
+        "0",
+        "--json",
+    )
+    assert rc == 0, err
+    res = json.loads(out)
+    held = res["held_out"]
+    assert (
+        len(res["train"]) == 1
+        and held["n"] == 1
+        and set(res["train"] + held["anatomies"])
+        == {
+            "phantom",
+            "phantom_narrow",
+        }
+    )
+    assert res["evaluations"] == 3 and res["seed"] == 3
+    assert set(held["references"]) == {"clinical_advice", "paper_optimum"}
+    ref = held["references"]["paper_optimum"]
+    assert (ref["pitch_deg"], ref["yaw_deg"], ref["offset_fraction"]) == (-0.25, 1.63, 0.33)
+    assert ref["n"] == 1 and ref["per_anatomy"][0]["anatomy"] == held["anatomies"][0]
+    lo, hi = held["wilson_95"]
+    assert 0.0 <= lo <= held["success_rate"] <= hi <= 1.0
+
+
+def test_floor_lines_of_several_cases_at_several_forces(capsys):
+    rc, _, err = run(capsys, "population", "floor", "--anatomies", "phantom", "--forces", "0.08,2")
+    assert rc == 2 and err.count("\n") == 1 and "forces" in err and "0.001-1 N" in err
+    rc, _, err = run(capsys, "population", "floor", "--anatomies", "nosuch_*", "--workers", "0")
+    assert rc == 2 and "anatomies: no stored anatomy matches 'nosuch_*'" in err
+    rc, out, err = run(
+        capsys,
+        "population",
+        "floor",
+        "--anatomies",
+        "phantom,phantom_narrow",
+        "--forces",
+        "0.08,0.2",
+        "--time-limit",
+        "2",
+        "--workers",
+        "0",
+        "--json",
+    )
+    assert rc == 0, err
+    res = json.loads(out)
+    rows = {(r["anatomy"], r["force_N"]): r for r in res["per_case"]}
+    assert set(rows) == {(a, f) for a in ("phantom", "phantom_narrow") for f in (0.08, 0.2)}
+    # the phantom's floor line clears the swab (docs/anatomy.md): it reaches at both forces, its tip
+    # within the target's 2 mm of the line's end (95 mm long)
+    for f in (0.08, 0.2):
+        r = rows[("phantom", f)]
+        assert r["success"] and r["line_mm"] == pytest.approx(95.0, abs=0.5)
+        assert r["tip_along_line_mm"] > r["line_mm"] - 3.0
+    for b in res["by_force"]:
+        sel = [r for r in res["per_case"] if r["force_N"] == b["force_N"]]
+        assert b["n"] == 2 and b["successes"] == sum(r["success"] for r in sel)
+        assert b["wilson_95"][0] <= b["success_rate"] <= b["wilson_95"][1]
+    assert res["tissue"]["law"] == "paper" and "credit" not in res
 
 
 def test_air_touching_across_a_voxel_edge_gives_a_manifold_surface():

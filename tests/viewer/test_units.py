@@ -290,3 +290,86 @@ def test_upload_formats_and_the_label_field_of_an_import():
     assert q == {"name": "ns1", "format": "nrrd", "scale": "1.0", "label": "3,4,5"}  # no units: guessed
     assert seen[0].content == b"NRRD0004" and "label" not in dict(seen[1].url.params)
     assert dict(seen[1].url.params)["units"] == "mm"
+
+
+def test_the_robust_view_checks_its_inputs_and_shows_each_case():
+    from swabsim_viewer._robust import outcome, robust_body, summary_html
+
+    body = robust_body("ns_P002, ns_*", 0.3, 1.5, -2, 0.4, False, 40, 0.3, 7)
+    assert body == {
+        "anatomies": "ns_P002,ns_*",
+        "force": 0.3,
+        "pitch_deg": 1.5,
+        "yaw_deg": -2.0,
+        "offset_fraction": 0.4,
+        "evaluate_only": True,
+    }
+    opt = robust_body("a,b", 0.6, 0, 0, 0.5, True, 30, 0.3, 7)
+    assert opt["evaluate_only"] is False and (opt["max_evaluations"], opt["holdout"], opt["seed"]) == (
+        30,
+        0.3,
+        7,
+    )
+    for args, message in (
+        (("a;b", 0.3, 0, 0, 0.5, False, 40, 0, 0), r"Cases: 'a;b' must be a comma list"),
+        (("a", 0.3, 25, 0, 0.5, False, 40, 0, 0), r"Pitch: 25 deg is out of range \(-20 to 20 deg\)"),
+        (("a", 0.3, 0, 0, 1.5, False, 40, 0, 0), r"Entry offset: 1.5 is out of range \(0 to 1\)"),
+        (("a", 0.3, 0, 0, 0.5, True, 40, 0.95, 0), r"Hold out: 0.95 is out of range \(0 to 0.9\)"),
+    ):
+        with pytest.raises(InputError, match=message):
+            robust_body(*args)
+    assert [
+        outcome(r) for r in ({"reached": True, "escaped": True}, {"success": True}, {"reached": False})
+    ] == [
+        "escaped",
+        "reached",
+        "stopped",
+    ]
+    case = {
+        "anatomy": "ns_P002",
+        "success": True,
+        "reached": True,
+        "escaped": False,
+        "final_distance_mm": 1.2,
+    }
+    s = {
+        "pitch_deg": 0.5,
+        "yaw_deg": 1.0,
+        "offset_fraction": 0.5,
+        "force_N": 0.6,
+        "success_rate": 0.5,
+        "successes": 1,
+        "n": 2,
+        "wilson_95": [0.09, 0.91],
+        "mean_strain_energy_J": 2.2e-4,
+        "cvar_strain_energy_J": 2.2e-4,
+        "evaluations": 12,
+        "per_anatomy": [
+            {**case, "mean_strain_energy_J": 2.2e-4, "max_contact_force_N": 2.5},
+            {**case, "anatomy": "ns_P005", "success": False, "escaped": True, "max_contact_force_N": 30.0},
+        ],
+        "held_out": {
+            "success_rate": 1.0,
+            "successes": 1,
+            "n": 1,
+            "wilson_95": [0.21, 1.0],
+            "per_anatomy": [{**case, "anatomy": "ns_P004"}],
+            "references": {
+                "clinical_advice": {
+                    "pitch_deg": 0,
+                    "yaw_deg": 5,
+                    "offset_fraction": 0.5,
+                    "success_rate": 0.0,
+                    "successes": 0,
+                    "n": 1,
+                    "wilson_95": [0.0, 0.79],
+                }
+            },
+        },
+        "credit": "NasalSeg, Zhang Y. et al. 2024, CC BY 4.0",
+    }
+    text = summary_html(s)
+    assert "1/2 (50 %, Wilson 95 % 0.09-0.91)" in text and "<b>1/1 (100 %" in text
+    assert "clinical advice (pitch 0, yaw 5, entry 0.5)</td><td>0/1" in text
+    assert text.count("swabsim-robust-case") == 3 and ">escaped<" in text and "30.00 N" in text
+    assert "CVaR 80 %: 0.00022 J" in text and "Data: NasalSeg, Zhang Y. et al. 2024, CC BY 4.0" in text

@@ -6,8 +6,11 @@
   folders: the median wall seconds per imported case (and the median CPU seconds, the cost without
   the machine's load).
 - ``robust_optimize_s`` (goal 600 s): ``swabsim robust`` over 30 imported cases (``--quick``: 3) at
-  0.3 N with the paper's tissue, 30 COBYLA evaluations (``--quick``: 4), on a LocalCluster of 2
-  workers; the cases are imported (with grids) first, outside the timing.
+  0.3 N with the mucosa preset (the tissue of the population study), 30 COBYLA evaluations
+  (``--quick``: 4), on a LocalCluster of 2 workers; the cases are imported (with grids) first,
+  outside the timing. Extra keys: insertions, seconds per insertion (wall, both workers), the
+  optimum in clinical terms and its success rate on the cases.
+Both rows report their progress (the CLI's tqdm bar): per imported case, then per evaluation.
 NaN, with the reason, when the shared data are absent.
 """
 
@@ -47,7 +50,7 @@ def _restore(old: dict) -> None:
 
 
 @row("population_import_s_per_case", unit="s", goal=20.0)
-def population_import_s_per_case(quick: bool) -> dict:
+def population_import_s_per_case(quick: bool, progress=None) -> dict:
     from ..studies.population import import_population
 
     if not NASALSEG.is_dir():
@@ -56,7 +59,7 @@ def population_import_s_per_case(quick: bool) -> dict:
     with tempfile.TemporaryDirectory(prefix="swabsim-bench-pop-") as tmp:
         old = _env(tmp)
         try:
-            res = import_population(NASALSEG, label="3,4,5", prefix="bench", limit=n)
+            res = import_population(NASALSEG, label="3,4,5", prefix="bench", limit=n, progress=progress)
         finally:
             _restore(old)
     return {
@@ -71,7 +74,7 @@ def population_import_s_per_case(quick: bool) -> dict:
 
 
 @row("robust_optimize_s", unit="s", goal=600.0)
-def robust_optimize_s(quick: bool) -> dict:
+def robust_optimize_s(quick: bool, progress=None) -> dict:
     from ..cli.studies import _client
     from ..studies.population import import_population
     from ..studies.robust import RobustParams, robust
@@ -79,26 +82,39 @@ def robust_optimize_s(quick: bool) -> dict:
     if not NASALSEG.is_dir():
         return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
     n, evals = (3, 4) if quick else (30, 30)
+    share = 0.2  # of the bar for the import
+    bar = progress or (lambda f: None)
     with tempfile.TemporaryDirectory(prefix="swabsim-bench-robust-") as tmp:
         old = _env(tmp)
         try:
             with _client(2) as client:
-                imp = import_population(NASALSEG, label="3,4,5", prefix="rb", limit=n + 3, client=client)
+                imp = import_population(
+                    NASALSEG,
+                    label="3,4,5",
+                    prefix="rb",
+                    limit=n + 3,
+                    client=client,
+                    progress=lambda f: bar(share * f),
+                )
                 names = [r["name"] for r in imp["imported"]][:n]
-                p = RobustParams(anatomies=",".join(names), force=0.3, max_evaluations=evals)
+                p = RobustParams(anatomies=",".join(names), force=0.3, tissue="mucosa", max_evaluations=evals)
                 t0 = time.perf_counter()
-                res = robust(p, client=client)
+                res = robust(p, client=client, progress=lambda f, _m="": bar(share + (1 - share) * f))
                 wall = time.perf_counter() - t0
         finally:
             _restore(old)
+    insertions = res["evaluations"] * len(names)
     return {
         "value": wall,
         "anatomies": len(names),
         "evaluations": res["evaluations"],
+        "insertions": insertions,
+        "s_per_insertion": round(wall / max(insertions, 1), 3),
         "success_rate": res["success_rate"],
         "pitch_deg": res["pitch_deg"],
         "yaw_deg": res["yaw_deg"],
         "offset_fraction": res["offset_fraction"],
         "force_N": 0.3,
-        "tissue": "paper",
+        "tissue": "mucosa",
+        "credit": imp["credit"],
     }

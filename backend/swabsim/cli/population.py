@@ -43,6 +43,19 @@ def register(sub) -> None:
     q.add_argument("--plot", default=None, metavar="PNG", help="write the distribution plots here")
     q.set_defaults(func=_report)
 
+    from ..studies.population import FloorLineParams
+    from ._kinds import add_model_flags
+
+    q = psub.add_parser(
+        "floor", help="each case's floor line at a few forces: reached, escaped, how far, peak contact"
+    )
+    add_model_flags(q, FloorLineParams, group_title="floor line")
+    q.add_argument(
+        "--workers", type=int, default=2, help="Dask worker processes (default 2; 0/1: in-process)"
+    )
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=_floor)
+
 
 def _bar(total_desc: str):
     from tqdm import tqdm
@@ -131,4 +144,46 @@ def _report(args) -> int:
         + [f"Data: {rep['credit']}"]
     )
     emit(rep, args.json, text)
+    return 0
+
+
+def _floor(args) -> int:
+    from ..studies.population import FloorLineParams, floor_line_outcomes
+    from ..studies.robust import RobustError
+    from ._kinds import model_values
+    from .studies import _client
+
+    p = FloorLineParams(**model_values(args, FloorLineParams))
+    try:
+        from ..studies.robust import resolve_anatomies
+
+        resolve_anatomies(p.anatomies)
+    except RobustError as exc:
+        raise CLIError(str(exc)) from None
+    bar = _bar("floor lines")
+    last = [0]
+
+    def progress(f):
+        n = round(1000 * f)
+        bar.update(n - last[0])
+        last[0] = n
+
+    try:
+        with _client(args.workers) as client:
+            res = floor_line_outcomes(p, client=client, progress=progress)
+    finally:
+        bar.close()
+    lines = [
+        f"{r['anatomy']:14s} {r['force_N']:4.2f} N  "
+        + ("REACHED" if r["success"] else "escaped" if r["escaped"] else "stopped")
+        + f"  tip {r['tip_along_line_mm']:5.1f} of {r['line_mm']:.1f} mm  peak {r['max_contact_force_N']:.2f} N"
+        for r in res["per_case"]
+    ]
+    lines += [
+        f"{b['force_N']:g} N: {b['successes']}/{b['n']} reached without escaping (Wilson 95 % "
+        f"{b['wilson_95'][0]:.2f}-{b['wilson_95'][1]:.2f}), {b['escaped']} escaped"
+        for b in res["by_force"]
+    ]
+    lines.append(f"tissue {res['tissue']['law']}." + (f" Data: {res['credit']}" if "credit" in res else ""))
+    emit(res, args.json, "\n".join(lines))
     return 0

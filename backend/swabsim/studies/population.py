@@ -26,20 +26,22 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from .kinds import kind
-from .params import _Model
+from .params import SimOptions, _Model
 from .runner import JobOutput
 
 __all__ = [
     "CALLESEN_MM",
     "CREDIT",
+    "FloorLineParams",
     "PopulationError",
     "PopulationImportParams",
     "api_check",
     "case_figures",
     "case_name",
+    "floor_line_outcomes",
     "import_population",
     "list_volumes",
     "population_report",
@@ -376,6 +378,144 @@ def report_figure(report: dict) -> bytes:
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
     return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------------------------
+# the floor line of every case at a few forces
+
+
+class FloorLineParams(SimOptions):
+    """Each anatomy's floor line (2 mm above the palate, nostril chord to target chord) at each force."""
+
+    anatomies: str = Field(
+        "ns_*",
+        min_length=1,
+        max_length=20_000,
+        pattern=r"^[A-Za-z0-9_.*,-]+$",
+        description="Comma list of anatomy names; PREFIX_* picks every stored match.",
+    )
+    forces: list[float] = Field(
+        [0.3, 0.6, 1.0], min_length=1, max_length=20, description="Insertion forces, N (0.001-1 each)."
+    )
+    limit: int | None = Field(None, ge=1, le=10_000, description="Only the first N anatomies (by name).")
+
+    @field_validator("forces")
+    @classmethod
+    def _forces_in_range(cls, v):
+        from .params import LIMITS
+
+        for f in v:
+            if not (0.001 <= f <= LIMITS.max_force_N):
+                raise ValueError(f"each force must be 0.001-{LIMITS.max_force_N:g} N, got {f:g}")
+        return v
+
+
+def _floor_case(opts, forces, *, should_stop=None, emit=None, progress=None) -> list[dict]:
+    """One anatomy's floor line at every force (one batch; a map_tasks task)."""
+    from ..anatomy.landmarks import floor_line
+    from ..physics import simulate_batch
+    from .parallel import setup
+
+    anatomy, field, target, swab, contact = setup(opts)
+    s, e = (np.asarray(x, float) for x in floor_line(anatomy.metadata))
+    f = np.asarray(forces, float)
+    res = simulate_batch(
+        np.repeat(s[None], len(f), 0),
+        np.repeat(e[None], len(f), 0),
+        f,
+        field=field,
+        target=target,
+        swab=swab,
+        contact=contact,
+        dt=opts.dt,
+        time_limit=opts.time_limit,
+        should_stop=should_stop,
+    )
+    axis = (e - s) / np.linalg.norm(e - s)
+    tc = np.asarray(anatomy.target_ellipse.center, float)
+    out = []
+    for b, force in enumerate(f):
+        r = res.row(b)
+        tip = np.asarray(r["final_tip"], float)
+        out.append(
+            {
+                "anatomy": opts.anatomy,
+                "force_N": float(force),
+                "reached": r["reached"],
+                "escaped": r["escaped"],
+                "success": bool(r["reached"] and not r["escaped"]),
+                "tip_along_line_mm": round(float((tip - s) @ axis) * 1e3, 1),
+                "line_mm": round(float(np.linalg.norm(e - s)) * 1e3, 1),
+                "final_distance_mm": round(float(np.linalg.norm(tip - tc)) * 1e3, 2),
+                "time_to_reach_s": r["time_to_reach_s"],
+                "mean_strain_energy_J": r["mean_strain_energy_J"],
+                "max_strain_energy_J": r["max_strain_energy_J"],
+                "max_contact_force_N": r["max_contact_force_N"],
+                "max_compression_mm": r["max_compression_mm"],
+                "escape_reason": r["escape_reason"],
+            }
+        )
+    return out
+
+
+def floor_line_outcomes(p: FloorLineParams, client=None, progress=None) -> dict:
+    """The floor line of each anatomy at each force: per case and force reached / escaped / success
+    (reached without escaping), how far the tip got along the line, peak contact and compression;
+    and the success count per force with a Wilson 95 % interval."""
+    from .parallel import map_tasks
+    from .robust import resolve_anatomies
+    from .simulate_job import run_record
+    from .sweep import wilson_interval
+
+    t0 = time.perf_counter()
+    names = resolve_anatomies(p.anatomies)
+    if p.limit:
+        names = names[: p.limit]
+    from .params import EngineOptions
+
+    items = [(EngineOptions.of(p, anatomy=n), list(p.forces)) for n in names]
+    per_case = map_tasks(_floor_case, items, client=client, progress=progress)
+    rows = [r for case in per_case for r in case]
+    by_force = []
+    for f in p.forces:
+        sel = [r for r in rows if r["force_N"] == f]
+        k = sum(r["success"] for r in sel)
+        lo, hi = wilson_interval(k, len(sel))
+        by_force.append(
+            {
+                "force_N": f,
+                "n": len(sel),
+                "successes": int(k),
+                "reached": sum(r["reached"] for r in sel),
+                "escaped": sum(r["escaped"] for r in sel),
+                "success_rate": k / len(sel),
+                "wilson_95": [float(lo), float(hi)],
+                "median_max_contact_force_N": float(np.median([r["max_contact_force_N"] for r in sel])),
+            }
+        )
+    return {
+        "anatomies": names,
+        "forces": list(p.forces),
+        "per_case": rows,
+        "by_force": by_force,
+        "line": "floor line: 2 mm above the palate plane, from the middle of the nostril ellipse's chord "
+        "at that height to the middle of the target ellipse's chord (swabsim.anatomy.landmarks.floor_line)",
+        "success": "reached the target without escaping",
+        **run_record(p),
+        "wall_s": round(time.perf_counter() - t0, 2),
+        **({"credit": CREDIT} if any(map(is_nasalseg, names)) else {}),
+    }
+
+
+def is_nasalseg(name: str) -> bool:
+    """Whether a stored anatomy was imported from a NasalSeg label volume (``PNNN_seg.nrrd``)."""
+    from ..anatomy import get_anatomy
+
+    try:
+        f = (get_anatomy(name).metadata.get("source") or {}).get("file") or ""
+    except Exception:
+        return False
+    return bool(re.match(r"^P\d{3}_seg\.nrrd$", Path(str(f)).name))
 
 
 # ----------------------------------------------------------------------------------------------

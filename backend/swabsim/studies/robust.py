@@ -12,15 +12,22 @@ The path (pitch_deg, yaw_deg, offset_fraction) is turned into a line per anatomy
 
 Each anatomy's line is simulated at ``force`` (one insertion per anatomy: anatomies have different
 collision fields, so one batch cannot hold two of them; the anatomies run as parallel tasks on the
-worker pool). Score per anatomy: log10 of the paper's objective (the mean strain energy, J) if the
-tip reached the target, else 3 + (the final tip's distance to the target centre)/(0.1 m), so that a
-miss is always worse than any success and a nearer miss better than a farther one. The robust
-objective is the mean score: it ranks the highest success rate first, then the lowest mean strain
-energy. COBYLA (scipy) over scaled variables (10 deg, 10 deg, 0.25 per unit) within the bounds
-pitch, yaw in [-20, 20] deg and offset in [0.05, 0.95].
+worker pool). A case succeeds if the tip reached the target without escaping (a run flagged
+``escaped`` went through a wall: a failure, even if its tip then reached the target). Score per
+anatomy: log10 of the paper's objective (the mean strain energy, J) on a success; 3 + (the final
+tip's distance to the target centre)/(0.1 m) (at most 4) if the swab stopped short; 4 if it escaped;
+so that a failure is always worse than any success, a nearer stop better than a farther one, and an
+escape worst. The robust objective is the mean score: it ranks the highest success rate first, then
+the lowest mean strain energy. COBYLA (scipy) over scaled variables (10 deg, 10 deg, 0.25 per unit)
+within the bounds pitch, yaw in [-20, 20] deg and offset in [0.05, 0.95]. The summary also gives a
+risk measure of the successes: ``cvar_strain_energy_J``, the mean of the highest
+``1 - CVAR_ALPHA`` (20 %) of their mean strain energies (CVaR at 80 %; at least one case).
 
 Held-out check: with ``holdout`` > 0 the cases are split (seeded) into training and test; the optimum
-on the training cases is scored on the test cases, with a Wilson 95 % interval of the success rate.
+on the training cases is scored on the test cases, with a Wilson 95 % interval of the success rate,
+beside two reference paths scored on the same test cases (``held_out.references``): clinical advice
+(along the floor, parallel to the palate, slightly toward the septum: :data:`CLINICAL_ADVICE`) and
+the paper's single-cavity optimum in the same terms (:data:`PAPER_OPTIMUM`).
 """
 
 from __future__ import annotations
@@ -35,7 +42,16 @@ from .kinds import kind
 from .params import LIMITS, EngineOptions, SimOptions
 from .runner import JobCancelled, JobOutput
 
-__all__ = ["RobustError", "RobustParams", "case_line", "robust", "run_robust"]
+__all__ = [
+    "CLINICAL_ADVICE",
+    "PAPER_OPTIMUM",
+    "RobustError",
+    "RobustParams",
+    "case_line",
+    "cvar",
+    "robust",
+    "run_robust",
+]
 
 BOUNDS = {"pitch_deg": (-20.0, 20.0), "yaw_deg": (-20.0, 20.0), "offset_fraction": (0.05, 0.95)}
 SCALE = np.array([10.0, 10.0, 0.25])
@@ -44,7 +60,14 @@ CLINICAL_ADVICE = {
     "pitch_deg": 0.0,
     "yaw_deg": 5.0,
     "offset_fraction": 0.5,
-}  # along the floor, toward the septum
+}  # along the floor, parallel to the palate, slightly toward the septum
+PAPER_OPTIMUM = {
+    "pitch_deg": -0.25,
+    "yaw_deg": 1.63,
+    "offset_fraction": 0.33,
+}  # the paper's optimum (one mean CT cavity): 0.25 deg down, 1.63 deg to the septum, entry ~1/3 to the ala
+CVAR_ALPHA = 0.8
+ESCAPED_SCORE = 4.0
 
 
 class RobustError(ValueError):
@@ -73,6 +96,10 @@ class RobustParams(SimOptions):
     max_evaluations: int = Field(40, ge=3, le=LIMITS.max_evaluations, description="COBYLA evaluations.")
     holdout: float = Field(0.0, ge=0.0, le=0.9, description="Fraction of the cases held out for testing.")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="Seed of the train/test split.")
+    references: bool = Field(
+        True,
+        description="With holdout: also score clinical advice and the paper's optimum on the held-out cases.",
+    )
 
 
 def resolve_anatomies(spec) -> list[str]:
@@ -159,6 +186,8 @@ def _eval_case(opts, pitch, yaw, frac, force, *, should_stop=None, emit=None, pr
         return {
             "anatomy": name,
             "reached": False,
+            "escaped": False,
+            "success": False,
             "objective": 1000.0,
             "final_distance_mm": 100.0,
             "mean_strain_energy_J": None,
@@ -181,13 +210,18 @@ def _eval_case(opts, pitch, yaw, frac, force, *, should_stop=None, emit=None, pr
     except InterruptedError:
         raise JobCancelled("cancelled") from None
     dist = float(np.linalg.norm(np.asarray(res.final_tip[0]) - np.asarray(anatomy.target_ellipse.center)))
-    reached = bool(res.reached[0])
+    row = res.row(0)
     return {
         "anatomy": name,
-        "reached": reached,
-        "objective": float(res.objective[0]),
-        "mean_strain_energy_J": float(res.mean_strain_energy_J[0]),
-        "max_contact_force_N": float(res.max_contact_force_N[0]),
+        "reached": row["reached"],
+        "escaped": row["escaped"],
+        "success": bool(row["reached"] and not row["escaped"]),
+        "objective": row["objective"],
+        "mean_strain_energy_J": row["mean_strain_energy_J"],
+        "max_contact_force_N": row["max_contact_force_N"],
+        "max_compression_mm": row["max_compression_mm"],
+        "escape_reason": row["escape_reason"],
+        "time_to_reach_s": row["time_to_reach_s"],
         "final_distance_mm": round(dist * 1e3, 2),
         "start": start.tolist(),
         "end": end.tolist(),
@@ -195,9 +229,20 @@ def _eval_case(opts, pitch, yaw, frac, force, *, should_stop=None, emit=None, pr
 
 
 def _score(r) -> float:
-    if r["reached"]:
+    if r.get("success", r["reached"]):
         return float(np.log10(max(r["objective"], 1e-30)))
+    if r.get("escaped"):
+        return ESCAPED_SCORE
     return 3.0 + min(float(r["final_distance_mm"]), 100.0) / 100.0
+
+
+def cvar(values, alpha: float = CVAR_ALPHA) -> float | None:
+    """The mean of the highest ``1 - alpha`` share of ``values`` (at least one); None if empty."""
+    v = np.sort(np.asarray([x for x in values if x is not None], float))[::-1]
+    if not len(v):
+        return None
+    k = max(1, int(np.ceil((1.0 - alpha) * len(v) - 1e-9)))
+    return float(v[:k].mean())
 
 
 def evaluate(names, theta, p: RobustParams, client=None, cancelled=None) -> list[dict]:
@@ -211,33 +256,47 @@ def evaluate(names, theta, p: RobustParams, client=None, cancelled=None) -> list
         raise RobustError(f"tissue: {exc}".splitlines()[0]) from None
 
 
+PER_ANATOMY_KEYS = (
+    "anatomy",
+    "reached",
+    "escaped",
+    "success",
+    "objective",
+    "final_distance_mm",
+    "mean_strain_energy_J",
+    "max_contact_force_N",
+    "max_compression_mm",
+    "escape_reason",
+    "start",
+    "end",
+)
+
+
 def _summary(rows, theta) -> dict:
-    ok = [r for r in rows if r["reached"]]
+    from .sweep import wilson_interval
+
+    ok = [r for r in rows if r.get("success", r["reached"])]
     e = [r["mean_strain_energy_J"] for r in ok]
+    lo_w, hi_w = wilson_interval(len(ok), len(rows))
     return {
         "pitch_deg": round(float(theta[0]), 3),
         "yaw_deg": round(float(theta[1]), 3),
         "offset_fraction": round(float(theta[2]), 4),
         "success_rate": len(ok) / len(rows),
+        "successes": len(ok),
+        "n": len(rows),
+        "wilson_95": [float(lo_w), float(hi_w)],
+        "reached": sum(1 for r in rows if r["reached"]),
+        "escaped": sum(1 for r in rows if r.get("escaped")),
         "mean_strain_energy_J": float(np.mean(e)) if e else None,
-        "per_anatomy": [
-            {
-                "anatomy": r["anatomy"],
-                "reached": r["reached"],
-                "objective": r["objective"],
-                "final_distance_mm": r["final_distance_mm"],
-                "mean_strain_energy_J": r["mean_strain_energy_J"],
-            }
-            for r in rows
-        ],
+        "cvar_strain_energy_J": cvar(e),
+        "per_anatomy": [{k: r.get(k) for k in PER_ANATOMY_KEYS} for r in rows],
     }
 
 
 def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     """Optimise (or, with ``evaluate_only``, score) one clinical path over ``p.anatomies``."""
     from scipy.optimize import minimize
-
-    from .sweep import wilson_interval
 
     t0 = time.perf_counter()
     names = resolve_anatomies(p.anatomies)
@@ -254,14 +313,19 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     theta0 = np.array([p.pitch_deg, p.yaw_deg, p.offset_fraction], float)
     history: list[dict] = []
 
+    class _Budget(Exception):
+        """The evaluation budget is spent (COBYLA itself needs a budget of at least 5)."""
+
     def run(theta):
+        if not p.evaluate_only and len(history) >= p.max_evaluations:
+            raise _Budget
         rows = evaluate(train, theta, p, client=client, cancelled=cancelled)
         j = float(np.mean([_score(r) for r in rows]))
         history.append(
             {
                 "theta": [float(x) for x in theta],
                 "score": j,
-                "success_rate": sum(r["reached"] for r in rows) / len(rows),
+                "success_rate": sum(r["success"] for r in rows) / len(rows),
                 "rows": rows,
             }
         )
@@ -278,13 +342,16 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
         cons = [{"type": "ineq", "fun": (lambda x, i=i: x[i] - lo[i] / SCALE[i])} for i in range(3)] + [
             {"type": "ineq", "fun": (lambda x, i=i: hi[i] / SCALE[i] - x[i])} for i in range(3)
         ]
-        minimize(
-            lambda x: run(x * SCALE),
-            x0,
-            method="COBYLA",
-            constraints=cons,
-            options={"rhobeg": 0.5, "maxiter": p.max_evaluations, "tol": 1e-3},
-        )
+        try:
+            minimize(
+                lambda x: run(x * SCALE),
+                x0,
+                method="COBYLA",
+                constraints=cons,
+                options={"rhobeg": 0.5, "maxiter": max(p.max_evaluations, 5), "tol": 1e-3},
+            )
+        except _Budget:
+            pass
         best = min(history, key=lambda h: h["score"])
     out = _summary(best["rows"], best["theta"])
     out.update(
@@ -296,26 +363,45 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "force_N": p.force,
             "seed": p.seed,
             "time_limit": p.time_limit,
-            "objective_note": "score per anatomy: log10(mean strain energy J) if reached, else 3 + final "
-            "distance to the target / 0.1 m; the optimum minimises the mean score",
+            "objective_note": "success: reached without escaping; score per anatomy: log10(mean strain "
+            "energy J) on a success, 3 + final distance to the target / 0.1 m if stopped short, 4 if "
+            "escaped; the optimum minimises the mean score; cvar_strain_energy_J: the mean of the "
+            "highest 20 % of the successes' mean strain energies",
             "history": [{k: h[k] for k in ("theta", "score", "success_rate")} for h in history],
         }
     )
     if test:
         rows = evaluate(test, best["theta"], p, client=client, cancelled=cancelled)
-        k = sum(r["reached"] for r in rows)
-        lo_w, hi_w = wilson_interval(k, len(rows))
+        held = _summary(rows, best["theta"])
         out["held_out"] = {
             "anatomies": test,
-            "success_rate": k / len(rows),
-            "reached": int(k),
-            "n": len(rows),
-            "wilson_95": [float(lo_w), float(hi_w)],
-            "per_anatomy": _summary(rows, best["theta"])["per_anatomy"],
+            "success_rate": held["success_rate"],
+            "successes": held["successes"],
+            "reached": held["reached"],
+            "escaped": held["escaped"],
+            "n": held["n"],
+            "wilson_95": held["wilson_95"],
+            "mean_strain_energy_J": held["mean_strain_energy_J"],
+            "cvar_strain_energy_J": held["cvar_strain_energy_J"],
+            "score": float(np.mean([_score(r) for r in rows])),
+            "per_anatomy": held["per_anatomy"],
         }
+        if p.references:
+            refs = {}
+            for ref_name, ref in (("clinical_advice", CLINICAL_ADVICE), ("paper_optimum", PAPER_OPTIMUM)):
+                theta = [ref["pitch_deg"], ref["yaw_deg"], ref["offset_fraction"]]
+                r_rows = evaluate(test, theta, p, client=client, cancelled=cancelled)
+                summ = _summary(r_rows, theta)
+                summ["score"] = float(np.mean([_score(r) for r in r_rows]))
+                refs[ref_name] = {k: v for k, v in summ.items()}
+            out["held_out"]["references"] = refs
     from .simulate_job import run_record
 
     out.update(run_record(p))  # the tissue and swab the run used
+    from .population import CREDIT, is_nasalseg
+
+    if any(map(is_nasalseg, names)):
+        out["credit"] = CREDIT
     out["wall_time_s"] = round(time.perf_counter() - t0, 2)
     progress(1.0, "done")
     return out
