@@ -148,17 +148,14 @@ def _report(args) -> int:
 
 
 def _floor(args) -> int:
-    from ..studies.population import FloorLineParams, floor_line_outcomes
-    from ..studies.robust import RobustError
+    from ..studies.population import FloorLineParams, PopulationError, floor_line_outcomes, resolve_anatomies
     from ._kinds import model_values
     from .studies import _client
 
     p = FloorLineParams(**model_values(args, FloorLineParams))
     try:
-        from ..studies.robust import resolve_anatomies
-
         resolve_anatomies(p.anatomies)
-    except RobustError as exc:
+    except PopulationError as exc:
         raise CLIError(str(exc)) from None
     bar = _bar("floor lines")
     last = [0]

@@ -19,6 +19,7 @@ Results from ``../shared/anatomy/nasalseg`` must be credited: :data:`CREDIT`.
 from __future__ import annotations
 
 import csv
+import fnmatch
 import io
 import logging
 import re
@@ -47,6 +48,7 @@ __all__ = [
     "population_report",
     "report_csv",
     "report_figure",
+    "resolve_anatomies",
 ]
 
 log = logging.getLogger(__name__)
@@ -148,6 +150,32 @@ def precheck(files, label) -> None:
                 f"label: {f.name} has no voxel of label {','.join(map(str, missing))} (labels present: "
                 f"{sorted(int(x) for x in present if x != 0)[:20]}); nothing imported"
             )
+
+
+def resolve_anatomies(spec) -> list[str]:
+    """Stored anatomy names from "A,B,C" (or a list); ``PREFIX_*`` (any fnmatch pattern) picks every
+    stored match; unknown names and empty patterns are bad input naming ``anatomies``."""
+    from ..anatomy import list_anatomies
+
+    items = spec if isinstance(spec, (list, tuple)) else str(spec).split(",")  # "A,B,C" or a list
+    items = [str(x).strip() for x in items if str(x).strip()]
+    known = list_anatomies()
+    out: list[str] = []
+    for it in items:
+        if "*" in it:
+            hit = sorted(n for n in known if fnmatch.fnmatchcase(n, it))
+            if not hit:
+                raise PopulationError(f"anatomies: no stored anatomy matches {it!r}")
+            out.extend(h for h in hit if h not in out)
+        elif it not in known:
+            raise PopulationError(
+                f"anatomies: unknown anatomy {it!r} (swabsim anatomy list shows the known ones)"
+            )
+        elif it not in out:
+            out.append(it)
+    if not out:
+        raise PopulationError("anatomies: give at least one anatomy name")
+    return out
 
 
 def case_figures(meta: dict) -> dict:
@@ -463,7 +491,6 @@ def floor_line_outcomes(p: FloorLineParams, client=None, progress=None) -> dict:
     (reached without escaping), how far the tip got along the line, peak contact and compression;
     and the success count per force with a Wilson 95 % interval."""
     from .parallel import map_tasks
-    from .robust import resolve_anatomies
     from .simulate_job import run_record
     from .sweep import wilson_interval
 

@@ -32,7 +32,6 @@ the paper's single-cavity optimum in the same terms (:data:`PAPER_OPTIMUM`).
 
 from __future__ import annotations
 
-import fnmatch
 import time
 
 import numpy as np
@@ -40,6 +39,7 @@ from pydantic import Field
 
 from .kinds import kind
 from .params import LIMITS, EngineOptions, SimOptions
+from .population import CREDIT, PopulationError, is_nasalseg, resolve_anatomies
 from .runner import JobCancelled, JobOutput
 
 __all__ = [
@@ -100,30 +100,6 @@ class RobustParams(SimOptions):
         True,
         description="With holdout: also score clinical advice and the paper's optimum on the held-out cases.",
     )
-
-
-def resolve_anatomies(spec) -> list[str]:
-    from ..anatomy import list_anatomies
-
-    items = spec if isinstance(spec, (list, tuple)) else str(spec).split(",")  # "A,B,C" or a list
-    items = [str(x).strip() for x in items if str(x).strip()]
-    known = list_anatomies()
-    out: list[str] = []
-    for it in items:
-        if "*" in it:
-            hit = sorted(n for n in known if fnmatch.fnmatchcase(n, it))
-            if not hit:
-                raise RobustError(f"anatomies: no stored anatomy matches {it!r}")
-            out.extend(h for h in hit if h not in out)
-        elif it not in known:
-            raise RobustError(
-                f"anatomies: unknown anatomy {it!r} (swabsim anatomy list shows the known ones)"
-            )
-        elif it not in out:
-            out.append(it)
-    if not out:
-        raise RobustError("anatomies: give at least one anatomy name")
-    return out
 
 
 def _chord_ends(meta: dict, z0: float):
@@ -398,8 +374,6 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     from .simulate_job import run_record
 
     out.update(run_record(p))  # the tissue and swab the run used
-    from .population import CREDIT, is_nasalseg
-
     if any(map(is_nasalseg, names)):
         out["credit"] = CREDIT
     out["wall_time_s"] = round(time.perf_counter() - t0, 2)
@@ -415,7 +389,7 @@ def check(kind_name: str, p) -> tuple[str, str] | None:
 
     try:
         names = resolve_anatomies(p.anatomies)
-    except RobustError as exc:
+    except PopulationError as exc:
         return "anatomies", str(exc)
     for n in names:
         check_swab_fits(get_anatomy(n), p.swab_radius)
