@@ -264,3 +264,73 @@ def study_peak_memory_GB(quick: bool, progress=None) -> dict:
         "rows_measured": measured,
         "processes": "this process + its children (cluster workers)",
     }
+
+
+def _identity(name: str, n: int, force_max: float, contact, progress, share: tuple[float, float]) -> dict:
+    """The sweep's lines on one anatomy run with and without the early stop at rest, in batches of 256:
+    how many objectives, arrivals and arrival times differ, and the row-steps the early stop saved."""
+    import numpy as np
+
+    from ..anatomy import get_anatomy
+    from ..physics import simulate_batch
+    from ..studies.sweep import sample_lines
+
+    a = get_anatomy(name)
+    field, target = a.field(), a.target()
+    s, e, f = sample_lines(a, n, 0.001, force_max, 0)
+    out = {}
+    for k, stop in enumerate((True, False)):
+        res = []
+        t0 = time.perf_counter()
+        for i in range(0, n, 256):
+            res.append(simulate_batch(s[i : i + 256], e[i : i + 256], f[i : i + 256], field=field, target=target,
+                                      contact=contact, early_stop=stop))  # fmt: skip
+            if progress is not None:
+                lo, hi = share
+                progress(lo + (hi - lo) * (k + min(i + 256, n) / n) / 2)
+        out[stop] = (
+            np.concatenate([r.objective for r in res]),
+            np.concatenate([r.reached for r in res]),
+            np.concatenate([r.time_to_reach_s for r in res]),
+            sum(
+                int(np.where(np.isnan(r.stopped_at_rest_s), r.steps, r.stopped_at_rest_s / 1e-3).sum())
+                for r in res
+            ),
+            sum(int(r.steps.sum()) for r in res),
+            time.perf_counter() - t0,
+        )
+    (o1, r1, t1, run1, _, w1), (o0, r0, t0_, _, full0, w0) = out[True], out[False]
+    return {
+        "lines": n,
+        "objective_differs": int((o1 != o0).sum()),
+        "reached_differs": int((r1 != r0).sum()),
+        "time_to_reach_differs": int((~((t1 == t0_) | (np.isnan(t1) & np.isnan(t0_)))).sum()),
+        "reached": int(r0.sum()),
+        "row_steps_run_with_early_stop": run1,
+        "row_steps_full": full0,
+        "row_steps_saved_fraction": 1.0 - run1 / max(full0, 1),
+        "wall_s_with_early_stop": w1,
+        "wall_s_without": w0,
+    }
+
+
+@row("early_stop_identity", "differences", goal=0.0)
+def early_stop_identity(quick: bool, progress=None) -> dict:
+    """Issue 13: the early stop at rest must not change a result. The sweep's 4000 phantom lines
+    (200 with --quick) and 400 lines on the CBCT case `real1` when it is imported (both tissue presets;
+    40 with --quick), each run with and without the early stop: differing objectives, arrivals and
+    arrival times (value: their total), and the row-steps saved."""
+    from ..anatomy import list_anatomies
+    from ..physics import ContactParams
+
+    cases = [("phantom", 200 if quick else 4000, 0.2, "paper")]
+    if "real1" in list_anatomies():
+        cases += [("real1", 40 if quick else 400, 1.0, t) for t in ("paper", "mucosa")]
+    rows = {}
+    for i, (name, n, fmax, law) in enumerate(cases):
+        rows[f"{name}/{law}"] = _identity(name, n, fmax, ContactParams.preset(law), progress,
+                                          (i / len(cases), (i + 1) / len(cases)))  # fmt: skip
+    total = sum(
+        r["objective_differs"] + r["reached_differs"] + r["time_to_reach_differs"] for r in rows.values()
+    )
+    return {"value": total, "cases": rows}
