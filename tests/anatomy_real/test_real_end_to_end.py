@@ -92,3 +92,40 @@ def test_a_small_sweep_runs_on_the_real_case(real_anatomy):
     assert _on_disk(meta["target"], res.lines["ends"]).all()
     f = np.asarray(res.lines["forces"])
     assert ((f >= 0.001) & (f <= 0.2)).all()
+
+
+@pytest.mark.parametrize("law", ["paper", "mucosa"])
+def test_early_stop_changes_nothing_on_the_real_case(real_anatomy, law):
+    """Issue 13: 24 seeded lines over 0.001-1 N on the CBCT case, with and without the early stop at
+    rest: the same objectives, arrivals and arrival times, bit for bit (the bench row
+    early_stop_identity runs 400 lines per preset)."""
+    from swabsim.physics import ContactParams, simulate_batch
+    from swabsim.studies.sweep import sample_lines
+
+    s, e, f = sample_lines(real_anatomy, 24, 0.001, 1.0, 3)
+    kw = dict(field=real_anatomy.field("grid"), target=real_anatomy.target(), contact=ContactParams.preset(law),
+              time_limit=3.0)  # fmt: skip
+    on, off = simulate_batch(s, e, f, early_stop=True, **kw), simulate_batch(s, e, f, early_stop=False, **kw)
+    np.testing.assert_array_equal(on.objective, off.objective)
+    np.testing.assert_array_equal(on.reached, off.reached)
+    np.testing.assert_array_equal(on.time_to_reach_s, off.time_to_reach_s)
+    np.testing.assert_array_equal(on.escaped, off.escaped)
+    if law == "paper":  # most rows wedge at the valve and come to rest (measured: 70 % of row-steps saved)
+        assert np.isfinite(on.stopped_at_rest_s).sum() >= 6
+
+
+def test_no_point_of_the_swab_goes_past_the_stop_along_the_floor_line(real_anatomy):
+    """Issue 18: the floor line at 0.1-0.6 N with the mucosa preset: the layer is pressed up to the stop
+    (0.9 r) and no further but by the bone's give, nothing escapes, the swab stays in the nose (it jams
+    at the nasal valve's pocket 16-18 mm in, measured; docs/real_anatomy.md)."""
+    from swabsim.anatomy.landmarks import floor_line
+    from swabsim.physics import ContactParams, simulate_batch
+
+    start, end = floor_line(real_anatomy.metadata)
+    f = np.array([0.1, 0.2, 0.4, 0.6])
+    r = simulate_batch(np.tile(start, (4, 1)), np.tile(end, (4, 1)), f, field=real_anatomy.field("grid"),
+                       target=real_anatomy.target(), contact=ContactParams.preset("mucosa"), time_limit=3.0)  # fmt: skip
+    assert not r.escaped.any()
+    assert (r.max_compression_mm <= 0.9 + 0.02).all(), r.max_compression_mm
+    assert (r.max_compression_mm[1:] >= 0.85).all()  # from 0.2 N the tip presses the layer to the stop
+    assert (r.final_tip[:, 0] > 10 * MM).all() and (r.final_tip[:, 0] < 20 * MM).all(), r.final_tip
