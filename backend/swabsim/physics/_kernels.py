@@ -16,7 +16,7 @@ __all__ = ["FIELD_GRID", "field_query", "grid_query", "probe_mask", "run_steps",
 
 #: escape codes (Stats.escape; SimResult.escape_reason says them in words)
 ESCAPE_NONE = 0
-ESCAPE_SUPPORT = 1  #: a point went deeper than the swab's radius: its axis inside a wall, past the stop
+ESCAPE_SUPPORT = 1  #: a point went deeper than twice the swab's radius: its whole section inside a wall
 ESCAPE_MIDPLANE = 2  #: a point inside tissue crossed the wall's mid-plane (its nearest surface turned round)
 ESCAPE_DOMAIN = 3  #: the tip left the collision field's domain after being inside it
 

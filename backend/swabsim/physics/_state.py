@@ -64,7 +64,7 @@ Law = namedtuple(
         "kb_scale",  # the stop's stiffness per unit patch area, E_b / l_b (N/m^3)
         "memory",  # bool: a point keeps the wall face it left as a constraint (_kernels.step_post)
         "memory_depth",  # m: only a face pressed deeper than this is remembered
-        "escape_depth",  # a depth beyond this (the swab's radius: its axis inside the wall) is an escape, m
+        "escape_depth",  # a depth beyond this (twice the swab's radius: its whole section in the wall) is an escape, m
         "rest_steps",  # early stop: consecutive steps at rest (0: off)
         "rest_move",  # early stop: largest sample-point displacement per step at rest, m
         "buffer",  # query buffer, m (contact.QUERY_BUFFER)

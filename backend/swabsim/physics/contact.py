@@ -64,6 +64,10 @@ STOP_LENGTH = 1e-3  #: m
 #: m/s: the paper law's stop lets a point found past it (a step's linearisation missed a corner) out this
 #: fast; thrown out within one step, its stiffness kicked the swab with tens of kN (measured on real1)
 STOP_RECOVERY = 0.1
+#: a point deeper than this times the radius is through the wall (escaped): the swab's whole section
+#: inside it, its axis at a 2 mm septum's mid-plane (a point a step's linearisation carried just past
+#: the stop is let out again, STOP_RECOVERY)
+ESCAPE_DEPTH_FRACTION = 2.0
 MEMORY_DEPTH_FRACTION = 0.5  #: a face pressed deeper than this times the radius is remembered (face_memory)
 
 

@@ -34,6 +34,7 @@ from ._product import CHUNK_ROWS, planes
 from ._state import Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
 from .beam import BeamModel, SwabParams
 from .contact import (
+    ESCAPE_DEPTH_FRACTION,
     MEMORY_DEPTH_FRACTION,
     MUCOSA_MODULUS,
     MUCOSA_THICKNESS,
@@ -60,7 +61,7 @@ REST_STEPS = 100
 REST_MOVE = 1e-10  #: m per step
 COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
 ESCAPE_REASONS = {
-    ESCAPE_SUPPORT: "a point of the swab went into a wall deeper than its radius, past the stop (through it)",
+    ESCAPE_SUPPORT: "a point of the swab went into a wall deeper than its diameter, past the stop (through it)",
     ESCAPE_MIDPLANE: "a point of the swab crossed the mid-plane of a wall (it went through the tissue)",
     ESCAPE_DOMAIN: "the swab tip left the anatomy's collision domain (outside the head)",
 }
@@ -353,7 +354,7 @@ class Engine:
             kb_scale=float(STOP_MODULUS / STOP_LENGTH),
             memory=bool(c.face_memory),
             memory_depth=float(MEMORY_DEPTH_FRACTION * self.radius),
-            escape_depth=float(self.radius),
+            escape_depth=float(ESCAPE_DEPTH_FRACTION * self.radius),
             rest_steps=REST_STEPS if early_stop else 0,
             rest_move=REST_MOVE,
             buffer=QUERY_BUFFER,

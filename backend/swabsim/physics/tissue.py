@@ -42,8 +42,9 @@ it. So, per contact constraint (a sphere of radius r at a sample point of the sw
   reach it, so their results keep their bits; ``ContactParams(wall_stop=False)`` removes it).
   A point that a step's linearisation carried past the stop (a corner it met within the step) is let
   out at STOP_RECOVERY (0.1 m/s): thrown out within one step, the bone's stiffness kicked the swab
-  with up to 3e4 N (measured on NasalSeg cases). A point deeper than r (its axis inside the wall) is
-  flagged ``escaped`` and the run ends there (its statistics up to then, the penalty).
+  with up to 3e4 N (measured on NasalSeg cases). A point deeper than 2 r (its whole section inside
+  the wall; ESCAPE_DEPTH_FRACTION) is flagged ``escaped`` and the run ends there (its statistics up
+  to then, the penalty).
 - **Corners** (both laws; ``ContactParams.face_memory``): a point pressed deeper than r / 2 whose
   nearest face turns by more than 30 degrees keeps the face it left as a constraint, and a centre
   inside tissue keeps the face it went in by (see _kernels.step_post). The paper's law on the
