@@ -27,11 +27,10 @@ import numpy as np
 
 from ..cache import cache_key, cached_arrays
 from ..settings import get_settings
-from . import meshops
+from . import meshops, mucosa
 from .analytic import analytic_anatomies
 from .base import Anatomy
 from .exact import ExactField
-from .mucosa import attach
 from .sdf import GridField, GridSpec, build_sdf
 from .tissue import TissueOptions, derive_tissue
 
@@ -149,7 +148,7 @@ def anatomy_from_files(meta: dict, airway_path: Path) -> Anatomy:
         focus = read_stl(airway_path)[0]
         g = grid_of(*tissue(), voxel, focus=focus)
         try:
-            attach(g, meta, focus=focus)  # the mucosa map (table columns 4, 5), cached like the grid
+            mucosa.attach(g, meta, focus=focus)  # the mucosa map (table columns 4, 5), cached like the grid
         except ValueError:
             raise  # bad overrides in metadata['mucosa']: the message names the key
         except Exception as exc:
