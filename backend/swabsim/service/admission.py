@@ -27,6 +27,7 @@ from fastapi import HTTPException, status
 
 from ..studies import kinds
 from ..studies.params import DT, TIME_LIMIT, OptimizeParams, PerturbParams, SweepParams
+from . import crud
 from .api.errors import FieldError
 
 __all__ = [
@@ -230,8 +231,6 @@ def _too_many(scope: str, n: int, limit: int, variable: str) -> HTTPException:
 def admit_and_create(state, kind: str, params) -> dict:
     """The submit route's hook: check the cost and the queue limits, then store the job (queued,
     with its cost and owner). Raises FieldError (422) or HTTPException 429; nothing is stored then."""
-    from . import crud
-
     cfg = state.config
     cost = check_cost(kind, params, cfg.max_job_cost)
     owner = current_owner()

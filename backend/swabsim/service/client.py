@@ -10,11 +10,13 @@ summary = c.result(job); arrays = c.arrays(job); trace = c.trace(job)
 from __future__ import annotations
 
 import io
+import json
 import time
 from collections.abc import Callable
 from typing import Any, Self
 
 import httpx
+import numpy as np
 
 __all__ = ["TERMINAL", "ApiError", "Client", "JobFailed"]
 
@@ -169,8 +171,6 @@ class Client:
 
     def arrays(self, job_id: str) -> dict:
         """The result arrays as ``{name: numpy array}``."""
-        import numpy as np
-
         data = self._get(f"/jobs/{job_id}/result/arrays").content
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -248,8 +248,6 @@ class Client:
         returns the id of the ``import`` job. ``format`` defaults to the file's extension (stl, obj,
         ply; nii, nii.gz, nrrd); ``label`` (volumes: ``"1"``, ``"3,4,5"``, ``"all"``); ``units``
         None lets the server guess."""
-        import json
-
         if isinstance(mesh, (bytes, bytearray)):
             data = bytes(mesh)
             fmt = format or "stl"

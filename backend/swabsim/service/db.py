@@ -12,6 +12,8 @@ import os
 import threading
 from pathlib import Path
 
+from alembic import command
+from alembic.config import Config
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 
@@ -76,8 +78,6 @@ def dispose_engines() -> None:
 
 @functools.cache
 def _alembic_config():
-    from alembic.config import Config
-
     cfg = Config(str(Path(__file__).with_name("alembic.ini")))
     cfg.set_main_option("script_location", str(_MIGRATIONS))
     return cfg
@@ -85,8 +85,6 @@ def _alembic_config():
 
 def migrate(url: str, revision: str = "head") -> None:
     """Bring the job store at ``url`` to ``revision`` (``alembic upgrade``)."""
-    from alembic import command
-
     engine = get_engine(url)
     cfg = _alembic_config()
     with engine.begin() as conn:

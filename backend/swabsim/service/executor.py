@@ -26,6 +26,8 @@ import threading
 import time
 import uuid
 
+from distributed import Client, LocalCluster
+
 from . import crud
 from .admission import is_interactive
 from .core.config import ServiceConfig
@@ -75,8 +77,6 @@ class Executor:
         self._thread.start()
 
     def _connect(self) -> None:
-        from distributed import Client, LocalCluster
-
         sched = self._scheduler
         if sched is None:
             self.cluster = LocalCluster(

@@ -8,9 +8,11 @@ import logging
 import time
 
 from fastapi import APIRouter, Depends, FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.middleware.cors import CORSMiddleware
 
 from .. import __version__
+from ..anatomy import clearance, get_anatomy, list_anatomies
 from . import db
 from .api.deps import ServiceState, check_token
 from .api.errors import install_error_handlers
@@ -33,8 +35,6 @@ def warm_anatomies() -> None:
     phantom) and the first job's validation loads the anatomy, which held the API's GIL for seconds
     and made the first such request time out under load (live fuzzing, issue 16)."""
     try:
-        from ..anatomy import clearance, get_anatomy, list_anatomies
-
         for name in list_anatomies():
             try:
                 a = get_anatomy(name)
@@ -55,8 +55,6 @@ def create_app(
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        from fastapi.concurrency import run_in_threadpool
-
         await run_in_threadpool(db.migrate, config.database_url)
         executor = Executor(config, scheduler=scheduler, n_workers=n_workers)
         engine = db.get_engine(config.database_url)

@@ -7,6 +7,7 @@ increases with every change of a job, so a poller or the event stream can tell w
 from __future__ import annotations
 
 import datetime as _dt
+import time
 from enum import Enum
 from typing import Any
 
@@ -133,8 +134,6 @@ class JobPublic(JobBase):
 
     @classmethod
     def from_row(cls, row: dict, now: float | None = None) -> JobPublic:
-        import time
-
         now = time.time() if now is None else now
         started, finished = row.get("started_at"), row.get("finished_at")
         art = row.get("artifacts")

@@ -11,8 +11,13 @@ import subprocess
 import sys
 import time
 
+import uvicorn
+from distributed import LocalCluster
+
+from ..physics.warmup import warmup
 from .core.config import load_config
 from .core.logging import configure_logging
+from .main import create_app, warm_anatomies
 
 __all__ = ["serve"]
 
@@ -48,10 +53,6 @@ def serve(
     viewer: bool = True,
 ) -> int:
     """Run until interrupted. Returns the exit code."""
-    import uvicorn
-
-    from .main import create_app, warm_anatomies
-
     config = load_config()
     configure_logging(config.log_level, config.log_json, secrets=list(config.tokens().values()))
     cluster = None
@@ -62,12 +63,8 @@ def serve(
     try:
         # compile (or load) the engine's kernels before the workers start, so that no worker compiles
         # them itself while holding the GIL on its first job (10-20 s cold; well under 1 s cached)
-        from ..physics.warmup import warmup
-
         log.info("engine kernels ready", extra={"seconds": round(warmup(), 2)})
         if scheduler is None:
-            from distributed import LocalCluster
-
             n = workers or config.workers or os.cpu_count() or 1
             cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 from pydantic import BaseModel
 
+from ..anatomy import UnknownAnatomyError, get_anatomy
 from ..studies.kinds import JobInputError, check_job
 from .api.errors import FieldError
 
@@ -22,8 +23,6 @@ HOOKS: list[Callable[[str, BaseModel], None]] = []
 
 
 def load_anatomy(name: str, loc: tuple = ("body", "anatomy")):
-    from ..anatomy import UnknownAnatomyError, get_anatomy
-
     try:
         return get_anatomy(name)
     except UnknownAnatomyError as exc:

@@ -18,9 +18,15 @@ import traceback
 import uuid
 from pathlib import Path
 
+from distributed import get_worker, worker_client
+
+from ..settings import get_settings
+from ..studies import kinds
+from ..studies.runner import JobCancelled, run_job
 from . import crud
-from .core.logging import job_context
+from .core.logging import JsonFormatter, RedactFilter, job_context
 from .db import get_engine
+from .importer import run_import
 from .models import MAX_MESSAGES, JobState
 from .results import discard_run, jsonable, prune_runs, write_results
 
@@ -125,14 +131,9 @@ def _ensure_logging() -> None:
         return
     _logging_ready = True
     try:
-        from distributed import get_worker
-
         get_worker()
     except Exception:  # called directly (tests, scripts): leave the host's logging alone
         return
-    from ..settings import get_settings
-    from .core.logging import JsonFormatter, RedactFilter
-
     s = get_settings()
     lg = logging.getLogger("swabsim")
     if not any(h.get_name() == "swabsim-worker" for h in lg.handlers):
@@ -151,8 +152,6 @@ def _ensure_logging() -> None:
 
 def _worker_name() -> str:
     try:
-        from distributed import get_worker
-
         return get_worker().address
     except Exception:
         return f"{socket.gethostname()}:pid{os.getpid()}"
@@ -160,16 +159,9 @@ def _worker_name() -> str:
 
 def _run(kind: str, params: dict, monitor: _Monitor, data_dir: Path):
     if kind == "import":
-        from .importer import run_import
-
         return run_import(params, data_dir=data_dir, progress=monitor.progress, cancelled=monitor.cancelled)
-    from ..studies.kinds import get
-    from ..studies.runner import run_job
-
-    if get(kind).fan_out:  # chunks fan out on the cluster: the task secedes from the worker's pool
+    if kinds.get(kind).fan_out:  # chunks fan out on the cluster: the task secedes from the worker's pool
         try:
-            from distributed import worker_client
-
             with worker_client(separate_thread=True) as client:  # secede: chunks may use this slot
                 return run_job(
                     kind, params, progress=monitor.progress, cancelled=monitor.cancelled, client=client
@@ -186,8 +178,6 @@ def execute_job(job_id: str, database_url: str, results_dir: str) -> str:
     Returns what happened: ``succeeded``, ``failed``, ``cancelled``, ``superseded`` or ``skipped``
     (already terminal / cancelled before start). Infrastructure errors (the job store unreachable
     at the end) propagate, so that Dask's retries apply."""
-    from ..studies.runner import JobCancelled
-
     _ensure_logging()
     engine = get_engine(database_url)
     run_id = uuid.uuid4().hex

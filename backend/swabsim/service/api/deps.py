@@ -11,6 +11,7 @@ from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import Engine
 
+from ..admission import set_owner
 from ..core.config import ServiceConfig
 from ..executor import Executor
 
@@ -70,8 +71,6 @@ async def check_token(
     must carry ``Authorization: Bearer <token>``; compared in constant time. With named tokens
     (``SWABSIM_API_TOKENS``) the job routes need one for reads too. The token's name becomes the
     request's owner (:func:`swabsim.service.admission.current_owner`)."""
-    from ..admission import set_owner
-
     config = request.app.state.swabsim.config
     tokens = config.tokens()
     set_owner(None)

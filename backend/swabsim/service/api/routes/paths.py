@@ -8,6 +8,8 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
 from ....studies.params import PathSpec
+from ....studies.paths import PathError, describe_path, resolve_path
+from ...results import jsonable
 from ...validation import load_anatomy
 from ..errors import FieldError, error_responses
 
@@ -39,14 +41,10 @@ def resolve(
     body: PathResolveRequest,
     check: Annotated[bool, Query(description="Require start/end on the ellipses (422 otherwise).")] = True,
 ) -> PathResolved:
-    from ....studies.paths import PathError, describe_path, resolve_path
-
     anatomy = load_anatomy(body.anatomy)
     try:
         start, end = resolve_path(anatomy, body, check=check)
     except PathError as exc:
         head = str(exc).partition(": ")[0]
         raise FieldError(("body", head if " " not in head else "start"), str(exc)) from None
-    from ...results import jsonable
-
     return PathResolved(**jsonable(describe_path(anatomy, start, end)))

@@ -7,6 +7,7 @@ import time
 from fastapi import APIRouter, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from ... import db
 from ..deps import StateDep
@@ -47,8 +48,6 @@ async def ready(state: StateDep) -> JSONResponse:
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response)
 def metrics(state: StateDep) -> Response:
-    from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
-
     t0 = time.perf_counter()
     data = generate_latest(state.metrics_registry)
     state.metrics_scrape_s = time.perf_counter() - t0
