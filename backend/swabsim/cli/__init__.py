@@ -2,6 +2,11 @@
 
 Conventions: ``--json`` prints one JSON document on stdout; bad input exits 2 with one line on
 stderr that names the field and the limit; progress bars (tqdm) go to stderr.
+
+Every call builds the whole parser (every group module and the job-kind table), so the group modules
+import the engine (``swabsim.physics``, ``swabsim.anatomy``: numba), the service, httpx and distributed
+inside the commands that use them: ``swabsim --help`` and a bad flag answer in about a second
+(``tests/test_imports.py``).
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@ import math
 import sys
 from typing import Any
 
+from ..studies.output import jsonable
+
 __all__ = ["CLIError", "emit", "format_validation_error", "parse_vec3", "to_jsonable"]
 
 
@@ -30,8 +32,6 @@ def parse_vec3(text: str, field: str) -> tuple[float, float, float]:
 
 def to_jsonable(obj: Any) -> Any:
     """Plain JSON types (the studies layer's single definition)."""
-    from ..studies.output import jsonable
-
     return jsonable(obj)
 
 

@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel
 
+from ..studies.params import EngineOptions, PathSpec
 from ._common import CLIError, parse_vec3
 
 __all__ = ["PAPER_FORCES", "add_model_flags", "flag_name", "model_values"]
@@ -123,8 +124,6 @@ def add_model_flags(
 ) -> list[str]:
     """Add a flag for every field of ``model`` that the command line can express (see the module
     docstring); returns the field names given flags. ``taken``: flags already on the parser."""
-    from ..studies.params import EngineOptions, PathSpec
-
     taken = taken if taken is not None else set()
     groups: dict[str, argparse._ArgumentGroup] = {}
 

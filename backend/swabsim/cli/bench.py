@@ -6,6 +6,8 @@ import json
 import sys
 import threading
 
+from tqdm import tqdm
+
 from ..bench import run_benchmarks
 
 __all__ = ["register"]
@@ -33,8 +35,6 @@ class _Bars:
         self._thread.start()
 
     def __call__(self, name: str, fraction: float) -> None:
-        from tqdm import tqdm
-
         with self._lock:
             if name != self._name:
                 if self._bar is not None:

@@ -6,6 +6,12 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
+from tqdm import tqdm
+
+from ..studies import kinds
+from ..studies.params import SimulateParams
+from ..studies.runner import run_job
 from ._common import CLIError, emit
 from ._kinds import add_model_flags, model_values
 
@@ -25,9 +31,7 @@ SIM_KEYS = (
 
 
 def register(sub) -> None:
-    from ..studies.kinds import get
-
-    k = get("simulate")
+    k = kinds.get("simulate")
     p = sub.add_parser("simulate", help=k.description)
     add_model_flags(p, k.params, group_title="insertion")
     p.add_argument("--trace", default=None, metavar="FILE", help="write the playback trace (.json or .npz)")
@@ -53,12 +57,8 @@ def _warmup(args) -> int:
 
 
 def _simulate(args) -> int:
-    from ..studies.kinds import check_job
-    from ..studies.params import SimulateParams
-    from ..studies.runner import run_job
-
     params = SimulateParams.model_validate(model_values(args, SimulateParams))
-    check_job("simulate", params)  # unknown anatomy, a swab too wide, a line off the ellipses: exit 2
+    kinds.check_job("simulate", params)  # unknown anatomy, a swab too wide, a line off the ellipses: exit 2
     bar = _bar(args.json)
     out = run_job("simulate", params, progress=lambda f, m: bar(f))
     bar(None)
@@ -73,8 +73,6 @@ def _simulate(args) -> int:
 def _bar(quiet: bool):
     if quiet or not sys.stderr.isatty():
         return lambda f: None
-    from tqdm import tqdm
-
     bar = tqdm(total=100, desc="simulate", unit="%", file=sys.stderr, leave=False)
 
     def update(f):
@@ -88,8 +86,6 @@ def _bar(quiet: bool):
 
 
 def _write_trace(path: str, out) -> None:
-    import numpy as np
-
     if path.endswith(".npz"):
         np.savez_compressed(path, **out.arrays)
     elif path.endswith(".json"):
@@ -110,8 +106,6 @@ def _verify(args) -> int:
     if args.json or not sys.stderr.isatty():
         rows = run_verification(only=names)
     else:
-        from tqdm import tqdm
-
         for name in tqdm(names, desc="verify", file=sys.stderr, leave=False):
             rows += run_verification(only=[name])
     if args.json:

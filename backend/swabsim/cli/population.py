@@ -13,7 +13,19 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
+from ..studies.population import (
+    PopulationError,
+    import_population,
+    list_volumes,
+    population_report,
+    precheck,
+    report_csv,
+    report_figure,
+)
 from ._common import CLIError, emit
+from .studies import _client
 
 __all__ = ["register"]
 
@@ -58,23 +70,16 @@ def register(sub) -> None:
 
 
 def _bar(total_desc: str):
-    from tqdm import tqdm
-
     return tqdm(total=1000, desc=total_desc, file=sys.stderr, unit="‰", leave=False)
 
 
 def _import(args) -> int:
-    from ..studies.population import PopulationError, import_population
-    from .studies import _client
-
     if args.workers < 0:
         raise CLIError(f"workers: must be >= 0, got {args.workers}")
     if args.limit is not None and args.limit < 1:
         raise CLIError("limit: must be >= 1")
     folder = Path(args.folder)
     try:  # bad input first: before any cluster is started
-        from ..studies.population import list_volumes, precheck
-
         files = list_volumes(folder)
         precheck(files[: args.limit] if args.limit else files, args.label)
     except PopulationError as exc:
@@ -124,8 +129,6 @@ def _import(args) -> int:
 
 
 def _report(args) -> int:
-    from ..studies.population import PopulationError, population_report, report_csv, report_figure
-
     try:
         rep = population_report(args.prefix)
     except PopulationError as exc:

@@ -7,6 +7,10 @@ from __future__ import annotations
 import json
 import sys
 
+from tqdm import tqdm
+
+from ..settings import get_settings
+from ..studies import kinds
 from ._common import CLIError, emit
 from ._kinds import add_model_flags, model_values
 
@@ -29,9 +33,7 @@ def register(sub) -> None:
     p.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
     p.set_defaults(func=_serve)
 
-    from ..studies.kinds import load
-
-    table = load()
+    table = kinds.load()
     p = sub.add_parser(
         "submit", help="submit a job to the API (GET /api/v1/kinds lists every kind and field)"
     )
@@ -62,7 +64,6 @@ def register(sub) -> None:
 
 def _client():
     from ..service.client import Client
-    from ..settings import get_settings
 
     s = get_settings()
     return Client(s.api_url, token=s.api_token)
@@ -106,9 +107,7 @@ def _body(args) -> dict:
             raise CLIError(f"--json-body: not valid JSON ({exc})") from None
         if not isinstance(body, dict):
             raise CLIError("--json-body: must be a JSON object")
-    from ..studies.kinds import load
-
-    for k in load().values():  # the flags given, as the kinds' fields (flags override --json-body)
+    for k in kinds.load().values():  # the flags given, as the kinds' fields (flags override --json-body)
         body.update(
             {f: list(v) if isinstance(v, tuple) else v for f, v in model_values(args, k.params).items()}
         )
@@ -121,8 +120,6 @@ def _submit(args) -> int:
     if not args.wait:
         emit({"id": job_id}, args.json, text=job_id)
         return 0
-    from tqdm import tqdm
-
     with tqdm(total=1.0, file=sys.stderr, bar_format="{l_bar}{bar}| {n:.2f}/1", disable=args.json) as bar:
         job = _call(c.wait, job_id, progress=bar)
     if job["state"] != "succeeded":

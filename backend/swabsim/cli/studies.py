@@ -20,6 +20,14 @@ import os
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
+from ..settings import get_settings
+from ..studies import kinds
+from ..studies.output import write_output
+from ..studies.params import SpansParams
+from ..studies.runner import run_job
+from ..studies.spans import spans_from_sweep
 from ._common import CLIError, emit, parse_vec3
 from ._kinds import add_model_flags, flag_name, model_values
 
@@ -58,9 +66,7 @@ def register_kind_command(sub, name: str, help_text: str | None = None):
     """A command for job kind ``name`` with its flags generated from the kind's parameter model
     (:mod:`._kinds`), the run flags, and ``--start/--end/--pitch/--yaw`` for its first path field;
     runs through :func:`swabsim.studies.runner.run_job`. Returns the parser (to add more flags)."""
-    from ..studies.kinds import get
-
-    k = get(name)
+    k = kinds.get(name)
     p = sub.add_parser(name, help=help_text or k.description or name)
     add_model_flags(p, k.params, group_title=name)
     nested = [f for f in k.path_fields if f and f != "optimized"]
@@ -101,9 +107,7 @@ def register(sub) -> None:
 def register_remaining(sub) -> None:
     """A generated command for every study kind of the table that simulates and has no command yet
     (called after all groups)."""
-    from ..studies.kinds import load
-
-    for name, k in load().items():
+    for name, k in kinds.load().items():
         if name not in sub.choices and k.simulates and not k.interactive:
             register_kind_command(sub, name)
 
@@ -140,9 +144,7 @@ def _load_optimum_lines(path: str, field: str) -> list[dict]:
 
 
 def _params(args) -> dict:
-    from ..studies.kinds import get
-
-    d = model_values(args, get(args.kind).params)
+    d = model_values(args, kinds.get(args.kind).params)
     if args.path_field:
         spec = _path_from_flags(args, args.path_field)
         if args.kind == "perturb" and args.center_from is not None:
@@ -170,8 +172,6 @@ def _params(args) -> dict:
 @contextlib.contextmanager
 def _client(workers: int | None):
     """A Dask client for ``--workers`` (None: in-process for 0/1 workers)."""
-    from ..settings import get_settings
-
     s = get_settings()
     if workers is None and s.dask_scheduler:
         from distributed import Client
@@ -270,18 +270,14 @@ def _text(kind: str, s: dict) -> str:
 
 
 def _run(args) -> int:
-    from ..studies.kinds import check_job, get
-    from ..studies.output import write_output
-    from ..studies.runner import run_job
-
     if args.kind == "spans" and args.from_sweep is not None:
         return _spans_from_sweep(args)
-    params = get(args.kind).params.model_validate(_params(args))  # exit 2 on bad input, before any cluster
-    check_job(args.kind, params)  # the anatomy's checks (the API's too): exit 2, before any cluster
+    params = kinds.get(args.kind).params.model_validate(
+        _params(args)
+    )  # exit 2 on bad input, before any cluster
+    kinds.check_job(args.kind, params)  # the anatomy's checks (the API's too): exit 2, before any cluster
     bar = None
     if not args.no_progress:
-        from tqdm import tqdm
-
         bar = tqdm(
             total=1000,
             file=sys.stderr,
@@ -314,10 +310,6 @@ def _run(args) -> int:
 
 
 def _spans_from_sweep(args) -> int:
-    from ..studies.output import write_output
-    from ..studies.params import SpansParams
-    from ..studies.spans import spans_from_sweep
-
     given = model_values(args, SpansParams)
     thresholds = given.pop("thresholds", None)
     if given:
