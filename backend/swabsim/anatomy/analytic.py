@@ -15,6 +15,7 @@ import numpy as np
 from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
 from ..physics.fields import BentTubeField, HalfSpaceField, NarrowTubeField
 from .base import Anatomy
+from .mucosa import uniform_summary
 
 __all__ = ["MucosaBentTube", "MucosaHalfSpace", "MucosaNarrowTube", "analytic_anatomies"]
 
@@ -32,8 +33,6 @@ class _UniformMucosa:
 
     @property
     def mucosa_summary(self) -> dict:
-        from .mucosa import uniform_summary
-
         return uniform_summary(
             self.mucosa_thickness, self.mucosa_modulus, "analytic field: uniform (unbounded tissue, no cap)"
         )

@@ -8,7 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
 from ..physics.fields import CollisionField, EllipseTarget, Target
+from .mucosa import uniform_summary
 
 __all__ = ["Anatomy", "Ellipse"]
 
@@ -111,9 +113,6 @@ class Anatomy:
         f = self.field(kind)
         s = getattr(f, "mucosa_summary", None)
         if s is None:
-            from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
-            from .mucosa import uniform_summary
-
             s = uniform_summary(MUCOSA_THICKNESS, MUCOSA_MODULUS, "no map: the mucosa law's defaults")
         return s
 

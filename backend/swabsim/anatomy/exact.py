@@ -24,7 +24,7 @@ __all__ = ["ExactField", "bvh_object"]
 
 def bvh_object(v: np.ndarray, f: np.ndarray):
     """An fcl.CollisionObject holding a BVH of the mesh (identity transform)."""
-    import fcl
+    import fcl  # on use: loading swabsim.anatomy stays light (see the package docstring)
 
     model = fcl.BVHModel()
     model.beginModel(len(v), len(f))
@@ -37,7 +37,7 @@ class ExactField:
     """Signed distance to a closed, outward-oriented tissue surface; positive outside it (air)."""
 
     def __init__(self, v: np.ndarray, f: np.ndarray, screen=None, screen_distance: float = 5e-3):
-        import fcl
+        import fcl  # on use, as above
 
         self.screen = screen
         self.screen_distance = float(screen_distance)

@@ -34,12 +34,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
+from ..settings import get_settings
 from . import landmarks as lm
 from . import meshops
 from .phantom import PhantomParams, generate_phantom
 from .readers import ImportRefused, SurfaceInput, read_mesh
-from .store import anatomies_dir, check_new_name, save_anatomy, tissue_of
+from .store import anatomies_dir, check_new_name, grid_of, read_stl, save_anatomy, tissue_of
 from .tissue import TissueOptions
 from .volume import read_volume
 
@@ -107,8 +109,6 @@ def _suffix(path: Path) -> str:
 
 def read_surface(path, max_bytes: int | None = None, reader_options: dict | None = None) -> SurfaceInput:
     """Read and validate a surface file (steps 1-2)."""
-    from ..settings import get_settings
-
     path = Path(path)
     if not path.is_file():
         raise ImportRefused(f"file: {path} does not exist or is not a file")
@@ -236,8 +236,6 @@ def _edges_check(f: np.ndarray) -> None:
 
 
 def _close(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[dict]]:
-    import trimesh
-
     _edges_check(f)
     mesh = trimesh.Trimesh(v, f, process=False)
     trimesh.repair.fix_winding(mesh)
@@ -495,8 +493,6 @@ def _process_alive(pid: int) -> bool:
 
 def _prepare_fields(meta: dict, stl: bytes, build_fields: bool) -> dict:
     """Derive the tissue (and the grid) from the staged airway; refuse if the tissue is not one solid."""
-    from .store import grid_of, read_stl
-
     info: dict = {}
     root = anatomies_dir()
     root.mkdir(parents=True, exist_ok=True)

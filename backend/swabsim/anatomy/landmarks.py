@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import trimesh
 from scipy.spatial import cKDTree
 
 from . import meshops
@@ -157,8 +158,6 @@ def _distance_to_mesh(points, v, f, near_faces):
 def _facets(v, f, facing=None, min_area: float = 10 * MM * MM):
     """Groups of adjacent coplanar faces (trimesh.facets) of at least ``min_area`` whose outward normal
     is within 60 degrees of ``facing`` (if given), with their areas, normals and outlines."""
-    import trimesh
-
     mesh = trimesh.Trimesh(v, f, process=False)
     out = []
     normals = np.asarray(mesh.facets_normal)

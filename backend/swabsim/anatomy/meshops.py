@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import hashlib
 
+import manifold3d
 import numpy as np
+from scipy.sparse import bmat, coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 __all__ = [
     "PseudoNormals",
@@ -120,8 +123,6 @@ def surface_area(v: np.ndarray, f: np.ndarray) -> float:
 
 def to_manifold(v: np.ndarray, f: np.ndarray):
     """(V, F) -> manifold3d.Manifold (float64). Raises ValueError naming manifold's status."""
-    import manifold3d
-
     mesh = manifold3d.Mesh64(
         vert_properties=np.ascontiguousarray(v, dtype=np.float64),
         tri_verts=np.ascontiguousarray(f, dtype=np.uint64),
@@ -142,8 +143,6 @@ def from_manifold(man) -> tuple[np.ndarray, np.ndarray]:
 
 def boolean(head, tail: list, op: str):
     """manifold3d batch boolean: op in {"add", "subtract", "intersect"}."""
-    import manifold3d
-
     ops = {
         "add": manifold3d.OpType.Add,
         "subtract": manifold3d.OpType.Subtract,
@@ -195,15 +194,10 @@ def stl_bytes(v: np.ndarray, f: np.ndarray, header: str = "swabsim") -> bytes:
 
 def components(f: np.ndarray, n_vertices: int) -> np.ndarray:
     """Connected-component label per face (faces sharing a vertex are connected), (F,)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     nf = len(f)
     rows = np.repeat(np.arange(nf), 3)
     graph = coo_matrix((np.ones(3 * nf), (rows, f.ravel())), shape=(nf, n_vertices)).tocsr()
     # faces + vertices bipartite graph
-    from scipy.sparse import bmat
-
     full = bmat([[None, graph], [graph.T, None]]).tocsr()
     _, labels = connected_components(full, directed=False)
     lab = labels[:nf]
@@ -258,7 +252,7 @@ def fill_loop(v: np.ndarray, loop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def plane_section_loops(v: np.ndarray, f: np.ndarray, origin, normal) -> list[np.ndarray]:
     """Closed polylines (each (K, 3)) where the plane cuts a closed mesh."""
-    import trimesh
+    import trimesh  # on use: loading swabsim.anatomy stays light (see the package docstring)
 
     mesh = trimesh.Trimesh(v, f, process=False)
     path = mesh.section(plane_origin=np.asarray(origin, float), plane_normal=np.asarray(normal, float))

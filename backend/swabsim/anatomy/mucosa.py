@@ -71,6 +71,9 @@ from pathlib import Path
 import numba
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from ..cache import cache_key, cached_arrays
 
 __all__ = [
     "BLEND_SIGMA",
@@ -426,8 +429,6 @@ def compute_map(field, meta: dict, focus: np.ndarray | None = None) -> dict:
     depth = tissue_depth(field, q, nrm, max_depth)
     near = None
     if focus is not None and len(focus):
-        from scipy.spatial import cKDTree
-
         dist, _ = cKDTree(np.asarray(focus, float)).query(q, distance_upper_bound=OUTER_DISTANCE)
         near = np.isfinite(dist)
     region = classify(q, nrm, meta, depths, medial_depth=depth, near_airway=near)
@@ -552,8 +553,6 @@ def attach(field, meta: dict, focus: np.ndarray | None = None) -> dict:
     """Compute (or load from the cache) the mucosa map of a GridField and attach it
     (:meth:`GridField.set_tissue`); sets and returns ``field.mucosa_summary``. Cached by the grid's
     distance values, the focus and the rule's inputs (landmarks, overrides, :data:`MUCOSA_VERSION`)."""
-    from ..cache import cache_key, cached_arrays
-
     payload = {
         "grid": hashlib.sha256(np.ascontiguousarray(field.values).tobytes()).hexdigest(),
         "origin": [float(c) for c in field.origin],

@@ -29,11 +29,14 @@ turbinates), ``valve_width`` and ``scale`` (everything, about the nostril centre
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import trimesh
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy.interpolate import PchipInterpolator
 
@@ -190,8 +193,6 @@ class Phantom:
 
     def write(self, folder, stem: str = "phantom") -> None:
         """Write ``stem.stl`` and ``stem.json`` into ``folder``."""
-        from pathlib import Path
-
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / f"{stem}.stl").write_bytes(self.stl)
@@ -200,8 +201,6 @@ class Phantom:
 
 def metadata_json(meta: dict) -> str:
     """The canonical text of a metadata file (sorted keys, 2-space indent, final newline)."""
-    import json
-
     return json.dumps(meta, indent=2, sort_keys=True) + "\n"
 
 
@@ -471,8 +470,6 @@ def _turbinate_mesh(
 
 
 def _superellipsoid(center, semi, power: float, subdivisions: int = 5) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
     ico = trimesh.creation.icosphere(subdivisions=subdivisions)
     d = np.asarray(ico.vertices, dtype=float)
     semi = np.asarray(semi, float)
@@ -650,8 +647,6 @@ def generate_shipped(name: str) -> Phantom:
     changes, why = SHIPPED_VARIANTS[name]
     ph = generate_phantom(PhantomParams(**changes), name=name)
     if changes:
-        import json
-
         meta = dict(ph.metadata)
         meta["provenance"] = (
             f"{meta['provenance']}, variant {name}: {json.dumps(changes, sort_keys=True)} ({why})"

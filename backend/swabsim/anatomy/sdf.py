@@ -37,8 +37,12 @@ import time
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
+from ..physics._kernels import FIELD_GRID, grid_query
+from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
 from . import meshops
+from ._sdf_kernels import propagate, refine_band, shell_scan
 
 __all__ = ["SDF_VERSION", "GridField", "GridSpec", "build_sdf"]
 
@@ -73,8 +77,6 @@ def _shell(v, f, origin, shape, h):
 
     The compiled scan (:func:`swabsim.anatomy._sdf_kernels.shell_scan`) finds each node's nearest
     triangle; the closest point and its feature are then computed for those pairs only."""
-    from ._sdf_kernels import shell_scan
-
     tri = np.ascontiguousarray(v[f], dtype=np.float64)
     a_all, b_all, c_all = tri[:, 0], tri[:, 1], tri[:, 2]
     fn = np.cross(b_all - a_all, c_all - a_all)
@@ -134,8 +136,6 @@ def build_sdf(
     whose nearest surface lies more than ``spec['focus_radius']`` from every focus point (the outer
     skin of the head) keep the propagated distance (an upper bound, within about 0.1 mm) instead of
     the exact sweeps. None: exact everywhere in the band."""
-    from ._sdf_kernels import propagate, refine_band
-
     spec = spec or GridSpec()
     t0 = time.perf_counter()
     h = spec["voxel"]
@@ -220,8 +220,6 @@ def build_sdf(
     near_tri = s_tri[near_sid].astype(np.int32)
     del near_sid
     if focus is not None and len(band_ids):
-        from scipy.spatial import cKDTree
-
         tree = cKDTree(np.asarray(focus, float))
         relevant = np.zeros(len(f), dtype=bool)
         for probe in (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]], (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3.0):
@@ -355,8 +353,6 @@ class GridField:
         map: the mucosa law's defaults (swabsim.physics.contact.MUCOSA_THICKNESS, MUCOSA_MODULUS)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not self.has_tissue:
-            from ..physics.contact import MUCOSA_MODULUS, MUCOSA_THICKNESS
-
             return np.full(len(p), MUCOSA_THICKNESS), np.full(len(p), MUCOSA_MODULUS)
         out_h = np.empty(len(p))
         out_e = np.empty(len(p))
@@ -391,8 +387,6 @@ class GridField:
         """For the engine's compiled loop: (kind, parameters, node table); the same trilinear kernel
         as :meth:`query` (swabsim.physics._kernels.field_query). The table is float32 (N, 4), or
         (N, 6) with the mucosa thickness (m) and modulus (Pa) when a map is attached."""
-        from ..physics._kernels import FIELD_GRID
-
         _, ny, nz = self.shape
         par = np.concatenate([self._origin_scaled, self._qmax, [self._inv_h, ny, nz, self.spacing]])
         return FIELD_GRID, par, self._table
@@ -409,8 +403,6 @@ class GridField:
 
     def _query(self, p):
         # compiled trilinear kernel (shared with the engine's kernels); numpy reference: _query_numpy
-        from ..physics._kernels import grid_query
-
         p = np.ascontiguousarray(p, dtype=np.float64)
         dist = np.empty(len(p))
         normal = np.empty((len(p), 3))

@@ -80,7 +80,7 @@ def shipped_dir() -> Path:
 
 def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """A binary or ASCII STL as (vertices (V, 3) float64, faces (F, 3) int64), vertices merged exactly."""
-    import trimesh
+    import trimesh  # on use: loading swabsim.anatomy stays light (see the package docstring)
 
     mesh = trimesh.load(str(path), file_type="stl", force="mesh", process=False)
     v = np.asarray(mesh.vertices, dtype=np.float64)

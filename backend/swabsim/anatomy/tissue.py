@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import manifold3d
 import numpy as np
 
 from . import meshops
@@ -61,8 +62,7 @@ def _prism(ring: np.ndarray, outward: np.ndarray, inset: float, length: float):
 
 
 def _grown_hull(v: np.ndarray, margin: float):
-    import manifold3d
-    import trimesh
+    import trimesh  # on use: loading swabsim.anatomy stays light (see the package docstring)
 
     hull = manifold3d.Manifold.hull_points(np.ascontiguousarray(v, dtype=np.float64))
     hv, _ = meshops.from_manifold(hull)
