@@ -25,6 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["ROWS", "row", "run_benchmarks"]
 
 log = logging.getLogger(__name__)
@@ -93,11 +95,9 @@ def simd_level(flags: set[str], llvm_features: set[str] = frozenset()) -> str | 
 
 
 def _machine() -> dict:
-    import numpy as np
-
     model, flags = _cpuinfo()
     try:
-        import llvmlite.binding as llvm
+        import llvmlite.binding as llvm  # on use: the CLI parser imports this package
 
         llvm_cpu = llvm.get_host_cpu_name()
         feats = {k for k, v in llvm.get_host_cpu_features().items() if v}
@@ -105,7 +105,7 @@ def _machine() -> dict:
         llvm_cpu, feats = None, set()
     simd = simd_level(flags, feats)
     try:
-        from threadpoolctl import threadpool_info
+        from threadpoolctl import threadpool_info  # on use, as llvmlite
 
         blas = next(
             (

@@ -14,9 +14,21 @@
 
 from __future__ import annotations
 
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
+import numpy as np
+
+from ..anatomy import clearance, get_anatomy
+from ..anatomy.sdf import GridSpec, build_sdf
+from ..anatomy.store import read_stl, shipped_dir
+from ..anatomy.tissue import TissueOptions, derive_tissue
 from . import row
 
 __all__ = ["clearance_query_ms", "real_import_s", "sdf_build_s"]
@@ -24,12 +36,6 @@ __all__ = ["clearance_query_ms", "real_import_s", "sdf_build_s"]
 
 @row("sdf_build_s", unit="s", goal=60.0)
 def sdf_build_s(quick: bool) -> dict:
-    import json
-
-    from ..anatomy.sdf import GridSpec, build_sdf
-    from ..anatomy.store import read_stl, shipped_dir
-    from ..anatomy.tissue import TissueOptions, derive_tissue
-
     folder = shipped_dir()
     meta = json.loads((folder / "phantom.json").read_text())
     voxel = 1e-3 if quick else float(meta["grid"]["voxel_m"])
@@ -57,10 +63,6 @@ def sdf_build_s(quick: bool) -> dict:
 
 @row("clearance_query_ms", unit="ms", goal=10.0)
 def clearance_query_ms(quick: bool) -> dict:
-    import numpy as np
-
-    from ..anatomy import clearance, get_anatomy
-
     a = get_anatomy("phantom")
     a.field("grid")
     a.field("exact")
@@ -87,13 +89,6 @@ def clearance_query_ms(quick: bool) -> dict:
 
 @row("real_import_s", unit="s", goal=60.0)
 def real_import_s(quick: bool) -> dict:
-    import json
-    import os
-    import subprocess
-    import sys
-    import tempfile
-    from pathlib import Path
-
     case = Path(__file__).resolve().parents[4] / "shared" / "anatomy" / "cbct_upper_airway_label.nii.gz"
     if not case.is_file():
         return {"value": float("nan"), "skipped": f"the real CBCT case is absent ({case})"}

@@ -23,11 +23,16 @@ products with Phi, and where a row-step's time goes.
 
 from __future__ import annotations
 
+import importlib
 import time
 
 import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from ..anatomy import get_anatomy, list_anatomies
+from ..physics import SwabParams, engine, simulate, simulate_batch
+from ..physics._product import product
 from . import row
 
 __all__ = []
@@ -38,8 +43,6 @@ _BATCH: dict = {}  # quick -> the batch run shared by the batch rows
 def _case():
     """(anatomy name, anatomy, field, target): the shipped phantom (grid field); the bent tube when
     the phantom is unavailable."""
-    from ..anatomy import get_anatomy, list_anatomies
-
     name = "phantom" if "phantom" in list_anatomies() else "bent_tube"
     a = get_anatomy(name)
     return name, a, a.field(), a.target()
@@ -114,8 +117,6 @@ def legacy_free_step(Z, PhiT, alive, Zfree, mode):
 def _product_costs(eng, n_rows: int, calls: int) -> dict:
     """Seconds per call of the free product over n_rows alive rows: the planes product and the
     former modes 0-2, on the same states, side by side."""
-    from ..physics._product import product
-
     Z = _state(n_rows, 2 * eng.nq)
     out = np.empty_like(Z)
     alive = np.ones(n_rows, bool)
@@ -129,15 +130,11 @@ def _product_costs(eng, n_rows: int, calls: int) -> dict:
 
 
 def _one_blas_thread():
-    from threadpoolctl import threadpool_limits
-
     return threadpool_limits(limits=1, user_api="blas")
 
 
 def _contact_line(a, field, target, T: float):
     """A line whose insertion at 0.004 N keeps touching tissue (the tip does not arrive early)."""
-    from ..physics import simulate
-
     s, e = _lines(a, 64, seed=3)
     for i in range(len(s)):
         r = simulate(
@@ -150,8 +147,6 @@ def _contact_line(a, field, target, T: float):
 
 @row("single_insertion_vs_bare_propagation", "ratio", goal=3.0)
 def single_vs_bare(quick: bool, progress=None) -> dict:
-    from ..physics import SwabParams, engine, simulate
-
     name, a, field, target = _case()
     eng = engine(SwabParams(nodes=31))
     T = 1.0 if quick else 7.0
@@ -205,8 +200,6 @@ def single_vs_bare(quick: bool, progress=None) -> dict:
 def _batch(quick: bool, progress=None) -> dict:
     """The batch of 256 (32 with --quick) 7 s (1 s) phantom insertions, run once for the batch rows."""
     if quick not in _BATCH:
-        from ..physics import simulate_batch
-
         name, a, field, target = _case()
         B = 32 if quick else 256
         T = 1.0 if quick else 7.0
@@ -241,8 +234,6 @@ def _share(progress, lo: float, hi: float):
 
 @row("batched_vs_single_per_insertion", "ratio", goal=0.1)
 def batched_vs_single(quick: bool, progress=None) -> dict:
-    from ..physics import simulate
-
     bt = _batch(quick, _share(progress, 0.0, 0.7))
     _, field, target = bt["case"]
     s, e, f = bt["lines"]
@@ -282,8 +273,6 @@ def batched_vs_single(quick: bool, progress=None) -> dict:
 
 @row("row_step_us_vs_bare_product", "ratio", goal=3.0)
 def row_step_vs_bare_product(quick: bool, progress=None) -> dict:
-    from ..physics import engine
-
     bt = _batch(quick, progress)
     eng = engine()
     B = bt["B"]
@@ -321,8 +310,6 @@ class _Timed:
 
 def _profile(eng, starts, ends, forces, field, target, T: float, progress=None) -> dict:
     """Seconds per row-step by stage, timed around the engine's kernels in its per-step loop."""
-    import importlib
-
     sim_mod = importlib.import_module("swabsim.physics.simulate")  # the module (the package's
     # ``simulate`` is the function)
 
@@ -376,8 +363,6 @@ def _profile(eng, starts, ends, forces, field, target, T: float, progress=None) 
 
 @row("row_step_profile_us", "us", goal=None)
 def row_step_profile(quick: bool, progress=None) -> dict:
-    from ..physics import engine
-
     eng = engine()
     name, a, field, target = _case()
     B = 32 if quick else 256
@@ -392,8 +377,6 @@ def row_step_profile(quick: bool, progress=None) -> dict:
     costs_b = _product_costs(eng, B, 10)
     costs_1 = _product_costs(eng, 1, 1000)
     # the planes product against one BLAS product with Phi over the same rows (dense, FMA kernels)
-    from ..physics._product import product
-
     vs_blas = {}
     with _one_blas_thread():
         for n_rows in (1, 2, 4, 8, 16, 32, 64, 256):

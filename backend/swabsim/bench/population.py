@@ -21,6 +21,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..anatomy import registry
+from ..cli.studies import _client
+from ..studies.population import import_population
+from ..studies.robust import RobustParams, robust
 from . import row
 
 __all__ = ["population_import_s_per_case", "robust_optimize_s"]
@@ -32,8 +36,6 @@ def _env(tmp: str) -> dict:
     old = {k: os.environ.get(k) for k in ("SWABSIM_DATA_DIR", "SWABSIM_CACHE_DIR")}
     os.environ["SWABSIM_DATA_DIR"] = str(Path(tmp) / "data")
     os.environ["SWABSIM_CACHE_DIR"] = str(Path(tmp) / "cache")
-    from ..anatomy import registry
-
     registry.clear_cache()
     return old
 
@@ -44,15 +46,11 @@ def _restore(old: dict) -> None:
             os.environ.pop(k, None)
         else:
             os.environ[k] = v
-    from ..anatomy import registry
-
     registry.clear_cache()
 
 
 @row("population_import_s_per_case", unit="s", goal=20.0)
 def population_import_s_per_case(quick: bool, progress=None) -> dict:
-    from ..studies.population import import_population
-
     if not NASALSEG.is_dir():
         return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
     n = 2 if quick else 10
@@ -75,10 +73,6 @@ def population_import_s_per_case(quick: bool, progress=None) -> dict:
 
 @row("robust_optimize_s", unit="s", goal=600.0)
 def robust_optimize_s(quick: bool, progress=None) -> dict:
-    from ..cli.studies import _client
-    from ..studies.population import import_population
-    from ..studies.robust import RobustParams, robust
-
     if not NASALSEG.is_dir():
         return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
     n, evals = (3, 4) if quick else (30, 30)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import signal
 import socket
 import statistics
@@ -16,6 +17,12 @@ import sys
 import tempfile
 import time
 
+import httpx
+
+from ..anatomy import get_anatomy
+from ..service.client import Client
+from ..settings import get_settings
+from ..studies.runner import run_job
 from . import row
 
 __all__ = [
@@ -34,10 +41,6 @@ def _free_port() -> int:
 
 @contextlib.contextmanager
 def _server(workers: int = 1, env_extra: dict | None = None):
-    import httpx
-
-    from ..settings import get_settings
-
     data = tempfile.mkdtemp(prefix="swabsim-bench-")
     port = _free_port()
     env = {
@@ -92,8 +95,6 @@ def _server(workers: int = 1, env_extra: dict | None = None):
 
 
 def _simulate_params(quick: bool) -> dict:
-    from ..anatomy import get_anatomy
-
     end = [float(x) for x in get_anatomy("bent_tube").target_ellipse.center]
     return {
         "anatomy": "bent_tube",
@@ -108,9 +109,6 @@ def _simulate_params(quick: bool) -> dict:
 def api_overhead_ratio(quick: bool) -> dict:
     """Wall time of submit + wait through the API over ``run_job("simulate", ...)`` in-process, same
     parameters, both warm; medians of 3 (quick) or 9 interleaved runs each."""
-    from ..service.client import Client
-    from ..studies.runner import run_job
-
     params = _simulate_params(quick)
     reps = 3 if quick else 9
     with _server() as url, Client(url) as c:
@@ -140,10 +138,6 @@ def api_overhead_ratio(quick: bool) -> dict:
 def get_job_p95_ms(quick: bool) -> dict:
     """GET /api/v1/jobs/{id} latency from one client while the only worker runs simulations (and
     writes progress); p95, with p50 reported too."""
-    import httpx
-
-    from ..service.client import Client
-
     n = 200 if quick else 1000
     busy = {
         **_simulate_params(quick),
@@ -193,8 +187,6 @@ def _p(values: list[float], q: float) -> float:
 def submit_p95_ms_under_load(quick: bool) -> dict:
     """POST /api/v1/jobs/simulate latency (p95, one client) while 200 optimisations are queued on a
     two-worker service (two of them running); p50 and the queue length are reported too."""
-    import httpx
-
     n = 40 if quick else 200
     env = {"SWABSIM_MAX_QUEUED_PER_TOKEN": "2000", "SWABSIM_MAX_QUEUED": "4000"}
     sim = {**_simulate_params(True), "time_limit": 0.2}
@@ -232,10 +224,6 @@ def interactive_latency_under_load_s(quick: bool) -> dict:
     """Token B's simulate, submit to result, while token A's 100 optimisations are queued (one of
     them running on each of the two workers), over the same simulate on the idle service; medians
     of 3 (quick) or 7 runs."""
-    import secrets
-
-    from ..service.client import Client
-
     ta, tb = secrets.token_urlsafe(24), secrets.token_urlsafe(24)
     env = {"SWABSIM_API_TOKENS": f"alice:{ta},bob:{tb}", "SWABSIM_MAX_QUEUED_PER_TOKEN": "500"}
     sim = {**_simulate_params(True), "time_limit": 1.0}

@@ -18,12 +18,25 @@ run.
 from __future__ import annotations
 
 import atexit
+import logging
 import os
 import statistics
 import threading
 import time
 from typing import ClassVar
 
+import numpy as np
+import psutil
+from distributed import Client, LocalCluster
+
+from ..anatomy import get_anatomy, list_anatomies
+from ..physics import simulate
+from ..settings import get_settings
+from ..studies.optimize import optimize
+from ..studies.parallel import engine_options, setup
+from ..studies.params import EngineOptions
+from ..studies.perturb import perturb
+from ..studies.sweep import sweep
 from . import row
 
 __all__ = ["contour_80x80_s", "optimize_s", "study_peak_memory_GB", "sweep_4000_s"]
@@ -44,8 +57,6 @@ class _Sampler:
     """Peak RSS (bytes) of this process plus all its descendants."""
 
     def __init__(self, every: float = 0.1):
-        import psutil
-
         self._proc = psutil.Process()
         self.peak = 0
         self._stop = threading.Event()
@@ -53,8 +64,6 @@ class _Sampler:
         self._thread.start()
 
     def sample(self) -> int:
-        import psutil
-
         total = 0
         for p in [self._proc, *self._proc.children(recursive=True)]:
             try:
@@ -75,8 +84,6 @@ class _Sampler:
 
 def _anatomy() -> str:
     if _State.anatomy is None:
-        from ..anatomy import list_anatomies
-
         _State.anatomy = "phantom" if "phantom" in list_anatomies() else "bent_tube"
     return _State.anatomy
 
@@ -88,12 +95,6 @@ def _start() -> None:
 
 def _client():
     if _State.client is None:
-        import logging
-
-        from distributed import Client, LocalCluster
-
-        from ..settings import get_settings
-
         n = get_settings().workers or os.cpu_count() or 1
         t0 = time.perf_counter()
         for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
@@ -108,8 +109,6 @@ def _client():
         )
         _State.client = Client(_State.cluster)
         # warm every worker (imports, anatomy, field, propagator, compiled kernels) outside the timings
-        from ..studies.sweep import sweep
-
         sweep(anatomy=_anatomy(), samples=2 * n, seed=99, client=_State.client, chunk=1)
         _State.cluster_start_s = time.perf_counter() - t0
         atexit.register(_close)
@@ -127,10 +126,6 @@ def _single() -> float:
     """Warm wall time of one simulate() on the centre line at 0.08 N (median of 3)."""
     name = _anatomy()
     if name not in _State.single_s:
-        from ..physics import simulate
-        from ..studies.parallel import engine_options, setup
-        from ..studies.params import EngineOptions
-
         opts = engine_options(EngineOptions(anatomy=name))
         anatomy, field, target, swab, contact = setup(opts)
         s, e = anatomy.nostril.center, anatomy.target_ellipse.center
@@ -158,8 +153,6 @@ def _report(wall: float, n_sims: int, **extra) -> dict:
 
 @row("sweep_4000_s", "s", goal=40.0)
 def sweep_4000_s(quick: bool, progress=None) -> dict:
-    from ..studies.sweep import sweep
-
     _start()
     client = _client()
     n = 64 if quick else 4000
@@ -181,8 +174,6 @@ def sweep_4000_s(quick: bool, progress=None) -> dict:
 
 @row("optimize_s", "s", goal=30.0)
 def optimize_s(quick: bool, progress=None) -> dict:
-    from ..studies.optimize import optimize
-
     _start()
     _single()  # warm this process's engine outside the timing
     t0 = time.perf_counter()
@@ -213,16 +204,12 @@ def optimize_s(quick: bool, progress=None) -> dict:
 
 @row("contour_80x80_s", "s", goal=60.0)
 def contour_80x80_s(quick: bool, progress=None) -> dict:
-    from ..studies.perturb import perturb
-
     _start()
     client = _client()
     if _State.optimum is not None:
         center = {"start": tuple(_State.optimum[0]), "end": tuple(_State.optimum[1])}
         center_from = "optimize_s"
     else:
-        from ..anatomy import get_anatomy
-
         a = get_anatomy(_anatomy())
         center = {"start": tuple(a.nostril.center), "end": tuple(a.target_ellipse.center)}
         center_from = "ellipse centres"
@@ -269,9 +256,6 @@ def study_peak_memory_GB(quick: bool, progress=None) -> dict:
 def _identity(name: str, n: int, force_max: float, contact, progress, share: tuple[float, float]) -> dict:
     """The sweep's lines on one anatomy run with and without the early stop at rest, in batches of 256:
     how many objectives, arrivals and arrival times differ, and the row-steps the early stop saved."""
-    import numpy as np
-
-    from ..anatomy import get_anatomy
     from ..physics import simulate_batch
     from ..studies.sweep import sample_lines
 

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from ..physics import ContactParams, simulate_batch
 from . import row
 from .core import _case, _lines
 
@@ -14,8 +15,6 @@ from .core import _case, _lines
 def tissue_step_cost_ratio(quick: bool, progress=None) -> dict:
     """A batch of 7 s phantom insertions (1 s with --quick) with the mucosa law over the same batch
     with the paper's law, measured side by side (no early stop: the per-step cost)."""
-    from ..physics import ContactParams, simulate_batch
-
     name, a, field, target = _case()
     B = 8 if quick else 32
     T = 1.0 if quick else 7.0
