@@ -12,6 +12,7 @@ import time
 from typing import Any
 
 import numpy as np
+import viser
 
 from ._geometry import (
     SHAFT_RADIUS_M,
@@ -99,8 +100,6 @@ def playback_recording(
 
     Recorded by a private, headless viser server on an ephemeral loopback port (viser records a
     server's scene, not one tab's), stopped before returning."""
-    import viser
-
     t = np.asarray(trace["t"], float)
     nodes = np.asarray(trace["nodes"], float)
     contact = np.asarray(trace.get("contact_nodes", np.zeros(nodes.shape[:2], bool)), bool)

@@ -1,6 +1,5 @@
 """Figures of the viewer: uPlot series for time histories, plotly figures for the studies, and PNG
-renderings (matplotlib) of what the server has no figure for.
-
+renderings (matplotlib's Agg canvas: no pyplot, no global backend) of what the server has no figure for.
 """
 
 from __future__ import annotations
@@ -8,6 +7,8 @@ from __future__ import annotations
 import io
 
 import numpy as np
+import plotly.graph_objects as go
+from matplotlib.figure import Figure
 
 __all__ = [
     "contour_figure",
@@ -33,8 +34,6 @@ def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 
     ``x`` (G,), ``y`` (G,) offsets in ``unit``; ``objective``, ``reached`` (G, G), cell [iy, ix] at
     (x[ix], y[iy]) as the perturb job writes them. Rotations: x = delta yaw, y = delta pitch (deg);
     translate: x towards the septum, y superior (mm)."""
-    import plotly.graph_objects as go
-
     obj = np.asarray(objective, float)
     ok = np.asarray(reached, bool) & np.isfinite(obj) & (obj > 0)
     z = np.where(ok, np.log10(np.where(ok, obj, 1.0)), np.nan)
@@ -73,8 +72,6 @@ def contour_figure(mode: str, x, y, objective, reached, unit: str, center=(0.0, 
 
 def sweep_success_figure(bins: list[dict]):
     """A plotly bar chart of the success rate per force bin with its confidence interval."""
-    import plotly.graph_objects as go
-
     bins = [b for b in bins if b.get("n") and b.get("success_rate") is not None]  # empty bins: no bar
     centres = [0.5 * (b["force_min_N"] + b["force_max_N"]) for b in bins]
     widths = [b["force_max_N"] - b["force_min_N"] for b in bins]
@@ -108,8 +105,6 @@ def sweep_success_figure(bins: list[dict]):
 
 def sweep_force_box_figure(bins: list[dict]):
     """A plotly box plot of the maximum contact force per force bin (quartiles and whiskers)."""
-    import plotly.graph_objects as go
-
     fig = go.Figure()
     for b in bins:
         q, w = b.get("contact_force_quartiles_N"), b.get("contact_force_whiskers_N")
@@ -135,23 +130,16 @@ def sweep_force_box_figure(bins: list[dict]):
     return fig
 
 
-def _png(fig) -> bytes:
+def _png(fig: Figure) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
     return buf.getvalue()
 
 
 def time_history_png(t, energy, contact_force, title: str = "") -> bytes:
     """PNG of strain energy and contact force against time (a simulation's trace)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    fig = Figure(figsize=(6, 5))
+    a1, a2 = fig.subplots(2, 1, sharex=True)
     a1.plot(t, np.asarray(energy) * 1e6, color="#2a7fbf")
     a1.set_ylabel("strain energy (uJ)")
     a2.plot(t, contact_force, color="#d62828")
@@ -165,13 +153,9 @@ def time_history_png(t, energy, contact_force, title: str = "") -> bytes:
 
 def objective_history_png(objective, title: str = "") -> bytes:
     """PNG of an optimisation's objective per evaluation and its running best (log scale)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     obj = np.asarray(objective, float)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     k = np.arange(1, len(obj) + 1)
     ax.semilogy(k, obj, "o", ms=3, color="#999", label="evaluation")
     ax.semilogy(k, np.minimum.accumulate(obj), color="#d0702a", label="best")

@@ -14,7 +14,10 @@ import signal
 import threading
 
 import numpy as np
+import trimesh
+import viser
 from swabsim.client import Client
+from swabsim.settings import get_settings
 
 from ._geometry import decimate
 from ._limits import Limits
@@ -43,8 +46,6 @@ class ViewerApp:
         verbose: bool = False,
         max_display_faces: int = 30_000,
     ):
-        import viser
-
         self.api_url, self.token, self.default_anatomy = api_url, token, default_anatomy
         self.max_display_faces = max_display_faces
         self._cache: dict[tuple, object] = {}
@@ -103,8 +104,6 @@ class ViewerApp:
         lightened to at most ``MAX_DISPLAY_FACES`` faces (see :func:`_geometry.decimate`)."""
 
         def fetch():
-            import trimesh
-
             with self.make_client() as c:
                 data = c.mesh(name, format="stl")
             m = trimesh.load(io.BytesIO(data), file_type="stl", force="mesh")
@@ -136,8 +135,6 @@ class ViewerApp:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m swabsim_viewer [--api URL] [--host H] [--port P]``; runs until SIGINT/SIGTERM."""
-    from swabsim.settings import get_settings
-
     settings = get_settings()
     p = argparse.ArgumentParser(prog="swabsim-viewer", description="interactive swabsim viewer (viser)")
     p.add_argument("--api", default=settings.api_url, help="swabsim API base URL (SWABSIM_API_URL)")
