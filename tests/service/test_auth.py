@@ -73,8 +73,12 @@ def test_every_mutating_route_needs_the_token(api_token, caplog):
             r = api_token.request(method, url, json={}, headers=headers)
             assert r.status_code == 401, (method, url, headers, r.status_code, r.text)
             assert r.headers["www-authenticate"] == "Bearer"
-        r = api_token.request(method, url, json={}, headers={"Authorization": f"Bearer {TOKEN}"})
+        # with the token the request gets past the check; an unknown field keeps it from queueing a job
+        # (an optimisation with every default, left running on the session's worker, slowed later tests)
+        body = {"not_a_field": 0}
+        r = api_token.request(method, url, json=body, headers={"Authorization": f"Bearer {TOKEN}"})
         assert r.status_code != 401, (method, url)
+        assert r.status_code != 202, (method, url, r.text)
     r = api_token.post(
         "/api/v1/jobs/simulate",
         json=simulate_body(time_limit=0.05),
