@@ -270,8 +270,8 @@ def start_api(
         extra["SWABSIM_API_TOKEN"] = token
     argv = [
         sys.executable,
-        "-c",
-        "import sys; from swabsim.cli import main; sys.exit(main())",
+        "-m",
+        "swabsim",
         "serve",
         "--no-viewer",
         "--port",

@@ -85,20 +85,7 @@ class DisplayPanel(Panel):
                     thickness_units="screen",
                 ),
             )
-            v, f = geo.ellipse_disk(ell)
-            put(
-                f"{name}/disk",
-                scene.add_mesh_simple(
-                    f"{name}/disk",
-                    geo.to_scene(v),
-                    f.astype(np.uint32),
-                    color=rgb,
-                    opacity=0.35,
-                    side="double",
-                    cast_shadow=False,
-                    receive_shadow=False,
-                ),
-            )
+            self._translucent(f"{name}/disk", *geo.ellipse_disk(ell), rgb, opacity=0.35)
             up = np.asarray(meta.get("palate_plane", {}).get("normal", (0.0, 0.0, 1.0)), float)
             top = np.asarray(ell["center"], float) + up * (max(ell["semi_axes"]) + 4e-3)
             put(
@@ -118,20 +105,25 @@ class DisplayPanel(Panel):
             if not plane:
                 continue
             v, f = geo.plane_quad(plane["point"], plane["normal"], centre, half)
-            self.scene.put(
-                f"/anatomy/{key}",
-                self.client.scene.add_mesh_simple(
-                    f"/anatomy/{key}",
-                    geo.to_scene(v),
-                    f.astype(np.uint32),
-                    color=rgb,
-                    opacity=0.18,
-                    side="double",
-                    cast_shadow=False,
-                    receive_shadow=False,
-                    visible=(self.show_palate if key == "palate_plane" else self.show_septum).value,
-                ),
-            )
+            shown = (self.show_palate if key == "palate_plane" else self.show_septum).value
+            self._translucent(f"/anatomy/{key}", v, f, rgb, opacity=0.18, visible=shown)
+
+    def _translucent(self, name: str, v, f, rgb, opacity: float, visible: bool = True) -> None:
+        """A see-through surface seen from both sides, casting no shadow: vertices (V, 3) m, faces (F, 3)."""
+        self.scene.put(
+            name,
+            self.client.scene.add_mesh_simple(
+                name,
+                geo.to_scene(v),
+                f.astype(np.uint32),
+                color=rgb,
+                opacity=opacity,
+                side="double",
+                cast_shadow=False,
+                receive_shadow=False,
+                visible=visible,
+            ),
+        )
 
     def _draw_grid(self, meta: dict, centre: np.ndarray, size: float, origin: np.ndarray) -> None:
         """A mm grid (5 mm cells, 10 mm sections) on the palate plane, 10 mm axes, a scale bar."""

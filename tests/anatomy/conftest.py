@@ -30,15 +30,37 @@ def data_dir(tmp_path_factory):
     mp.undo()
 
 
-@pytest.fixture(scope="session")
-def phantom():
-    """The shipped phantom anatomy, with its grid and exact fields loaded."""
+#: the keys of a mesh anatomy's metadata (``swabsim anatomy show --json``)
+METADATA_KEYS = (
+    "name",
+    "units",
+    "provenance",
+    "side",
+    "nostril",
+    "target",
+    "palate_plane",
+    "septum_plane",
+    "columella",
+    "ala",
+    "reached",
+    "mesh_sha256",
+)
+
+
+def with_fields(name: str):
+    """The shipped anatomy ``name`` with its grid and exact fields loaded."""
     from swabsim.anatomy import get_anatomy
 
-    a = get_anatomy("phantom")
+    a = get_anatomy(name)
     a.field("grid")
     a.field("exact")
     return a
+
+
+@pytest.fixture(scope="session")
+def phantom():
+    """The shipped phantom anatomy, with its grid and exact fields loaded."""
+    return with_fields("phantom")
 
 
 @pytest.fixture(scope="session")

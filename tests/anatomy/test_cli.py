@@ -7,6 +7,8 @@ import json
 import pytest
 from swabsim.cli import main
 
+from .conftest import METADATA_KEYS
+
 MM = 1e-3
 
 
@@ -25,17 +27,7 @@ def test_list_and_show(capsys):
     rc, out, _ = run(capsys, "anatomy", "show", "phantom", "--json")
     meta = json.loads(out)
     assert rc == 0 and meta["units"] == "m" and meta["fields"] == ["grid", "exact"]
-    for key in (
-        "nostril",
-        "target",
-        "palate_plane",
-        "septum_plane",
-        "columella",
-        "ala",
-        "reached",
-        "mesh_sha256",
-    ):
-        assert key in meta
+    assert set(METADATA_KEYS) <= set(meta)
 
 
 def test_unknown_anatomy_exits_2(capsys):

@@ -9,21 +9,9 @@ import pytest
 from swabsim.anatomy.landmarks import ray_last_hit
 from swabsim.anatomy.store import shipped_dir
 
+from .conftest import METADATA_KEYS
+
 MM = 1e-3
-KEYS = (
-    "name",
-    "units",
-    "provenance",
-    "side",
-    "nostril",
-    "target",
-    "palate_plane",
-    "septum_plane",
-    "columella",
-    "ala",
-    "reached",
-    "mesh_sha256",
-)
 
 
 def _check_ellipse(e):
@@ -37,7 +25,7 @@ def _check_ellipse(e):
 
 
 def test_keys_units_and_hash(phantom, shipped_meta):
-    for k in KEYS:
+    for k in METADATA_KEYS:
         assert k in phantom.metadata, k
     assert phantom.metadata["units"] == "m"
     assert phantom.metadata["side"] == "right"

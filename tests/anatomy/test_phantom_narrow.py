@@ -13,7 +13,7 @@ import trimesh
 from swabsim.anatomy.phantom import SHIPPED_VARIANTS, PhantomParams, generate_shipped, metadata_json
 from swabsim.anatomy.store import read_stl, shipped_dir
 
-from .conftest import air_intervals_on_line
+from .conftest import air_intervals_on_line, with_fields
 
 MM = 1e-3
 P = PhantomParams()
@@ -23,12 +23,7 @@ YMID = -0.5 * P.nostril_width - 0.5 * P.columella_width
 
 @pytest.fixture(scope="module")
 def narrow():
-    from swabsim.anatomy import get_anatomy
-
-    a = get_anatomy("phantom_narrow")
-    a.field("grid")
-    a.field("exact")
-    return a
+    return with_fields("phantom_narrow")
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,24 @@ REAL = Path(__file__).resolve().parents[2].parent / "shared" / "anatomy" / "cbct
 SKIP_REASON = f"the real CBCT case is absent ({REAL}); it lives in ../shared/anatomy/ beside the repository"
 
 
+def cbct_axes(vol) -> dict:
+    """The real CBCT volume's array axes for :func:`~swabsim.anatomy.volume_septum.close_septal_leaks`:
+    left-right, front-back, up-down in index order, the nose tip at front-back index 50, 0.5 mm voxels."""
+    from swabsim.anatomy.volume import anatomical_axes
+
+    ax = anatomical_axes(vol)
+    return {
+        "lr": 0,
+        "ap": 1,
+        "si": 2,
+        "tip": 50,
+        "ap_sign": 1,
+        "sp": 0.5,
+        "lr_sign": ax["lr_sign"],
+        "si_sign": 1,
+    }
+
+
 @pytest.fixture(scope="session", autouse=True)
 def real_data_dir(tmp_path_factory):
     from swabsim.settings import get_settings

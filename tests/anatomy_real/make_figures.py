@@ -20,23 +20,14 @@ OUT = ROOT / "docs" / "figures"
 
 
 def main() -> None:
-    from swabsim.anatomy.volume import anatomical_axes, load_volume, mask_of
+    from conftest import cbct_axes  # this folder is on sys.path when the script runs
+    from swabsim.anatomy.volume import load_volume, mask_of
     from swabsim.anatomy.volume_landmarks import volume_landmarks
     from swabsim.anatomy.volume_septum import close_septal_leaks
 
     vol = load_volume(REAL)
     raw = mask_of(vol, 1)
-    ax = anatomical_axes(vol)
-    axes = {
-        "lr": 0,
-        "ap": 1,
-        "si": 2,
-        "tip": 50,
-        "ap_sign": 1,
-        "sp": 0.5,
-        "lr_sign": ax["lr_sign"],
-        "si_sign": 1,
-    }
+    axes = cbct_axes(vol)
     mask, sides, leaks = close_septal_leaks(raw, axes)
     marks, rep = volume_landmarks(mask, vol, axes, sides=sides, choana_mm=leaks["choanae_behind_tip_mm"])
     hand = json.loads((Path(__file__).with_name("hand_landmarks.json")).read_text())

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from .conftest import cbct_axes
+
 HAND = Path(__file__).with_name("hand_landmarks.json")
 
 
@@ -58,22 +60,12 @@ def test_septal_leaks_are_closed_and_reported(real_import):
 
 def test_sides_are_separated_in_front_of_the_choanae(real_path):
     from scipy import ndimage
-    from swabsim.anatomy.volume import anatomical_axes, load_volume, mask_of
+    from swabsim.anatomy.volume import load_volume, mask_of
     from swabsim.anatomy.volume_septum import close_septal_leaks
 
     vol = load_volume(real_path)
     mask = mask_of(vol, 1)
-    ax = anatomical_axes(vol)
-    axes = {
-        "lr": 0,
-        "ap": 1,
-        "si": 2,
-        "tip": 50,
-        "ap_sign": 1,
-        "sp": 0.5,
-        "lr_sign": ax["lr_sign"],
-        "si_sign": 1,
-    }
+    axes = cbct_axes(vol)
     before = ndimage.label(mask[:, : 50 + 2 * 55, :], structure=np.ones((3, 3, 3)))[1]
     out, _sides, rep = close_septal_leaks(mask, axes)
     wall = int(50 + 2 * rep["septum_wall_to_mm"]) - 1

@@ -364,7 +364,7 @@ def test_warmup_command_compiles_every_engine_path():
     import sys
 
     out = subprocess.run(
-        [sys.executable, "-c", "import sys; from swabsim.cli import main; sys.exit(main())", "warmup"],
+        [sys.executable, "-m", "swabsim", "warmup"],
         capture_output=True,
         text=True,
         timeout=600,

@@ -29,13 +29,18 @@ def service_env(tmp_path_factory):
             os.environ[k] = v
 
 
-@pytest.fixture(scope="session")
-def cluster(service_env):
+def local_cluster():
+    """A Dask LocalCluster of one single-threaded worker process on loopback."""
     from distributed import LocalCluster
 
-    c = LocalCluster(
+    return LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
     )
+
+
+@pytest.fixture(scope="session")
+def cluster(service_env):
+    c = local_cluster()
     yield c
     c.close()
 

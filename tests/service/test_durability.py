@@ -16,7 +16,7 @@ import pytest
 from swabsim.service import crud, db
 from swabsim.service.worker import execute_job
 
-from .conftest import app_client, make_config
+from .conftest import app_client, local_cluster, make_config
 from .utils.factories import free_port, long_simulate_body, simulate_body, wait_job
 
 
@@ -38,8 +38,8 @@ def _start_server(data_dir, port):
     proc = subprocess.Popen(
         [
             sys.executable,
-            "-c",
-            "import sys; from swabsim.cli import main; sys.exit(main())",
+            "-m",
+            "swabsim",
             "serve",
             "--no-viewer",
             "--workers",
@@ -121,11 +121,7 @@ def test_api_killed_mid_job_then_restarted_completes(tmp_path, service_env):
 
 @pytest.fixture(scope="module")
 def kill_cluster(service_env):
-    from distributed import LocalCluster
-
-    c = LocalCluster(
-        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
-    )
+    c = local_cluster()
     yield c
     c.close()
 

@@ -13,6 +13,38 @@ FAST = {"anatomy": "bent_tube", "nodes": 11, "time_limit": 1.5}
 #: the bent tube's centre line (nostril centre -> target centre), reaches at 0.08 N
 CENTER = {"start": (0.0, 0.0, 0.0), "end": (0.07968329839687371, 0.0, 0.010490505249950155)}
 
+#: the keys of every force bin of a sweep's summary
+SWEEP_BIN_KEYS = {
+    "force_min_N",
+    "force_max_N",
+    "n",
+    "success_rate",
+    "ci_low",
+    "ci_high",
+    "contact_force_quartiles_N",
+}
+
+
+def simulate_alone(params, start, end, force: float = 0.08):
+    """One insertion by itself (``simulate``), on the engine options of a study's ``params``: what a
+    line of that study must equal whatever batch it ran in."""
+    from swabsim.physics import simulate
+    from swabsim.studies.parallel import engine_options, setup
+
+    _, field, target, swab, contact = setup(engine_options(params))
+    return simulate(
+        start,
+        end,
+        force,
+        field=field,
+        target=target,
+        swab=swab,
+        contact=contact,
+        dt=params.dt,
+        time_limit=params.time_limit,
+        record_trace=False,
+    )
+
 
 def pytest_collection_modifyitems(config, items):
     if "benchmark" in (config.getoption("-m") or ""):

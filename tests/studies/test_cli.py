@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 from swabsim.cli import main
 
+from .conftest import SWEEP_BIN_KEYS
+
 FAST_ARGS = ["--anatomy", "bent_tube", "--nodes", "11", "--time-limit", "1.5", "--no-progress"]
 
 
@@ -38,15 +40,7 @@ def test_sweep_json_and_out_folder(capsys, tmp_path):
     doc = json.loads(out)
     assert len(doc["bins"]) == 3 and sum(b["n"] for b in doc["bins"]) == 24
     for b in doc["bins"]:
-        assert set(b) >= {
-            "force_min_N",
-            "force_max_N",
-            "n",
-            "success_rate",
-            "ci_low",
-            "ci_high",
-            "contact_force_quartiles_N",
-        }
+        assert set(b) >= SWEEP_BIN_KEYS
     prov = doc["provenance"]
     assert prov["seed"] == 7 and prov["params"]["samples"] == 24 and prov["anatomy"] == "bent_tube"
     assert len(prov["anatomy_sha256"]) == 64 and prov["anatomy_hash_source"] == "metadata"

@@ -8,7 +8,6 @@ import itertools
 import numpy as np
 import pytest
 from swabsim.anatomy import get_anatomy
-from swabsim.physics import simulate
 from swabsim.studies.optimize import (
     Evaluation,
     Status,
@@ -16,12 +15,11 @@ from swabsim.studies.optimize import (
     optimize,
     params_from_line,
 )
-from swabsim.studies.parallel import engine_options, setup
 from swabsim.studies.params import OptimizeParams
 from swabsim.studies.paths import describe_path
 from swabsim.studies.runner import JobCancelled
 
-from .conftest import FAST
+from .conftest import FAST, simulate_alone
 
 
 def test_line_parameterisation_round_trip_and_projection():
@@ -69,19 +67,7 @@ def test_optimum_improves_on_the_centre_line_and_is_reproducible(single_run):
     assert a.nostril.contains(np.array(best.start), tol=1e-9)[0]
     assert a.target_ellipse.contains(np.array(best.end), tol=1e-9)[0]
     # the recorded objective is the engine's for that line
-    opts = engine_options(OptimizeParams(**FAST))
-    _, field, target, swab, contact = setup(opts)
-    again = simulate(
-        best.start,
-        best.end,
-        0.08,
-        field=field,
-        target=target,
-        swab=swab,
-        contact=contact,
-        time_limit=FAST["time_limit"],
-        record_trace=False,
-    )
+    again = simulate_alone(OptimizeParams(**FAST), best.start, best.end)
     assert again.objective == pytest.approx(best.objective, rel=1e-9)
 
 

@@ -5,14 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from swabsim.anatomy import get_anatomy
-from swabsim.physics import simulate
-from swabsim.studies.parallel import engine_options, setup
 from swabsim.studies.params import PerturbParams
 from swabsim.studies.paths import clinical_frame, describe_path
 from swabsim.studies.perturb import perturb, perturbation_lines
 from swabsim.studies.runner import run_job
 
-from .conftest import CENTER, FAST
+from .conftest import CENTER, FAST, simulate_alone
 
 X = np.array([-2.0, -0.5, 0.0, 1.5])
 Y = np.array([-1.0, 0.0, 2.5])
@@ -92,32 +90,11 @@ def test_small_contour_run_matches_direct_simulation():
     g = res.grids[0]
     assert g.objective.shape == g.reached.shape == (4, 4)
     np.testing.assert_allclose(g.x, np.linspace(-2, 2, 4))
-    _, field, target, swab, contact = setup(engine_options(PerturbParams(**FAST)))
-    centre = simulate(
-        CENTER["start"],
-        CENTER["end"],
-        0.08,
-        field=field,
-        target=target,
-        swab=swab,
-        contact=contact,
-        time_limit=FAST["time_limit"],
-        record_trace=False,
-    )
+    centre = simulate_alone(PerturbParams(**FAST), CENTER["start"], CENTER["end"])
     assert g.center_reached and centre.reached
     # a line's result does not depend on the batch it ran in
     assert g.center_objective == pytest.approx(centre.objective, rel=1e-9)
-    one = simulate(
-        g.starts[3, 0],
-        g.ends[3, 0],
-        0.08,
-        field=field,
-        target=target,
-        swab=swab,
-        contact=contact,
-        time_limit=FAST["time_limit"],
-        record_trace=False,
-    )
+    one = simulate_alone(PerturbParams(**FAST), g.starts[3, 0], g.ends[3, 0])
     assert bool(g.reached[3, 0]) == one.reached
     assert g.objective[3, 0] == pytest.approx(one.objective, rel=1e-9)
     js = res.to_json()

@@ -8,7 +8,7 @@ import scipy.stats as st
 from swabsim.studies.runner import JobCancelled
 from swabsim.studies.sweep import bin_sweep, plateau_force, sample_lines, sweep, wilson_interval
 
-from .conftest import FAST
+from .conftest import FAST, SWEEP_BIN_KEYS
 
 
 @pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (57, 400), (1, 1), (399, 400)])
@@ -86,15 +86,7 @@ def test_small_sweep_on_bent_tube(small_sweep):
     assert sum(b["successes"] for b in js["bins"]) == int(res.lines["reached"].sum())
     for b in js["bins"]:
         assert b["ci_low"] - 1e-12 <= b["success_rate"] <= b["ci_high"] + 1e-12
-        assert set(b) >= {
-            "force_min_N",
-            "force_max_N",
-            "n",
-            "success_rate",
-            "ci_low",
-            "ci_high",
-            "contact_force_quartiles_N",
-        }
+        assert set(b) >= SWEEP_BIN_KEYS
     # in 1.5 s, weak pushes do not get through the bend, strong ones do
     assert js["bins"][0]["success_rate"] <= 0.5
     assert js["bins"][-1]["success_rate"] >= 0.9

@@ -55,8 +55,8 @@ def _server(workers: int = 1, env_extra: dict | None = None):
     proc = subprocess.Popen(
         [
             sys.executable,
-            "-c",
-            "import sys; from swabsim.cli import main; sys.exit(main())",
+            "-m",
+            "swabsim",
             "serve",
             "--no-viewer",
             "--workers",
