@@ -30,13 +30,13 @@ import psutil
 from distributed import Client, LocalCluster
 
 from ..anatomy import get_anatomy, list_anatomies
-from ..physics import simulate
+from ..physics import ContactParams, simulate, simulate_batch
 from ..settings import get_settings
 from ..studies.optimize import optimize
 from ..studies.parallel import engine_options, setup
 from ..studies.params import EngineOptions
 from ..studies.perturb import perturb
-from ..studies.sweep import sweep
+from ..studies.sweep import sample_lines, sweep
 from . import row
 
 __all__ = ["contour_80x80_s", "optimize_s", "study_peak_memory_GB", "sweep_4000_s"]
@@ -256,9 +256,6 @@ def study_peak_memory_GB(quick: bool, progress=None) -> dict:
 def _identity(name: str, n: int, force_max: float, contact, progress, share: tuple[float, float]) -> dict:
     """The sweep's lines on one anatomy run with and without the early stop at rest, in batches of 256:
     how many objectives, arrivals and arrival times differ, and the row-steps the early stop saved."""
-    from ..physics import simulate_batch
-    from ..studies.sweep import sample_lines
-
     a = get_anatomy(name)
     field, target = a.field(), a.target()
     s, e, f = sample_lines(a, n, 0.001, force_max, 0)
@@ -304,9 +301,6 @@ def early_stop_identity(quick: bool, progress=None) -> dict:
     (200 with --quick) and 400 lines on the CBCT case `real1` when it is imported (both tissue presets;
     40 with --quick), each run with and without the early stop: differing objectives, arrivals and
     arrival times (value: their total), and the row-steps saved."""
-    from ..anatomy import list_anatomies
-    from ..physics import ContactParams
-
     cases = [("phantom", 200 if quick else 4000, 0.2, "paper")]
     if "real1" in list_anatomies():
         cases += [("real1", 40 if quick else 400, 1.0, t) for t in ("paper", "mucosa")]

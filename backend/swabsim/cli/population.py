@@ -16,15 +16,19 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..studies.population import (
+    FloorLineParams,
     PopulationError,
+    floor_line_outcomes,
     import_population,
     list_volumes,
     population_report,
     precheck,
     report_csv,
     report_figure,
+    resolve_anatomies,
 )
 from ._common import CLIError, emit
+from ._kinds import add_model_flags, model_values
 from .studies import _client
 
 __all__ = ["register"]
@@ -54,9 +58,6 @@ def register(sub) -> None:
     q.add_argument("--csv", action="store_true", help="print CSV instead")
     q.add_argument("--plot", default=None, metavar="PNG", help="write the distribution plots here")
     q.set_defaults(func=_report)
-
-    from ..studies.population import FloorLineParams
-    from ._kinds import add_model_flags
 
     q = psub.add_parser(
         "floor", help="each case's floor line at a few forces: reached, escaped, how far, peak contact"
@@ -151,10 +152,6 @@ def _report(args) -> int:
 
 
 def _floor(args) -> int:
-    from ..studies.population import FloorLineParams, PopulationError, floor_line_outcomes, resolve_anatomies
-    from ._kinds import model_values
-    from .studies import _client
-
     p = FloorLineParams(**model_values(args, FloorLineParams))
     try:
         resolve_anatomies(p.anatomies)

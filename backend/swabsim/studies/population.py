@@ -30,8 +30,11 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from .kinds import kind
-from .params import SimOptions, _Model
+from .parallel import map_tasks, setup
+from .params import LIMITS, EngineOptions, SimOptions, _Model
 from .runner import JobOutput
+from .simulate_job import run_record
+from .sweep import wilson_interval
 
 __all__ = [
     "CALLESEN_MM",
@@ -279,7 +282,6 @@ def import_population(
 ) -> dict:
     """Import every label volume of ``folder``; returns {"imported": [...], "refused": [...], ...}."""
     from ..anatomy.store import NAME_PATTERN
-    from .parallel import map_tasks
 
     if not re.match(NAME_PATTERN, f"{prefix}_x"):
         raise PopulationError(f"prefix: {prefix!r} must start with a letter (letters, digits, _ . -)")
@@ -430,8 +432,6 @@ class FloorLineParams(SimOptions):
     @field_validator("forces")
     @classmethod
     def _forces_in_range(cls, v):
-        from .params import LIMITS
-
         for f in v:
             if not (0.001 <= f <= LIMITS.max_force_N):
                 raise ValueError(f"each force must be 0.001-{LIMITS.max_force_N:g} N, got {f:g}")
@@ -442,7 +442,6 @@ def _floor_case(opts, forces, *, should_stop=None, emit=None, progress=None) -> 
     """One anatomy's floor line at every force (one batch; a map_tasks task)."""
     from ..anatomy.landmarks import floor_line
     from ..physics import simulate_batch
-    from .parallel import setup
 
     anatomy, field, target, swab, contact = setup(opts)
     s, e = (np.asarray(x, float) for x in floor_line(anatomy.metadata))
@@ -490,16 +489,10 @@ def floor_line_outcomes(p: FloorLineParams, client=None, progress=None) -> dict:
     """The floor line of each anatomy at each force: per case and force reached / escaped / success
     (reached without escaping), how far the tip got along the line, peak contact and compression;
     and the success count per force with a Wilson 95 % interval."""
-    from .parallel import map_tasks
-    from .simulate_job import run_record
-    from .sweep import wilson_interval
-
     t0 = time.perf_counter()
     names = resolve_anatomies(p.anatomies)
     if p.limit:
         names = names[: p.limit]
-    from .params import EngineOptions
-
     items = [(EngineOptions.of(p, anatomy=n), list(p.forces)) for n in names]
     per_case = map_tasks(_floor_case, items, client=client, progress=progress)
     rows = [r for case in per_case for r in case]

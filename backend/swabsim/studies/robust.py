@@ -37,10 +37,14 @@ import time
 import numpy as np
 from pydantic import Field
 
-from .kinds import kind
+from .kinds import check_swab_fits, kind
+from .parallel import map_tasks, setup
 from .params import LIMITS, EngineOptions, SimOptions
+from .paths import clinical_frame
 from .population import CREDIT, PopulationError, is_nasalseg, resolve_anatomies
 from .runner import JobCancelled, JobOutput
+from .simulate_job import run_record
+from .sweep import wilson_interval
 
 __all__ = [
     "CLINICAL_ADVICE",
@@ -131,8 +135,6 @@ def _chord_ends(meta: dict, z0: float):
 
 def case_line(anatomy, pitch_deg: float, yaw_deg: float, offset_fraction: float):
     """(start, end) in the anatomy's frame (m) for the clinical path, or None if it misses the target plane."""
-    from .paths import clinical_frame
-
     meta = anatomy.metadata
     pal = meta["palate_plane"]
     z0 = float(np.asarray(pal["point"], float) @ np.asarray(pal["normal"], float)) + FLOOR_ABOVE_M
@@ -153,7 +155,6 @@ def _eval_case(opts, pitch, yaw, frac, force, *, should_stop=None, emit=None, pr
     """One anatomy (``opts``: its EngineOptions), one path (a map_tasks task): reached, objective,
     strain energy, final distance."""
     from ..physics import simulate_batch
-    from .parallel import setup
 
     name = opts.anatomy
     anatomy, field, target, swab, contact = setup(opts)
@@ -222,8 +223,6 @@ def cvar(values, alpha: float = CVAR_ALPHA) -> float | None:
 
 
 def evaluate(names, theta, p: RobustParams, client=None, cancelled=None) -> list[dict]:
-    from .parallel import map_tasks
-
     pitch, yaw, frac = (float(x) for x in theta)
     items = [(EngineOptions.of(p, anatomy=n), pitch, yaw, frac, p.force) for n in names]
     try:
@@ -249,8 +248,6 @@ PER_ANATOMY_KEYS = (
 
 
 def _summary(rows, theta) -> dict:
-    from .sweep import wilson_interval
-
     ok = [r for r in rows if r.get("success", r["reached"])]
     e = [r["mean_strain_energy_J"] for r in ok]
     lo_w, hi_w = wilson_interval(len(ok), len(rows))
@@ -371,8 +368,6 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
                 summ["score"] = float(np.mean([_score(r) for r in r_rows]))
                 refs[ref_name] = {k: v for k, v in summ.items()}
             out["held_out"]["references"] = refs
-    from .simulate_job import run_record
-
     out.update(run_record(p))  # the tissue and swab the run used
     if any(map(is_nasalseg, names)):
         out["credit"] = CREDIT
@@ -385,7 +380,6 @@ def check(kind_name: str, p) -> tuple[str, str] | None:
     """The kind's pre-run check: every anatomy known (exit 2 / HTTP 422 naming ``anatomies``) and the
     swab fitting each one's nostril (naming ``swab_radius``)."""
     from ..anatomy import get_anatomy
-    from .kinds import check_swab_fits
 
     try:
         names = resolve_anatomies(p.anatomies)
