@@ -353,6 +353,22 @@ def test_robust_scores_escapes_as_failures_and_cvar_is_the_worst_share():
     assert cvar([]) is None and cvar([None, 2.0]) == 2.0
 
 
+def test_the_train_test_split_is_seeded_and_a_training_subset_keeps_the_test_cases():
+    from swabsim.studies.robust import RobustError, split_cases
+
+    names = [f"ns_P{i:03d}" for i in range(2, 98)]  # 96 cases, as imported
+    train, test, n_train = split_cases(names, 0.3, 0)
+    assert (len(train), len(test), n_train) == (67, 29, 67)
+    assert sorted(train + test) == names and train == sorted(train) and test == sorted(test)
+    assert split_cases(names, 0.3, 0) == (train, test, 67)  # the same seed, the same split
+    assert split_cases(names, 0.3, 1)[1] != test
+    sub, test2, n2 = split_cases(names, 0.3, 0, train_limit=30)
+    assert len(sub) == 30 and set(sub) <= set(train) and test2 == test and n2 == 67
+    assert split_cases(names, 0.0, 0, train_limit=100) == (names, [], 96)
+    with pytest.raises(RobustError, match="^holdout: needs at least two anatomies"):
+        split_cases(names[:1], 0.3, 0)
+
+
 def test_robust_holds_out_cases_and_scores_the_reference_paths(capsys):
     rc, out, err = run(
         capsys,

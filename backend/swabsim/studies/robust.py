@@ -23,8 +23,10 @@ within the bounds pitch, yaw in [-20, 20] deg and offset in [0.05, 0.95]. The su
 risk measure of the successes: ``cvar_strain_energy_J``, the mean of the highest
 ``1 - CVAR_ALPHA`` (20 %) of their mean strain energies (CVaR at 80 %; at least one case).
 
-Held-out check: with ``holdout`` > 0 the cases are split (seeded) into training and test; the optimum
-on the training cases is scored on the test cases, with a Wilson 95 % interval of the success rate,
+Held-out check: with ``holdout`` > 0 the cases are split (seeded) into training and test
+(``train_limit``: the optimisation uses a seeded subset of at most that many training cases, when all
+of them would take too long; the test cases stay the same); the optimum on the training cases is
+scored on the test cases, with a Wilson 95 % interval of the success rate,
 beside two reference paths scored on the same test cases (``held_out.references``): clinical advice
 (along the floor, parallel to the palate, slightly toward the septum: :data:`CLINICAL_ADVICE`) and
 the paper's single-cavity optimum in the same terms (:data:`PAPER_OPTIMUM`).
@@ -55,6 +57,7 @@ __all__ = [
     "cvar",
     "robust",
     "run_robust",
+    "split_cases",
 ]
 
 BOUNDS = {"pitch_deg": (-20.0, 20.0), "yaw_deg": (-20.0, 20.0), "offset_fraction": (0.05, 0.95)}
@@ -100,6 +103,12 @@ class RobustParams(SimOptions):
     max_evaluations: int = Field(40, ge=3, le=LIMITS.max_evaluations, description="COBYLA evaluations.")
     holdout: float = Field(0.0, ge=0.0, le=0.9, description="Fraction of the cases held out for testing.")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="Seed of the train/test split.")
+    train_limit: int | None = Field(
+        None,
+        ge=1,
+        le=10_000,
+        description="Optimise on at most N of the training cases (a seeded subset; the held-out cases stay).",
+    )
     references: bool = Field(
         True,
         description="With holdout: also score clinical advice and the paper's optimum on the held-out cases.",
@@ -267,6 +276,27 @@ def _summary(rows, theta) -> dict:
     }
 
 
+def split_cases(names, holdout: float, seed: int, train_limit: int | None = None):
+    """(train, test, number of training cases before ``train_limit``): ``round(holdout * n)`` cases
+    (at least 1, at most n - 1) held out by a permutation seeded with ``seed``; with ``train_limit``
+    a subset of the training cases drawn from the seed's second stream. Each list in name order."""
+    names = list(names)
+    train, test = list(names), []
+    if holdout > 0:
+        if len(names) < 2:
+            raise RobustError("holdout: needs at least two anatomies")
+        rng = np.random.default_rng(seed)
+        order = list(rng.permutation(len(names)))
+        n_test = min(max(1, round(holdout * len(names))), len(names) - 1)
+        test = [names[i] for i in sorted(order[:n_test])]
+        train = [names[i] for i in sorted(order[n_test:])]
+    train_all = len(train)
+    if train_limit is not None and len(train) > train_limit:
+        rng = np.random.default_rng([seed, 1])  # the subset: its own stream of the seed
+        train = sorted(rng.choice(train, size=train_limit, replace=False).tolist())
+    return train, test, train_all
+
+
 def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     """Optimise (or, with ``evaluate_only``, score) one clinical path over ``p.anatomies``."""
     from scipy.optimize import minimize
@@ -274,15 +304,7 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     t0 = time.perf_counter()
     names = resolve_anatomies(p.anatomies)
     progress = progress or (lambda f, m="": None)
-    train, test = list(names), []
-    if p.holdout > 0:
-        if len(names) < 2:
-            raise RobustError("holdout: needs at least two anatomies")
-        rng = np.random.default_rng(p.seed)
-        order = list(rng.permutation(len(names)))
-        n_test = min(max(1, round(p.holdout * len(names))), len(names) - 1)
-        test = [names[i] for i in sorted(order[:n_test])]
-        train = [names[i] for i in sorted(order[n_test:])]
+    train, test, train_all = split_cases(names, p.holdout, p.seed, p.train_limit)
     theta0 = np.array([p.pitch_deg, p.yaw_deg, p.offset_fraction], float)
     history: list[dict] = []
 
@@ -333,6 +355,8 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "score": best["score"],
             "anatomies": names,
             "train": train,
+            "train_available": train_all,
+            "train_limit": p.train_limit,
             "force_N": p.force,
             "seed": p.seed,
             "time_limit": p.time_limit,
