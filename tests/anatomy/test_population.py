@@ -410,6 +410,40 @@ def test_robust_holds_out_cases_and_scores_the_reference_paths(capsys):
     assert 0.0 <= lo <= held["success_rate"] <= hi <= 1.0
 
 
+def test_robust_rounds_batch_the_paths_and_score_them_as_single_runs(capsys):
+    common = ["--anatomies", "phantom,phantom_narrow", "--force", "0.08", "--time-limit", "1"]
+    common += ["--workers", "0", "--json"]
+    rc, out, err = run(
+        capsys, "robust", *common, "--method", "rounds", "--rounds", "2", "--max-evaluations", "7"
+    )
+    assert rc == 0, err
+    res = json.loads(out)
+    hist = res["history"]
+    assert (
+        res["method"] == "rounds"
+        and res["evaluations"] == 7
+        and [h["round"] for h in hist] == [0] * 4 + [1] * 3
+    )
+    # the first path of round 0 is the start (the floor path), scored as --evaluate-only scores it
+    assert hist[0]["theta"] == [0.0, 0.0, 0.5]
+    rc, out, err = run(capsys, "robust", *common, "--evaluate-only")
+    single = json.loads(out)
+    assert hist[0]["score"] == single["score"]  # a batch row has the bits of a single run
+    # round 1 searches a box 0.3 times the size around the best of round 0
+    best0 = min(hist[:4], key=lambda h: h["score"])["theta"]
+    for h in hist[4:]:
+        assert (
+            abs(h["theta"][0] - best0[0]) <= 0.3 * 40.0 + 1e-9
+            and abs(h["theta"][2] - best0[2]) <= 0.3 * 0.9 + 1e-9
+        )
+    assert res["score"] == min(h["score"] for h in hist)
+    # seeded: the same design again
+    rc, out, _ = run(
+        capsys, "robust", *common, "--method", "rounds", "--rounds", "2", "--max-evaluations", "7"
+    )
+    assert [h["theta"] for h in json.loads(out)["history"]] == [h["theta"] for h in hist]
+
+
 def test_floor_lines_of_several_cases_at_several_forces(capsys):
     rc, _, err = run(capsys, "population", "floor", "--anatomies", "phantom", "--forces", "0.08,2")
     assert rc == 2 and err.count("\n") == 1 and "forces" in err and "0.001-1 N" in err

@@ -18,8 +18,17 @@ anatomy: log10 of the paper's objective (the mean strain energy, J) on a success
 tip's distance to the target centre)/(0.1 m) (at most 4) if the swab stopped short; 4 if it escaped;
 so that a failure is always worse than any success, a nearer stop better than a farther one, and an
 escape worst. The robust objective is the mean score: it ranks the highest success rate first, then
-the lowest mean strain energy. COBYLA (scipy) over scaled variables (10 deg, 10 deg, 0.25 per unit)
-within the bounds pitch, yaw in [-20, 20] deg and offset in [0.05, 0.95]. The summary also gives a
+the lowest mean strain energy. Two optimisers over the bounds pitch, yaw in [-20, 20] deg and
+offset in [0.05, 0.95], each spending ``max_evaluations`` paths:
+
+- ``cobyla`` (the default): COBYLA (scipy) over scaled variables (10 deg, 10 deg, 0.25 per unit),
+  one path at a time, so every evaluation sets up every anatomy again (2-4 s each for a NasalSeg
+  case's grid and mucosa map, as long as its insertion);
+- ``rounds``: ``rounds`` rounds of a seeded Latin hypercube of paths, the first over the whole box
+  (with the start path), each next one in a box ``ROUND_SHRINK`` (0.3) times smaller around the
+  best so far; every round is one batch of all its paths per anatomy (set up once per round, and the
+  batched engine gives each row the bits of a single run), so a round of 16 paths costs about one
+  set-up and 16 row-insertions per case instead of 16 set-ups. The summary also gives a
 risk measure of the successes: ``cvar_strain_energy_J``, the mean of the highest
 ``1 - CVAR_ALPHA`` (20 %) of their mean strain energies (CVaR at 80 %; at least one case).
 
@@ -35,6 +44,7 @@ the paper's single-cavity optimum in the same terms (:data:`PAPER_OPTIMUM`).
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -74,6 +84,7 @@ PAPER_OPTIMUM = {
     "offset_fraction": 0.33,
 }  # the paper's optimum (one mean CT cavity): 0.25 deg down, 1.63 deg to the septum, entry ~1/3 to the ala
 CVAR_ALPHA = 0.8
+ROUND_SHRINK = 0.3  # each round of the rounds method searches a box this much smaller
 ESCAPED_SCORE = 4.0
 
 
@@ -100,7 +111,15 @@ class RobustParams(SimOptions):
     )
     yaw_deg: float = Field(0.0, ge=-20.0, le=20.0, description="Yaw to the septum, deg, + toward it.")
     offset_fraction: float = Field(0.5, ge=0.0, le=1.0, description="Entry: columella 0 .. ala 1.")
-    max_evaluations: int = Field(40, ge=3, le=LIMITS.max_evaluations, description="COBYLA evaluations.")
+    max_evaluations: int = Field(
+        40, ge=3, le=LIMITS.max_evaluations, description="Paths evaluated on the cases (the budget)."
+    )
+    method: Literal["cobyla", "rounds"] = Field(
+        "cobyla",
+        description="cobyla: one path at a time; rounds: batches of paths (a seeded design that shrinks "
+        "around the best), one batch per case per round.",
+    )
+    rounds: int = Field(3, ge=1, le=10, description="Rounds of the rounds method (the budget split evenly).")
     holdout: float = Field(0.0, ge=0.0, le=0.9, description="Fraction of the cases held out for testing.")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="Seed of the train/test split.")
     train_limit: int | None = Field(
@@ -160,58 +179,68 @@ def case_line(anatomy, pitch_deg: float, yaw_deg: float, offset_fraction: float)
     return start, start + t * d
 
 
-def _eval_case(opts, pitch, yaw, frac, force, *, should_stop=None, emit=None, progress=None):
-    """One anatomy (``opts``: its EngineOptions), one path (a map_tasks task): reached, objective,
-    strain energy, final distance."""
+def _eval_case(opts, thetas, force, *, should_stop=None, emit=None, progress=None) -> list[dict]:
+    """One anatomy (``opts``: its EngineOptions), several paths ``thetas`` [(pitch, yaw, fraction)]
+    (a map_tasks task): one batch of insertions, one row per path (reached, escaped, success,
+    objective, strain energy, peak contact, final distance, the line). The anatomy is set up once for
+    all the paths, and a batch gives each row the bits of a single run (the engine's guarantee)."""
     from ..physics import simulate_batch
 
     name = opts.anatomy
     anatomy, field, target, swab, contact = setup(opts)
-    line = case_line(anatomy, pitch, yaw, frac)
-    if line is None:
-        return {
-            "anatomy": name,
-            "reached": False,
-            "escaped": False,
-            "success": False,
-            "objective": 1000.0,
-            "final_distance_mm": 100.0,
-            "mean_strain_energy_J": None,
-            "note": "the line never meets the target plane",
-        }
-    start, end = line
-    try:
-        res = simulate_batch(
-            start[None],
-            end[None],
-            np.array([force]),
-            field=field,
-            target=target,
-            swab=swab,
-            contact=contact,
-            dt=opts.dt,
-            time_limit=opts.time_limit,
-            should_stop=should_stop,
-        )
-    except InterruptedError:
-        raise JobCancelled("cancelled") from None
-    dist = float(np.linalg.norm(np.asarray(res.final_tip[0]) - np.asarray(anatomy.target_ellipse.center)))
-    row = res.row(0)
-    return {
-        "anatomy": name,
-        "reached": row["reached"],
-        "escaped": row["escaped"],
-        "success": bool(row["reached"] and not row["escaped"]),
-        "objective": row["objective"],
-        "mean_strain_energy_J": row["mean_strain_energy_J"],
-        "max_contact_force_N": row["max_contact_force_N"],
-        "max_compression_mm": row["max_compression_mm"],
-        "escape_reason": row["escape_reason"],
-        "time_to_reach_s": row["time_to_reach_s"],
-        "final_distance_mm": round(dist * 1e3, 2),
-        "start": start.tolist(),
-        "end": end.tolist(),
-    }
+    lines = [case_line(anatomy, *(float(x) for x in th)) for th in thetas]
+    out: list[dict | None] = [None] * len(lines)
+    for i, line in enumerate(lines):
+        if line is None:
+            out[i] = {
+                "anatomy": name,
+                "reached": False,
+                "escaped": False,
+                "success": False,
+                "objective": 1000.0,
+                "final_distance_mm": 100.0,
+                "mean_strain_energy_J": None,
+                "note": "the line never meets the target plane",
+            }
+    run = [i for i, line in enumerate(lines) if line is not None]
+    if run:
+        starts = np.array([lines[i][0] for i in run])
+        ends = np.array([lines[i][1] for i in run])
+        try:
+            res = simulate_batch(
+                starts,
+                ends,
+                np.full(len(run), float(force)),
+                field=field,
+                target=target,
+                swab=swab,
+                contact=contact,
+                dt=opts.dt,
+                time_limit=opts.time_limit,
+                should_stop=should_stop,
+            )
+        except InterruptedError:
+            raise JobCancelled("cancelled") from None
+        centre = np.asarray(anatomy.target_ellipse.center)
+        for b, i in enumerate(run):
+            row = res.row(b)
+            dist = float(np.linalg.norm(np.asarray(res.final_tip[b]) - centre))
+            out[i] = {
+                "anatomy": name,
+                "reached": row["reached"],
+                "escaped": row["escaped"],
+                "success": bool(row["reached"] and not row["escaped"]),
+                "objective": row["objective"],
+                "mean_strain_energy_J": row["mean_strain_energy_J"],
+                "max_contact_force_N": row["max_contact_force_N"],
+                "max_compression_mm": row["max_compression_mm"],
+                "escape_reason": row["escape_reason"],
+                "time_to_reach_s": row["time_to_reach_s"],
+                "final_distance_mm": round(dist * 1e3, 2),
+                "start": starts[b].tolist(),
+                "end": ends[b].tolist(),
+            }
+    return out
 
 
 def _score(r) -> float:
@@ -231,13 +260,36 @@ def cvar(values, alpha: float = CVAR_ALPHA) -> float | None:
     return float(v[:k].mean())
 
 
-def evaluate(names, theta, p: RobustParams, client=None, cancelled=None) -> list[dict]:
-    pitch, yaw, frac = (float(x) for x in theta)
-    items = [(EngineOptions.of(p, anatomy=n), pitch, yaw, frac, p.force) for n in names]
+def evaluate_many(
+    names, thetas, p: RobustParams, client=None, cancelled=None, progress=None
+) -> list[list[dict]]:
+    """Every path of ``thetas`` on every anatomy of ``names``: one task (one batch) per anatomy;
+    returns, per path, its rows in the order of ``names``."""
+    thetas = [tuple(float(x) for x in th) for th in thetas]
+    items = [(EngineOptions.of(p, anatomy=n), thetas, p.force) for n in names]
     try:
-        return map_tasks(_eval_case, items, client=client, cancelled=cancelled)
+        per_case = map_tasks(_eval_case, items, client=client, cancelled=cancelled, progress=progress)
     except NotImplementedError as exc:
         raise RobustError(f"tissue: {exc}".splitlines()[0]) from None
+    return [[case[k] for case in per_case] for k in range(len(thetas))]
+
+
+def evaluate(names, theta, p: RobustParams, client=None, cancelled=None) -> list[dict]:
+    """One path on every anatomy of ``names`` (rows in that order)."""
+    return evaluate_many(names, [theta], p, client=client, cancelled=cancelled)[0]
+
+
+def round_design(center, half_widths, n: int, seed: int, round_index: int) -> np.ndarray:
+    """``n`` paths (n, 3) of one round of the ``rounds`` method: a Latin hypercube design (seeded by
+    ``seed`` and the round) over the box ``center +- half_widths``, clipped to :data:`BOUNDS`."""
+    from scipy.stats import qmc
+
+    lo = np.array([BOUNDS[k][0] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
+    hi = np.array([BOUNDS[k][1] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
+    c, h = np.asarray(center, float), np.asarray(half_widths, float)
+    box_lo, box_hi = np.maximum(c - h, lo), np.minimum(c + h, hi)
+    u = qmc.LatinHypercube(d=3, seed=np.random.default_rng([seed, 2, round_index])).random(n)
+    return box_lo + u * (box_hi - box_lo)
 
 
 PER_ANATOMY_KEYS = (
@@ -311,25 +363,58 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     class _Budget(Exception):
         """The evaluation budget is spent (COBYLA itself needs a budget of at least 5)."""
 
-    def run(theta):
-        if not p.evaluate_only and len(history) >= p.max_evaluations:
-            raise _Budget
-        rows = evaluate(train, theta, p, client=client, cancelled=cancelled)
+    def record(theta, rows, round_index=None):
         j = float(np.mean([_score(r) for r in rows]))
         history.append(
             {
                 "theta": [float(x) for x in theta],
                 "score": j,
                 "success_rate": sum(r["success"] for r in rows) / len(rows),
+                "round": round_index,
                 "rows": rows,
             }
         )
+        return j
+
+    def run(theta):
+        if not p.evaluate_only and len(history) >= p.max_evaluations:
+            raise _Budget
+        j = record(theta, evaluate(train, theta, p, client=client, cancelled=cancelled))
         progress(min(len(history) / (1 if p.evaluate_only else p.max_evaluations), 0.99), "evaluating")
         return j
 
+    share = 0.9 if test else 1.0  # of the progress bar for the optimisation
     if p.evaluate_only:
         run(theta0)
         best = history[0]
+    elif p.method == "rounds":
+        sizes = [
+            p.max_evaluations // p.rounds + (1 if r < p.max_evaluations % p.rounds else 0)
+            for r in range(p.rounds)
+        ]
+        lo = np.array([BOUNDS[k][0] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
+        hi = np.array([BOUNDS[k][1] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
+        center, half = np.clip(theta0, lo, hi), hi - lo  # round 0: the whole box around the start
+        done = 0
+        for r, n in enumerate(s_ for s_ in sizes if s_ > 0):
+            cands = round_design(center, half * ROUND_SHRINK**r, n, p.seed, r)
+            if r == 0:
+                cands[0] = center  # the start path is a candidate
+            rows_per = evaluate_many(
+                train,
+                cands,
+                p,
+                client=client,
+                cancelled=cancelled,
+                progress=lambda f, _d=done, _n=n, _r=r: progress(
+                    share * (_d + f * _n) / p.max_evaluations, f"round {_r + 1} of {len(sizes)}"
+                ),
+            )
+            for th, rows in zip(cands, rows_per):
+                record(th, rows, r)
+            done += n
+            center = np.asarray(min(history, key=lambda h: h["score"])["theta"])
+        best = min(history, key=lambda h: h["score"])
     else:
         lo = np.array([BOUNDS[k][0] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
         hi = np.array([BOUNDS[k][1] for k in ("pitch_deg", "yaw_deg", "offset_fraction")])
@@ -364,11 +449,25 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "energy J) on a success, 3 + final distance to the target / 0.1 m if stopped short, 4 if "
             "escaped; the optimum minimises the mean score; cvar_strain_energy_J: the mean of the "
             "highest 20 % of the successes' mean strain energies",
-            "history": [{k: h[k] for k in ("theta", "score", "success_rate")} for h in history],
+            "method": "evaluate_only" if p.evaluate_only else p.method,
+            "history": [{k: h[k] for k in ("theta", "score", "success_rate", "round")} for h in history],
         }
     )
     if test:
-        rows = evaluate(test, best["theta"], p, client=client, cancelled=cancelled)
+        refs_in = (
+            (("clinical_advice", CLINICAL_ADVICE), ("paper_optimum", PAPER_OPTIMUM)) if p.references else ()
+        )
+        ref_thetas = [[ref["pitch_deg"], ref["yaw_deg"], ref["offset_fraction"]] for _, ref in refs_in]
+        # the optimum and the reference paths in one batch per held-out case
+        all_rows = evaluate_many(
+            test,
+            [best["theta"], *ref_thetas],
+            p,
+            client=client,
+            cancelled=cancelled,
+            progress=lambda f: progress(share + (1 - share) * f, "held-out cases"),
+        )
+        rows = all_rows[0]
         held = _summary(rows, best["theta"])
         out["held_out"] = {
             "anatomies": test,
@@ -383,14 +482,12 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "score": float(np.mean([_score(r) for r in rows])),
             "per_anatomy": held["per_anatomy"],
         }
-        if p.references:
+        if refs_in:
             refs = {}
-            for ref_name, ref in (("clinical_advice", CLINICAL_ADVICE), ("paper_optimum", PAPER_OPTIMUM)):
-                theta = [ref["pitch_deg"], ref["yaw_deg"], ref["offset_fraction"]]
-                r_rows = evaluate(test, theta, p, client=client, cancelled=cancelled)
+            for (ref_name, _), theta, r_rows in zip(refs_in, ref_thetas, all_rows[1:]):
                 summ = _summary(r_rows, theta)
                 summ["score"] = float(np.mean([_score(r) for r in r_rows]))
-                refs[ref_name] = {k: v for k, v in summ.items()}
+                refs[ref_name] = summ
             out["held_out"]["references"] = refs
     out.update(run_record(p))  # the tissue and swab the run used
     if any(map(is_nasalseg, names)):
