@@ -1,0 +1,156 @@
+"""The contact law and its solve (physics/contact.py, physics/_contact_solve.py): the paper's explicit
+scheme against the implicit one, the complementarity solve, stiff tissue, squeezed swabs."""
+
+import numpy as np
+import pytest
+from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
+from swabsim.physics.fields import HalfSpaceField, SlitField
+
+from .conftest import lines
+
+
+def test_paper_explicit_scheme_blows_up_where_implicit_is_stable(tube):
+    a, field, target = tube
+    s, e = lines(a, 16, seed=2)
+    f = np.full(16, 0.08)
+    explicit = simulate_batch(
+        s, e, f, field=field, target=target, time_limit=1.5, contact=ContactParams(scheme="explicit")
+    )
+    implicit = simulate_batch(s, e, f, field=field, target=target, time_limit=1.5)
+    # the explicit scheme's instability throws points through the tube's wall: those rows end there,
+    # flagged escaped (through the wall, deeper than the swab's radius), before their energy diverges
+    assert (explicit.diverged | explicit.escaped).any()
+    assert explicit.max_compression_mm.max() > 1.0  # deeper than the swab's radius (1 mm)
+    assert not implicit.diverged.any() and not implicit.escaped.any()
+    assert np.nanmax(implicit.max_strain_energy_J) < 1e-3
+
+
+def test_contact_force_balances_push_at_rest():
+    field = HalfSpaceField(point=(0.01, 0, 0), normal=(-1.0, 0, 0))
+    r = simulate([0, 0, 0], [0.1, 0, 0], 0.05, field=field, target=None, time_limit=1.0, trace_every=0.01)
+    assert r.trace.contact_force[-1] == pytest.approx(0.05, rel=1e-3)
+    # penetration = f / lambda, lambda = E_t A / l_t = 6283 N/m
+    lam = 1e6 * np.pi * 1e-6 / 5e-4
+    assert r.final_tip[0] - (0.01 - 1e-3) == pytest.approx(0.05 / lam, rel=2e-2)
+
+
+def test_contact_solve_is_a_full_complementarity_problem():
+    """A point that is clear of tissue by itself but pushed in by another contact's force joins the
+    solve: at the solution every point either carries f = lam * (end-of-step depth) > 0 or has f = 0
+    and a non-positive end-of-step depth."""
+    from swabsim.physics._contact_solve import _solve_active
+
+    lam = 6283.0
+    # two points coupled through the beam: a force at one moves the other the opposite way
+    C = np.array([[1e-3, -8e-4, 0.0], [-8e-4, 1e-3, 0.0], [0.0, 0.0, 2e-3]])
+    rhs = np.array([1e-3, -2e-4, -1e-3])  # point 1 is predicted clear without the other contacts
+    f = _solve_active(C, rhs, lam, 3)
+    end_depth = rhs - C @ f
+    assert f[1] > 0  # pushed in by point 0's contact force
+    for k in range(3):
+        if f[k] > 0:
+            assert f[k] == pytest.approx(lam * end_depth[k], rel=1e-9)
+        else:
+            assert f[k] == 0 and end_depth[k] <= 1e-15
+    assert f[2] == 0
+    # the old solve (only points with rhs > 0) left point 1 out and let it end 0.35 mm deep
+    only0 = lam * rhs[0] / (1 + lam * C[0, 0])
+    assert rhs[1] - C[1, 0] * only0 > 3e-4
+
+
+@pytest.mark.parametrize("dt", [1e-3, 2e-3])
+def test_stiff_tissue_stable_over_a_wide_spread_of_angles(dt):
+    """Bent tube, 15 angles from -12 to +16 deg, starts at the mouth and 20 mm in, f_a 0.08 and
+    0.5 N, lambda 6283 and 1e5 N/m: no run stores more than 1e-2 J (they store ~1e-3 J). Before the
+    full complementarity solve, runs here reached 5-47 J."""
+    from swabsim.physics import verify
+
+    field, tgt, _ = verify._bent_tube_case()
+    angles = np.arange(-12, 17, 2)
+    worst = 0.0
+    for sx in (0.0, 0.02):
+        start = np.array([sx, 0.0, 0.0])
+        ends = np.array([start + [0.08, 0.0, 0.08 * np.tan(np.deg2rad(a))] for a in angles])
+        starts = np.repeat(start[None], len(ends), axis=0)
+        for fa in (0.08, 0.5):
+            for lam in (6283.0, 1e5):
+                r = simulate_batch(
+                    starts,
+                    ends,
+                    np.full(len(ends), fa),
+                    field=field,
+                    target=tgt,
+                    dt=dt,
+                    contact=ContactParams(stiffness=lam),
+                    time_limit=1.0,
+                )
+                assert not r.diverged.any()
+                assert (r.contact_steps > 0).sum() >= len(ends) - 2
+                worst = max(worst, float(np.max(r.max_strain_energy_J)))
+    assert worst < 1e-2, worst
+
+
+def _Slit(width):
+    return SlitField(width)
+
+
+@pytest.mark.parametrize("angle_deg, dt", [(3, 1e-3), (8, 1e-3), (8, 2e-3)])
+def test_swab_jammed_in_a_slit_narrower_than_itself_stays_calm(angle_deg, dt):
+    """A 1.9 mm slit, the tip starting 2 mm inside it (squeezed 0.05 mm by each wall), pushed at
+    0.08 N a few degrees off the slit's axis for 3 s. Both walls act on each squeezed sphere (the
+    probe across the sphere finds the second wall), and the material damping absorbs what the held
+    contact forces put into the unresolved bending modes. Measured: at most 1.0e-5 J stored (the
+    initial squeeze holds 7.9e-6 J per sphere and wall), no backward slip over 0.3 mm. Without the
+    material damping the same runs reach 1.6e-3 to 3.2e-3 J (as on the real CBCT case, where the
+    swab was then thrown out of the nose)."""
+    t = np.radians(angle_deg)
+    end = [0.1 * np.cos(t), 0.1 * np.sin(t), 0.0]
+    runs = {}
+    for bk in (0.0, SwabParams().stiffness_damping):
+        r = simulate(
+            [0.002, 0, 0],
+            end,
+            0.08,
+            field=_Slit(1.9e-3),
+            target=None,
+            dt=dt,
+            time_limit=3.0,
+            trace_every=0.01,
+            swab=SwabParams(stiffness_damping=bk),
+        )
+        base = r.trace.nodes[:, 0, 0] - r.trace.nodes[0, 0, 0]
+        runs[bk] = (
+            r.max_strain_energy_J,
+            (np.maximum.accumulate(base) - base).max(),
+            r.contact_steps / r.steps,
+        )
+    U, back, in_contact = runs[SwabParams().stiffness_damping]
+    assert in_contact > 0.9  # jammed: in contact the whole time
+    assert U < 3e-5 and back < 0.5e-3, runs
+    assert SwabParams().stiffness_damping == 5e-5
+    if dt == 1e-3:
+        # the failure this guards against (measured 6.3e-4 J; 1.6e-3 J before the stop behind the walls)
+        assert runs[0.0][0] > 3e-4
+
+
+def test_sphere_squeezed_in_a_slit_is_pushed_by_both_walls():
+    """The probe across a sphere near tissue finds the wall behind it: a swab tip squeezed into a
+    1.9 mm slit (0.05 mm into each wall when centred) is held by two opposing forces, so the total
+    force magnitude is large (measured 0.80 N over the two spheres in contact) while the net
+    transverse force nearly cancels (measured 0.025 N). With the nearer wall alone the tip's force
+    would be one-sided: net ~ total."""
+    r = simulate(
+        [0.004, 2e-5, 0.0],
+        [0.1, 2e-5, 0.0],
+        0.01,
+        field=_Slit(1.9e-3),
+        target=None,
+        time_limit=0.3,
+        trace_every=0.001,
+    )
+    tr = r.trace
+    total = tr.contact_force[-1]
+    net = abs(tr.forces[-1, :, 1].sum())
+    assert total > 0.6, total  # 2 lambda (r - w/2) = 0.63 N on the tip sphere alone
+    assert net < 0.1 * total, (net, total)
+    assert abs(tr.nodes[-1, -1, 1]) < 0.05e-3  # the tip stays between the walls
