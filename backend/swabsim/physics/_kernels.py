@@ -10,6 +10,37 @@ import numpy as np
 
 from ._contact_solve import contact_forces
 from ._product import product as _planes_product
+from .controllers import (
+    C_ABORT,
+    C_DAMP,
+    C_DWELL,
+    C_EAL,
+    C_FORCE,
+    C_LIMIT,
+    C_MASS,
+    C_MODE,
+    C_RAMP,
+    C_REF,
+    C_RISE,
+    C_SPEED,
+    C_STIFF,
+    MODE_ADMITTANCE,
+    MODE_CONSTANT,
+    S_ABORT,
+    S_ARRIVE,
+    S_DEPTH,
+    S_DETECT,
+    S_FA,
+    S_FG,
+    S_FMAX,
+    S_VA,
+    S_VC_NOW,
+    S_VCMD,
+    S_VEL,
+    S_VPRED,
+    S_XC_NOW,
+    S_XCMD,
+)
 from .tissue import LAW_PAPER, contact_width_factor, law_affine, law_update
 
 __all__ = ["FIELD_GRID", "field_query", "grid_query", "probe_mask", "run_steps", "step_post", "step_pre"]
@@ -266,9 +297,15 @@ def _tip_in_domain(F, x, y, z):
 @numba.njit(cache=True)
 def step_pre(M, L, F, run, S, T, step):
     """First half of a step for every alive row: positions, arrival, divergence and domain checks,
-    energy accumulation (Algorithm 1 line 7), the free step Zfree = Phi z + beta f_a, and whether the
-    row's points may be within reach of tissue (field query needed: S.needp per point, S.need per row).
-    Returns the number of points to query.
+    the grasp's force sensor, the arrival detector and the abort check, energy accumulation (Algorithm
+    1 line 7), the free step Zfree = Phi z + f_a u with the controller's grasp force f_a (see
+    controllers.py), and whether the row's points may be within reach of tissue (field query needed:
+    S.needp per point, S.need per row). Returns the number of points to query.
+
+    The constant-force controller adds the precomputed run.faB = F u (as before the controllers);
+    the others compute f_a here each step (_grasp_force). A row that reaches the target with a dwell
+    (run.ctl[:, C_DWELL] > 0) goes on with its controller and its statistics frozen (the snapshot in
+    run.snap is put back when the dwell ends).
 
     M.G, Sv, Sw, Wq, Kk are CSR triples (indptr, indices, data); Wq is the increment form (see
     Engine). run.t_mode: 0 none, 1 ellipse patch, 2 plane; run.t_par its parameters (see
@@ -323,7 +360,21 @@ def step_pre(M, L, F, run, S, T, step):
                 T.escape_step[b] = step
                 for c in range(3):
                     T.escape_at[b, c] = S.world[b, P - 1, c]
-        if step > 0 and run.t_mode != 0:
+        # the grasp's force sensor (E A times the first element's strain, compression > 0), its depth
+        # and velocity at the step's start; the arrival detector on the sensor
+        cs = run.cs
+        fg = -run.ctl[b, C_EAL] * Z[b, 1]
+        cs[b, S_FG] = fg
+        cs[b, S_DEPTH] = Z[b, 0]
+        cs[b, S_VEL] = Z[b, nq]
+        cs[b, S_FMAX] = max(cs[b, S_FMAX], fg)
+        _detect(run, b, fg, step)
+        dwelling = cs[b, S_ARRIVE] >= 0.0
+        if dwelling and (step - cs[b, S_ARRIVE] >= run.ctl[b, C_DWELL] or step >= run.max_steps):
+            _end_dwell(run, T, b)
+            S.alive[b] = False
+            continue
+        if step > 0 and run.t_mode != 0 and not dwelling:
             rx, ry, rz = tx - t_par[0], ty - t_par[1], tz - t_par[2]
             if run.t_mode == 1:  # ellipse patch: basis rows a0, a1, normal in t_par[3:12]; sa, sb, tol
                 la = rx * t_par[3] + ry * t_par[4] + rz * t_par[5]
@@ -338,8 +389,19 @@ def step_pre(M, L, F, run, S, T, step):
             if hit:
                 T.reached[b] = True
                 T.t_reach[b] = step * M.dt
-                S.alive[b] = False
-                continue
+                if run.ctl[b, C_DWELL] > 0.0 and step < run.max_steps:
+                    _begin_dwell(run, T, b, step)
+                    dwelling = True
+                else:
+                    S.alive[b] = False
+                    continue
+        abort = run.ctl[b, C_ABORT]
+        if abort > 0.0 and fg > abort:  # the safety limit: the robot stops here
+            cs[b, S_ABORT] = step
+            if dwelling:
+                _end_dwell(run, T, b)
+            S.alive[b] = False
+            continue
         if step >= run.max_steps:  # time limit: the arrival check above was the last thing to do
             continue
         _csr_dot(M.Kk[0], M.Kk[1], M.Kk[2], Z[b, 1:nq], kq)
@@ -348,13 +410,20 @@ def step_pre(M, L, F, run, S, T, step):
             u += Z[b, 1 + j] * kq[j]
         u *= 0.5
         S.U_out[b] = u
-        T.U_max[b] = max(T.U_max[b], u)
-        if not (u <= L.diverge_energy):  # also catches NaN
-            T.diverged[b] = True
-            S.alive[b] = False
-            continue
-        T.energy[b] += M.dt * u
-        T.steps[b] += 1
+        if dwelling:  # after the arrival: the statistics are those at arrival; no early stop
+            S.rest[b] = 0
+            if not (u <= L.diverge_energy):
+                _end_dwell(run, T, b)
+                S.alive[b] = False
+                continue
+        else:
+            T.U_max[b] = max(T.U_max[b], u)
+            if not (u <= L.diverge_energy):  # also catches NaN
+                T.diverged[b] = True
+                S.alive[b] = False
+                continue
+            T.energy[b] += M.dt * u
+            T.steps[b] += 1
         # field query needed? (distance lower bound: last distance - displacement since)
         margin = L.buffer + 2.0 * S.move[b]
         for p in range(P):
@@ -365,13 +434,109 @@ def step_pre(M, L, F, run, S, T, step):
                 S.needp[b, p] = True
                 S.need[b] = True
                 nneed += 1
-    # free step for the alive rows (see free_step)
+    # free step for the alive rows (see free_step), then the grasp force over the step
     free_step(Z, M.product, S.alive, S.Zfree, M.product_chunk)
     for b in range(B):
-        if S.alive[b]:
+        if not S.alive[b]:
+            continue
+        if run.ctl[b, C_MODE] == MODE_CONSTANT:
+            run.cs[b, S_FA] = run.ctl[b, C_FORCE]
             for j in range(Z.shape[1]):
                 S.Zfree[b, j] += run.faB[b, j]
+        else:
+            fa = _grasp_force(run, S, b, step, nq, M.dt)
+            for j in range(Z.shape[1]):
+                S.Zfree[b, j] += fa * run.u0[j]
     return nneed
+
+
+@numba.njit(cache=True)
+def _grasp_force(run, S, b, step, nq, dt):
+    """The velocity servo's grasp force over this step (velocity and admittance controllers; equations
+    in controllers.py), from the free step S.Zfree[b] = Phi z; updates run.cs[b]. Restarts the early
+    stop's rest count when the force or the controller's state changed (see controllers.py)."""
+    ctl, cs = run.ctl, run.cs
+    t1 = (step + 1) * dt
+    va = cs[b, S_VA]
+    if ctl[b, C_MODE] == MODE_ADMITTANCE:
+        m = ctl[b, C_MASS]
+        va = (m * va - dt * (cs[b, S_FG] + ctl[b, C_STIFF] * (cs[b, S_DEPTH] - ctl[b, C_REF]))) / (
+            m + ctl[b, C_DAMP] * dt
+        )
+        vc = va
+    else:
+        ramp = ctl[b, C_RAMP]
+        vc = ctl[b, C_SPEED] * (min(1.0, t1 / ramp) if ramp > 0.0 else 1.0)
+    lim = ctl[b, C_LIMIT]
+    # what the last step's contact forces did to the base velocity (0 in free air): the velocity
+    # reached minus the one the servo's force gave the free step; taken to act again over this step
+    dv = S.Z[b, nq] - cs[b, S_VPRED] if step > 0 else 0.0
+    fa = min(max((vc - S.Zfree[b, nq] - dv) / run.u0[nq], -lim), lim)
+    cs[b, S_VPRED] = S.Zfree[b, nq] + fa * run.u0[nq]
+    if fa != cs[b, S_FA] or vc != cs[b, S_VCMD] or va != cs[b, S_VA]:
+        S.rest[b] = 0
+    vprev = cs[b, S_VCMD] if step > 0 else 0.0
+    xprev = cs[b, S_XCMD] if step > 0 else 0.0
+    cs[b, S_VC_NOW] = vprev
+    cs[b, S_XC_NOW] = xprev
+    cs[b, S_XCMD] = xprev + 0.5 * dt * (vprev + vc)
+    cs[b, S_FA] = fa
+    cs[b, S_VCMD] = vc
+    cs[b, S_VA] = va
+    return fa
+
+
+@numba.njit(cache=True)
+def _detect(run, b, fg, step):
+    """The arrival detector (controllers.py): fires at the first step where the sensor's minimum over
+    the last W steps (this one included) exceeds its mean over the W steps before by detect_rise.
+    run.fhist[b] is the ring of the last 2 W readings (W = its width / 2)."""
+    W2 = run.fhist.shape[1]
+    W = W2 // 2
+    run.fhist[b, step % W2] = fg
+    if step < W2 or run.cs[b, S_DETECT] >= 0.0:
+        return
+    old = 0.0
+    lo = fg
+    for j in range(W):
+        old += run.fhist[b, (step - W2 + 1 + j) % W2]
+        lo = min(lo, run.fhist[b, (step - W + 1 + j) % W2])
+    if lo - old / W >= run.ctl[b, C_RISE]:
+        run.cs[b, S_DETECT] = step
+
+
+@numba.njit(cache=True)
+def _begin_dwell(run, T, b, step):
+    """Freeze the row's statistics at its arrival (run.snap) for the dwell after it."""
+    sn = run.snap
+    run.cs[b, S_ARRIVE] = step
+    sn[b, 0] = T.csteps[b]
+    sn[b, 1] = T.fsum[b]
+    sn[b, 2] = T.fmax[b]
+    sn[b, 3] = T.onsets[b]
+    sn[b, 4] = T.max_depth[b]
+    sn[b, 5] = T.escape[b]
+    sn[b, 6] = T.escape_step[b]
+    for c in range(3):
+        sn[b, 7 + c] = T.tip[b, c]
+        sn[b, 10 + c] = T.escape_at[b, c]
+
+
+@numba.njit(cache=True)
+def _end_dwell(run, T, b):
+    """Put the statistics at arrival back (what step_post counted during the dwell is dropped)."""
+    sn = run.snap
+    T.csteps[b] = np.int64(sn[b, 0])
+    T.fsum[b] = sn[b, 1]
+    T.fmax[b] = sn[b, 2]
+    T.onsets[b] = np.int64(sn[b, 3])
+    T.max_depth[b] = sn[b, 4]
+    T.escape[b] = np.int64(sn[b, 5])
+    T.escape_step[b] = np.int64(sn[b, 6])
+    for c in range(3):
+        T.tip[b, c] = sn[b, 7 + c]
+        T.escape_at[b, c] = sn[b, 10 + c]
+    run.cs[b, S_ARRIVE] = -1.0
 
 
 @numba.njit(cache=True)

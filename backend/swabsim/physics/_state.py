@@ -4,7 +4,8 @@
   dt): propagator, kinematic maps, step responses, contact constants. Read-only.
 - :class:`Law`: the tissue law's constants for one run (paper or mucosa; see tissue.py).
 - :class:`Field`: a compiled collision field (kind, parameters, node table; see fields.py).
-- :class:`Run`: one run's inputs per row (frames, grasp positions, push) and its target.
+- :class:`Run`: one run's inputs per row (frames, grasp positions, push, the controller's parameters)
+  and its target, with the controller's per-row state (controllers.py).
 - :class:`State`: the per-row state the step loop advances (beam state, query caches, contacts,
   the tissue's internal variables).
 - :class:`Stats`: what the run reports per row (accumulated by the kernels).
@@ -19,7 +20,18 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["Field", "Law", "Model", "Run", "State", "Stats", "new_state", "new_stats", "take_rows"]
+__all__ = [
+    "RUN_SHARED",
+    "Field",
+    "Law",
+    "Model",
+    "Run",
+    "State",
+    "Stats",
+    "new_state",
+    "new_stats",
+    "take_rows",
+]
 
 Model = namedtuple(
     "Model",
@@ -74,7 +86,24 @@ Law = namedtuple(
 
 Field = namedtuple("Field", ["kind", "par", "table"])
 
-Run = namedtuple("Run", ["R", "b0", "faB", "max_steps", "t_mode", "t_par"])
+Run = namedtuple(
+    "Run",
+    [
+        "R",  # (B, 3, 3) frames, rows i, j, k
+        "b0",  # (B, 3) grasp start points, world
+        "faB",  # (B, n) the constant-force controller's input per step, F u
+        "max_steps",
+        "t_mode",
+        "t_par",
+        "ctl",  # (B, N_CTL) the controller's parameters per row (controllers.C_*)
+        "u0",  # (n,) the state response to a unit base force held over a step, u = beta[:, 0]
+        "cs",  # (B, N_CS) the controller's state and outputs per row (controllers.S_*)
+        "fhist",  # (B, W) the arrival detector's window of sensor readings
+        "snap",  # (B, N_SNAP) the statistics at arrival while a row dwells after it
+    ],
+)
+#: Run fields that are not per row (kept whole by take_rows)
+RUN_SHARED = ("t_par", "u0")
 
 State = namedtuple(
     "State",

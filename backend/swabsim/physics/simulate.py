@@ -1,4 +1,5 @@
-"""Algorithm 1: push the swab along a line with a constant force until the tip reaches the target.
+"""Algorithm 1: push the swab along a line until the tip reaches the target, with a constant force
+(the paper's) or another controller on the grasp (controllers.py).
 
 One engine (:class:`Engine`) advances B insertions in lockstep: the state matrix Z (B, 2 n_q) is
 propagated as one product Z Phi^T, the contact queries and forces are vectorised over the batch.
@@ -31,7 +32,7 @@ from ._kernels import (
     step_pre,
 )
 from ._product import CHUNK_ROWS, planes
-from ._state import Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
+from ._state import RUN_SHARED, Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
 from .beam import BeamModel, SwabParams
 from .contact import (
     ESCAPE_DEPTH_FRACTION,
@@ -44,6 +45,24 @@ from .contact import (
     STOP_MODULUS,
     STOP_RECOVERY,
     ContactParams,
+)
+from .controllers import (
+    ABORT_FORCE,
+    ABORT_REASONS,
+    C_WIN,
+    N_SNAP,
+    S_ABORT,
+    S_DEPTH,
+    S_DETECT,
+    S_FA,
+    S_FG,
+    S_FMAX,
+    S_VC_NOW,
+    S_VEL,
+    S_XC_NOW,
+    Controller,
+    controller_table,
+    new_controller_state,
 )
 from .fields import CollisionField, EllipseTarget, PlaneTarget, Target
 from .integrator import propagator
@@ -88,7 +107,12 @@ class Trace:
     """Playback of one insertion, sampled every ``trace_every`` s (F frames), world frame.
 
     t (F,) s; nodes (F, N, 3) m; contact (F, P) bool per sample point; forces (F, P, 3) N;
-    energy (F,) J; contact_force (F,) N (sum of point force magnitudes); sample_x (P,) m."""
+    energy (F,) J; contact_force (F,) N (sum of point force magnitudes); sample_x (P,) m.
+
+    The grasp (controllers.py), at the same times: force_depth (F, 2), the grasp's depth (m, from
+    where it started) and the axial force its sensor reads (N, compression > 0); grasp_force_command
+    (F,) N, the force the controller applies over the step; grasp_velocity (F,) m/s; commanded_velocity
+    and commanded_depth (F,) m/s and m, the motion the controller commands (nan: constant force)."""
 
     t: np.ndarray
     nodes: np.ndarray
@@ -98,6 +122,11 @@ class Trace:
     contact_force: np.ndarray
     sample_x: np.ndarray
     node_sample_index: np.ndarray
+    force_depth: np.ndarray | None = None
+    grasp_force_command: np.ndarray | None = None
+    grasp_velocity: np.ndarray | None = None
+    commanded_velocity: np.ndarray | None = None
+    commanded_depth: np.ndarray | None = None
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {f"trace_{k}": v for k, v in asdict(self).items()}
@@ -113,7 +142,25 @@ class Trace:
             "contact_force": self.contact_force.tolist(),
             "sample_x": self.sample_x.tolist(),
             "node_sample_index": self.node_sample_index.tolist(),
+            **{k: _nan_none(getattr(self, k)) for k in GRASP_TRACE_KEYS},
         }
+
+
+#: the grasp's trace arrays (Trace; JSON: nan as null)
+GRASP_TRACE_KEYS = (
+    "force_depth",
+    "grasp_force_command",
+    "grasp_velocity",
+    "commanded_velocity",
+    "commanded_depth",
+)
+
+
+def _nan_none(a):
+    if a is None:
+        return None
+    a = np.asarray(a, float)
+    return np.where(np.isfinite(a), a, None).tolist()
 
 
 @dataclass
@@ -142,6 +189,12 @@ class SimResult:
     stopped_at_rest_s: float | None = None  #: when the engine ended the run early at rest (see REST_*)
     escape_time_s: float | None = None  #: when it escaped
     escape_point: list | None = None  #: where (world frame, m)
+    controller: str = "constant-force"  #: what drove the grasp (controllers.py)
+    max_grasp_force_N: float = 0.0  #: largest axial force the grasp's sensor read (compression > 0)
+    aborted: bool = False  #: the grasp force exceeded the abort force and the run stopped there
+    abort_time_s: float | None = None
+    abort_reason: str | None = None
+    arrival_detected_s: float | None = None  #: when the detector on the grasp force fired (None: never)
     trace: Trace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -173,6 +226,11 @@ class BatchResult:
     stopped_at_rest_s: np.ndarray | None = None  # nan where the run was not stopped at rest
     escape_time_s: np.ndarray | None = None  # nan where not escaped
     escape_point: np.ndarray | None = None  # (B, 3) world point of the escape, nan where none
+    max_grasp_force_N: np.ndarray | None = None  # largest grasp sensor reading, N
+    aborted: np.ndarray | None = None  # bool
+    abort_code: np.ndarray | None = None  # 0 none, else a key of controllers.ABORT_REASONS
+    abort_time_s: np.ndarray | None = None  # nan where not aborted
+    arrival_detected_s: np.ndarray | None = None  # nan where the detector did not fire
     traces: list[Trace] | None = None
 
     def __len__(self) -> int:
@@ -204,7 +262,17 @@ class BatchResult:
             "stopped_at_rest_s": None
             if math.isnan(self.stopped_at_rest_s[b])
             else float(self.stopped_at_rest_s[b]),
+            "max_grasp_force_N": float(self.max_grasp_force_N[b]),
+            "aborted": bool(self.aborted[b]),
+            "abort_time_s": _opt(self.abort_time_s[b]),
+            "abort_reason": ABORT_REASONS.get(int(self.abort_code[b])),
+            "arrival_detected_s": _opt(self.arrival_detected_s[b]),
         }
+
+
+def _opt(v) -> float | None:
+    v = float(v)
+    return None if math.isnan(v) else v
 
 
 class Engine:
@@ -241,6 +309,9 @@ class Engine:
         self.product = planes(prop.Phi)
         self.product_chunk = CHUNK_ROWS
         self.lam = self.contact.spring(self.swab.area)
+        #: the grasp's force sensor: F_g = -(E A / l) s_2 (controllers.py)
+        self.ea_over_l = float(self.swab.youngs_modulus * self.swab.area / self.swab.element_length)
+        self._n_cs = new_controller_state(1).shape[1]
         self.radius = self.swab.radius
         self.X0 = np.zeros((self.P, 3))
         self.X0[:, 0] = m.sample_x
@@ -319,16 +390,18 @@ class Engine:
         should_stop: Callable[[], bool] | None = None,
         penalty: float = PENALTY,
         early_stop: bool = True,
+        controller: Controller | None = None,
     ) -> BatchResult:
         """B insertions: starts, ends (B, 3) m, forces (B,) N. ``early_stop``: end a row that has come to
         rest short of the target (it can no longer arrive; its objective is the penalty either way, and
-        its statistics are carried on at the rest state to the time limit)."""
+        its statistics are carried on at the rest state to the time limit). ``controller``: what drives
+        the grasp (default: the constant force; controllers.py)."""
         # the products are small: threaded BLAS only adds synchronisation, and on a busy machine its
         # spinning threads made a step 40x slower (measured 57 ms vs 1.4 ms)
         with threadpool_limits(limits=1, user_api="blas"):
             return self._run(
                 starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress,
-                should_stop, penalty, early_stop,
+                should_stop, penalty, early_stop, controller or Controller(),
             )  # fmt: skip
 
     def _law(self, field, early_stop: bool) -> Law:
@@ -363,7 +436,7 @@ class Engine:
 
     def _run(
         self, starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress, should_stop,
-        penalty, early_stop,
+        penalty, early_stop, controller,
     ) -> BatchResult:  # fmt: skip
         t_wall = time.perf_counter()
         starts = np.atleast_2d(np.asarray(starts, dtype=float))
@@ -388,7 +461,17 @@ class Engine:
         )  # (no target: nothing to miss)
         mucosa = L.code != LAW_PAPER
         faB = np.ascontiguousarray(forces[:, None] * self.beta0[None, :])
-        run = Run(R=R, b0=b0, faB=faB, max_steps=max_steps, t_mode=t_mode, t_par=t_par)
+        ctl = controller_table(
+            controller, forces, np.linalg.norm(ends - starts, axis=1), self.ea_over_l, dt
+        )  # fmt: skip
+        if controller.dwell > 0 and generic_target:
+            raise ValueError("dwell: needs a patch or plane target (the engine's own arrival check)")
+        run = Run(
+            R=R, b0=b0, faB=faB, max_steps=max_steps, t_mode=t_mode, t_par=t_par, ctl=ctl, u0=self.beta0,
+            cs=new_controller_state(B), fhist=np.zeros((B, 2 * int(ctl[0, C_WIN]) if B else 2)),
+            snap=np.zeros((B, N_SNAP)),
+        )  # fmt: skip
+        cs_full = run.cs.copy()  # the whole batch's controller outputs (rows leave run when compacted)
         S = new_state(B, P, 2 * self.nq, field is not None)
         T = new_stats(B)
         full = new_stats(B)  # the whole batch's statistics (rows leave S and T when compacted)
@@ -401,7 +484,7 @@ class Engine:
             frames.append((
                 step * dt, rows[live], S.world[live][:, nodes_idx], S.in_contact[live].copy(),
                 np.einsum("bpc,bcd->bpd", S.force_local[live], run.R[live]), S.U_out[live].copy(),
-                S.ftot[live].copy(),
+                S.ftot[live].copy(), run.cs[live].copy(),
             ))  # fmt: skip
 
         def checkpoint(step):  # every 250 steps: progress and stop requests
@@ -436,10 +519,11 @@ class Engine:
                 n_alive = int(S.alive.sum())
                 if len(rows) >= COMPACT_MIN_ROWS and n_alive <= len(rows) // 2:
                     _store_rows(full, T, rows)
+                    cs_full[rows] = run.cs
                     keep = np.nonzero(S.alive)[0]
                     rows = rows[keep]
                     S, T = take_rows(S, keep, P), take_rows(T, keep, P)
-                    run = take_rows(run, keep, P)
+                    run = take_rows(run, keep, P, skip=RUN_SHARED)
         else:
             for step in range(max_steps + 1):
                 nneed = step_pre(M, L, F, run, S, T, step)
@@ -483,7 +567,11 @@ class Engine:
                 if step % 250 == 0:
                     checkpoint(step)
         _store_rows(full, T, rows)
+        cs_full[rows] = run.cs
         T = full
+        cs = cs_full
+        abort_step = cs[:, S_ABORT]
+        detect_step = cs[:, S_DETECT]
         reached = T.reached
         T_end = np.where(reached, T.t_reach, np.maximum(T.steps, 1) * dt)
         mean_energy = T.energy / T_end
@@ -498,6 +586,9 @@ class Engine:
             final_tip=T.tip, max_compression_mm=T.max_depth * 1e3, escaped=T.escape > 0,
             escape_code=T.escape, stopped_at_rest_s=np.where(T.stopped >= 0, T.stopped * dt, np.nan),
             escape_time_s=np.where(T.escape_step >= 0, T.escape_step * dt, np.nan), escape_point=T.escape_at,
+            max_grasp_force_N=cs[:, S_FMAX].copy(), aborted=abort_step >= 0,
+            abort_code=np.where(abort_step >= 0, ABORT_FORCE, 0), abort_time_s=np.where(abort_step >= 0, abort_step * dt, np.nan),
+            arrival_detected_s=np.where(detect_step >= 0, detect_step * dt, np.nan),
             wall_time_s=time.perf_counter() - t_wall, traces=traces,
         )  # fmt: skip
 
@@ -505,14 +596,15 @@ class Engine:
         out = []
         N = self.model.n_nodes
         for b in range(B):
-            ts, nodes, cont, fr, en, cf = [], [], [], [], [], []
-            for t, act, w, c, pw, U, ft in frames:
+            ts, nodes, cont, fr, en, cf, gr = [], [], [], [], [], [], []
+            for t, act, w, c, pw, U, ft, g in frames:
                 hit = np.nonzero(act == b)[0]
                 if len(hit) == 0:
                     continue
                 r = hit[0]
                 ts.append(t), nodes.append(w[r]), cont.append(c[r]), fr.append(pw[r]), en.append(U[r])
-                cf.append(ft[r])
+                cf.append(ft[r]), gr.append(g[r])
+            g = np.asarray(gr).reshape(-1, self._n_cs)
             out.append(
                 Trace(
                     t=np.asarray(ts),
@@ -523,6 +615,11 @@ class Engine:
                     contact_force=np.asarray(cf),
                     sample_x=self.model.sample_x.copy(),
                     node_sample_index=self.model.node_sample_index.copy(),
+                    force_depth=np.stack([g[:, S_DEPTH], g[:, S_FG]], axis=1),
+                    grasp_force_command=g[:, S_FA].copy(),
+                    grasp_velocity=g[:, S_VEL].copy(),
+                    commanded_velocity=g[:, S_VC_NOW].copy(),
+                    commanded_depth=g[:, S_XC_NOW].copy(),
                 )
             )
         return out
@@ -597,8 +694,10 @@ def simulate_batch(
     should_stop: Callable[[], bool] | None = None,
     penalty: float = PENALTY,
     early_stop: bool = True,
+    controller: Controller | None = None,
 ) -> BatchResult:
-    """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N."""
+    """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N; ``controller``: what drives the
+    grasp (default the constant force; controllers.py)."""
     return engine(swab, contact, dt).run(
         starts,
         ends,
@@ -612,6 +711,7 @@ def simulate_batch(
         should_stop=should_stop,
         penalty=penalty,
         early_stop=early_stop,
+        controller=controller,
     )
 
 
@@ -632,8 +732,11 @@ def simulate(
     should_stop: Callable[[], bool] | None = None,
     penalty: float = PENALTY,
     early_stop: bool = True,
+    controller: Controller | None = None,
 ) -> SimResult:
-    """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)."""
+    """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)
+    (the constant push; for the velocity and admittance controllers the servo's force limit unless
+    the controller sets one)."""
     start = np.asarray(start, dtype=float).reshape(3)
     end = np.asarray(end, dtype=float).reshape(3)
     if not (np.isfinite(f_a) and f_a > 0):
@@ -654,6 +757,7 @@ def simulate(
         should_stop=should_stop,
         penalty=penalty,
         early_stop=early_stop,
+        controller=controller,
     )
     row = res.row(0)
     return SimResult(
@@ -679,5 +783,11 @@ def simulate(
         stopped_at_rest_s=row["stopped_at_rest_s"],
         escape_time_s=row["escape_time_s"],
         escape_point=row["escape_point"],
+        controller=(controller or Controller()).kind,
+        max_grasp_force_N=row["max_grasp_force_N"],
+        aborted=row["aborted"],
+        abort_time_s=row["abort_time_s"],
+        abort_reason=row["abort_reason"],
+        arrival_detected_s=row["arrival_detected_s"],
         trace=res.traces[0] if res.traces else None,
     )
