@@ -25,14 +25,15 @@ def golden():
     p = propagator(SwabParams(), 1e-3)
     sha = hashlib.sha256(p.Phi.tobytes() + p.beta.tobytes()).hexdigest()
     if sha != str(g["propagator_sha256"]):
-        pytest.skip("this machine's LAPACK gives other propagator bits than the machine that wrote the file")
+        pytest.skip("this machine's LAPACK gives other propagator bits than the one that wrote the file")
     return g
 
 
 def test_default_path_equals_the_engine_before_the_controllers_bitwise(golden):
-    """tests/physics/data/constant_force_golden.npz: the engine's arrays at commit c8a038e (before the
-    controllers), 10 phantom lines (reached, wedged and stopped at rest), 4 on the mucosa law, a bent
-    tube trace. The default path (and an explicit constant-force controller) gives the same bits."""
+    """data/constant_force_golden.npz (data/make_golden.py): the engine's arrays at the commit it
+    records (c8a038e, before the controllers): 10 phantom lines (reached, wedged and stopped at rest),
+    4 on the mucosa law, a bent tube trace. The default path (and an explicit constant-force
+    controller) gives the same bits. (A deliberate change of the physics writes the file again.)"""
     a = get_anatomy("phantom")
     field, target = a.field(), a.target()
     s, e, f = golden["phantom_s"], golden["phantom_e"], golden["phantom_f"]
