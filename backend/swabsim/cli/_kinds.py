@@ -48,7 +48,21 @@ _ENGINE_GROUPS = {
         "contact_scheme",
     ),
     "swab": ("swab_radius", "swab_modulus", "length", "nodes"),
+    "controller": (
+        "controller",
+        "speed",
+        "ramp_time",
+        "force_limit",
+        "admittance",
+        "reference_depth",
+        "abort_force",
+        "detect_rise",
+        "detect_window",
+        "dwell",
+    ),
 }
+#: three numbers that are not a point (metavar, what they are)
+TRIPLES = {"admittance": ("M,B,K", "mass kg, damping N s/m, stiffness N/m")}
 
 
 def flag_name(field: str) -> str:
@@ -108,7 +122,7 @@ def _help(f, default) -> str:
         parts.append(", ".join(f"{ops[k]} {v:g}" for k, v in lims.items()))
     if default is not None and default is not ...:
         parts.append(f"default {default}")
-    elif not f.is_required():
+    elif not f.is_required() and "null:" not in text:  # (else the description says what null means)
         parts.append("default: the preset's / anatomy's" if unit else "default: none")
     tail = f" ({'; '.join(parts)})" if parts else ""
     return (text + tail).replace("%", "%%")
@@ -165,7 +179,8 @@ def add_model_flags(
         elif kind == "choice":
             g.add_argument(flag, dest=dest, default=None, choices=list(info), help=helptext)
         elif kind == "vec3":
-            g.add_argument(flag, dest=dest, default=None, metavar="X,Y,Z", help=helptext)
+            meta = TRIPLES.get(name, ("X,Y,Z",))[0]
+            g.add_argument(flag, dest=dest, default=None, metavar=meta, help=helptext)
         elif kind == "list":
             named = "|".join(NAMED_VALUES.get(name, {}))
             meta = "V1,V2,.." + (f"|{named}" if named else "")
@@ -194,7 +209,14 @@ def model_values(args: argparse.Namespace, model: type[BaseModel]) -> dict:
         if value is None:
             continue
         kind, info = _kind_of(f.annotation)
-        if kind == "vec3":
+        if kind == "vec3" and name in TRIPLES:
+            value = _floats(value, name)
+            if len(value) != 3:
+                raise CLIError(
+                    f"{name}: expected {TRIPLES[name][0]} ({TRIPLES[name][1]}), got {len(value)} numbers"
+                )
+            value = tuple(value)
+        elif kind == "vec3":
             value = parse_vec3(value, name)
         elif kind == "list":
             value = NAMED_VALUES.get(name, {}).get(value, value)

@@ -189,7 +189,6 @@ class SimResult:
     stopped_at_rest_s: float | None = None  #: when the engine ended the run early at rest (see REST_*)
     escape_time_s: float | None = None  #: when it escaped
     escape_point: list | None = None  #: where (world frame, m)
-    controller: str = "constant-force"  #: what drove the grasp (controllers.py)
     max_grasp_force_N: float = 0.0  #: largest axial force the grasp's sensor read (compression > 0)
     aborted: bool = False  #: the grasp force exceeded the abort force and the run stopped there
     abort_time_s: float | None = None
@@ -783,7 +782,6 @@ def simulate(
         stopped_at_rest_s=row["stopped_at_rest_s"],
         escape_time_s=row["escape_time_s"],
         escape_point=row["escape_point"],
-        controller=(controller or Controller()).kind,
         max_grasp_force_N=row["max_grasp_force_N"],
         aborted=row["aborted"],
         abort_time_s=row["abort_time_s"],

@@ -57,6 +57,9 @@ LINE_KEYS = (
     "diverged",
     "max_compression_mm",
     "escaped",
+    "max_grasp_force_N",
+    "aborted",
+    "arrival_detected_s",
 )
 
 DEFAULT_CHUNK = 128
@@ -102,6 +105,7 @@ def evaluate_lines(
     plus ``final_tip`` (B, 3), ``wall_time_s`` (scalar array) and ``anatomy_sha256`` (str). Runs where it
     is called."""
     from ..physics import simulate_batch
+    from .simulate_job import controller_params
 
     _, field, target, swab, contact = setup(opts)
     starts = np.asarray(starts, float).reshape(-1, 3)
@@ -120,6 +124,7 @@ def evaluate_lines(
             time_limit=opts.time_limit,
             progress=progress,
             should_stop=should_stop,
+            controller=controller_params(opts),
         )
     except InterruptedError:
         raise JobCancelled("cancelled") from None

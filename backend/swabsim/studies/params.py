@@ -26,9 +26,17 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
+    "ABORT_FORCE",
+    "ADMITTANCE",
     "CONTACT_SCHEME",
+    "CONTROLLER",
+    "CONTROLLER_FIELDS",
+    "DETECT_RISE",
+    "DETECT_WINDOW",
     "DT",
+    "DWELL",
     "FORCE",
+    "FORCE_LIMIT",
     "FRICTION",
     "LENGTH",
     "LIMITS",
@@ -36,7 +44,10 @@ __all__ = [
     "MUCOSA_THICKNESS",
     "NODES",
     "PARAMETERS",
+    "RAMP_TIME",
+    "REFERENCE_DEPTH",
     "RELAXATION_TIME",
+    "SPEED",
     "SWAB_MODULUS",
     "SWAB_RADIUS",
     "TIME_LIMIT",
@@ -120,7 +131,8 @@ class Quantity:
 FORCE = Quantity(
     "force",
     "N",
-    "Insertion force f_a",
+    "Insertion force f_a (the constant push; the velocity and admittance controllers' force limit "
+    "unless force_limit is given)",
     None,
     ge=LIMITS.min_force_N,
     le=LIMITS.max_force_N,
@@ -210,6 +222,109 @@ CONTACT_SCHEME = Quantity(
     physics="ContactParams.scheme",
 )
 
+# --- the controller on the grasp (physics/controllers.py; docs/controllers.md) ---
+CONTROLLER = Quantity(
+    "controller",
+    "",
+    "What drives the grasp: constant-force (the paper's push, the default), velocity (a speed servo "
+    "with a force limit) or admittance (virtual mass, damping and stiffness on the measured force)",
+    "constant-force",
+    physics="Controller.kind",
+)
+SPEED = Quantity(
+    "speed",
+    "m/s",
+    "Commanded insertion speed (velocity controller)",
+    0.05,
+    gt=0.0,
+    le=1.0,
+    physics="Controller.speed",
+)
+RAMP_TIME = Quantity(
+    "ramp_time",
+    "s",
+    "Time the commanded speed ramps up from 0 (velocity controller)",
+    0.05,
+    ge=0.0,
+    le=10.0,
+    physics="Controller.ramp_time",
+)
+FORCE_LIMIT = Quantity(
+    "force_limit",
+    "N",
+    "Largest force the servo applies (velocity and admittance controllers; null: the run's force)",
+    None,
+    gt=0.0,
+    le=10.0,
+    physics="Controller.force_limit",
+)
+ADMITTANCE = Quantity(
+    "admittance",
+    "kg, N s/m, N/m",
+    "Virtual mass M, damping B and stiffness K of the admittance controller (M,B,K; each > 0)",
+    (0.5, 10.0, 20.0),
+    physics="Controller.admittance",
+)
+REFERENCE_DEPTH = Quantity(
+    "reference_depth",
+    "m",
+    "Depth the admittance controller tracks (null: the line's length + 5 mm)",
+    None,
+    gt=0.0,
+    le=0.5,
+    physics="Controller.reference_depth",
+)
+ABORT_FORCE = Quantity(
+    "abort_force",
+    "N",
+    "Safety limit: the run stops when the axial force at the grasp exceeds it (null: never)",
+    None,
+    gt=0.0,
+    le=10.0,
+    physics="Controller.abort_force",
+)
+DETECT_RISE = Quantity(
+    "detect_rise",
+    "N",
+    "Arrival detector: the rise of the grasp force that counts as arrival",
+    0.03,
+    gt=0.0,
+    le=10.0,
+    physics="Controller.detect_rise",
+)
+DETECT_WINDOW = Quantity(
+    "detect_window",
+    "s",
+    "Arrival detector: how long the rise must hold (and the window it is measured against)",
+    0.04,
+    ge=1e-3,
+    le=1.0,
+    physics="Controller.detect_window",
+)
+DWELL = Quantity(
+    "dwell",
+    "s",
+    "Time the controller goes on after the tip reaches the target (the statistics are those at "
+    "arrival; the force signal, the detector and the abort see the tip meet the back wall)",
+    0.0,
+    ge=0.0,
+    le=5.0,
+    physics="Controller.dwell",
+)
+#: the controller's fields (Controller's names)
+CONTROLLER_FIELDS = (
+    "controller",
+    "speed",
+    "ramp_time",
+    "force_limit",
+    "admittance",
+    "reference_depth",
+    "abort_force",
+    "detect_rise",
+    "detect_window",
+    "dwell",
+)
+
 #: every physical parameter by name (the CLI, /api/v1/kinds and the docs read this table)
 PARAMETERS: dict[str, Quantity] = {
     q.name: q
@@ -227,6 +342,16 @@ PARAMETERS: dict[str, Quantity] = {
         RELAXATION_TIME,
         FRICTION,
         CONTACT_SCHEME,
+        CONTROLLER,
+        SPEED,
+        RAMP_TIME,
+        FORCE_LIMIT,
+        ADMITTANCE,
+        REFERENCE_DEPTH,
+        ABORT_FORCE,
+        DETECT_RISE,
+        DETECT_WINDOW,
+        DWELL,
     )
 }
 
@@ -235,6 +360,8 @@ Vec3 = tuple[Coordinate, Coordinate, Coordinate]
 #: a force in a list (optimize's forces, spans' thresholds): the same range as every force
 ForceValue = Annotated[float, FORCE.field(...)]
 Seed = Annotated[int, Field(ge=0, le=2**32 - 1, description="Random seed (recorded with the results).")]
+#: one of the admittance's M, B, K
+Gain = Annotated[float, Field(gt=0.0, le=1e6)]
 
 
 class _Model(BaseModel):
@@ -257,6 +384,16 @@ class SimOptions(_Model):
     friction: float | None = FRICTION.field()
     swab_radius: float = SWAB_RADIUS.field()
     swab_modulus: float = SWAB_MODULUS.field()
+    controller: Literal["constant-force", "velocity", "admittance"] = CONTROLLER.field()
+    speed: float = SPEED.field()
+    ramp_time: float = RAMP_TIME.field()
+    force_limit: float | None = FORCE_LIMIT.field()
+    admittance: tuple[Gain, Gain, Gain] = ADMITTANCE.field()
+    reference_depth: float | None = REFERENCE_DEPTH.field()
+    abort_force: float | None = ABORT_FORCE.field()
+    detect_rise: float = DETECT_RISE.field()
+    detect_window: float = DETECT_WINDOW.field()
+    dwell: float = DWELL.field()
 
 
 class _AnatomyOptions(_Model):

@@ -55,7 +55,7 @@ from .params import LIMITS, EngineOptions, SimOptions
 from .paths import clinical_frame
 from .population import CREDIT, PopulationError, is_nasalseg, resolve_anatomies
 from .runner import JobCancelled, JobOutput
-from .simulate_job import run_record
+from .simulate_job import controller_params, run_record
 from .sweep import wilson_interval
 
 __all__ = [
@@ -218,6 +218,7 @@ def _eval_case(opts, thetas, force, *, should_stop=None, emit=None, progress=Non
                 dt=opts.dt,
                 time_limit=opts.time_limit,
                 should_stop=should_stop,
+                controller=controller_params(opts),
             )
         except InterruptedError:
             raise JobCancelled("cancelled") from None

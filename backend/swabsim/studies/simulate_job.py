@@ -10,7 +10,14 @@ from .params import SimulateParams
 from .paths import describe_path, resolve_path
 from .summaries import SimulateSummary
 
-__all__ = ["contact_params", "run_record", "run_simulate", "simulation_setup", "swab_params"]
+__all__ = [
+    "contact_params",
+    "controller_params",
+    "run_record",
+    "run_simulate",
+    "simulation_setup",
+    "swab_params",
+]
 
 
 def swab_params(p):
@@ -37,9 +44,30 @@ def contact_params(p):
     )
 
 
+def controller_params(p):
+    """The controller of any params model with the engine options: the one mapping of the job's
+    names (``controller``, ``speed``, ``ramp_time``, ``force_limit``, ``admittance``,
+    ``reference_depth``, ``abort_force``, ``detect_rise``, ``detect_window``, ``dwell``; the
+    CONTROLLER_FIELDS of params.py) onto :class:`~swabsim.physics.controllers.Controller`."""
+    from ..physics.controllers import Controller
+
+    return Controller(
+        kind=p.controller,
+        speed=p.speed,
+        ramp_time=p.ramp_time,
+        force_limit=p.force_limit,
+        admittance=tuple(p.admittance),
+        reference_depth=p.reference_depth,
+        abort_force=p.abort_force,
+        detect_rise=p.detect_rise,
+        detect_window=p.detect_window,
+        dwell=p.dwell,
+    )
+
+
 def run_record(p) -> dict:
-    """``{"tissue": ..., "swab": ...}``: what a job that simulates records in its summary (the
-    engine's values after the preset and the overrides)."""
+    """``{"tissue": ..., "swab": ..., "controller": ...}``: what a job that simulates records in its
+    summary (the engine's values after the preset and the overrides)."""
     swab, contact = swab_params(p), contact_params(p)
     tissue = {"law": contact.law, **{k: v for k, v in asdict(contact).items() if k != "law"}}
     tissue.pop("subdiv", None)
@@ -51,6 +79,7 @@ def run_record(p) -> dict:
             "length": swab.length,
             "nodes": swab.nodes,
         },
+        "controller": controller_params(p).record(),
     }
 
 
@@ -90,6 +119,7 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
             trace_every=p.trace_every,
             progress=lambda f: progress(f, "simulating"),
             should_stop=cancelled,
+            controller=controller_params(p),
         )
     except InterruptedError:
         raise JobCancelled("simulate cancelled") from None

@@ -3,9 +3,9 @@ document of the CLI, ``GET /api/v1/jobs/{id}/result``), published in ``GET /api/
 
 They describe, they do not reshape: every model allows extra keys, so a summary keeps whatever its
 study writes (docs/studies.md lists the rest), and the tests validate each kind's real summary
-against its model. Every kind that simulates records the tissue and the swab it ran with
-(``tissue``, ``swab``: the engine's values after presets and overrides, :class:`TissueRecord`,
-:class:`SwabRecord`).
+against its model. Every kind that simulates records the tissue, the swab and the controller it ran
+with (``tissue``, ``swab``, ``controller``: the engine's values after presets and overrides,
+:class:`TissueRecord`, :class:`SwabRecord`, :class:`ControllerRecord`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
+    "ControllerRecord",
     "OptimizeSummary",
     "PerturbSummary",
     "SimulateSummary",
@@ -55,11 +56,27 @@ class SwabRecord(_Open):
     nodes: int
 
 
+class ControllerRecord(_Open):
+    """The controller a job ran with (``physics.controllers.Controller``; docs/controllers.md)."""
+
+    kind: str = Field(description="constant-force, velocity or admittance.")
+    speed: float = Field(description="m/s (velocity).")
+    ramp_time: float = Field(description="s (velocity).")
+    force_limit: float | None = Field(description="N (null: the run's force).")
+    admittance: list[float] = Field(description="M kg, B N s/m, K N/m (admittance).")
+    reference_depth: float | None = Field(description="m (null: the line's length + 5 mm).")
+    abort_force: float | None = Field(description="N (null: no abort).")
+    detect_rise: float = Field(description="N.")
+    detect_window: float = Field(description="s.")
+    dwell: float = Field(description="s after the arrival.")
+
+
 class Summary(_Open):
     """Any kind's summary: whatever the kind writes, plus the run record when it simulates."""
 
     tissue: TissueRecord | None = None
     swab: SwabRecord | None = None
+    controller: ControllerRecord | None = None
     provenance: dict[str, Any] | None = Field(None, description="kind, seed, params, anatomy hash, versions.")
 
 
@@ -86,6 +103,11 @@ class SimulateSummary(Summary):
     dt: float
     time_limit: float
     contact_scheme: str
+    max_grasp_force_N: float = Field(description="Largest axial force at the grasp (sensor), N.")
+    aborted: bool = Field(description="The grasp force exceeded abort_force and the run stopped.")
+    abort_time_s: float | None
+    abort_reason: str | None
+    arrival_detected_s: float | None = Field(description="When the force detector fired (null: never).")
 
 
 class OptimizeSummary(Summary):
