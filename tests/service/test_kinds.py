@@ -30,6 +30,12 @@ def small_bodies() -> dict[str, dict]:
         "sweep": {**fast, "samples": 3, "bins": 2, "seed": 5},
         "perturb": {**fast, "force": 0.06, "grid": 2, "modes": ["translate"], "center": _center()},
         "spans": {**fast, "samples": 3, "thresholds": [0.1], "seed": 5},
+        "compare-controllers": {
+            **fast,
+            "samples": 2,
+            "seed": 5,
+            "controllers": ["constant-force", "velocity"],
+        },
         "robust": {
             **{k: v for k, v in fast.items() if k != "anatomy"},
             "anatomies": "phantom",

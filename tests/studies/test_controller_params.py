@@ -5,6 +5,7 @@ refused with the field's name when bad (CLI exit 2)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 from swabsim.cli import main
@@ -61,15 +62,27 @@ def test_every_engine_call_gets_the_runs_controller(kind, monkeypatch):
 
     monkeypatch.setattr(physics, "simulate_batch", spy_batch)
     monkeypatch.setattr(physics, "simulate", spy_single)
-    out = run_job(kind, {**SMALL[kind], **VELOCITY})
+    compare = kind == "compare-controllers"  # runs its list of controllers with the run's settings
+    body = {**SMALL[kind], **VELOCITY}
+    if compare:
+        del body["controller"]
+    out = run_job(kind, body)
     assert calls, "no engine call seen"
     want = Controller(
         kind="velocity", speed=0.08, ramp_time=0.02, force_limit=0.3, abort_force=0.9, detect_rise=0.02,
         detect_window=0.03, dwell=0.1,
     )  # fmt: skip
-    assert all(c == want for c in calls)
+    if compare:
+        assert {c.kind for c in calls} == {"constant-force", "velocity", "admittance"}
+        assert all(c == replace(want, kind=c.kind) for c in calls)
+    else:
+        assert all(c == want for c in calls)
     rec = out.summary["controller"]
-    assert rec["kind"] == "velocity" and rec["speed"] == 0.08 and rec["abort_force"] == 0.9
+    assert (
+        rec["kind"] == (None if compare else "velocity")
+        and rec["speed"] == 0.08
+        and rec["abort_force"] == 0.9
+    )
     kinds.get(kind).summary.model_validate(out.summary)
 
 

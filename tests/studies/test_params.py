@@ -59,6 +59,7 @@ SMALL = {
     "perturb": {**FAST, "grid": 2, "modes": ["translate"], "time_limit": 0.3, "center": CENTER},
     "spans": {**FAST, "samples": 3, "thresholds": [0.1], "time_limit": 0.3, "seed": 3},
     "robust": {"anatomies": "phantom", "nodes": 11, "time_limit": 0.3, "force": 0.08, "evaluate_only": True},
+    "compare-controllers": {**FAST, "samples": 2, "time_limit": 0.3, "seed": 3, "optimum": CENTER},
 }
 
 

@@ -14,6 +14,8 @@ from .paths import clinical_frame
 
 __all__ = [
     "AXIS_LABELS",
+    "controller_comparison",
+    "force_depth_curves",
     "optimize_force_table",
     "optimize_history",
     "perturb_contour",
@@ -224,4 +226,54 @@ def span_view(res, anatomy, view: str) -> bytes:
     ax.set_ylabel(label2)
     ax.set_title(f"Spans of reaching lines, {view} view")
     ax.legend(fontsize=7, loc="best")
+    return png(fig)
+
+
+def controller_comparison(rows: list[dict], arrays: dict) -> bytes:
+    """compare-controllers: success rate (Wilson 95 %), and per line the peak contact force, the peak
+    grasp force and the time to reach, one box per controller."""
+    fig = _figure(9.0, 6.4)
+    axs = fig.subplots(2, 2)
+    names = [r["controller"] for r in rows]
+    x = np.arange(len(names))
+    rate = np.array([r["success_rate"] or 0.0 for r in rows])
+    ci = np.array([r["success_ci"] for r in rows])
+    ax = axs[0, 0]
+    ax.bar(x, rate, color="#7aa6c2")
+    ax.errorbar(x, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], fmt="none", color="k", capsize=4)
+    ax.set_xticks(x, names)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("success rate (Wilson 95 %)")
+    for ax, key, label in (
+        (axs[0, 1], "max_contact_force_N", "peak contact force (N)"),
+        (axs[1, 0], "max_grasp_force_N", "peak grasp force (N)"),
+        (axs[1, 1], "time_to_reach_s", "time to reach (s, reached lines)"),
+    ):
+        data = []
+        for n in names:
+            v = np.asarray(arrays[f"{n}_{key}"], float)
+            data.append(v[np.isfinite(v)] if len(v[np.isfinite(v)]) else np.array([np.nan]))
+        ax.boxplot(data, tick_labels=names, whis=(0, 100))
+        ax.set_ylabel(label)
+    return png(fig)
+
+
+def force_depth_curves(curves: dict) -> bytes:
+    """The grasp force against the grasp's depth, one curve per controller (the optimum's run); the
+    geometric arrival (circle) and the detector's (cross) marked."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    for name, c in curves.items():
+        fd = np.asarray(c["force_depth"], float)
+        t = np.asarray(c["t"], float)
+        (line,) = ax.plot(fd[:, 0] * 1e3, fd[:, 1], lw=1.2, label=name)
+        for key, marker in (("time_to_reach_s", "o"), ("arrival_detected_s", "x")):
+            tk = c["result"][key]
+            if tk is not None and len(t):
+                k = min(int(np.searchsorted(t, tk)), len(t) - 1)
+                ax.plot(fd[k, 0] * 1e3, fd[k, 1], marker, color=line.get_color(), ms=7, mfc="none")
+    ax.set_xlabel("grasp depth (mm)")
+    ax.set_ylabel("axial force at the grasp (N, compression > 0)")
+    ax.set_title("force-depth: o geometric arrival, x detected arrival", fontsize=9)
+    ax.legend(fontsize=8, loc="upper left")
     return png(fig)

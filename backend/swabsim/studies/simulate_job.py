@@ -79,8 +79,16 @@ def run_record(p) -> dict:
             "length": swab.length,
             "nodes": swab.nodes,
         },
-        "controller": controller_params(p).record(),
+        "controller": _controller_record(p),
     }
+
+
+def _controller_record(p) -> dict:
+    rec = controller_params(p).record()
+    if hasattr(p, "controllers"):  # compare-controllers: several, with these settings
+        rec["kind"] = None
+        rec["compared"] = list(p.controllers)
+    return rec
 
 
 def simulation_setup(p):

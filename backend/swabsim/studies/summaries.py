@@ -59,7 +59,9 @@ class SwabRecord(_Open):
 class ControllerRecord(_Open):
     """The controller a job ran with (``physics.controllers.Controller``; docs/controllers.md)."""
 
-    kind: str = Field(description="constant-force, velocity or admittance.")
+    kind: str | None = Field(
+        description="constant-force, velocity or admittance (null: compare-controllers, see compared)."
+    )
     speed: float = Field(description="m/s (velocity).")
     ramp_time: float = Field(description="s (velocity).")
     force_limit: float | None = Field(description="N (null: the run's force).")

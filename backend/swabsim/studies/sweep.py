@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import figures
+from .compare_controllers import detector_stats
 from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import SweepParams
@@ -152,6 +153,11 @@ class SweepResult:
                 for b in self.bins
             ],
             "max_compression_mm": float(np.max(self.lines["max_compression_mm"], initial=0.0)),
+            # the arrival detector on the grasp force against the geometric arrival (controllers)
+            "detector": detector_stats(
+                self.lines["reached"], self.lines["time_to_reach_s"], self.lines["arrival_detected_s"]
+            ),
+            "aborted": int(np.sum(self.lines["aborted"])),
             "wall_time_s": self.wall_time_s,
             "engine_time_s": float(self.lines["wall_time_s"]),
         }
