@@ -1,15 +1,13 @@
-"""What the viewer exports: the trajectory for a robot controller (JSON), and a ``.viser`` recording of
-a simulation's playback (viewable offline with viser's static player).
+"""What the viewer exports: the trajectory for a robot controller (JSON, the simulate job's own file),
+and a ``.viser`` recording of a simulation's playback (viewable offline with viser's static player).
 
-Both are pure functions of the data the API returned (anatomy metadata, simulation summary and
+Both are pure functions of the data the API returned (the job's trajectory, anatomy metadata, the
 trace), so they are tested without a browser.
 """
 
 from __future__ import annotations
 
 import json
-import time
-from typing import Any
 
 import numpy as np
 import viser
@@ -28,58 +26,18 @@ __all__ = ["TRAJECTORY_SCHEMA", "playback_recording", "trajectory_json"]
 TRAJECTORY_SCHEMA = "swabsim.trajectory/1"
 
 
-def _floats(v) -> list:
-    return np.asarray(v, float).round(9).tolist()
-
-
-def trajectory_json(
-    anatomy: str,
-    metadata: dict,
-    summary: dict,
-    trace: dict,
-    path: dict | None = None,
-    job_id: str | None = None,
-) -> bytes:
-    """The insertion for a robot controller, SI units, in the anatomy's frame:
-
-    - ``start`` (3,) m: where the tip enters (on the nostril ellipse);
-    - ``direction`` (3,) unit vector and ``insertion_length_m``: the straight insertion axis to the
-      target ellipse;
-    - ``force_N``: the constant axial insertion force;
-    - ``predicted``: the simulated response (``t_s`` (F,), ``contact_force_N`` (F,),
-      ``strain_energy_J`` (F,), ``reached``, ``time_to_reach_s``, ``max_contact_force_N``).
-
-    ``summary`` is the simulate job's result summary, ``trace`` its playback trace, ``path`` the
-    clinical description from ``POST /paths/resolve`` (pitch, yaw, offset), when known."""
-    start = np.asarray(summary["start"], float)
-    end = np.asarray(summary["end"], float)
-    axis = end - start
-    length = float(np.linalg.norm(axis))
-    doc: dict[str, Any] = {
-        "schema": TRAJECTORY_SCHEMA,
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "anatomy": anatomy,
-        "frame": metadata.get("frame", "anatomy frame"),
-        "units": {"length": "m", "force": "N", "time": "s", "energy": "J", "angle": "deg"},
-        "start": _floats(start),
-        "end": _floats(end),
-        "direction": _floats(axis / length),
-        "insertion_length_m": round(length, 9),
-        "force_N": float(summary["force_N"]),
-        "predicted": {
-            "reached": bool(summary.get("reached")),
-            "time_to_reach_s": summary.get("time_to_reach_s"),
-            "max_contact_force_N": summary.get("max_contact_force_N"),
-            "mean_strain_energy_J": summary.get("mean_strain_energy_J"),
-            "t_s": _floats(trace["t"]),
-            "contact_force_N": _floats(trace["contact_force"]),
-            "strain_energy_J": _floats(trace["energy"]),
-        },
-        "source": {
-            "job_id": job_id,
-            "engine": {k: summary.get(k) for k in ("field", "nodes", "dt", "time_limit")},
-        },
-    }
+def trajectory_json(document: bytes | dict, path: dict | None = None, job_id: str | None = None) -> bytes:
+    """The trajectory for a robot program: the simulate job's own ``trajectory.json`` (made by the
+    service, :mod:`swabsim.studies.trajectory`; schema ``swabsim.trajectory/1``, SI units, the
+    anatomy's frame: the line, the controller, the commanded and simulated grasp motion and the
+    predicted grasp force over time; docs/controllers.md), with the job's id and the clinical
+    description the viewer resolved for the line (``POST /paths/resolve``: pitch, yaw, offset), when
+    known."""
+    doc = json.loads(document) if isinstance(document, (bytes, str)) else dict(document)
+    if doc.get("schema") != TRAJECTORY_SCHEMA:
+        raise ValueError(f"trajectory: expected schema {TRAJECTORY_SCHEMA}, got {doc.get('schema')!r}")
+    if job_id is not None:
+        doc.setdefault("source", {})["job_id"] = job_id
     if path:
         doc["clinical"] = {
             k: path.get(k) for k in ("pitch_deg", "yaw_deg", "offset_mm", "offset_fraction_to_ala")

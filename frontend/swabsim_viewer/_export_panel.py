@@ -18,8 +18,9 @@ class ExportPanel(Panel):
     def build(self) -> None:
         gui = self.gui
         gui.add_markdown(
-            "**Trajectory** (JSON, SI): start, direction, force and the predicted contact-force "
-            "profile of the last simulation, for a robot controller. **Figures**: every plot as "
+            "**Trajectory** (JSON, SI): the line, the controller, the commanded and simulated grasp "
+            "motion and the predicted grasp and contact forces of the last simulation, for a robot "
+            "program. **Figures**: every plot as "
             "PNG. **Recording**: the last playback as a `.viser` file."
         )
         self.exp_traj = gui.add_button("Trajectory (JSON)")
@@ -40,7 +41,7 @@ class ExportPanel(Panel):
         sim = st.sim
         if sim is None:
             raise InputError("Trajectory: run a simulation first (the profile is the simulated one)")
-        data = trajectory_json(st.anatomy, st.meta, sim.summary, sim.trace, sim.path, sim.job_id)
+        data = trajectory_json(self.api.file(sim.job_id, "trajectory.json"), sim.path, sim.job_id)
         self._download("swabsim_trajectory.json", data)
         self.status.content = f"<small>swabsim_trajectory.json ({len(data):,} bytes)</small>"
 

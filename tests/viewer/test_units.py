@@ -108,6 +108,10 @@ def test_camera_pose_sees_both_ellipses_from_their_front():
 
 
 def test_trajectory_json_for_a_robot_controller():
+    """The viewer exports the simulate job's own trajectory document with its job id and the clinical
+    description it resolved for the line."""
+    from swabsim.studies.trajectory import robot_trajectory
+
     summary = {
         "start": [0, 0, 0],
         "end": [0.09, 0.0, 0.0045],
@@ -119,21 +123,16 @@ def test_trajectory_json_for_a_robot_controller():
         "nodes": 31,
     }
     trace = {"t": [0.0, 0.01, 0.02], "contact_force": [0.0, 0.01, 0.02], "energy": [0, 1e-6, 2e-6]}
-    doc = json.loads(
-        trajectory_json(
-            "phantom",
-            {"frame": "clinical"},
-            summary,
-            trace,
-            {"pitch_deg": 2.86, "yaw_deg": 0.0, "offset_mm": 4.5},
-            "abc",
-        )
-    )
+    served = json.dumps(robot_trajectory(summary, trace, anatomy="phantom", frame="clinical")).encode()
+    doc = json.loads(trajectory_json(served, {"pitch_deg": 2.86, "yaw_deg": 0.0, "offset_mm": 4.5}, "abc"))
     assert doc["schema"] == "swabsim.trajectory/1" and doc["units"]["force"] == "N"
     assert np.isclose(np.linalg.norm(doc["direction"]), 1.0)
     assert doc["insertion_length_m"] == pytest.approx(math.hypot(0.09, 0.0045))
     assert doc["predicted"]["contact_force_N"] == [0.0, 0.01, 0.02]
     assert doc["clinical"]["pitch_deg"] == 2.86 and doc["source"]["job_id"] == "abc"
+    assert doc["controller"]["kind"] == "constant-force" and doc["grasp"]["commanded"]["velocity_m_s"] is None
+    with pytest.raises(ValueError, match="^trajectory"):
+        trajectory_json(b'{"schema": "other"}')
 
 
 def test_entry_point_help():

@@ -35,6 +35,13 @@ def register(sub) -> None:
     p = sub.add_parser("simulate", help=k.description)
     add_model_flags(p, k.params, group_title="insertion")
     p.add_argument("--trace", default=None, metavar="FILE", help="write the playback trace (.json or .npz)")
+    p.add_argument(
+        "--robot",
+        default=None,
+        metavar="FILE",
+        help="write the trajectory for a robot program (JSON: the controller, the commanded and simulated "
+        "grasp motion, the predicted grasp force; docs/controllers.md)",
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_simulate)
 
@@ -65,6 +72,9 @@ def _simulate(args) -> int:
     summary = out.summary
     if args.trace:
         _write_trace(args.trace, out)
+    if args.robot:
+        with open(args.robot, "wb") as fh:
+            fh.write(out.files["trajectory.json"])
     text = "\n".join(f"{k:24s} {summary[k]}" for k in SIM_KEYS)
     emit(summary, args.json, text)
     return 0

@@ -9,6 +9,7 @@ from .kinds import JobCancelled, JobOutput, check_swab_fits, kind
 from .params import SimulateParams
 from .paths import describe_path, resolve_path
 from .summaries import SimulateSummary
+from .trajectory import robot_trajectory
 
 __all__ = [
     "contact_params",
@@ -144,8 +145,15 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
         }
     )
     trace = res.trace
-    return JobOutput(
-        summary=summary,
-        arrays=trace.to_arrays() if trace is not None else {},
-        files={"trace.json": json.dumps(trace.to_json()).encode()} if trace is not None else {},
-    )
+    files = {}
+    if trace is not None:
+        tj = trace.to_json()
+        files["trace.json"] = json.dumps(tj).encode()
+        robot = robot_trajectory(
+            {**summary, **run_record(p)},
+            tj,
+            anatomy=p.anatomy,
+            frame=anatomy.metadata.get("frame", "anatomy frame"),
+        )
+        files["trajectory.json"] = json.dumps(robot, indent=1).encode()
+    return JobOutput(summary=summary, arrays=trace.to_arrays() if trace is not None else {}, files=files)
