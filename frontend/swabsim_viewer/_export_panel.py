@@ -8,7 +8,7 @@ import html
 
 from ._export import playback_recording, trajectory_json
 from ._panel import Panel, guarded
-from ._plots import objective_history_png, time_history_png
+from ._plots import force_depth_png, objective_history_png, time_history_png
 from ._validate import InputError
 
 __all__ = ["ExportPanel"]
@@ -58,6 +58,13 @@ class ExportPanel(Panel):
                     time_history_png(tr["t"], tr["energy"], tr["contact_force"], title),
                 )
             )
+            if tr.get("force_depth") is not None:
+                files.append(
+                    (
+                        "grasp_force_depth.png",
+                        force_depth_png(tr["t"], tr["force_depth"], st.sim.summary, title),
+                    )
+                )
         if st.opt is not None:
             files.append(
                 ("optimize_history.png", objective_history_png(st.opt.objective, "objective history"))

@@ -61,6 +61,10 @@ API_FIELDS: dict[str, tuple[str, str]] = {
     "friction": ("simulate", "friction"),
     "swab_radius": ("simulate", "swab_radius"),
     "swab_modulus": ("simulate", "swab_modulus"),
+    "speed": ("simulate", "speed"),
+    "force_limit": ("simulate", "force_limit"),
+    "abort_force": ("simulate", "abort_force"),
+    "dwell": ("simulate", "dwell"),
 }
 
 #: the units the GUI shows the API's SI fields in: name -> (unit, scale from SI)
@@ -79,6 +83,10 @@ _SHOWN = {
     "friction": ("", 1.0),
     "swab_radius": ("mm", 1e3),
     "swab_modulus": ("GPa", 1e-9),
+    "speed": ("mm/s", 1e3),
+    "force_limit": ("N", 1.0),
+    "abort_force": ("N", 1.0),
+    "dwell": ("s", 1.0),
 }
 
 #: for an API without GET /api/v1/kinds (older servers) and the viewer's own inputs
@@ -105,6 +113,11 @@ FALLBACK: dict[str, Limit] = {
     "friction": Limit(0.0, 10.0),
     "swab_radius": Limit(0.0, 0.005, "mm", 1e3, open_low=True),
     "swab_modulus": Limit(0.0, 1e12, "GPa", 1e-9, open_low=True),
+    "speed": Limit(0.0, 1.0, "mm/s", 1e3, open_low=True),
+    "force_limit": Limit(0.0, 10.0, "N", open_low=True),
+    "abort_force": Limit(0.0, 10.0, "N", open_low=True),
+    "dwell": Limit(0.0, 5.0, "s"),
+    "admittance_gain": Limit(0.0, 1e6, open_low=True),
 }
 
 #: the viewer's quick-look study sizes (a click in a tab should answer in seconds to minutes)
@@ -135,6 +148,12 @@ DEFAULT_SOURCES: dict[str, tuple[str, str]] = {
     "friction": ("simulate", "friction"),
     "swab_radius": ("simulate", "swab_radius"),
     "swab_modulus": ("simulate", "swab_modulus"),
+    "controller": ("simulate", "controller"),
+    "speed": ("simulate", "speed"),
+    "force_limit": ("simulate", "force_limit"),
+    "admittance": ("simulate", "admittance"),
+    "abort_force": ("simulate", "abort_force"),
+    "dwell": ("simulate", "dwell"),
 }
 
 _FALLBACK_DEFAULTS: dict[str, Any] = {
@@ -153,6 +172,12 @@ _FALLBACK_DEFAULTS: dict[str, Any] = {
     "friction": None,
     "swab_radius": None,
     "swab_modulus": None,
+    "controller": "constant-force",
+    "speed": 0.05,
+    "force_limit": None,
+    "admittance": [0.5, 10.0, 20.0],
+    "abort_force": None,
+    "dwell": 0.0,
 }
 
 

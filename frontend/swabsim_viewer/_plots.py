@@ -12,6 +12,8 @@ from matplotlib.figure import Figure
 
 __all__ = [
     "contour_figure",
+    "force_depth_figure",
+    "force_depth_png",
     "objective_history_png",
     "sweep_force_box_figure",
     "sweep_success_figure",
@@ -134,6 +136,70 @@ def _png(fig: Figure) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     return buf.getvalue()
+
+
+def _marks(t, depth, force, events: dict) -> list[tuple[str, float, float]]:
+    """(label, depth, force) at the trace frame of each event time given (arrival, detection, abort)."""
+    out = []
+    t = np.asarray(t, float)
+    for label, key in (
+        ("arrival", "time_to_reach_s"),
+        ("detected", "arrival_detected_s"),
+        ("abort", "abort_time_s"),
+    ):
+        tk = events.get(key)
+        if tk is None or len(t) == 0:
+            continue
+        k = min(int(np.searchsorted(t, tk)), len(t) - 1)
+        out.append((label, float(depth[k]), float(force[k])))
+    return out
+
+
+def force_depth_figure(t, force_depth, events: dict | None = None):
+    """A plotly line of the axial force at the grasp (N, compression > 0) against the grasp's depth
+    (mm), the way the robot's force sensor sees the insertion; ``events``: the simulation summary
+    (its arrival, detected arrival and abort are marked)."""
+    import plotly.graph_objects as go
+
+    fd = np.asarray(force_depth, float).reshape(-1, 2)
+    depth_mm, force = fd[:, 0] * 1e3, fd[:, 1]
+    fig = go.Figure(
+        go.Scatter(
+            x=depth_mm.tolist(), y=force.tolist(), mode="lines", line={"color": "#6a3d9a"}, name="grasp force"
+        )
+    )
+    for label, d, f in _marks(t, depth_mm, force, events or {}):
+        fig.add_trace(
+            go.Scatter(x=[d], y=[f], mode="markers+text", text=[label], textposition="top left",
+                       marker={"size": 9, "symbol": "x" if label != "arrival" else "circle-open"}, showlegend=False)
+        )  # fmt: skip
+    fig.update_layout(
+        title={"text": "grasp force vs depth", "font": {"size": 13}}, showlegend=False, **_LAYOUT
+    )
+    fig.update_xaxes(title_text="grasp depth (mm)")
+    fig.update_yaxes(title_text="axial force at the grasp (N)")
+    return fig
+
+
+def force_depth_png(t, force_depth, events: dict | None = None, title: str = "") -> bytes:
+    """PNG of :func:`force_depth_figure`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fd = np.asarray(force_depth, float).reshape(-1, 2)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(fd[:, 0] * 1e3, fd[:, 1], color="#6a3d9a")
+    for label, d, f in _marks(t, fd[:, 0] * 1e3, fd[:, 1], events or {}):
+        ax.plot(d, f, "o" if label == "arrival" else "x", color="k", mfc="none")
+        ax.annotate(label, (d, f), textcoords="offset points", xytext=(-30, 6), fontsize=8)
+    ax.set_xlabel("grasp depth (mm)")
+    ax.set_ylabel("axial force at the grasp (N)")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return _png(fig)
 
 
 def time_history_png(t, energy, contact_force, title: str = "") -> bytes:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from swabsim.client import Client
 
+from ._controller import ControllerPanel
 from ._display import DisplayPanel
 from ._export_panel import ExportPanel
 from ._jobs import JobRunner
@@ -78,6 +79,7 @@ class Session:
         self.path = PathPanel(self)
         self.display = DisplayPanel(self)
         self.tissue = TissuePanel(self)
+        self.controller = ControllerPanel(self)
         self.simulate = SimulatePanel(self)
         self.optimise = OptimisePanel(self)
         self.studies = StudiesPanel(self)
@@ -89,6 +91,8 @@ class Session:
             self.display.build()
         with tabs.add_tab("Tissue"):
             self.tissue.build()
+        with tabs.add_tab("Controller"):
+            self.controller.build()
         with tabs.add_tab("Simulate"):
             self.simulate.build()
         with tabs.add_tab("Optimise"):
@@ -107,6 +111,7 @@ class Session:
             self.path,
             self.display,
             self.tissue,
+            self.controller,
             self.simulate,
             self.simulate.playback,
             self.optimise,
@@ -175,6 +180,9 @@ class Session:
         params = {"anatomy": self.state.anatomy, "time_limit": time_limit}
         for name, value in self.tissue.params().items():
             if self.limits.accepts(kind, name) or value not in (None, "paper"):
+                params[name] = value
+        for name, value in self.controller.params().items():  # (the same rule for the controller)
+            if self.limits.accepts(kind, name) or value != self.limits.default(name):
                 params[name] = value
         return params
 

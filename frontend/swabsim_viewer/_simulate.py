@@ -12,7 +12,7 @@ from . import _geometry as geo
 from ._export import strain_legend
 from ._panel import JobControls, Panel, guarded
 from ._playback import PlaybackPanel
-from ._plots import uplot_series
+from ._plots import force_depth_figure, uplot_series
 from ._state import Simulation
 
 __all__ = ["SimulatePanel"]
@@ -37,6 +37,7 @@ class SimulatePanel(Panel):
         self.playback.build()
         self.plots = gui.add_folder("Plots", visible=False)
         self.energy_plot = None
+        self.grasp_plot = None
         self.force_plot = None
         self.job.button.on_click(self._on_run)
         self.watch(self.force, "force", "Force")
@@ -88,6 +89,10 @@ class SimulatePanel(Panel):
                     scales={"x": {"time": False, "auto": True}},
                     aspect=1.8,
                 )
+                # beside it: the grasp force against depth, as the robot's force sensor sees it
+                self.grasp_plot = gui.add_plotly(
+                    force_depth_figure(t, _force_depth(trace), summary), aspect=1.6
+                )
                 self.force_plot = gui.add_uplot(
                     (t, cforce),
                     uplot_series("t (s)", ("contact force (N)", "#d62828")),
@@ -97,6 +102,7 @@ class SimulatePanel(Panel):
                 )
         else:
             self.energy_plot.data = (t, energy_uj)
+            self.grasp_plot.figure = force_depth_figure(t, _force_depth(trace), summary)
             self.force_plot.data = (t, cforce)
         self.plots.visible = True
         self.scene.remove("/swab/escaped")
@@ -108,6 +114,14 @@ class SimulatePanel(Panel):
             self.say(f"simulation {job_id[:8]} ESCAPED: {reason}", "error")
         else:
             self.say(f"simulation {job_id[:8]}: {'reached' if reached else 'did not reach'} the target", "ok")
+
+
+def _force_depth(trace: dict) -> np.ndarray:
+    """(F, 2) depth m, grasp force N of the trace (nan when the server sends none)."""
+    fd = trace.get("force_depth")
+    if fd is None:
+        return np.full((len(trace["t"]), 2), np.nan)
+    return np.array(fd, dtype=float).reshape(-1, 2)
 
 
 def _simulation(job_id: str, summary: dict, trace: dict, path: dict | None) -> Simulation:
@@ -167,6 +181,19 @@ def _summary_html(s: dict) -> str:
         rows.append(f"<tr><td>max compression</td><td>{s['max_compression_mm']:.3f} mm</td></tr>")
     if "escaped" in s:
         rows.append(f"<tr><td>escaped</td><td>{'yes' if s['escaped'] else 'no'}</td></tr>")
+    if isinstance(s.get("controller"), dict):
+        rows.append(f"<tr><td>controller</td><td>{html.escape(str(s['controller'].get('kind')))}</td></tr>")
+    if s.get("max_grasp_force_N") is not None:
+        rows.append(f"<tr><td>max grasp force</td><td>{s['max_grasp_force_N']:.4f} N</td></tr>")
+    if s.get("aborted"):
+        when = f" at {s['abort_time_s']:.3f} s" if s.get("abort_time_s") is not None else ""
+        reason = html.escape(str(s.get("abort_reason") or "abort force exceeded"))
+        rows.append(
+            f"<tr class='swabsim-aborted' style='color:#c01818'><td>aborted</td><td>{reason}{when}</td></tr>"
+        )
+    if "arrival_detected_s" in s:
+        det = s["arrival_detected_s"]
+        rows.append(f"<tr><td>arrival detected</td><td>{'no' if det is None else f'{det:.3f} s'}</td></tr>")
     if s.get("tissue"):
         rows.append(f"<tr><td>tissue</td><td>{html.escape(_tissue_text(s['tissue']))}</td></tr>")
     if isinstance(s.get("swab"), dict):

@@ -271,8 +271,9 @@ def test_studies_and_exports(open_tab, tmp_path):
     wait_until(lambda: "sweep" in s.state.studies and len(s.studies.sweep_panels) >= 2, 120, what="the sweep")
     tab.button("Run spans").click()
     wait_until(lambda: "spans" in s.state.studies, 120, what="the spans")
-    tab.page.locator(".js-plotly-plot").first.wait_for(timeout=20_000)
-    assert tab.page.locator(".js-plotly-plot").count() >= 5  # three contours, success bars, box plot
+    # (the Simulate tab's grasp force plot is plotly too, hidden in its tab)
+    tab.page.locator(".js-plotly-plot >> visible=true").first.wait_for(timeout=20_000)
+    assert tab.page.locator(".js-plotly-plot >> visible=true").count() >= 5  # 3 contours, success, box plot
     tab.page.wait_for_timeout(1000)
     assert_scene_drawn(tab.shot("08_studies", docs="viewer_studies"))
     # exports
@@ -286,6 +287,8 @@ def test_studies_and_exports(open_tab, tmp_path):
     assert np.isclose(np.linalg.norm(doc["direction"]), 1.0)
     assert doc["force_N"] == pytest.approx(s.state.sim.summary["force_N"])
     assert len(doc["predicted"]["contact_force_N"]) == len(doc["predicted"]["t_s"]) > 10
+    assert doc["controller"]["kind"] == "constant-force" and doc["source"]["job_id"] == s.state.sim.job_id
+    assert len(doc["grasp"]["predicted_force_N"]) == len(doc["grasp"]["t_s"])
     with tab.page.expect_download() as dl:
         tab.button("Playback recording (.viser)").click()
     rec = tmp_path / "playback.viser"
@@ -380,3 +383,39 @@ def test_tissue_controls_go_into_every_job_and_an_escape_is_drawn(open_tab, api_
     assert ("data-escaped" in s.simulate.summary.content) == bool(live.get("escaped"))
     if "max_compression_mm" in live:  # an API with the engine's new keys: shown from the live result
         assert f"{live['max_compression_mm']:.3f} mm" in s.simulate.summary.content
+
+
+def test_controller_goes_into_every_job_and_the_grasp_force_is_drawn(open_tab):
+    """The Controller tab: velocity at 80 mm/s with an abort force, sent with every job; the run's
+    grasp force against depth is drawn beside the strain energy, and the summary names the controller."""
+    tab = open_tab()
+    s = tab.session
+    tab.tab("Controller")
+    assert s.controller.kind.value == "constant-force"
+    s.controller.kind.value = "velocity"
+    tab.enter("Speed (mm/s)", "80")
+    tab.enter("Abort force (N)", "0.9")
+    tab.enter("Dwell after arrival (s)", "0.2")
+    sent = s.job_params("sweep", 1.0)
+    assert sent["controller"] == "velocity" and sent["speed"] == pytest.approx(0.08)
+    assert sent["abort_force"] == pytest.approx(0.9) and sent["admittance"] == [0.5, 10.0, 20.0]
+    wait_until(lambda: "velocity" in s.controller.note.content, 10, what="the controller note")
+    tab.page.wait_for_timeout(500)
+    tab.shot("11_controller", docs="viewer_controller")
+    tab.enter("Abort force (N)", "-1", accepted=False)
+    tab.page.get_by_text("Abort force: -1 N is out of range (above 0").first.wait_for(timeout=30_000)
+    wait_until(lambda: s.controller.inputs["abort_force"].value == "0.9", 30, what="the abort force restored")
+    tab.tab("Simulate")
+    tab.enter("Time limit (s)", "3")
+    tab.button("Run").click()
+    wait_until(lambda: s.state.sim is not None, 120, what="the simulation with the velocity controller")
+    runner = s.jobs["simulate"]
+    assert runner.params["controller"] == "velocity" and runner.params["dwell"] == pytest.approx(0.2)
+    tab.page.get_by_text("grasp force vs depth").first.wait_for(timeout=30_000)
+    summary = tab.page.locator(".swabsim-summary").inner_text()
+    assert "velocity" in summary and "max grasp force" in summary
+    assert s.state.sim.summary["controller"]["kind"] == "velocity"
+    plot = tab.page.locator(".js-plotly-plot >> visible=true").first
+    plot.evaluate("e => e.scrollIntoView({block: 'end'})")
+    tab.page.wait_for_timeout(800)
+    tab.shot("12_grasp_force", docs="viewer_grasp_force")

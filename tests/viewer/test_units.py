@@ -372,3 +372,28 @@ def test_the_robust_view_checks_its_inputs_and_shows_each_case():
     assert "clinical advice (pitch 0, yaw 5, entry 0.5)</td><td>0/1" in text
     assert text.count("swabsim-robust-case") == 3 and ">escaped<" in text and "30.00 N" in text
     assert "CVaR 80 %: 0.00022 J" in text and "Data: NasalSeg, Zhang Y. et al. 2024, CC BY 4.0" in text
+
+
+def test_summary_and_plots_show_the_controller_and_the_grasp_force():
+    from swabsim_viewer._plots import force_depth_figure, force_depth_png
+    from swabsim_viewer._simulate import _summary_html
+
+    s = {
+        "reached": True,
+        "time_to_reach_s": 0.02,
+        "controller": {"kind": "velocity", "speed": 0.05},
+        "max_grasp_force_N": 0.31,
+        "aborted": True,
+        "abort_time_s": 0.03,
+        "abort_reason": "the axial force at the grasp exceeded the abort force",
+        "arrival_detected_s": None,
+    }
+    text = _summary_html(s)
+    assert "velocity" in text and "0.3100 N" in text and "swabsim-aborted" in text and "at 0.030 s" in text
+    assert "arrival detected</td><td>no" in text
+    t = [0.0, 0.01, 0.02, 0.03]
+    fd = [[0.0, 0.0], [0.001, 0.01], [0.0015, 0.2], [0.0016, 0.31]]
+    fig = force_depth_figure(t, fd, s)
+    assert list(fig.data[0].x) == [0.0, 1.0, 1.5, 1.6] and fig.data[0].y[-1] == 0.31
+    assert {d.text[0] for d in fig.data[1:]} == {"arrival", "abort"}  # no detection to mark
+    assert force_depth_png(t, fd, s).startswith(b"\x89PNG")
