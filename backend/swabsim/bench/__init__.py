@@ -32,7 +32,7 @@ __all__ = ["ROWS", "row", "run_benchmarks"]
 log = logging.getLogger(__name__)
 
 # modules that register rows; imported by run_benchmarks, since each imports row() from this package
-_MODULES = ["core", "anatomy", "studies", "service", "tissue", "population"]
+_MODULES = ["core", "anatomy", "studies", "service", "tissue", "population", "controllers"]
 
 
 @dataclass(frozen=True)
