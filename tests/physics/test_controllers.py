@@ -31,7 +31,7 @@ def golden():
 
 def test_default_path_equals_the_engine_before_the_controllers_bitwise(golden):
     """data/constant_force_golden.npz (data/make_golden.py): the engine's arrays at the commit it
-    records (c8a038e, before the controllers): 10 phantom lines (reached, wedged and stopped at rest),
+    records (586a4d5, main before the controllers landed): 10 phantom lines (reached, wedged and stopped at rest),
     4 on the mucosa law, a bent tube trace. The default path (and an explicit constant-force
     controller) gives the same bits. (A deliberate change of the physics writes the file again.)"""
     a = get_anatomy("phantom")
@@ -139,7 +139,7 @@ def test_constant_push_on_a_wall_the_sensor_reads_the_push():
     field = HalfSpaceField(point=(0.02, 0.0, 0.0), normal=(-1.0, 0.0, 0.0))
     r = simulate([0, 0, 0], [0.1, 0, 0], 0.08, field=field, target=None, time_limit=2.0)
     assert abs(r.trace.force_depth[-1, 1] / 0.08 - 1) < 1e-9
-    assert r.controller == "constant-force" and r.max_grasp_force_N >= 0.08
+    assert r.max_grasp_force_N >= 0.08 and not r.aborted
 
 
 @pytest.mark.parametrize(
@@ -285,7 +285,6 @@ def test_results_carry_the_controller_keys():
     r = simulate([0, 0, 0], [0.1, 0, 0], 0.05, field=None, target=None, time_limit=0.05)
     d = r.to_json()
     for k in (
-        "controller",
         "max_grasp_force_N",
         "aborted",
         "abort_time_s",

@@ -52,6 +52,7 @@ from .controllers import (
     C_WIN,
     N_SNAP,
     S_ABORT,
+    S_ARRIVE,
     S_DEPTH,
     S_DETECT,
     S_FA,
@@ -517,6 +518,7 @@ class Engine:
                 step = nxt
                 n_alive = int(S.alive.sum())
                 if len(rows) >= COMPACT_MIN_ROWS and n_alive <= len(rows) // 2:
+                    _end_dwells(run, S, T)
                     _store_rows(full, T, rows)
                     cs_full[rows] = run.cs
                     keep = np.nonzero(S.alive)[0]
@@ -565,6 +567,7 @@ class Engine:
                     record(step)
                 if step % 250 == 0:
                     checkpoint(step)
+        _end_dwells(run, S, T)
         _store_rows(full, T, rows)
         cs_full[rows] = run.cs
         T = full
@@ -622,6 +625,18 @@ class Engine:
                 )
             )
         return out
+
+
+def _end_dwells(run: Run, S, T: Stats) -> None:
+    """Rows that ended during their dwell after the arrival by another route than step_pre's (an
+    escape ends a row in step_post) get their statistics at arrival back, as _kernels._end_dwell."""
+    done = np.nonzero((run.cs[:, S_ARRIVE] >= 0) & ~S.alive)[0]
+    for b in done:
+        sn = run.snap[b]
+        T.csteps[b], T.fsum[b], T.fmax[b], T.onsets[b] = int(sn[0]), sn[1], sn[2], int(sn[3])
+        T.max_depth[b], T.escape[b], T.escape_step[b] = sn[4], int(sn[5]), int(sn[6])
+        T.tip[b], T.escape_at[b] = sn[7:10], sn[10:13]
+        run.cs[b, S_ARRIVE] = -1.0
 
 
 def _store_rows(full: Stats, T: Stats, rows: np.ndarray) -> None:

@@ -1,8 +1,8 @@
 """Write constant_force_golden.npz: the default engine's arrays on a few fixed runs (10 phantom lines,
 4 on the mucosa law, a bent-tube trace), with the propagator's hash and the commit.
 
-tests/physics/test_controllers.py compares the default path with them bitwise. The file was first
-written at commit c8a038e, before the controllers existed (so the test shows they change no bit of the
+tests/physics/test_controllers.py compares the default path with them bitwise. The file was written
+from main at 586a4d5, before the controllers landed (so the test shows they change no bit of the
 constant push). When the physics changes on purpose, write it again from the new engine:
 
     PYTHONPATH=backend python tests/physics/data/make_golden.py tests/physics/data/constant_force_golden.npz
