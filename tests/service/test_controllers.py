@@ -22,7 +22,8 @@ def test_kinds_publish_the_controller(api_sqlite):
             continue
         lim, d = k["limits"], k["defaults"]
         assert lim["controller"]["choices"] == ["constant-force", "velocity", "admittance"], k["name"]
-        assert d["controller"] == "constant-force" and d["abort_force"] is None and d["dwell"] == 0.0
+        dwell = 0.3 if k["name"] == "compare-controllers" else 0.0  # (it needs the detector to see the wall)
+        assert d["controller"] == "constant-force" and d["abort_force"] is None and d["dwell"] == dwell
         assert lim["speed"] == {"gt": 0.0, "le": 1.0, "unit": "m/s"}
         assert lim["abort_force"]["unit"] == "N" and lim["detect_window"]["unit"] == "s"
         assert d["admittance"] == [0.5, 10.0, 20.0]

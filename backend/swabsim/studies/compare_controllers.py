@@ -22,11 +22,15 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from . import figures
+from .arrival import DETECT_EARLY_S, detector_stats
 from .kinds import JobOutput, kind
 from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import DWELL, FORCE, LIMITS, EngineOptions, PathSpec, Seed
 from .summaries import Summary
+from .sweep import sample_lines, wilson_interval
+
+ControllerName = Literal["constant-force", "velocity", "admittance"]
 
 __all__ = [
     "DETECT_EARLY_S",
@@ -36,40 +40,6 @@ __all__ = [
     "detector_stats",
     "run_compare_controllers",
 ]
-
-#: a detection this long before the geometric arrival still counts as the arrival (the tip may touch
-#: the back wall beside the patch a little before it comes within the tolerance of the patch), s
-DETECT_EARLY_S = 0.05
-
-ControllerName = Literal["constant-force", "velocity", "admittance"]
-
-
-def detector_stats(reached, t_reach, t_detect, early: float = DETECT_EARLY_S) -> dict:
-    """The arrival detector against the geometric arrival over many runs (arrays (n,); nan: none).
-
-    A detection is true when its run reached the target and it came no earlier than ``early`` s
-    before the arrival; every other detection is false (a jam or a contact mistaken for the
-    nasopharynx). precision = true / detections, recall = true / reached, delay = t_detect - t_reach
-    over the true detections (s)."""
-    reached = np.asarray(reached, bool)
-    t_reach = np.asarray(t_reach, float)
-    t_det = np.asarray(t_detect, float)
-    det = np.isfinite(t_det)
-    true = det & reached & (t_det >= t_reach - early)
-    delay = (t_det - t_reach)[true]
-    n_det, n_true, n_reached = int(det.sum()), int(true.sum()), int(reached.sum())
-    return {
-        "detections": n_det,
-        "true": n_true,
-        "false": n_det - n_true,
-        "false_unreached": int((det & ~reached).sum()),
-        "missed": n_reached - n_true,
-        "precision": n_true / n_det if n_det else None,
-        "recall": n_true / n_reached if n_reached else None,
-        "delay_median_s": float(np.median(delay)) if n_true else None,
-        "delay_p90_s": float(np.percentile(delay, 90)) if n_true else None,
-        "early_tolerance_s": early,
-    }
 
 
 def _spread(x) -> dict | None:
@@ -120,8 +90,6 @@ class CompareControllersSummary(Summary):
 
 
 def _row(name: str, lines: dict) -> dict:
-    from .sweep import wilson_interval
-
     reached = np.asarray(lines["reached"], bool)
     n = len(reached)
     k = int(reached.sum())
@@ -173,7 +141,6 @@ def _optimum_run(opts: EngineOptions, start, end, force: float) -> dict:
 def compare_controllers(p: CompareControllersParams, *, client=None, cancelled=None, progress=None) -> dict:
     """The comparison as ``{"summary", "arrays", "curves"}`` (see the module docstring)."""
     from .paths import resolve_path
-    from .sweep import sample_lines
 
     t0 = time.perf_counter()
     base = engine_options(p)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import figures
-from .compare_controllers import detector_stats
+from .arrival import detector_stats
 from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import SweepParams
