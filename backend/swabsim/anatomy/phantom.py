@@ -24,6 +24,10 @@ Construction (all by code, no random numbers):
 Variation parameters (the population studies sample these): ``septal_deviation`` (+ toward the
 modelled side) with its location and spread, ``turbinate_swelling`` (mucosal thickening of all
 turbinates), ``valve_width`` and ``scale`` (everything, about the nostril centre).
+
+One file of about 700 lines: the parameters, the shapes and their assembly are one generator, read
+top to bottom, whose output the shipped meshes hold byte for byte (``generate_shipped``); its
+private shapes (``_Passage``, ``_Turbinate``) have no other user.
 """
 
 from __future__ import annotations

@@ -23,6 +23,10 @@ non-zero voxel), and then, on the voxel mask:
 The landmarks for real anatomy come from the volume too (:mod:`swabsim.anatomy.volume_landmarks`),
 computed on the nasal airway without the sinuses, and passed to the pipeline as overrides in the same
 LPS mm coordinates (``source['landmarks']``).
+
+One file of about 650 lines: reading, the header checks and the reader's own steps on one label mask,
+in the order :func:`read_volume` runs them; the septum, the surface and the landmarks have their own
+modules (``volume_septum``, ``volume_surface``, ``volume_landmarks``).
 """
 
 from __future__ import annotations
