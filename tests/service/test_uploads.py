@@ -63,6 +63,23 @@ def _corpus() -> list[tuple[str, bytes, str, int, str]]:
     ]
 
 
+def test_a_binary_stl_whose_header_starts_with_solid_is_checked_from_its_first_triangle(tmp_path):
+    """Some exporters write "solid ..." into a binary STL's 80-byte header: it is not ASCII (no "facet"),
+    and its vertices are read from byte 84 (the look for "facet" read past them)."""
+    from swabsim.service.importer import UploadRefused, check_stl_vertices
+
+    tris = _cube()
+    tris[0, 0, 0] = np.nan
+    data = bytearray(_binary_stl(tris))
+    data[:80] = b"solid exported by a CAD tool".ljust(80, b" ")
+    path = tmp_path / "solid_header.stl"
+    path.write_bytes(bytes(data))
+    with pytest.raises(UploadRefused, match="1 triangles have NaN"):
+        check_stl_vertices(path)
+    path.write_bytes(bytes(data[:80]) + _binary_stl(_cube())[80:])
+    check_stl_vertices(path)  # the same file with finite vertices passes
+
+
 def test_malformed_uploads_are_refused(api_sqlite):
     before = api_sqlite.get("/api/v1/anatomies").json()
     data_dir = api_sqlite.app.state.swabsim.config.data_dir

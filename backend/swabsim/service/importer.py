@@ -5,7 +5,6 @@ before queueing, and the job body."""
 
 from __future__ import annotations
 
-import math
 import re
 import struct
 from pathlib import Path
@@ -173,14 +172,13 @@ def check_stl_vertices(path: Path) -> None:
         head = fh.read(84)
         if head[:5].lower() == b"solid" and b"facet" in fh.read(4096).lower():
             return
+        fh.seek(84)  # a binary STL whose header starts with "solid": its triangles start at byte 84
         dt = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
         recs = np.fromfile(fh, dtype=dt)
     v = recs["v"]
     if not np.isfinite(v).all():
         bad = int((~np.isfinite(v).all(axis=(1, 2))).sum())
         raise UploadRefused("file", f"{bad:,} triangles have NaN or infinite vertex coordinates")
-    if len(v) and not math.isfinite(float(np.abs(v).max())):  # pragma: no cover - covered above
-        raise UploadRefused("file", "vertex coordinates overflow")
 
 
 def run_import(params: dict, *, data_dir: Path, progress, cancelled):
