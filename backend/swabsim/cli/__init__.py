@@ -56,7 +56,3 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         raise
     return int(rc or 0)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -43,7 +43,7 @@ from .parallel import (
     n_workers,
     setup,
 )
-from .params import OptimizeParams, PathSpec
+from .params import OptimizeParams
 from .paths import describe_path, resolve_path
 from .runner import JobCancelled, JobOutput, kind
 from .summaries import OptimizeSummary
@@ -561,9 +561,3 @@ def run_optimize(p: OptimizeParams, *, progress, cancelled, client=None) -> JobO
     if len(res.optima) > 1:
         figs["force_table"] = figures.optimize_force_table(res)
     return JobOutput(summary=summary, arrays=res.arrays(), figures=figs)
-
-
-def optimum_path(result: OptimizeResult, force: float | None = None) -> PathSpec:
-    """The optimum (at ``force``, default the best over forces) as a PathSpec (start + end)."""
-    o = result.best if force is None else min(result.optima, key=lambda o: abs(o.force_N - force))
-    return PathSpec(start=o.best.start, end=o.best.end)
