@@ -159,8 +159,6 @@ def force_depth_figure(t, force_depth, events: dict | None = None):
     """A plotly line of the axial force at the grasp (N, compression > 0) against the grasp's depth
     (mm), the way the robot's force sensor sees the insertion; ``events``: the simulation summary
     (its arrival, detected arrival and abort are marked)."""
-    import plotly.graph_objects as go
-
     fd = np.asarray(force_depth, float).reshape(-1, 2)
     depth_mm, force = fd[:, 0] * 1e3, fd[:, 1]
     fig = go.Figure(

@@ -27,6 +27,8 @@ from .kinds import JobOutput, kind
 from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import DWELL, FORCE, LIMITS, EngineOptions, PathSpec, Seed
+from .paths import resolve_path
+from .simulate_job import controller_params
 from .summaries import Summary
 from .sweep import sample_lines, wilson_interval
 
@@ -118,7 +120,6 @@ def _row(name: str, lines: dict) -> dict:
 def _optimum_run(opts: EngineOptions, start, end, force: float) -> dict:
     """One traced run of the optimum line with ``opts``' controller: its result and force-depth curve."""
     from ..physics import simulate
-    from .simulate_job import controller_params
 
     _, field, target, swab, contact = setup(opts)
     r = simulate(
@@ -140,8 +141,6 @@ def _optimum_run(opts: EngineOptions, start, end, force: float) -> dict:
 
 def compare_controllers(p: CompareControllersParams, *, client=None, cancelled=None, progress=None) -> dict:
     """The comparison as ``{"summary", "arrays", "curves"}`` (see the module docstring)."""
-    from .paths import resolve_path
-
     t0 = time.perf_counter()
     base = engine_options(p)
     anatomy = setup(base)[0]

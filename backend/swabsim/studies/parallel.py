@@ -27,7 +27,7 @@ import numpy as np
 from .kinds import JobCancelled
 from .output import anatomy_hash
 from .params import EngineOptions
-from .simulate_job import simulation_setup
+from .simulate_job import controller_params, simulation_setup
 
 __all__ = [
     "LINE_KEYS",
@@ -105,7 +105,6 @@ def evaluate_lines(
     plus ``final_tip`` (B, 3), ``wall_time_s`` (scalar array) and ``anatomy_sha256`` (str). Runs where it
     is called."""
     from ..physics import simulate_batch
-    from .simulate_job import controller_params
 
     _, field, target, swab, contact = setup(opts)
     starts = np.asarray(starts, float).reshape(-1, 3)
