@@ -508,6 +508,26 @@ def diff_results(ref: dict, got: dict) -> list[str]:
         if set(got[section]) != set(ref[section]):
             problems.append(f"{section} differ: {sorted(set(got[section]) ^ set(ref[section]))}")
         for k in sorted(set(got[section]) & set(ref[section])):
-            if got[section][k] != ref[section][k]:
+            if _file_content(k, got[section][k]) != _file_content(k, ref[section][k]):
                 problems.append(f"{section}/{k} differs")
     return problems
+
+
+#: keys of a JSON result file that name the run rather than its result (the robot trajectory
+#: document carries the job's id and when it was written)
+FILE_VOLATILE = ("job_id",)
+
+
+def _file_content(name: str, content: bytes | None):
+    """A result file as compared: JSON parsed, without its timing fields and the job's id; else bytes."""
+    if content is None or not name.endswith(".json"):
+        return content
+
+    def strip(obj):
+        if isinstance(obj, dict):
+            return {k: strip(v) for k, v in obj.items() if k not in FILE_VOLATILE}
+        if isinstance(obj, list):
+            return [strip(v) for v in obj]
+        return obj
+
+    return strip(normalise_summary(json.loads(content)))

@@ -198,7 +198,7 @@ def test_a_crash_at_any_point_of_writing_never_reads_as_success(store):
         summary, arrays, trace = _result(client, jid)
         assert summary == ref_summary, point
         assert set(arrays) == set(ref_arrays) and all(
-            np.array_equal(arrays[k], ref_arrays[k]) for k in arrays
+            np.array_equal(arrays[k], ref_arrays[k], equal_nan=arrays[k].dtype.kind == "f") for k in arrays
         ), point
         assert json.loads(trace) == json.loads(ref_trace), point
         folders = list((cfg.results_dir / jid).iterdir())
