@@ -172,8 +172,10 @@ def check_stl_vertices(path: Path) -> None:
         head = fh.read(84)
         if head[:5].lower() == b"solid" and b"facet" in fh.read(4096).lower():
             return
-        fh.seek(84)  # a binary STL whose header starts with "solid": its triangles start at byte 84
         dt = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+        if path.stat().st_size < 84 + dt.itemsize:
+            return  # no whole triangle: the reader refuses it (numpy's fromfile fails past the end)
+        fh.seek(84)  # a binary STL whose header starts with "solid": its triangles start at byte 84
         recs = np.fromfile(fh, dtype=dt)
     v = recs["v"]
     if not np.isfinite(v).all():
