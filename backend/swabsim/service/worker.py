@@ -38,6 +38,8 @@ log = logging.getLogger(__name__)
 SERVICE_KINDS = ("import",)
 POLL_S = 0.25
 HEARTBEAT_S = 2.0
+#: the job's thread asks the store itself when the monitor has not for this long (see ``cancelled``)
+STARVED_S = 1.0
 
 
 class JobSuperseded(Exception):
@@ -57,6 +59,7 @@ class _Monitor(threading.Thread):
         self.cancel_flag = threading.Event()
         self.lost = threading.Event()
         self._last_beat = 0.0
+        self._last_check = time.monotonic()
 
     # --- callbacks handed to the job (called from the job's thread) ---
     def progress(self, fraction: float, message: str = "") -> None:
@@ -73,6 +76,18 @@ class _Monitor(threading.Thread):
             self._dirty = True
 
     def cancelled(self) -> bool:
+        """Whether the job must stop. Reads the monitor's flags; only when the monitor has not read the
+        store for ``STARVED_S`` (the compiled engine holds the GIL between its segments, so under load
+        the monitor thread can wait seconds for it) does the job's thread read the store itself."""
+        if not self._flagged() and time.monotonic() - self._last_check > STARVED_S:
+            try:
+                self._check()
+            except Exception as exc:  # the store briefly unreachable: the monitor keeps trying
+                log.warning("job store unreachable from the job: %s", exc)
+                self._last_check = time.monotonic()
+        return self._flagged()
+
+    def _flagged(self) -> bool:
         return self.cancel_flag.is_set() or self.lost.is_set()
 
     # --- the thread ---
@@ -101,6 +116,7 @@ class _Monitor(threading.Thread):
             self._check()
 
     def _check(self) -> None:
+        self._last_check = time.monotonic()
         state, run_id, cancel = crud.read_control(self.engine, self.job_id)
         if cancel:
             self.cancel_flag.set()
