@@ -14,11 +14,33 @@ from swabsim.settings import Settings
 PG_ADMIN_URL = os.environ.get("SWABSIM_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/test")
 
 
+def _warm_long_job() -> None:
+    """The propagator of :func:`~.utils.factories.long_simulate_body` (101 nodes), computed here once
+    per machine (then read from the cache), not inside a job that a test waits to cancel."""
+    from swabsim.physics.integrator import propagator
+    from swabsim.studies.params import SimulateParams
+    from swabsim.studies.simulate_job import swab_params
+
+    from .utils.factories import long_simulate_body
+
+    p = SimulateParams.model_validate(long_simulate_body())
+    propagator(swab_params(p), p.dt)
+
+
 @pytest.fixture(scope="session")
 def service_env(tmp_path_factory):
-    """A data folder for the whole session (caches), set before any worker process starts."""
-    old = {k: os.environ.get(k) for k in ("SWABSIM_DATA_DIR", "SWABSIM_API_TOKEN", "SWABSIM_DASK_SCHEDULER")}
+    """A data folder for the whole session, set before any worker process starts. The cache
+    (propagators, tissue solids, SDF grids: content-addressed) stays where the settings put it, as in
+    the anatomy tests: cold, the 101-node propagator of the long test job took 17-28 s to compute
+    under load, longer than the tests give a job to be cancelled."""
+    from swabsim.settings import get_settings
+
+    cache = str(get_settings().resolved_cache_dir)
+    keys = ("SWABSIM_DATA_DIR", "SWABSIM_CACHE_DIR", "SWABSIM_API_TOKEN", "SWABSIM_DASK_SCHEDULER")
+    old = {k: os.environ.get(k) for k in keys}
     os.environ["SWABSIM_DATA_DIR"] = str(tmp_path_factory.mktemp("swabsim-data"))
+    os.environ["SWABSIM_CACHE_DIR"] = cache
+    _warm_long_job()
     os.environ.pop("SWABSIM_API_TOKEN", None)
     os.environ.pop("SWABSIM_DASK_SCHEDULER", None)
     yield os.environ["SWABSIM_DATA_DIR"]
