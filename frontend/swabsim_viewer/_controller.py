@@ -9,6 +9,7 @@ inputs are sent with the API's JSON names in SI (``speed`` m/s, ``force_limit`` 
 
 from __future__ import annotations
 
+import functools
 import html
 
 from ._panel import Panel, from_user, guarded
@@ -52,24 +53,9 @@ class ControllerPanel(Panel):
         )
         self.note = gui.add_html("")
         self.kind.on_update(self._on_kind)
-        self._good = {name: h.value for name, h in self.inputs.items()}
-        self._good["admittance"] = self.admittance.value
         for name, handle in [*self.inputs.items(), ("admittance", self.admittance)]:
-            handle.on_update(self._checker(name, handle))
+            self.keep_valid(handle, functools.partial(self.value, name))
         self._show_note()
-
-    def _checker(self, name: str, handle):
-        def on_update(event) -> None:
-            if not from_user(event):
-                return
-            try:
-                self.value(name)
-                self._good[name] = handle.value
-            except InputError as exc:
-                handle.value = self._good[name]
-                self.say(str(exc), "error")
-
-        return on_update
 
     @guarded
     def _on_kind(self, event) -> None:

@@ -85,15 +85,21 @@ class Panel:
         """Forget and hide this panel's results (called when another anatomy is loaded)."""
 
     def watch(self, handle, name: str, label: str) -> None:
-        """Check ``handle``'s value (the limit ``name``) whenever the user changes it; a refused value
-        is reported and the input goes back to its last accepted value."""
+        """Check ``handle``'s value against the limit ``name`` whenever the user changes it (see
+        :meth:`keep_valid`)."""
+        self.keep_valid(handle, lambda: self.check(name, label, handle.value))
+
+    def keep_valid(self, handle, check: Callable[[], Any]) -> None:
+        """Run ``check()`` whenever the user changes ``handle``: a value it refuses (InputError) is
+        reported and the input goes back to its last accepted value."""
         good = {"value": handle.value}
 
         def on_update(event) -> None:
             if not from_user(event):
                 return
             try:
-                good["value"] = self.check(name, label, handle.value)
+                check()
+                good["value"] = handle.value
             except InputError as exc:
                 handle.value = good["value"]
                 self.say(str(exc), "error")

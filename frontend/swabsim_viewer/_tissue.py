@@ -10,6 +10,7 @@ preset's value or the anatomy's own mucosa map. Everything is sent in SI with th
 
 from __future__ import annotations
 
+import functools
 import html
 
 from ._panel import Panel, from_user, guarded
@@ -64,8 +65,7 @@ class TissuePanel(Panel):
         self.note = gui.add_html("")
         self.tissue.on_update(self._on_tissue)
         for name, handle in self.inputs.items():
-            handle.on_update(self._checker(name))
-        self._good = {name: h.value for name, h in self.inputs.items()}
+            self.keep_valid(handle, functools.partial(self.value, name))
 
     def on_anatomy(self, meta: dict) -> None:
         """Offer the tissues in this anatomy's order (mucosa first on imported ones) and select the
@@ -74,21 +74,6 @@ class TissuePanel(Panel):
         self.tissue.options = choices
         self.tissue.value = choices[0]
         self._show_note()
-
-    def _checker(self, name: str):
-        handle = self.inputs[name]
-
-        def on_update(event) -> None:
-            if not from_user(event):
-                return
-            try:
-                self.value(name)
-                self._good[name] = handle.value
-            except InputError as exc:
-                handle.value = self._good[name]
-                self.say(str(exc), "error")
-
-        return on_update
 
     @guarded
     def _on_tissue(self, event) -> None:

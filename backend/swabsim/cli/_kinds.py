@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel
 
-from ..studies.params import EngineOptions, PathSpec
+from ..studies.params import CONTROLLER_FIELDS, EngineOptions, PathSpec
 from ._common import CLIError, parse_vec3
 
 __all__ = ["PAPER_FORCES", "add_model_flags", "flag_name", "model_values"]
@@ -48,18 +48,7 @@ _ENGINE_GROUPS = {
         "contact_scheme",
     ),
     "swab": ("swab_radius", "swab_modulus", "length", "nodes"),
-    "controller": (
-        "controller",
-        "speed",
-        "ramp_time",
-        "force_limit",
-        "admittance",
-        "reference_depth",
-        "abort_force",
-        "detect_rise",
-        "detect_window",
-        "dwell",
-    ),
+    "controller": CONTROLLER_FIELDS,
 }
 #: three numbers that are not a point (metavar, what they are)
 TRIPLES = {"admittance": ("M,B,K", "mass kg, damping N s/m, stiffness N/m")}
