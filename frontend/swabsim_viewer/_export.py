@@ -8,6 +8,7 @@ trace), so they are tested without a browser.
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import viser
@@ -36,6 +37,7 @@ def trajectory_json(document: bytes | dict, path: dict | None = None, job_id: st
     doc = json.loads(document) if isinstance(document, (bytes, str)) else dict(document)
     if doc.get("schema") != TRAJECTORY_SCHEMA:
         raise ValueError(f"trajectory: expected schema {TRAJECTORY_SCHEMA}, got {doc.get('schema')!r}")
+    doc["created_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     if job_id is not None:
         doc.setdefault("source", {})["job_id"] = job_id
     if path:

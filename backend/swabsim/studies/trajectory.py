@@ -9,12 +9,14 @@ controller and its settings, and over time (``grasp``): the commanded motion (ve
 for the constant force, which commands a force), the simulated motion, the force the controller applies
 and the axial force the grasp's sensor is predicted to read. The grasp's position at depth d is
 ``grasp_start + d * direction``. ``events`` has the geometric arrival, the detector's, and the abort.
+
+The document is a function of the job's results only (no clock: a job run again stores the same
+bytes); the viewer adds ``created_utc`` when it exports it.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -63,7 +65,6 @@ def robot_trajectory(
     depth = _col(trace, "force_depth", 0)
     doc: dict[str, Any] = {
         "schema": TRAJECTORY_SCHEMA,
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "anatomy": anatomy,
         "frame": frame,
         "units": {"length": "m", "force": "N", "time": "s", "energy": "J", "angle": "deg", "velocity": "m/s"},
