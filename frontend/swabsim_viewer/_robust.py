@@ -32,8 +32,11 @@ def outcome(row: dict) -> str:
     return "reached" if row.get("success", row.get("reached")) else "stopped"
 
 
-def robust_body(cases: str, force: float, pitch, yaw, offset, optimise: bool, evals, holdout, seed) -> dict:
-    """The ``robust`` job's body from the panel's inputs (checked; the API checks again)."""
+def robust_body(
+    cases: str, force: float, pitch, yaw, offset, optimise: bool, evals, holdout, seed, method: str = "cobyla"
+) -> dict:
+    """The ``robust`` job's body from the panel's inputs (checked; the API checks again). ``method``:
+    ``cobyla`` (one path at a time) or ``rounds`` (batches of paths per case, faster on many cases)."""
     cases = str(cases).replace(" ", "")
     if not cases or not all(c.isalnum() or c in "_.*,-" for c in cases):
         raise InputError(f"Cases: {cases!r} must be a comma list of anatomy names (PREFIX_* for a prefix)")
@@ -49,6 +52,9 @@ def robust_body(cases: str, force: float, pitch, yaw, offset, optimise: bool, ev
         body["max_evaluations"] = check_int("Max evaluations", evals, 3, 1000)
         body["holdout"] = check_number("Hold out", holdout, 0.0, 0.9)
         body["seed"] = check_int("Seed", seed, 0, 2**32 - 1)
+        if method not in ("cobyla", "rounds"):
+            raise InputError(f"Method: {method!r} must be cobyla or rounds")
+        body["method"] = method
     return body
 
 
@@ -120,8 +126,11 @@ class RobustPanel(Panel):
         self.pitch = gui.add_number("Pitch (deg)", 0.0, step=0.5, hint="to the palate, -20 to 20 deg")
         self.yaw = gui.add_number("Yaw (deg)", 0.0, step=0.5, hint="to the septum (+ toward it), -20 to 20")
         self.offset = gui.add_number("Entry offset", 0.5, step=0.05, hint="columella 0 to ala 1")
-        self.optimise = gui.add_checkbox("Optimise (COBYLA)", False, hint="else: score the path as given")
-        self.max_evals = gui.add_number("Robust evaluations", 40, step=1, hint="COBYLA evaluations")
+        self.optimise = gui.add_checkbox("Optimise", False, hint="else: score the path as given")
+        self.method = gui.add_dropdown(
+            "Method", ("rounds", "cobyla"), hint="rounds: batches of paths per case; cobyla: one at a time"
+        )
+        self.max_evals = gui.add_number("Robust evaluations", 48, step=1, hint="paths tried on the cases")
         self.holdout = gui.add_number(
             "Hold out", 0.0, step=0.1, hint="share of the cases kept to test, 0-0.9"
         )
@@ -157,6 +166,7 @@ class RobustPanel(Panel):
                 self.max_evals.value,
                 self.holdout.value,
                 self.seed.value,
+                str(self.method.value),
             )
         )
         self.summary.content = ""

@@ -437,6 +437,14 @@ def test_robust_rounds_batch_the_paths_and_score_them_as_single_runs(capsys):
             and abs(h["theta"][2] - best0[2]) <= 0.3 * 0.9 + 1e-9
         )
     assert res["score"] == min(h["score"] for h in hist)
+    # each case's own best of the tried paths: at least as good as the robust path there
+    bests = {c["anatomy"]: c for c in res["train_cases"]}
+    assert set(bests) == set(res["train"]) and all(c["paths_tried"] == 7 for c in bests.values())
+    for r in res["per_anatomy"]:
+        assert bests[r["anatomy"]]["best_success"] >= r["success"]
+    assert (
+        res["train_reachable"] == sum(1 for c in bests.values() if c["paths_succeeded"]) >= res["successes"]
+    )
     # seeded: the same design again
     rc, out, _ = run(
         capsys, "robust", *common, "--method", "rounds", "--rounds", "2", "--max-evaluations", "7"

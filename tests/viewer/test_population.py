@@ -86,3 +86,34 @@ def test_a_label_volume_goes_up_with_its_label_set(open_tab):
     else:  # the import's one-line reason (which landmark failed) is shown in the tab
         reason = job.get("error") or job.get("message")
         assert reason and any(reason in m for _, m in s.state.messages)
+
+
+def test_the_robust_view_scores_a_path_on_cases_and_shows_one(open_tab):
+    tab = open_tab()
+    s = tab.session
+    tab.tab("Population")
+    tab.enter("Cases", "phantom,phantom_narrow")
+    tab.enter("Robust force (N)", "0.08")
+    tab.enter("Time per case (s)", "2")
+    tab.button("Run the path on the cases").click()
+    runner = wait_until(lambda: s.jobs.get("robust"), 60, what="the robust job")
+    wait_until(lambda: not runner.running, 400, what="the robust job to finish")
+    wait_until(
+        lambda: any(m.startswith("robust path: 2/2 cases reached") for _, m in s.state.messages),
+        60,
+        what="the robust result",
+    )
+    panel = s.population.robust
+    assert panel.summary.content.count("swabsim-robust-case") == 2
+    tab.page.locator(".swabsim-robust").wait_for(timeout=30_000)
+    # a case with its own line of the path: loaded, drawn, and the tab's path
+    assert panel.show.options == ("(pick a case)", "phantom: reached", "phantom_narrow: reached")
+    tab.field("Show a case").click()
+    tab.page.get_by_role("option", name="phantom_narrow: reached", exact=True).click()
+    wait_until(lambda: s.state.anatomy == "phantom_narrow", 60, what="the case loaded")
+    wait_until(lambda: "/robust/line" in s.scene, 60, what="the case's line")
+    row = panel._rows["phantom_narrow: reached"]
+    assert list(s.state.start) == pytest.approx(row["start"], abs=1e-9)
+    assert list(s.state.end) == pytest.approx(row["end"], abs=1e-9)
+    tab.page.wait_for_timeout(1000)
+    assert_scene_drawn(tab.shot("12_robust_case", docs="viewer_robust"))

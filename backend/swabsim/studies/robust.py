@@ -350,6 +350,28 @@ def split_cases(names, holdout: float, seed: int, train_limit: int | None = None
     return train, test, train_all
 
 
+def _case_bests(train, history) -> list[dict]:
+    """Per training case, over every path the optimiser tried: how many succeeded there, and the
+    case's own best of them (lowest score; a lower bound of what optimising on that case alone
+    would find)."""
+    out = []
+    for i, name in enumerate(train):
+        rows = [(h["theta"], h["rows"][i]) for h in history]
+        theta, r = min(rows, key=lambda t: _score(t[1]))
+        out.append(
+            {
+                "anatomy": name,
+                "paths_tried": len(rows),
+                "paths_succeeded": sum(1 for _, x in rows if x["success"]),
+                "best_theta": [round(float(x), 4) for x in theta],
+                "best_success": bool(r["success"]),
+                "best_mean_strain_energy_J": r["mean_strain_energy_J"] if r["success"] else None,
+                "best_score": _score(r),
+            }
+        )
+    return out
+
+
 def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     """Optimise (or, with ``evaluate_only``, score) one clinical path over ``p.anatomies``."""
     from scipy.optimize import minimize
@@ -435,6 +457,9 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             pass
         best = min(history, key=lambda h: h["score"])
     out = _summary(best["rows"], best["theta"])
+    if not p.evaluate_only:
+        out["train_cases"] = _case_bests(train, history)
+        out["train_reachable"] = sum(1 for c in out["train_cases"] if c["paths_succeeded"])
     out.update(
         {
             "evaluations": len(history),
