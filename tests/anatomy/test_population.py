@@ -511,3 +511,20 @@ def test_air_touching_across_a_voxel_edge_gives_a_manifold_surface():
     assert _nonmanifold_edges(faces) == 0
     _v, f, info = surface_of_mask(m, np.eye(4), face_budget=10**6)
     assert info["filled_diagonal_voxels"] == added and _nonmanifold_edges(f) == 0
+
+
+NASALSEG = Path(__file__).resolve().parents[3] / "shared" / "anatomy" / "nasalseg"
+
+
+@pytest.mark.skipif(not (NASALSEG / "P061_seg.nrrd").exists(), reason="the shared NasalSeg cases are absent")
+def test_the_clinical_frame_points_from_the_nostril_to_a_given_target():
+    # P061: the surface's own front-back estimate is reversed; the volume's target decides
+    from swabsim.anatomy.importer import import_mesh
+
+    res = import_mesh(
+        NASALSEG / "P061_seg.nrrd", name="ns_P061", reader_options={"label": "3,4,5"}, build_fields=False
+    )
+    m = res.metadata
+    assert m["target"]["center"][0] == pytest.approx(0.0896, abs=2e-3)  # 90 mm behind the nostril
+    assert m["nostril"]["normal"][0] > 0.99  # the nostril faces back, into the nose
+    assert any(n.startswith("front-back: from the nostril toward the given target") for n in m["notes"])

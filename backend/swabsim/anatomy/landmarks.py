@@ -340,7 +340,18 @@ def estimate(
     origin = np.asarray(nostril["center"], float)
     z = _unit(npal - (npal @ ns) * ns)
     x = _unit(np.cross(ns, z))
-    if x @ ap < 0:
+    if "target" in overrides:
+        # posterior: from the nostril toward the given target (the surface's own front-back sign,
+        # where the passages cross the septum plane, is wrong on five NasalSeg cases: P044, P060-P062,
+        # P099 had their target 90 mm in front of the nostril and the nose cut open behind it)
+        back = np.asarray(overrides["target"]["center"], float) - origin
+        if x @ back < 0:
+            x = -x
+        if ap @ x < 0:
+            notes.append(
+                "front-back: from the nostril toward the given target (the surface's estimate was reversed)"
+            )
+    elif x @ ap < 0:
         x = -x
     y = np.cross(z, x)
     rot = np.stack([x, y, z])

@@ -5,10 +5,10 @@
   time, so each case's seconds are its own), with the collision grid, into empty data and cache
   folders: the median wall seconds per imported case (and the median CPU seconds, the cost without
   the machine's load).
-- ``robust_optimize_s`` (goal 600 s): ``swabsim robust`` over 30 imported cases (``--quick``: 3) at
-  0.3 N with the mucosa preset (the tissue of the population study), 30 COBYLA evaluations
-  (``--quick``: 4), on a LocalCluster of 2 workers; the cases are imported (with grids) first,
-  outside the timing. Extra keys: insertions, seconds per insertion (wall, both workers), the
+- ``robust_optimize_s`` (goal 600 s): ``swabsim robust --method rounds`` over 30 imported cases
+  (``--quick``: 3) at 0.6 N with the mucosa preset (the population study's settings), 48 paths in 3
+  rounds (``--quick``: 8 in 2), on a LocalCluster of 2 workers; the cases are imported (with grids)
+  first, outside the timing. Extra keys: insertions, seconds per insertion (wall, both workers), the
   optimum in clinical terms and its success rate on the cases.
 Both rows report their progress (the CLI's tqdm bar): per imported case, then per evaluation.
 NaN, with the reason, when the shared data are absent.
@@ -75,7 +75,8 @@ def population_import_s_per_case(quick: bool, progress=None) -> dict:
 def robust_optimize_s(quick: bool, progress=None) -> dict:
     if not NASALSEG.is_dir():
         return {"value": float("nan"), "skipped": f"the NasalSeg cases are absent ({NASALSEG})"}
-    n, evals = (3, 4) if quick else (30, 30)
+    n, evals, rounds = (3, 8, 2) if quick else (30, 48, 3)
+    force = 0.6
     share = 0.2  # of the bar for the import
     bar = progress or (lambda f: None)
     with tempfile.TemporaryDirectory(prefix="swabsim-bench-robust-") as tmp:
@@ -91,7 +92,14 @@ def robust_optimize_s(quick: bool, progress=None) -> dict:
                     progress=lambda f: bar(share * f),
                 )
                 names = [r["name"] for r in imp["imported"]][:n]
-                p = RobustParams(anatomies=",".join(names), force=0.3, tissue="mucosa", max_evaluations=evals)
+                p = RobustParams(
+                    anatomies=",".join(names),
+                    force=force,
+                    tissue="mucosa",
+                    method="rounds",
+                    rounds=rounds,
+                    max_evaluations=evals,
+                )
                 t0 = time.perf_counter()
                 res = robust(p, client=client, progress=lambda f, _m="": bar(share + (1 - share) * f))
                 wall = time.perf_counter() - t0
@@ -108,7 +116,9 @@ def robust_optimize_s(quick: bool, progress=None) -> dict:
         "pitch_deg": res["pitch_deg"],
         "yaw_deg": res["yaw_deg"],
         "offset_fraction": res["offset_fraction"],
-        "force_N": 0.3,
+        "force_N": force,
         "tissue": "mucosa",
+        "method": "rounds",
+        "rounds": rounds,
         "credit": imp["credit"],
     }
