@@ -97,7 +97,6 @@ class PopulationPanel(Panel):
         self.case.value = current if current in cases else self.case.options[0]
 
     def clear(self) -> None:
-        self.robust.clear()
         meta = self.state.meta
         self._sync()
         if meta.get("kind") == "imported":

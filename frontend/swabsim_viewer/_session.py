@@ -117,6 +117,7 @@ class Session:
             self.optimise,
             self.studies,
             self.population,
+            self.population.robust,
             self.export,
         ]
 
