@@ -159,7 +159,7 @@ def test_abort_stops_within_one_step_of_the_limit(phantom, ctl, force):
         time_limit=3.0,
         controller=ctl,
         record_trace=True,
-        trace_every=1e-3,
+        trace_every=1e-5,  # every step (a fast push runs at dt / k: max_step_travel)
     )
     assert r.aborted.sum() >= 3
     for b in range(len(s)):
@@ -168,7 +168,7 @@ def test_abort_stops_within_one_step_of_the_limit(phantom, ctl, force):
             assert fg.max() <= 0.3 < r.max_grasp_force_N[b]
             step_change = r.max_grasp_force_N[b] - fg[-1]
             assert r.max_grasp_force_N[b] - 0.3 <= step_change
-            assert r.traces[b].t[-1] == pytest.approx(r.abort_time_s[b] - 1e-3)
+            assert r.traces[b].t[-1] == pytest.approx(r.abort_time_s[b] - r.dt_s[b])
             assert not r.reached[b] and r.row(b)["abort_reason"].startswith("the axial force")
         else:
             assert r.max_grasp_force_N[b] <= 0.3 and np.isnan(r.abort_time_s[b])

@@ -147,3 +147,38 @@ def test_compiled_loop_equals_the_python_loop():
         t2 = simulate(s[0], e[0], f[0], field=PythonOnly(field), target=target, time_limit=1.0).trace
         for key in ("t", "nodes", "forces", "energy", "contact"):
             np.testing.assert_array_equal(getattr(t1, key), getattr(t2, key))
+
+
+def test_a_fast_push_is_sub_stepped_and_a_row_keeps_its_bits_in_any_batch(tube):
+    """max_step_travel: a row whose push moves its points more than 0.25 r per step runs at dt / k;
+    its k comes from its own force only, so it has the same bits alone, in a mixed batch, and run
+    directly at dt / k; the paper's forces (<= 0.2 N) stay at dt."""
+    from swabsim.physics import SwabParams
+    from swabsim.physics.controllers import Controller
+    from swabsim.physics.simulate import engine, substeps
+
+    sw = SwabParams()
+    # terminal speed f / alpha_x = f / 0.8; 0.25 r = 0.25 mm a step at dt = 1 ms: 0.2 N exactly at the limit
+    k = substeps([0.001, 0.08, 0.2, 0.21, 0.6, 1.0], sw, Controller(), 1e-3, 0.25)
+    assert k.tolist() == [1, 1, 1, 2, 3, 5]
+    assert substeps([1.0], sw, Controller(), 1e-3, 0.0).tolist() == [1]
+    assert substeps([1.0], sw, Controller(kind="velocity", speed=0.02), 1e-3, 0.25).tolist() == [1]
+    assert substeps([0.05], sw, Controller(kind="admittance", force_limit=1.0), 1e-3, 0.25).tolist() == [5]
+    with pytest.raises(ValueError, match="max_step_travel"):
+        substeps([1.0], sw, Controller(), 1e-3, -1.0)
+
+    a, field, target = tube
+    s, e = lines(a, 4, seed=3)
+    f = np.array([0.08, 0.6, 0.1, 1.0])
+    rb = simulate_batch(s, e, f, field=field, target=target, time_limit=0.5)
+    assert rb.dt_s.tolist() == [1e-3, 1e-3 / 3, 1e-3, 1e-3 / 5]
+    assert rb.steps[1] == 1500 or rb.reached[1]  # 0.5 s at dt / 3
+    for i in range(4):
+        r = simulate(s[i], e[i], f[i], field=field, target=target, time_limit=0.5, record_trace=False)
+        assert r.dt_s == rb.dt_s[i] and r.steps == rb.steps[i]
+        assert r.objective == rb.objective[i] and r.max_contact_force_N == rb.max_contact_force_N[i]
+    direct = engine(None, None, 1e-3 / 5).run(s[3:], e[3:], f[3:], field, target, time_limit=0.5)
+    assert direct.objective[0] == rb.objective[3] and direct.steps[0] == rb.steps[3]
+    # 0: every row at dt
+    r0 = simulate_batch(s, e, f, field=field, target=target, time_limit=0.5, max_step_travel=0.0)
+    assert r0.dt_s.tolist() == [1e-3] * 4 and r0.objective[0] == rb.objective[0]

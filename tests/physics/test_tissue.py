@@ -70,7 +70,7 @@ def test_the_stop_holds_a_soft_spring_in_front_of_a_thin_wall():
     1 N over the bone's 1e8 N/m), the tip in front of the wall, nothing flagged."""
     r = simulate([0, 0, 0], [0.1, 0, 0], 1.0, field=_Slab(), target=None, time_limit=0.5,
                  contact=ContactParams(stiffness=50.0), record_trace=False)  # fmt: skip
-    assert not r.escaped and r.steps == 500
+    assert not r.escaped and r.steps == round(0.5 / r.dt_s)  # 1 N runs at dt / 5 (max_step_travel)
     assert 0.89 < r.max_compression_mm < 0.91
     assert r.final_tip[0] < 0.02 - SwabParams().radius + 0.91e-3
 
@@ -82,7 +82,9 @@ def test_mucosa_over_its_support_holds_the_swab_at_a_thin_wall():
     r = simulate([0, 0, 0], [0.1, 0, 0], 1.0, field=_Slab(mucosa_thickness=0.25e-3), target=None,
                  time_limit=0.5, contact=ContactParams.preset("mucosa"), record_trace=False)  # fmt: skip
     assert not r.escaped and r.escape_reason is None
-    assert 0.25 < r.max_compression_mm < 0.25 + 0.1
+    # the support's give under the impact at 1.25 m/s, resolved at dt / 5: the swab's kinetic energy
+    # (3e-4 kg) into the support under the tip (2.7e4 N/m) is 0.13 mm; measured 0.126 mm
+    assert 0.25 < r.max_compression_mm < 0.25 + 0.15
     assert r.final_tip[0] < 0.02 - SwabParams().radius + 0.4e-3
 
 

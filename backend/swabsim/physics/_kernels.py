@@ -540,7 +540,7 @@ def _end_dwell(run, T, b):
 
 
 @numba.njit(cache=True)
-def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK, LH2, LB):
+def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK, LH2, LB, LE):
     """The mucosa law's end-of-step coefficients of slot sl (point p, depth d0 now) of row b (tissue.py):
     the patch is the cylinder's contact width on the foundation at the slot's present compression; the
     support from min(h, stop), the stop at L.stop_depth."""
@@ -552,7 +552,11 @@ def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK, LH2, LB):
     A, c = law_affine(kinf, k1, L.g, L.eps, S.tu[b, sl], S.te[b, sl])
     LA[0, sl] = A
     LC[0, sl] = c
-    stop = max(L.stop_depth, d0 - L.stop_recovery)  # a point found past the stop is let out gently
+    stop = L.stop_depth
+    if L.stop_past_layer >= 0.0:  # the map's layer (capped at half the tissue's half-thickness)
+        stop = max(stop, h + L.stop_past_layer)
+    LE[0, sl] = L.escape_depth + (stop - L.stop_depth) if stop > L.stop_depth else L.escape_depth
+    stop = max(stop, d0 - L.stop_recovery)  # a point found past the stop is let out gently
     LH[0, sl] = min(h, stop)
     LK[0, sl] = L.ks_scale * patch
     LH2[0, sl] = stop
@@ -665,6 +669,7 @@ def step_post(M, L, run, S, T, step):
     LK = np.zeros((1, S2))
     LH2 = np.full((1, S2), np.inf)
     LB = np.zeros((1, S2))
+    LE = np.full((1, S2), L.escape_depth)  # per slot: the escape depth (the mucosa law's behind its stop)
     kstop = L.kb_scale * np.max(M.patch)  # the paper law's stop stiffness (its spring has no patch)
     gout = np.zeros((1, S2))
     capped = np.zeros(1, np.int64)
@@ -781,7 +786,7 @@ def step_post(M, L, run, S, T, step):
                         M.implicit and (pred > 0.0 or depth[0, sl] > -margin)
                     )
                     if mucosa and cand[0, sl]:
-                        _slot_law(M, L, S, b, sl, p, depth[0, sl], LA, LC, LH, LK, LH2, LB)
+                        _slot_law(M, L, S, b, sl, p, depth[0, sl], LA, LC, LH, LK, LH2, LB, LE)
                     anyc = anyc or cand[0, sl]
                 if anyc:
                     contact_forces(
@@ -803,7 +808,7 @@ def step_post(M, L, run, S, T, step):
                             continue
                         g = gout[0, sl] if M.implicit else depth[0, sl]
                         T.max_depth[b] = max(T.max_depth[b], g)
-                        if g > L.escape_depth and T.escape[b] == 0:
+                        if g > LE[0, sl] and T.escape[b] == 0:
                             T.escape[b] = ESCAPE_SUPPORT
                             T.escape_step[b] = step
                             for c in range(3):

@@ -72,6 +72,7 @@ Law = namedtuple(
         "eps_free",  # exp(-phi dt / tau): free recovery of an open contact over a step
         "ks_scale",  # support stiffness per unit patch area, E_s / l_s (N/m^3)
         "stop_depth",  # the stop: no point's depth past this but by force / stop stiffness (tissue.py), m
+        "stop_past_layer",  # mucosa law, map thickness: the stop at max(stop_depth, h + this), m (-1: off)
         "stop_recovery",  # m per step: the paper law's stop lets a point found past it out this fast
         "kb_scale",  # the stop's stiffness per unit patch area, E_b / l_b (N/m^3)
         "memory",  # bool: a point keeps the wall face it left as a constraint (_kernels.step_post)

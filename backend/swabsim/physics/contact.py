@@ -97,6 +97,10 @@ class ContactParams:
     #: a point keeps the wall face it has just left as a second constraint (corners, pockets; see
     #: _kernels.step_post). False: one face per point, as the paper has it
     face_memory: bool = True
+    #: mucosa law on the anatomy's map: the stop lies behind the layer, at max(STOP_FRACTION r,
+    #: h + l_s) for the map's (capped) thickness h, so that a thick layer (valve, septum) can be
+    #: compressed through its thickness and the support; False: at STOP_FRACTION r everywhere
+    layer_stop: bool = True
 
     def __post_init__(self):
         if self.scheme not in ("implicit", "explicit"):

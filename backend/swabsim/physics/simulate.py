@@ -10,6 +10,17 @@ j = normalize(z_hat x i) (z_hat the frame's +z, or +y when i is vertical) and k 
 right-handed frame. A point at undeformed arc length x is at
     b0 + (x0 + x + u(x)) i + v(x) j + w(x) k,   b0 = start - L i,   u = s - h
 so that the tip starts at ``start`` and the grasp L behind it.
+
+Step size. ``dt`` is the largest step; a row whose grasp can move faster than ``max_step_travel``
+swab radii per step runs at dt / k instead (k the smallest integer that brings it there), computed
+from what bounds its speed: the push's terminal speed f / alpha_x (constant force; the servo's force
+limit for the velocity and admittance controllers), or the commanded speed (velocity). The contact
+solve linearises each wall at the start of a step: a point that travels a sizeable part of its radius
+in one step can clear a corner's rim or a slit's edge between two queries (measured on the CBCT case:
+at 1 N a point moves 1.25 mm a step at dt = 1 ms, and the floor line "got through" the valve at
+dt = 1 ms only, stopping at 17.3 mm at 0.5 and 0.25 ms). Rows are grouped by k and each group runs on
+the engine of its own step; a row's k depends on its own force and controller only, so single and
+batched runs stay bitwise equal. The paper's forces (<= 0.2 N with the paper's swab) run at dt itself.
 """
 
 from __future__ import annotations
@@ -79,6 +90,10 @@ DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stor
 #: (rounding); one still sliding or chattering moves > 1e-6 m. Measured to change no objective (docs).
 REST_STEPS = 100
 REST_MOVE = 1e-10  #: m per step
+#: the default largest travel of a swab point per step, in swab radii (see the module docstring);
+#: with the paper's swab (r = 1 mm, alpha_x = 0.8 N s/m) forces up to 0.2 N run at dt = 1 ms
+MAX_STEP_TRAVEL = 0.25
+MAX_SUBSTEPS = 64  #: a step is never split into more than this
 COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
 ESCAPE_REASONS = {
     ESCAPE_SUPPORT: "a point of the swab went into a wall deeper than its diameter, past the stop (through it)",
@@ -195,6 +210,7 @@ class SimResult:
     abort_time_s: float | None = None
     abort_reason: str | None = None
     arrival_detected_s: float | None = None  #: when the detector on the grasp force fired (None: never)
+    dt_s: float | None = None  #: the step it ran at, s (dt, or dt / k for a fast push: max_step_travel)
     trace: Trace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -232,6 +248,7 @@ class BatchResult:
     abort_time_s: np.ndarray | None = None  # nan where not aborted
     arrival_detected_s: np.ndarray | None = None  # nan where the detector did not fire
     traces: list[Trace] | None = None
+    dt_s: np.ndarray | None = None  # the step each row ran at, s (dt / its sub-steps; module docstring)
 
     def __len__(self) -> int:
         return len(self.reached)
@@ -267,6 +284,7 @@ class BatchResult:
             "abort_time_s": _opt(self.abort_time_s[b]),
             "abort_reason": ABORT_REASONS.get(int(self.abort_code[b])),
             "arrival_detected_s": _opt(self.arrival_detected_s[b]),
+            "dt_s": float(self.dt_s[b]),
         }
 
 
@@ -409,6 +427,8 @@ class Engine:
         c = self.contact
         eps, g, _ = sls_coefficients(self.dt, c.relaxation_time, c.relaxed_fraction)
         mucosa = c.law == "mucosa"
+        spec = _kernel_spec(field) if field is not None else None
+        mapped = spec is not None and spec[2].ndim == 2 and spec[2].shape[1] >= 6  # a thickness map
         return Law(
             code=LAW_MUCOSA if mucosa else LAW_PAPER,
             lam=float(self.lam),
@@ -423,6 +443,9 @@ class Engine:
             eps_free=math.exp(-c.relaxed_fraction * self.dt / c.relaxation_time),
             ks_scale=float(c.support_modulus / c.base_length),
             stop_depth=float(STOP_FRACTION * self.radius) if c.wall_stop else math.inf,
+            stop_past_layer=(
+                float(c.base_length) if (c.layer_stop and mapped and c.mucosa_thickness is None) else -1.0
+            ),
             stop_recovery=float(STOP_RECOVERY * self.dt),
             kb_scale=float(STOP_MODULUS / STOP_LENGTH),
             memory=bool(c.face_memory),
@@ -591,7 +614,7 @@ class Engine:
             max_grasp_force_N=cs[:, S_FMAX].copy(), aborted=abort_step >= 0,
             abort_code=np.where(abort_step >= 0, ABORT_FORCE, 0), abort_time_s=np.where(abort_step >= 0, abort_step * dt, np.nan),
             arrival_detected_s=np.where(detect_step >= 0, detect_step * dt, np.nan),
-            wall_time_s=time.perf_counter() - t_wall, traces=traces,
+            wall_time_s=time.perf_counter() - t_wall, traces=traces, dt_s=np.full(B, dt),
         )  # fmt: skip
 
     def _traces(self, frames, B) -> list[Trace]:
@@ -709,24 +732,85 @@ def simulate_batch(
     penalty: float = PENALTY,
     early_stop: bool = True,
     controller: Controller | None = None,
+    max_step_travel: float = MAX_STEP_TRAVEL,
 ) -> BatchResult:
     """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N; ``controller``: what drives the
-    grasp (default the constant force; controllers.py)."""
-    return engine(swab, contact, dt).run(
-        starts,
-        ends,
-        forces,
-        field,
-        target,
-        time_limit=time_limit,
-        record_trace=record_trace,
-        trace_every=trace_every,
-        progress=progress,
-        should_stop=should_stop,
-        penalty=penalty,
-        early_stop=early_stop,
-        controller=controller,
-    )
+    grasp (default the constant force; controllers.py). ``dt`` is the largest step: a row that can move
+    faster than ``max_step_travel`` swab radii per step runs at dt / k (module docstring; 0: every row
+    at dt)."""
+    swab = swab or SwabParams()
+    controller = controller or Controller()
+    k = substeps(forces, swab, controller, dt, max_step_travel)
+    run = dict(
+        time_limit=time_limit, record_trace=record_trace, trace_every=trace_every, should_stop=should_stop,
+        penalty=penalty, early_stop=early_stop, controller=controller,
+    )  # fmt: skip
+    levels = np.unique(k)
+    if len(levels) == 1:
+        return engine(swab, contact, dt / levels[0]).run(
+            starts, ends, forces, field, target, progress=progress, **run
+        )
+    starts = np.asarray(starts, dtype=float).reshape(-1, 3)
+    ends = np.asarray(ends, dtype=float).reshape(-1, 3)
+    forces = np.asarray(forces, dtype=float).reshape(-1)
+    cost = np.array([np.sum(k == kk) * kk for kk in levels], float)
+    done = np.concatenate([[0.0], np.cumsum(cost)]) / cost.sum()
+    parts = []
+    for i, kk in enumerate(levels):
+        rows = np.nonzero(k == kk)[0]
+        part = (
+            None if progress is None else (lambda f, a=done[i], w=done[i + 1] - done[i]: progress(a + w * f))
+        )
+        res = engine(swab, contact, dt / kk).run(
+            starts[rows], ends[rows], forces[rows], field, target, progress=part, **run
+        )  # fmt: skip
+        parts.append((rows, res))
+    return _merge(parts, len(forces))
+
+
+def substeps(
+    forces, swab: SwabParams, controller: Controller, dt: float, max_step_travel: float
+) -> np.ndarray:
+    """Sub-steps k (B,) per row: the smallest integer with v dt / k <= max_step_travel r, v the row's
+    speed bound (module docstring); 1 everywhere for max_step_travel 0."""
+    f = np.atleast_1d(np.asarray(forces, dtype=float)).reshape(-1)
+    if not (math.isfinite(max_step_travel) and max_step_travel >= 0):
+        raise ValueError(f"max_step_travel: must be finite and >= 0, got {max_step_travel}")
+    if max_step_travel == 0:
+        return np.ones(len(f), np.int64)
+    limit = np.full(len(f), controller.force_limit) if controller.force_limit is not None else f
+    v = np.where(np.isfinite(limit), np.abs(limit), 0.0) / swab.base_friction
+    if controller.kind == "velocity":
+        v = np.minimum(v, controller.speed)
+    # the 1e-9 keeps a travel of exactly the limit (0.2 N with the paper's swab) at k = 1
+    k = np.ceil(v * dt / (max_step_travel * swab.radius) - 1e-9)
+    return np.clip(k, 1, MAX_SUBSTEPS).astype(np.int64)
+
+
+def _merge(parts: list[tuple[np.ndarray, BatchResult]], B: int) -> BatchResult:
+    """One BatchResult of B rows from the results of row groups (rows, result)."""
+    out = {}
+    first = parts[0][1]
+    for name in first.__dataclass_fields__:
+        if name in ("wall_time_s", "traces"):
+            continue
+        ref = getattr(first, name)
+        if ref is None:
+            out[name] = None
+            continue
+        ref = np.asarray(ref)
+        a = np.empty((B, *ref.shape[1:]), ref.dtype)
+        for rows, res in parts:
+            a[rows] = getattr(res, name)
+        out[name] = a
+    traces = None
+    if first.traces is not None:
+        traces = [None] * B
+        for rows, res in parts:
+            for r, tr in zip(rows, res.traces):
+                traces[r] = tr
+    wall = sum(res.wall_time_s for _, res in parts)
+    return BatchResult(wall_time_s=wall, traces=traces, **out)
 
 
 def simulate(
@@ -747,6 +831,7 @@ def simulate(
     penalty: float = PENALTY,
     early_stop: bool = True,
     controller: Controller | None = None,
+    max_step_travel: float = MAX_STEP_TRAVEL,
 ) -> SimResult:
     """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)
     (the constant push; for the velocity and admittance controllers the servo's force limit unless
@@ -772,6 +857,7 @@ def simulate(
         penalty=penalty,
         early_stop=early_stop,
         controller=controller,
+        max_step_travel=max_step_travel,
     )
     row = res.row(0)
     return SimResult(
@@ -802,5 +888,6 @@ def simulate(
         abort_time_s=row["abort_time_s"],
         abort_reason=row["abort_reason"],
         arrival_detected_s=row["arrival_detected_s"],
+        dt_s=row["dt_s"],
         trace=res.traces[0] if res.traces else None,
     )

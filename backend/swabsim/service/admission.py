@@ -3,7 +3,7 @@ may be queued now.
 
 - :func:`estimate_cost` is a pure function of (kind, validated parameters): the insertions the job
   will simulate (a study counts every one of its parts) times the integrator steps of each
-  (``ceil(time_limit / dt)``). It is recorded with the job (``cost`` in its record) and refused over
+  (``ceil(time_limit / dt)``, times the sub-steps of its fastest push, ``max_step_travel``). It is recorded with the job (``cost`` in its record) and refused over
   ``SWABSIM_MAX_JOB_COST`` with a 422 that names the field which makes the job large.
 - :func:`admit_and_create` is the one call of the submit route: cost check, then the queue limits
   (``SWABSIM_MAX_QUEUED_PER_TOKEN`` for the caller, ``SWABSIM_MAX_QUEUED`` overall: 429 with
@@ -25,8 +25,20 @@ from typing import Any
 
 from fastapi import HTTPException, status
 
+from ..physics import SwabParams
+from ..physics.simulate import MAX_SUBSTEPS
 from ..studies import kinds
-from ..studies.params import DT, TIME_LIMIT, OptimizeParams, PerturbParams, SweepParams
+from ..studies.params import (
+    DT,
+    LIMITS,
+    MAX_STEP_TRAVEL,
+    SPEED,
+    SWAB_RADIUS,
+    TIME_LIMIT,
+    OptimizeParams,
+    PerturbParams,
+    SweepParams,
+)
 from . import crud
 from .api.errors import FieldError
 
@@ -147,6 +159,23 @@ def _get(params: Any, name: str, default=None):
     return getattr(params, name, default)
 
 
+def _substeps(params: Any, dt: float) -> int:
+    """The sub-steps of the job's fastest push (swabsim.physics.simulate.substeps: a push faster than
+    max_step_travel swab radii per step runs at dt / k): its largest force or force limit."""
+    travel = float(_get(params, "max_step_travel", MAX_STEP_TRAVEL.default) or 0.0)
+    if dt <= 0 or travel <= 0:
+        return 1
+    forces = [_get(params, n) for n in ("force", "force_max", "force_limit")] + list(
+        _get(params, "forces") or ()
+    )
+    fmax = max([float(f) for f in forces if f is not None] or [LIMITS.max_force_N])
+    radius = float(_get(params, "swab_radius", SWAB_RADIUS.default) or SWAB_RADIUS.default)
+    v = fmax / SwabParams().base_friction
+    if _get(params, "controller") == "velocity":
+        v = min(v, float(_get(params, "speed", SPEED.default) or SPEED.default))
+    return int(max(1, min(MAX_SUBSTEPS, math.ceil(v * dt / (travel * radius) - 1e-9))))
+
+
 def estimate_cost(kind: str, params: Any) -> JobCost:
     """insertions x integrator steps of a job of ``kind`` with ``params`` (a validated model or its
     dict). Pure: no anatomy, no store. Kinds without dynamics (``clearance``, ``import``) cost their
@@ -154,6 +183,7 @@ def estimate_cost(kind: str, params: Any) -> JobCost:
     time_limit = float(_get(params, "time_limit", 0.0) or 0.0)
     dt = float(_get(params, "dt", 0.0) or 0.0)
     steps = max(1, math.ceil(time_limit / dt - 1e-9)) if time_limit > 0 and dt > 0 else 1
+    steps *= _substeps(params, dt)
     step_factors: tuple = (("time_limit", time_limit, 1.0), ("dt", dt, -1.0)) if dt > 0 else ()
     if kind == "simulate":
         return JobCost(1, steps, step_factors)

@@ -60,6 +60,7 @@ LINE_KEYS = (
     "max_grasp_force_N",
     "aborted",
     "arrival_detected_s",
+    "dt_s",
 )
 
 DEFAULT_CHUNK = 128
@@ -120,6 +121,7 @@ def evaluate_lines(
             swab=swab,
             contact=contact,
             dt=opts.dt,
+            max_step_travel=opts.max_step_travel,
             time_limit=opts.time_limit,
             progress=progress,
             should_stop=should_stop,

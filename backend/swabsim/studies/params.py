@@ -40,6 +40,7 @@ __all__ = [
     "FRICTION",
     "LENGTH",
     "LIMITS",
+    "MAX_STEP_TRAVEL",
     "MUCOSA_MODULUS",
     "MUCOSA_THICKNESS",
     "NODES",
@@ -139,6 +140,17 @@ FORCE = Quantity(
     physics="simulate(f_a) / simulate_batch(forces)",
 )
 DT = Quantity("dt", "s", "Time step", 1e-3, ge=1e-5, le=2e-3, physics="simulate_batch(dt=)")
+MAX_STEP_TRAVEL = Quantity(
+    "max_step_travel",
+    "1",
+    "Largest travel of a swab point per step, in swab radii: a faster push runs at dt / k (its force "
+    "over alpha_x, or the commanded speed, bounds the travel); 0: every run at dt. The default keeps "
+    "the paper's forces (<= 0.2 N) at dt = 1 ms",
+    0.25,
+    ge=0.0,
+    le=100.0,
+    physics="simulate_batch(max_step_travel=)",
+)
 TIME_LIMIT = Quantity(
     "time_limit",
     "s",
@@ -331,6 +343,7 @@ PARAMETERS: dict[str, Quantity] = {
     for q in (
         FORCE,
         DT,
+        MAX_STEP_TRAVEL,
         TIME_LIMIT,
         NODES,
         LENGTH,
@@ -375,6 +388,7 @@ class SimOptions(_Model):
     nodes: int = NODES.field()
     length: float = LENGTH.field()
     dt: float = DT.field()
+    max_step_travel: float = MAX_STEP_TRAVEL.field()
     time_limit: float = TIME_LIMIT.field()
     contact_scheme: Literal["implicit", "explicit"] = CONTACT_SCHEME.field()
     tissue: Literal["paper", "mucosa"] = TISSUE.field()

@@ -455,6 +455,7 @@ def _floor_case(opts, forces, *, should_stop=None, emit=None, progress=None) -> 
         swab=swab,
         contact=contact,
         dt=opts.dt,
+        max_step_travel=opts.max_step_travel,
         time_limit=opts.time_limit,
         should_stop=should_stop,
     )

@@ -216,6 +216,7 @@ def _eval_case(opts, thetas, force, *, should_stop=None, emit=None, progress=Non
                 swab=swab,
                 contact=contact,
                 dt=opts.dt,
+                max_step_travel=opts.max_step_travel,
                 time_limit=opts.time_limit,
                 should_stop=should_stop,
                 controller=controller_params(opts),

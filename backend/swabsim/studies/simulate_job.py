@@ -123,6 +123,7 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
             swab=swab,
             contact=contact,
             dt=p.dt,
+            max_step_travel=p.max_step_travel,
             time_limit=p.time_limit,
             record_trace=True,
             trace_every=p.trace_every,
@@ -140,6 +141,7 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
             "field": p.field or anatomy.default_field,
             "nodes": p.nodes,
             "dt": p.dt,
+            "max_step_travel": p.max_step_travel,
             "time_limit": p.time_limit,
             "contact_scheme": p.contact_scheme,
         }
