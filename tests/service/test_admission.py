@@ -61,6 +61,9 @@ def test_cost_of_each_kind():
     sim = SimulateParams(start=(0, 0, 0), end=(0.1, 0, 0), force=0.05, time_limit=0.5, dt=2e-4)
     assert (estimate_cost("simulate", sim).insertions, estimate_cost("simulate", sim).steps) == (1, 2500)
     assert estimate_cost("sweep", SweepParams()).total == 4000 * 7000  # the README's 4000-sample sweep
+    # a push up to 1 N runs at dt / 5 (max_step_travel 0.25 swab radii a step): five times the steps
+    assert estimate_cost("sweep", SweepParams(force_max=1.0)).total == 4000 * 7000 * 5
+    assert estimate_cost("sweep", SweepParams(force_max=1.0, max_step_travel=0)).total == 4000 * 7000
     opt = OptimizeParams(forces=[0.02, 0.05], starts=3, max_evaluations=10, time_limit=0.5)
     assert estimate_cost("optimize", opt).to_json() == {
         "insertions": 2 * 3 * 10,
