@@ -180,5 +180,10 @@ def test_a_fast_push_is_sub_stepped_and_a_row_keeps_its_bits_in_any_batch(tube):
     direct = engine(None, None, 1e-3 / 5).run(s[3:], e[3:], f[3:], field, target, time_limit=0.5)
     assert direct.objective[0] == rb.objective[3] and direct.steps[0] == rb.steps[3]
     # 0: every row at dt
+    # the mucosa preset's default: 0.125 radii a step
+    rm = simulate_batch(
+        s, e, f, field=field, target=target, time_limit=0.05, contact=ContactParams.preset("mucosa")
+    )
+    assert rm.dt_s.tolist() == [1e-3, 1e-3 / 6, 1e-3, 1e-3 / 10]  # 0.1 N: 0.125 mm a step, at the limit
     r0 = simulate_batch(s, e, f, field=field, target=target, time_limit=0.5, max_step_travel=0.0)
     assert r0.dt_s.tolist() == [1e-3] * 4 and r0.objective[0] == rb.objective[0]

@@ -64,6 +64,8 @@ def test_cost_of_each_kind():
     # a push up to 1 N runs at dt / 5 (max_step_travel 0.25 swab radii a step): five times the steps
     assert estimate_cost("sweep", SweepParams(force_max=1.0)).total == 4000 * 7000 * 5
     assert estimate_cost("sweep", SweepParams(force_max=1.0, max_step_travel=0)).total == 4000 * 7000
+    # the mucosa preset's default travel is 0.125 radii: ten sub-steps at 1 N
+    assert estimate_cost("sweep", SweepParams(force_max=1.0, tissue="mucosa")).total == 4000 * 7000 * 10
     opt = OptimizeParams(forces=[0.02, 0.05], starts=3, max_evaluations=10, time_limit=0.5)
     assert estimate_cost("optimize", opt).to_json() == {
         "insertions": 2 * 3 * 10,

@@ -90,9 +90,12 @@ DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stor
 #: (rounding); one still sliding or chattering moves > 1e-6 m. Measured to change no objective (docs).
 REST_STEPS = 100
 REST_MOVE = 1e-10  #: m per step
-#: the default largest travel of a swab point per step, in swab radii (see the module docstring);
-#: with the paper's swab (r = 1 mm, alpha_x = 0.8 N s/m) forces up to 0.2 N run at dt = 1 ms
-MAX_STEP_TRAVEL = 0.25
+#: the default largest travel of a swab point per step, in swab radii, per tissue preset (see the
+#: module docstring). paper: 0.25, so that with the paper's swab (r = 1 mm, alpha_x = 0.8 N s/m) its
+#: forces up to 0.2 N run at dt = 1 ms, bit for bit; mucosa (real anatomy): 0.125, where the success
+#: rate converges (measured on real1 with a 1 mm shaft: 41 % of 400 lines at 0.25, 19 % at 0.125, and
+#: the same 8 of 40 lines at 0.125 and 0.0625)
+MAX_STEP_TRAVEL = {"paper": 0.25, "mucosa": 0.125}
 MAX_SUBSTEPS = 64  #: a step is never split into more than this
 COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
 ESCAPE_REASONS = {
@@ -732,13 +735,15 @@ def simulate_batch(
     penalty: float = PENALTY,
     early_stop: bool = True,
     controller: Controller | None = None,
-    max_step_travel: float = MAX_STEP_TRAVEL,
+    max_step_travel: float | None = None,
 ) -> BatchResult:
     """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N; ``controller``: what drives the
     grasp (default the constant force; controllers.py). ``dt`` is the largest step: a row that can move
     faster than ``max_step_travel`` swab radii per step runs at dt / k (module docstring; 0: every row
-    at dt)."""
+    at dt; None: the tissue preset's, MAX_STEP_TRAVEL)."""
     swab = swab or SwabParams()
+    if max_step_travel is None:
+        max_step_travel = MAX_STEP_TRAVEL[(contact or ContactParams()).law]
     controller = controller or Controller()
     k = substeps(forces, swab, controller, dt, max_step_travel)
     run = dict(
@@ -831,7 +836,7 @@ def simulate(
     penalty: float = PENALTY,
     early_stop: bool = True,
     controller: Controller | None = None,
-    max_step_travel: float = MAX_STEP_TRAVEL,
+    max_step_travel: float | None = None,
 ) -> SimResult:
     """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)
     (the constant push; for the velocity and admittance controllers the servo's force limit unless

@@ -26,12 +26,12 @@ from typing import Any
 from fastapi import HTTPException, status
 
 from ..physics import SwabParams
+from ..physics.simulate import MAX_STEP_TRAVEL as PRESET_TRAVEL
 from ..physics.simulate import MAX_SUBSTEPS
 from ..studies import kinds
 from ..studies.params import (
     DT,
     LIMITS,
-    MAX_STEP_TRAVEL,
     SPEED,
     SWAB_RADIUS,
     TIME_LIMIT,
@@ -162,7 +162,10 @@ def _get(params: Any, name: str, default=None):
 def _substeps(params: Any, dt: float) -> int:
     """The sub-steps of the job's fastest push (swabsim.physics.simulate.substeps: a push faster than
     max_step_travel swab radii per step runs at dt / k): its largest force or force limit."""
-    travel = float(_get(params, "max_step_travel", MAX_STEP_TRAVEL.default) or 0.0)
+    travel = _get(params, "max_step_travel")
+    if travel is None:  # the tissue preset's
+        travel = PRESET_TRAVEL.get(_get(params, "tissue") or "paper", min(PRESET_TRAVEL.values()))
+    travel = float(travel)
     if dt <= 0 or travel <= 0:
         return 1
     forces = [_get(params, n) for n in ("force", "force_max", "force_limit")] + list(

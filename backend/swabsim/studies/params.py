@@ -144,9 +144,9 @@ MAX_STEP_TRAVEL = Quantity(
     "max_step_travel",
     "1",
     "Largest travel of a swab point per step, in swab radii: a faster push runs at dt / k (its force "
-    "over alpha_x, or the commanded speed, bounds the travel); 0: every run at dt. The default keeps "
-    "the paper's forces (<= 0.2 N) at dt = 1 ms",
-    0.25,
+    "over alpha_x, or the commanded speed, bounds the travel); 0: every run at dt; null: the tissue "
+    "preset's (paper 0.25: its forces <= 0.2 N at dt = 1 ms; mucosa 0.125)",
+    None,
     ge=0.0,
     le=100.0,
     physics="simulate_batch(max_step_travel=)",
@@ -388,7 +388,7 @@ class SimOptions(_Model):
     nodes: int = NODES.field()
     length: float = LENGTH.field()
     dt: float = DT.field()
-    max_step_travel: float = MAX_STEP_TRAVEL.field()
+    max_step_travel: float | None = MAX_STEP_TRAVEL.field()
     time_limit: float = TIME_LIMIT.field()
     contact_scheme: Literal["implicit", "explicit"] = CONTACT_SCHEME.field()
     tissue: Literal["paper", "mucosa"] = TISSUE.field()
