@@ -540,27 +540,25 @@ def _end_dwell(run, T, b):
 
 
 @numba.njit(cache=True)
-def _slot_law(M, L, S, b, sl, p, d0, LA, LC, LH, LK, LH2, LB, LE):
-    """The mucosa law's end-of-step coefficients of slot sl (point p, depth d0 now) of row b (tissue.py):
-    the patch is the cylinder's contact width on the foundation at the slot's present compression; the
-    support from min(h, stop), the stop at L.stop_depth."""
-    h = L.h_override if L.h_override > 0.0 else S.thk[b, sl]
-    E = L.E_override if L.E_override > 0.0 else S.mod[b, sl]
-    patch = M.patch[p] * contact_width_factor(max(d0, S.tu[b, sl]), M.radius)
+def _slot_law(L, patch0, radius, h_map, E_map, tu, te, d0):
+    """The mucosa law's end-of-step coefficients (A, c, support depth, support stiffness, stop depth,
+    stop stiffness, escape depth) of a slot at depth d0 now with tissue state (tu, te) and map values
+    (h_map, E_map), for a sample point of patch patch0 (tissue.py): the patch is the cylinder's contact
+    width on the foundation at the slot's present compression; the support from min(h, stop), the
+    stop at L.stop_depth. Scalars in, scalars out: a kernel call that takes the state's tuple of
+    arrays pays a reference count on each (measured 400 ns a call, against a few ns)."""
+    h = L.h_override if L.h_override > 0.0 else h_map
+    E = L.E_override if L.E_override > 0.0 else E_map
+    patch = patch0 * contact_width_factor(max(d0, tu), radius)
     kinf = E * patch / h
     k1 = kinf * (1.0 / L.phi - 1.0)
-    A, c = law_affine(kinf, k1, L.g, L.eps, S.tu[b, sl], S.te[b, sl])
-    LA[0, sl] = A
-    LC[0, sl] = c
+    A, c = law_affine(kinf, k1, L.g, L.eps, tu, te)
     stop = L.stop_depth
     if L.stop_past_layer >= 0.0:  # the map's layer (capped at half the tissue's half-thickness)
         stop = max(stop, h + L.stop_past_layer)
-    LE[0, sl] = L.escape_depth + (stop - L.stop_depth) if stop > L.stop_depth else L.escape_depth
+    esc = L.escape_depth + (stop - L.stop_depth) if stop > L.stop_depth else L.escape_depth
     stop = max(stop, d0 - L.stop_recovery)  # a point found past the stop is let out gently
-    LH[0, sl] = min(h, stop)
-    LK[0, sl] = L.ks_scale * patch
-    LH2[0, sl] = stop
-    LB[0, sl] = L.kb_scale * patch
+    return A, c, min(h, stop), L.ks_scale * patch, stop, L.kb_scale * patch, esc
 
 
 MEMORY_COS = 0.866  #: cos MEMORY_ANGLE (30 degrees): a queried normal turned further names another face
@@ -718,7 +716,10 @@ def step_post(M, L, run, S, T, step):
                         T.escape_step[b] = step
                         for c in range(3):
                             T.escape_at[b, c] = S.world[b, p, c]
-                if L.memory:
+                # (the call only where it can act: a kernel call with the state's tuple is not free)
+                if L.memory and (
+                    S.mem[b, p] or (np.isfinite(S.qdist[b, p]) and radius - S.qdist[b, p] > L.memory_depth)
+                ):
                     _remember(S, b, p, P, radius, margin, L.memory_depth, mucosa)
                 d_now = radius - S.dist[b, p]
                 S.qdist[b, p] = S.dist[b, p]
@@ -786,7 +787,12 @@ def step_post(M, L, run, S, T, step):
                         M.implicit and (pred > 0.0 or depth[0, sl] > -margin)
                     )
                     if mucosa and cand[0, sl]:
-                        _slot_law(M, L, S, b, sl, p, depth[0, sl], LA, LC, LH, LK, LH2, LB, LE)
+                        (
+                            LA[0, sl], LC[0, sl], LH[0, sl], LK[0, sl], LH2[0, sl], LB[0, sl], LE[0, sl]
+                        ) = _slot_law(
+                            L, M.patch[p], radius, S.thk[b, sl], S.mod[b, sl], S.tu[b, sl], S.te[b, sl],
+                            depth[0, sl],
+                        )  # fmt: skip
                     anyc = anyc or cand[0, sl]
                 if anyc:
                     contact_forces(
