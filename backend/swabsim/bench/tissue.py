@@ -15,7 +15,9 @@ from .core import _case, _lines
 def tissue_step_cost_ratio(quick: bool, progress=None) -> dict:
     """A batch of 7 s phantom insertions (1 s with --quick) with the mucosa law over the same batch
     with the paper's law, measured side by side in alternating rounds (three; the fastest of each
-    law), no early stop: the per-step cost."""
+    law), no early stop: the per-step cost. Both at the paper preset's step travel (0.25 radii), so
+    that the two batches take the same steps; timed in this process's CPU time (on a shared machine
+    the wall clock also counts the waits for a core)."""
     name, a, field, target = _case()
     B = 8 if quick else 32
     T = 1.0 if quick else 7.0
@@ -31,11 +33,11 @@ def tissue_step_cost_ratio(quick: bool, progress=None) -> dict:
     k = 0
     for _ in range(rounds):  # alternate the two laws, so that a load change on a shared machine hits both
         for law in laws:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             r = simulate_batch(s, e, f, field=field, target=target, contact=ContactParams.preset(law), time_limit=T,
-                               early_stop=False,
+                               early_stop=False, max_step_travel=0.25,
                                progress=None if progress is None else (lambda x, k=k: progress((k + x) / (2 * rounds))))  # fmt: skip
-            walls[law].append(time.perf_counter() - t0)
+            walls[law].append(time.process_time() - t0)
             k += 1
             out[law] = {"row_steps": int(r.steps.sum()), "reached": int(r.reached.sum()),
                         "contact_steps": int(r.contact_steps.sum())}  # fmt: skip
