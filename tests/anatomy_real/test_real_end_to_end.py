@@ -116,8 +116,9 @@ def test_early_stop_changes_nothing_on_the_real_case(real_anatomy, law):
 
 def test_no_point_of_the_swab_goes_past_the_stop_along_the_floor_line(real_anatomy):
     """Issue 18: the floor line at 0.1-0.6 N with the mucosa preset: the layer is pressed up to the stop
-    (0.9 r) and no further but by the bone's give, nothing escapes, the swab stays in the nose (it jams
-    at the nasal valve's pocket 16-18 mm in, measured; docs/real_anatomy.md)."""
+    (behind the map's layer: max(0.9 r, h + l_s)) and no further but by the bone's give, nothing
+    escapes, the swab stays in the nose (it jams at the nasal valve's pocket 16-18 mm in, measured;
+    docs/real_anatomy.md)."""
     from swabsim.anatomy.landmarks import floor_line
     from swabsim.physics import ContactParams, simulate_batch
 
@@ -126,6 +127,10 @@ def test_no_point_of_the_swab_goes_past_the_stop_along_the_floor_line(real_anato
     r = simulate_batch(np.tile(start, (4, 1)), np.tile(end, (4, 1)), f, field=real_anatomy.field("grid"),
                        target=real_anatomy.target(), contact=ContactParams.preset("mucosa"), time_limit=3.0)  # fmt: skip
     assert not r.escaped.any()
-    assert (r.max_compression_mm <= 0.9 + 0.02).all(), r.max_compression_mm
-    assert (r.max_compression_mm[1:] >= 0.85).all()  # from 0.2 N the tip presses the layer to the stop
+    # the deepest stop anywhere on this case: the thickest layer of its map (the valve's, capped) + l_s
+    h_max = float(np.max(real_anatomy.field("grid").kernel_spec()[2][:, 4]))
+    stop_mm = max(0.9, (h_max + ContactParams().base_length) * 1e3)
+    assert (r.max_compression_mm <= stop_mm + 0.02).all(), (r.max_compression_mm, stop_mm)
+    # the layer gives (measured 0.34, 0.78, 1.22, 1.64 mm): the 0.9 r stop of session 4 no longer binds
+    assert np.all(np.diff(r.max_compression_mm) > 0) and r.max_compression_mm[-1] > 1.0
     assert (r.final_tip[:, 0] > 10 * MM).all() and (r.final_tip[:, 0] < 20 * MM).all(), r.final_tip
