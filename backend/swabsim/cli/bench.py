@@ -17,7 +17,13 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="run the benchmarks (ratios measured in one run)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--quick", action="store_true", help="reduced version of every row (< 1 min)")
-    p.add_argument("--only", action="append", default=None, metavar="NAME", help="run only these rows")
+    p.add_argument(
+        "--only",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="run only these rows (repeat, or a comma list)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.set_defaults(func=_run)
 
@@ -69,7 +75,10 @@ class _Bars:
 def _run(args) -> int:
     bars = None if args.no_progress else _Bars()
     try:
-        report = run_benchmarks(quick=args.quick, only=args.only, progress=False, on_progress=bars)
+        only = (
+            None if args.only is None else [n.strip() for a in args.only for n in a.split(",") if n.strip()]
+        )
+        report = run_benchmarks(quick=args.quick, only=only, progress=False, on_progress=bars)
     finally:
         if bars is not None:
             bars.close()
