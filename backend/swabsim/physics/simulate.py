@@ -82,6 +82,8 @@ from .tissue import LAW_MUCOSA, LAW_PAPER, sls_coefficients
 
 __all__ = ["BatchResult", "Engine", "SimResult", "Trace", "insertion_frame", "simulate", "simulate_batch"]
 
+DEFAULT_DT = 1e-3  #: s; the engine's step (the paper's), the largest step of a run (max_step_travel)
+DEFAULT_TIME_LIMIT = 7.0  #: s; the paper's time limit of one insertion
 PENALTY = 1000.0  #: objective of an insertion that does not reach the target (paper, Algorithm 1)
 DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stores ~1e-4 J normally)
 #: early stop: a row whose sample points all move less than REST_MOVE per step (displacement and
@@ -302,7 +304,7 @@ class Engine:
     All per-step work is written for a batch; B = 1 is the single insertion."""
 
     def __init__(
-        self, swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3
+        self, swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = DEFAULT_DT
     ):
         self.swab = swab or SwabParams()
         self.contact = contact or ContactParams()
@@ -404,7 +406,7 @@ class Engine:
         forces: np.ndarray,
         field: CollisionField | None,
         target: Target | None,
-        time_limit: float = 7.0,
+        time_limit: float = DEFAULT_TIME_LIMIT,
         record_trace: bool = False,
         trace_every: float = 0.01,
         progress: Callable[[float], None] | None = None,
@@ -707,7 +709,9 @@ def _csr(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 _ENGINES: dict = {}
 
 
-def engine(swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = 1e-3) -> Engine:
+def engine(
+    swab: SwabParams | None = None, contact: ContactParams | None = None, dt: float = DEFAULT_DT
+) -> Engine:
     """Cached :class:`Engine` per (swab, contact, dt)."""
     key = (swab or SwabParams(), contact or ContactParams(), float(dt))
     if key not in _ENGINES:
@@ -726,8 +730,8 @@ def simulate_batch(
     target: Target | None,
     swab: SwabParams | None = None,
     contact: ContactParams | None = None,
-    dt: float = 1e-3,
-    time_limit: float = 7.0,
+    dt: float = DEFAULT_DT,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     record_trace: bool = False,
     trace_every: float = 0.01,
     progress: Callable[[float], None] | None = None,
@@ -827,8 +831,8 @@ def simulate(
     target: Target | None,
     swab: SwabParams | None = None,
     contact: ContactParams | None = None,
-    dt: float = 1e-3,
-    time_limit: float = 7.0,
+    dt: float = DEFAULT_DT,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     record_trace: bool = True,
     trace_every: float = 0.01,
     progress: Callable[[float], None] | None = None,
