@@ -47,6 +47,8 @@ from functools import cached_property
 
 import numpy as np
 
+from .. import engine_defaults as D
+
 __all__ = ["BeamModel", "SwabParams", "hermite", "hermite_d", "paper_energy_matrix"]
 
 DOF_PER_NODE = 5
@@ -57,15 +59,15 @@ S, V, PHI, W, THETA = range(5)
 class SwabParams:
     """Swab shaft (polystyrene) and grasp. SI units."""
 
-    length: float = 0.15  #: free length L, m
-    radius: float = 1e-3  #: shaft radius r, m
-    youngs_modulus: float = 3e9  #: E, Pa
+    length: float = D.LENGTH  #: free length L, m
+    radius: float = D.RADIUS  #: shaft radius r, m
+    youngs_modulus: float = D.YOUNGS_MODULUS  #: E, Pa
     density: float = 640.0  #: rho, kg/m^3
     damping: float = 1e-2  #: alpha, N s/m^2 (per unit length, on deformation rates)
     base_friction: float = 0.8  #: alpha_x, N s/m
     grasp_mass: float = 0.0  #: extra mass moving with the grasp, kg
     stiffness_damping: float = 5e-5  #: beta_K, s: material (Kelvin-Voigt) damping beta_K K (not in the paper)
-    nodes: int = 31  #: FEM nodes N (>= 5)
+    nodes: int = D.NODES  #: FEM nodes N (>= 5)
 
     def __post_init__(self):
         if int(self.nodes) != self.nodes or self.nodes < 5:

@@ -40,6 +40,8 @@ from typing import Literal
 
 import numpy as np
 
+from .. import engine_defaults as D
+
 __all__ = ["QUERY_BUFFER", "TISSUE_LAWS", "ContactParams"]
 
 #: a point whose distance lower bound exceeds r + this cannot touch tissue within one step
@@ -82,10 +84,10 @@ class ContactParams:
     tissue_modulus: float = 1e6  #: E_t, Pa (paper law)
     base_length: float = 5e-4  #: l_t, m (paper law)
     friction: float = 0.213  #: Coulomb mu
-    scheme: Literal["implicit", "explicit"] = "implicit"
+    scheme: Literal["implicit", "explicit"] = D.CONTACT_SCHEME
     stiffness: float | None = None  #: lambda override, N/m (default E_t A / l_t; paper law)
     subdiv: int = 1  #: contact sample points inside each element (besides the nodes)
-    law: Literal["paper", "mucosa"] = "paper"  #: tissue law (preset)
+    law: Literal["paper", "mucosa"] = D.TISSUE  #: tissue law (preset)
     mucosa_modulus: float | None = None  #: E_m, Pa (mucosa law; None: the anatomy's map)
     mucosa_thickness: float | None = None  #: h, m (mucosa law; None: the anatomy's map)
     relaxation_time: float = RELAXATION_TIME  #: tau, s (mucosa law)

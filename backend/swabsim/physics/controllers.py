@@ -94,6 +94,8 @@ from typing import Literal
 
 import numpy as np
 
+from .. import engine_defaults as D
+
 __all__ = [
     "ABORT_REASONS",
     "CONTROLLERS",
@@ -161,16 +163,16 @@ class Controller:
     limits for the velocity and admittance controllers). ``reference_depth`` None: each line's length + REFERENCE_MARGIN.
     ``abort_force`` None: no abort."""
 
-    kind: Literal["constant-force", "velocity", "admittance"] = "constant-force"
-    speed: float = 0.05  #: m/s, velocity controller
-    ramp_time: float = 0.05  #: s, velocity controller's ramp to ``speed``
+    kind: Literal["constant-force", "velocity", "admittance"] = D.CONTROLLER
+    speed: float = D.SPEED  #: m/s, velocity controller
+    ramp_time: float = D.RAMP_TIME  #: s, velocity controller's ramp to ``speed``
     force_limit: float | None = None  #: N, the servo's limit (velocity, admittance)
-    admittance: tuple[float, float, float] = (0.5, 10.0, 20.0)  #: M kg, B N s/m, K N/m
+    admittance: tuple[float, float, float] = D.ADMITTANCE  #: M kg, B N s/m, K N/m
     reference_depth: float | None = None  #: m, admittance
     abort_force: float | None = None  #: N
-    detect_rise: float = 0.03  #: N, arrival detector
-    detect_window: float = 0.04  #: s, arrival detector
-    dwell: float = 0.0  #: s after the geometric arrival
+    detect_rise: float = D.DETECT_RISE  #: N, arrival detector
+    detect_window: float = D.DETECT_WINDOW  #: s, arrival detector
+    dwell: float = D.DWELL  #: s after the geometric arrival
 
     def __post_init__(self):
         if self.kind not in CONTROLLERS:

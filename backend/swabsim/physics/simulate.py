@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from .. import engine_defaults as D
 from ._kernels import (
     ESCAPE_DOMAIN,
     ESCAPE_MIDPLANE,
@@ -82,8 +83,8 @@ from .tissue import LAW_MUCOSA, LAW_PAPER, sls_coefficients
 
 __all__ = ["BatchResult", "Engine", "SimResult", "Trace", "insertion_frame", "simulate", "simulate_batch"]
 
-DEFAULT_DT = 1e-3  #: s; the engine's step (the paper's), the largest step of a run (max_step_travel)
-DEFAULT_TIME_LIMIT = 7.0  #: s; the paper's time limit of one insertion
+DEFAULT_DT = D.DT  #: s; the engine's step (the paper's), the largest step of a run (max_step_travel)
+DEFAULT_TIME_LIMIT = D.TIME_LIMIT  #: s; the paper's time limit of one insertion
 PENALTY = 1000.0  #: objective of an insertion that does not reach the target (paper, Algorithm 1)
 DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stores ~1e-4 J normally)
 #: early stop: a row whose sample points all move less than REST_MOVE per step (displacement and
@@ -97,7 +98,7 @@ REST_MOVE = 1e-10  #: m per step
 #: forces up to 0.2 N run at dt = 1 ms, bit for bit; mucosa (real anatomy): 0.125, where the success
 #: rate converges (measured on real1 with a 1 mm shaft: 41 % of 400 lines at 0.25, 19 % at 0.125, and
 #: the same 8 of 40 lines at 0.125 and 0.0625)
-MAX_STEP_TRAVEL = {"paper": 0.25, "mucosa": 0.125}
+MAX_STEP_TRAVEL = D.MAX_STEP_TRAVEL
 MAX_SUBSTEPS = 64  #: a step is never split into more than this
 COMPACT_MIN_ROWS = 16  #: batches of at least this many rows drop their finished rows when half are done
 ESCAPE_REASONS = {

@@ -7,9 +7,10 @@ unit, default, range, and where it goes in the engine). Every model below takes 
 publishes them in each kind's JSON schema (``unit``, ``physics``), and
 :func:`swabsim.studies.simulate_job.simulation_setup` maps them onto the engine
 (``SwabParams``, ``ContactParams.preset``, ``simulate_batch(dt=, time_limit=)``): that function is the
-one documented mapping from these names to the physics' names. The engine's own defaults
-(``SwabParams()``, ``ContactParams()``, ``simulate_batch``'s keywords) are held equal to the defaults
-here by ``tests/studies/test_params.py``.
+one documented mapping from these names to the physics' names. The defaults themselves are written
+once, in :mod:`swabsim.engine_defaults`, which the engine's dataclasses and keywords read too
+(``tests/studies/test_params.py`` checks ``SwabParams()``, ``ContactParams()``, ``Controller()`` and
+``simulate_batch``'s keywords against the models here).
 
 Each model refuses NaN, infinity, wrong types and out-of-range values with a message that names the
 field and the limit (pydantic ``ValidationError``; the API turns it into HTTP 422, the CLI into exit 2).
@@ -24,6 +25,8 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .. import engine_defaults as D
 
 __all__ = [
     "ABORT_FORCE",
@@ -139,7 +142,7 @@ FORCE = Quantity(
     le=LIMITS.max_force_N,
     physics="simulate(f_a) / simulate_batch(forces)",
 )
-DT = Quantity("dt", "s", "Time step", 1e-3, ge=1e-5, le=2e-3, physics="simulate_batch(dt=)")
+DT = Quantity("dt", "s", "Time step", D.DT, ge=1e-5, le=2e-3, physics="simulate_batch(dt=)")
 MAX_STEP_TRAVEL = Quantity(
     "max_step_travel",
     "1",
@@ -155,20 +158,20 @@ TIME_LIMIT = Quantity(
     "time_limit",
     "s",
     "Time limit of one insertion",
-    7.0,
+    D.TIME_LIMIT,
     gt=0.0,
     le=LIMITS.max_time_limit_s,
     physics="simulate_batch(time_limit=)",
 )
 NODES = Quantity(
-    "nodes", "1", "FEM nodes N", 31, ge=LIMITS.min_nodes, le=LIMITS.max_nodes, physics="SwabParams.nodes"
+    "nodes", "1", "FEM nodes N", D.NODES, ge=LIMITS.min_nodes, le=LIMITS.max_nodes, physics="SwabParams.nodes"
 )
-LENGTH = Quantity("length", "m", "Free swab length L", 0.15, ge=0.02, le=0.5, physics="SwabParams.length")
+LENGTH = Quantity("length", "m", "Free swab length L", D.LENGTH, ge=0.02, le=0.5, physics="SwabParams.length")
 SWAB_RADIUS = Quantity(
     "swab_radius",
     "m",
     "Swab shaft radius r (must also fit the anatomy's nostril ellipse)",
-    1e-3,
+    D.RADIUS,
     gt=0.0,
     le=5e-3,
     physics="SwabParams.radius",
@@ -177,7 +180,7 @@ SWAB_MODULUS = Quantity(
     "swab_modulus",
     "Pa",
     "Young's modulus E of the swab shaft",
-    3e9,
+    D.YOUNGS_MODULUS,
     gt=0.0,
     le=1e12,
     physics="SwabParams.youngs_modulus",
@@ -187,7 +190,7 @@ TISSUE = Quantity(
     "",
     "Tissue law: paper (the paper's spring field, bit for bit) or mucosa (a viscoelastic layer over a "
     "stiff support)",
-    "paper",
+    D.TISSUE,
     physics="ContactParams.preset(tissue)",
 )
 MUCOSA_MODULUS = Quantity(
@@ -230,7 +233,7 @@ CONTACT_SCHEME = Quantity(
     "contact_scheme",
     "",
     "implicit: stable linearised penalty (default); explicit: the paper's",
-    "implicit",
+    D.CONTACT_SCHEME,
     physics="ContactParams.scheme",
 )
 
@@ -240,14 +243,14 @@ CONTROLLER = Quantity(
     "",
     "What drives the grasp: constant-force (the paper's push, the default), velocity (a speed servo "
     "with a force limit) or admittance (virtual mass, damping and stiffness on the measured force)",
-    "constant-force",
+    D.CONTROLLER,
     physics="Controller.kind",
 )
 SPEED = Quantity(
     "speed",
     "m/s",
     "Commanded insertion speed (velocity controller)",
-    0.05,
+    D.SPEED,
     gt=0.0,
     le=1.0,
     physics="Controller.speed",
@@ -256,7 +259,7 @@ RAMP_TIME = Quantity(
     "ramp_time",
     "s",
     "Time the commanded speed ramps up from 0 (velocity controller)",
-    0.05,
+    D.RAMP_TIME,
     ge=0.0,
     le=10.0,
     physics="Controller.ramp_time",
@@ -274,7 +277,7 @@ ADMITTANCE = Quantity(
     "admittance",
     "kg, N s/m, N/m",
     "Virtual mass M, damping B and stiffness K of the admittance controller (M,B,K; each > 0)",
-    (0.5, 10.0, 20.0),
+    D.ADMITTANCE,
     physics="Controller.admittance",
 )
 REFERENCE_DEPTH = Quantity(
@@ -299,7 +302,7 @@ DETECT_RISE = Quantity(
     "detect_rise",
     "N",
     "Arrival detector: the rise of the grasp force that counts as arrival",
-    0.03,
+    D.DETECT_RISE,
     gt=0.0,
     le=10.0,
     physics="Controller.detect_rise",
@@ -308,7 +311,7 @@ DETECT_WINDOW = Quantity(
     "detect_window",
     "s",
     "Arrival detector: how long the rise must hold (and the window it is measured against)",
-    0.04,
+    D.DETECT_WINDOW,
     ge=1e-3,
     le=1.0,
     physics="Controller.detect_window",
@@ -318,7 +321,7 @@ DWELL = Quantity(
     "s",
     "Time the controller goes on after the tip reaches the target (the statistics are those at "
     "arrival; the force signal, the detector and the abort see the tip meet the back wall)",
-    0.0,
+    D.DWELL,
     ge=0.0,
     le=5.0,
     physics="Controller.dwell",
