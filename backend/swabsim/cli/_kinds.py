@@ -139,13 +139,15 @@ def add_model_flags(
     for name, f in model.model_fields.items():
         if name in skip:
             continue
-        flag = flag_name(name)
-        if flag in taken:
-            continue
         kind, info = _kind_of(f.annotation)
         if kind == "other":
             continue
         default = None if f.is_required() else f.get_default(call_default_factory=True)
+        flag = flag_name(name)
+        if kind == "bool" and default and name not in FLAG_NAMES:
+            flag = "--no-" + name.replace("_", "-")  # a switch that turns an on-by-default option off
+        if flag in taken:
+            continue
         if name in EngineOptions.model_fields:
             title = next((g for g, names in _ENGINE_GROUPS.items() if name in names), "engine")
         elif name in PathSpec.model_fields:

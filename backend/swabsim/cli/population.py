@@ -117,6 +117,10 @@ def _import(args) -> int:
         ]
         + [f"REFUSED {r['file']}: {r['reason']}" for r in res["refused"]]
         + [
+            f"DUPLICATE {d['name']}: the same airway surface as {d['duplicate_of']} (studies count it once)"
+            for d in res.get("duplicates", [])
+        ]
+        + [
             (
                 f"{len(res['imported'])} imported ({res['plausible']} with nostril-to-target in "
                 f"{res['plausible_range_mm'][0]:g}-{res['plausible_range_mm'][1]:g} mm), "

@@ -155,6 +155,34 @@ def precheck(files, label) -> None:
             )
 
 
+def mark_duplicates(rows: list[dict]) -> list[dict]:
+    """Rows (imported cases, in order) whose airway surface is byte for byte an earlier row's
+    (``mesh_sha256``: NasalSeg's P002 and P003 are, from two different files) get ``duplicate_of``;
+    returns [{"name", "duplicate_of"}]."""
+    first: dict[str, str] = {}
+    out = []
+    for r in rows:
+        h = r.get("mesh_sha256")
+        if not h:
+            continue
+        if h in first:
+            r["duplicate_of"] = first[h]
+            out.append({"name": r["name"], "duplicate_of": first[h]})
+        else:
+            first[h] = r["name"]
+    return out
+
+
+def distinct_anatomies(names: list[str]) -> tuple[list[str], list[dict]]:
+    """(names without the anatomies whose airway surface repeats an earlier one's, the dropped ones
+    as {"name", "duplicate_of"}): a study over a population counts each nose once."""
+    from ..anatomy import get_anatomy
+
+    rows = [{"name": n, "mesh_sha256": get_anatomy(n).metadata.get("mesh_sha256")} for n in names]
+    dropped = mark_duplicates(rows)
+    return [r["name"] for r in rows if "duplicate_of" not in r], dropped
+
+
 def resolve_anatomies(spec) -> list[str]:
     """Stored anatomy names from "A,B,C" (or a list); ``PREFIX_*`` (any fnmatch pattern) picks every
     stored match; unknown names and empty patterns are bad input naming ``anatomies``."""
@@ -256,6 +284,7 @@ def _import_case(
         log.exception("population import of %s failed", path)
         return {"refused": {"file": Path(path).name, "name": name, "reason": f"{type(exc).__name__}: {exc}"}}
     row = case_figures(res.metadata)
+    row["mesh_sha256"] = res.metadata.get("mesh_sha256")
     if note:
         row["note"] = note
     row["seconds"] = round(time.perf_counter() - t0, 2)
@@ -298,11 +327,13 @@ def import_population(
     out = map_tasks(_import_case, items, client=client, progress=progress, cancelled=cancelled)
     imported = [o["imported"] for o in out if "imported" in o]
     refused = [o["refused"] for o in out if "refused" in o]
+    duplicates = mark_duplicates(imported)
     secs = [r["seconds"] for r in imported]
     lo, hi = PLAUSIBLE_MM
     return {
         "imported": imported,
         "refused": refused,
+        "duplicates": duplicates,
         "files": len(files),
         "plausible": sum(1 for r in imported if r["plausible"]),
         "plausible_range_mm": list(PLAUSIBLE_MM),

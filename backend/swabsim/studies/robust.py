@@ -53,7 +53,7 @@ from .kinds import check_swab_fits, kind
 from .parallel import map_tasks, setup
 from .params import LIMITS, EngineOptions, SimOptions
 from .paths import clinical_frame
-from .population import CREDIT, PopulationError, is_nasalseg, resolve_anatomies
+from .population import CREDIT, PopulationError, distinct_anatomies, is_nasalseg, resolve_anatomies
 from .runner import JobCancelled, JobOutput
 from .simulate_job import controller_params, run_record
 from .sweep import wilson_interval
@@ -378,7 +378,7 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
     from scipy.optimize import minimize
 
     t0 = time.perf_counter()
-    names = resolve_anatomies(p.anatomies)
+    names, duplicates = distinct_anatomies(resolve_anatomies(p.anatomies))
     progress = progress or (lambda f, m="": None)
     train, test, train_all = split_cases(names, p.holdout, p.seed, p.train_limit)
     theta0 = np.array([p.pitch_deg, p.yaw_deg, p.offset_fraction], float)
@@ -466,6 +466,7 @@ def robust(p: RobustParams, client=None, progress=None, cancelled=None) -> dict:
             "evaluations": len(history),
             "score": best["score"],
             "anatomies": names,
+            "duplicates_dropped": duplicates,  # the same airway surface as an earlier case: counted once
             "train": train,
             "train_available": train_all,
             "train_limit": p.train_limit,
