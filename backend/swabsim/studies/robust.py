@@ -43,6 +43,8 @@ the paper's single-cavity optimum in the same terms (:data:`PAPER_OPTIMUM`).
 
 from __future__ import annotations
 
+import csv
+import io
 import time
 from typing import Literal
 
@@ -539,6 +541,35 @@ def check(kind_name: str, p) -> tuple[str, str] | None:
     return None
 
 
+CASE_COLUMNS = (
+    "anatomy", "set", "path", "reached", "escaped", "success", "objective", "final_distance_mm",
+    "mean_strain_energy_J", "max_contact_force_N", "max_compression_mm", "escape_reason",
+)  # fmt: skip
+
+
+def cases_csv(summary: dict) -> str:
+    """One row per case and scored path of a robust summary (``cases.csv`` beside ``summary.json``):
+    the path's training (or all) cases, its held-out cases, and the reference paths' held-out rows."""
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(CASE_COLUMNS)
+    held = summary.get("held_out") or {}
+    train = "train" if held else "all"
+    blocks = [
+        (train, "optimum" if summary.get("train_cases") is not None else "path", summary.get("per_anatomy"))
+    ]
+    blocks.append(
+        ("held out", "optimum" if summary.get("train_cases") is not None else "path", held.get("per_anatomy"))
+    )
+    for name, ref in (held.get("references") or {}).items():
+        blocks.append(("held out", name, (ref or {}).get("per_anatomy")))
+    for group, path, rows in blocks:
+        for r in rows or ():
+            w.writerow([group if c == "set" else path if c == "path" else r.get(c) for c in CASE_COLUMNS])
+    return out.getvalue()
+
+
 @kind("robust", check=check)
 def run_robust(p: RobustParams, *, progress, cancelled, client=None) -> JobOutput:
-    return JobOutput(summary=robust(p, client=client, progress=progress, cancelled=cancelled))
+    summary = robust(p, client=client, progress=progress, cancelled=cancelled)
+    return JobOutput(summary=summary, files={"cases.csv": cases_csv(summary).encode()})
