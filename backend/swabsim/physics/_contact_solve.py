@@ -109,59 +109,6 @@ def _solve_active(C, rhs, lam, m):
 
 
 @numba.njit(cache=True)
-def _lcp_near(W, ids, n, dpred, lam, inS, m):
-    """Normal forces (m,) over the m near points: the complementarity problem of _solve_active, solved
-    on a working set inS (points predicted to penetrate) that grows while the solution pushes another
-    near point into tissue. The result equals the solve over all m points; building C only for the
-    working set keeps the cost at |S|^2 + m |active| instead of m^2."""
-    f = np.zeros(m)
-    for _round in range(m + 1):
-        S = np.nonzero(inS)[0]
-        ms = S.size
-        f[:] = 0.0
-        if ms == 0:
-            return f
-        C = np.empty((ms, ms))
-        for a in range(ms):
-            pk = 3 * ids[S[a]]
-            for c2 in range(a, ms):
-                pl = 3 * ids[S[c2]]
-                s = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        s += n[S[a], c] * W[pk + c, pl + d] * n[S[c2], d]
-                C[a, c2] = s
-                C[c2, a] = s
-        rhs = np.empty(ms)
-        for a in range(ms):
-            rhs[a] = dpred[S[a]]
-        fS = _solve_active(C, rhs, lam, ms)
-        for a in range(ms):
-            f[S[a]] = fS[a]
-        added = False
-        for k in range(m):
-            if inS[k]:
-                continue
-            pk = 3 * ids[k]
-            g = dpred[k]
-            for a in range(ms):
-                if fS[a] <= 0.0:
-                    continue
-                pl = 3 * ids[S[a]]
-                s = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        s += n[k, c] * W[pk + c, pl + d] * n[S[a], d]
-                g -= s * fS[a]
-            if g > 0.0:
-                inS[k] = True
-                added = True
-        if not added:
-            return f
-    return f
-
-
-@numba.njit(cache=True)
 def _law_force(d, A, c, h, ks, h2, kb):
     """The mucosa law's end-of-step force at end-of-step depth d (tissue.py): the layer A d + c, the
     support ks (d - h) past h, the stop kb (d - h2) past h2; never pulls."""
@@ -283,9 +230,14 @@ def _solve_law(C, rhs, A, c, h, ks, h2, kb, m):
 
 
 @numba.njit(cache=True)
-def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, h2, kb, inS, m):
-    """_lcp_near for the mucosa law: the working set inS grows while the solution pushes another near
-    point into tissue (a positive force of its law at its predicted depth)."""
+def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m):
+    """Normal forces (m,) over the m near points: the complementarity problem, solved on a working set
+    inS (points predicted to penetrate) that grows while the solution pushes another near point into
+    tissue. The result equals the solve over all m points; building C only for the working set keeps
+    the cost at |S|^2 + m |active| instead of m^2. The paper's spring (``use_law`` False: force lam d,
+    _solve_active) or the piecewise-affine law of layer, support and stop (A, c, h, ks, h2, kb per
+    point: _solve_law, a point joins where its law's force at its depth is positive); the two share
+    this loop and C, each solve keeps its own arithmetic (the paper law's bits)."""
     f = np.zeros(m)
     for _round in range(m + 1):
         S = np.nonzero(inS)[0]
@@ -305,17 +257,21 @@ def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, h2, kb, inS, m):
                 C[a, c2] = s
                 C[c2, a] = s
         rhs = np.empty(ms)
-        As = np.empty(ms)
-        cs = np.empty(ms)
-        hs = np.empty(ms)
-        kss = np.empty(ms)
-        h2s = np.empty(ms)
-        kbs = np.empty(ms)
         for a in range(ms):
-            k = S[a]
-            rhs[a] = dpred[k]
-            As[a], cs[a], hs[a], kss[a], h2s[a], kbs[a] = A[k], c[k], h[k], ks[k], h2[k], kb[k]
-        fS = _solve_law(C, rhs, As, cs, hs, kss, h2s, kbs, ms)
+            rhs[a] = dpred[S[a]]
+        if use_law:
+            As = np.empty(ms)
+            cs = np.empty(ms)
+            hs = np.empty(ms)
+            kss = np.empty(ms)
+            h2s = np.empty(ms)
+            kbs = np.empty(ms)
+            for a in range(ms):
+                k = S[a]
+                As[a], cs[a], hs[a], kss[a], h2s[a], kbs[a] = A[k], c[k], h[k], ks[k], h2[k], kb[k]
+            fS = _solve_law(C, rhs, As, cs, hs, kss, h2s, kbs, ms)
+        else:
+            fS = _solve_active(C, rhs, lam, ms)
         for a in range(ms):
             f[S[a]] = fS[a]
         added = False
@@ -333,7 +289,8 @@ def _lcp_near_law(W, ids, n, dpred, A, c, h, ks, h2, kb, inS, m):
                     for d in range(3):
                         s += n[k, ci] * W[pk + ci, pl + d] * n[S[a], d]
                 g -= s * fS[a]
-            if _law_force(g, A[k], c[k], h[k], ks[k], h2[k], kb[k]) > 0.0:
+            pushed = _law_force(g, A[k], c[k], h[k], ks[k], h2[k], kb[k]) > 0.0 if use_law else g > 0.0
+            if pushed:
                 inS[k] = True
                 added = True
         if not added:
@@ -450,13 +407,13 @@ def contact_forces(
             else:
                 inS[k] = dpred[k] > 0.0
         if use_law:
-            fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
+            fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
         else:
-            fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+            fn = _lcp_near(W, pid, n, dpred, lam, False, la, lc, lh, lk, lh2, lb, inS, m)
             if _exceeds(fn, lam, stop, m):  # the paper's spring with the stop behind it
                 use_law = True
                 _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-                fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
+                fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
         ff = np.zeros((m, 3))
         anyf = False
         for k in range(m):
@@ -509,13 +466,13 @@ def contact_forces(
                 else:
                     inS[k] = inS[k] or dpred[k] > 0.0
             if use_law:
-                fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
+                fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
             else:
-                fn = _lcp_near(W, pid, n, dpred, lam, inS, m)
+                fn = _lcp_near(W, pid, n, dpred, lam, False, la, lc, lh, lk, lh2, lb, inS, m)
                 if _exceeds(fn, lam, stop, m):
                     use_law = True
                     _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-                    fn = _lcp_near_law(W, pid, n, dpred, la, lc, lh, lk, lh2, lb, inS, m)
+                    fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]

@@ -1,7 +1,13 @@
 """The engine's compiled step loop (numba, compiled once per machine: cache=True): the two halves of a
 step (step_pre, step_post), the compiled collision fields, and run_steps, which runs many steps for a
 compiled field without the interpreter. Arguments come in the named bundles of _state.py; the contact
-solve itself is _contact_solve.py, the mucosa law tissue.py."""
+solve itself is _contact_solve.py, the mucosa law tissue.py.
+
+One file of about 1000 lines: it is one algorithm, the compiled step of Algorithm 1, whose stages
+(kinematics and the free step, the queries, contacts and the tissue state, the early stop) read and
+write the same state bundle in one order; the collision fields' compiled queries sit with it because
+the loop calls them between its two halves. Split by stage it would spread one step over files that
+must change together (a new state field touches every stage)."""
 
 from __future__ import annotations
 

@@ -21,6 +21,11 @@ at 1 N a point moves 1.25 mm a step at dt = 1 ms, and the floor line "got throug
 dt = 1 ms only, stopping at 17.3 mm at 0.5 and 0.25 ms). Rows are grouped by k and each group runs on
 the engine of its own step; a row's k depends on its own force and controller only, so single and
 batched runs stay bitwise equal. The paper's forces (<= 0.2 N with the paper's swab) run at dt itself.
+
+One file of about 900 lines: the engine (its assembly from the swab and the law, the run loop with
+its compaction, traces and progress), the results it returns and the public entry points
+(``simulate``, ``simulate_batch`` with the sub-steps) are one API over one Engine object; the
+compiled step is _kernels.py, the state bundles _state.py.
 """
 
 from __future__ import annotations

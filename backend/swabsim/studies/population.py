@@ -13,7 +13,14 @@ stores nothing (each case is imported atomically by :func:`swabsim.anatomy.impor
 beside the published ranges (Callesen et al. 2021: swab length to the posterior nasopharyngeal wall
 9.40 +- 0.64 cm in 109 adults).
 
+:func:`mark_duplicates` / :func:`distinct_anatomies`: cases whose airway surface repeats an earlier
+one's byte for byte (15 of NasalSeg's 96 importable cases) are marked on import and counted once by
+the studies over a population.
+
 Results from ``../shared/anatomy/nasalseg`` must be credited: :data:`CREDIT`.
+
+One file of about 600 lines: the population workflow (check, import, duplicates, report, floor
+lines and their job kinds) reads one folder's cases and their landmark figures; each part is short.
 """
 
 from __future__ import annotations
