@@ -71,7 +71,16 @@ def register(sub) -> None:
 
 
 def _bar(total_desc: str):
-    return tqdm(total=1000, desc=total_desc, file=sys.stderr, unit="‰", leave=False)
+    """(a tqdm bar on stderr in per mille, the progress(fraction) callback that moves it)."""
+    bar = tqdm(total=1000, desc=total_desc, file=sys.stderr, unit="‰", leave=False)
+    last = [0]
+
+    def progress(f):
+        n = round(1000 * f)
+        bar.update(n - last[0])
+        last[0] = n
+
+    return bar, progress
 
 
 def _import(args) -> int:
@@ -85,14 +94,7 @@ def _import(args) -> int:
         precheck(files[: args.limit] if args.limit else files, args.label)
     except PopulationError as exc:
         raise CLIError(str(exc)) from None
-    bar = _bar("population import")
-    last = [0]
-
-    def progress(f):
-        n = round(1000 * f)
-        bar.update(n - last[0])
-        last[0] = n
-
+    bar, progress = _bar("population import")
     try:
         with _client(args.workers) as client:
             res = import_population(
@@ -161,14 +163,7 @@ def _floor(args) -> int:
         resolve_anatomies(p.anatomies)
     except PopulationError as exc:
         raise CLIError(str(exc)) from None
-    bar = _bar("floor lines")
-    last = [0]
-
-    def progress(f):
-        n = round(1000 * f)
-        bar.update(n - last[0])
-        last[0] = n
-
+    bar, progress = _bar("floor lines")
     try:
         with _client(args.workers) as client:
             res = floor_line_outcomes(p, client=client, progress=progress)
