@@ -91,6 +91,15 @@ def _solve_active(C, rhs, lam, m):
         if not changed:
             return f
     # projected Gauss-Seidel on (I / lam + C) f = rhs, f >= 0, from the last iterate
+    return _pgs(C, rhs, f, m, lam, False, rhs, rhs, rhs, rhs, rhs, rhs)
+
+
+@numba.njit(cache=True)
+def _pgs(C, rhs, f, m, lam, use_law, A, c, h, ks, h2, kb):
+    """Projected Gauss-Seidel from the iterate f (clipped to f >= 0), for the rare case where the
+    pivoting cycles: each point's force against the others held fixed, by the paper's spring
+    (f = max(r / (1 / lam + C_kk), 0)) or by the layered law (_scalar_law; A..kb per point, unread for
+    the spring)."""
     for k in range(m):
         f[k] = max(f[k], 0.0)
     for _sweep in range(500):
@@ -100,7 +109,10 @@ def _solve_active(C, rhs, lam, m):
             for l in range(m):
                 if l != k:
                     r -= C[k, l] * f[l]
-            new = max(r / (1.0 / lam + C[k, k]), 0.0)
+            if use_law:
+                new = _scalar_law(r, C[k, k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
+            else:
+                new = max(r / (1.0 / lam + C[k, k]), 0.0)
             delta = max(delta, abs(new - f[k]))
             f[k] = new
         if delta <= 1e-14:
@@ -212,21 +224,7 @@ def _solve_law(C, rhs, A, c, h, ks, h2, kb, m):
                 changed = True
         if not changed:
             return f
-    for k in range(m):
-        f[k] = max(f[k], 0.0)
-    for _sweep in range(500):
-        delta = 0.0
-        for k in range(m):
-            r = rhs[k]
-            for l in range(m):
-                if l != k:
-                    r -= C[k, l] * f[l]
-            new = _scalar_law(r, C[k, k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
-            delta = max(delta, abs(new - f[k]))
-            f[k] = new
-        if delta <= 1e-14:
-            break
-    return f
+    return _pgs(C, rhs, f, m, 1.0, True, A, c, h, ks, h2, kb)
 
 
 @numba.njit(cache=True)
