@@ -237,9 +237,11 @@ def check_cost(kind: str, params: Any, limit: int) -> JobCost:
     cost = estimate_cost(kind, params)
     if limit > 0 and cost.total > limit:
         field, value, exp = cost.dominant()
+        k = _substeps(params, float(_get(params, "dt", 0.0) or 0.0))
+        sub = f" (its fastest push at dt / {k}: max_step_travel)" if k > 1 else ""
         raise FieldError(
             ("body", field),
-            f"{field}: the job would simulate {cost.insertions} insertions x {cost.steps} steps = "
+            f"{field}: the job would simulate {cost.insertions} insertions x {cost.steps} steps{sub} = "
             f"{cost.total:.3g} insertion-steps, over the limit SWABSIM_MAX_JOB_COST={limit:.3g} "
             f"[le={limit}]; about {_largest_allowed(cost, field, value, exp, limit)} fits",
             type_="job_too_large",
