@@ -133,4 +133,9 @@ def test_no_point_of_the_swab_goes_past_the_stop_along_the_floor_line(real_anato
     assert (r.max_compression_mm <= stop_mm + 0.02).all(), (r.max_compression_mm, stop_mm)
     # the layer gives (measured 0.34, 0.78, 1.22, 1.64 mm): the 0.9 r stop of session 4 no longer binds
     assert np.all(np.diff(r.max_compression_mm) > 0) and r.max_compression_mm[-1] > 1.0
+    # with the stop at 0.9 r everywhere (layer_stop off) the same pushes hold at 0.9 mm
+    r0 = simulate_batch(np.tile(start, (4, 1)), np.tile(end, (4, 1)), f, field=real_anatomy.field("grid"),
+                        target=real_anatomy.target(), contact=ContactParams.preset("mucosa", layer_stop=False),
+                        time_limit=3.0)  # fmt: skip
+    assert not r0.escaped.any() and (r0.max_compression_mm <= 0.9 + 0.02).all(), r0.max_compression_mm
     assert (r.final_tip[:, 0] > 10 * MM).all() and (r.final_tip[:, 0] < 20 * MM).all(), r.final_tip

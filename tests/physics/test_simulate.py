@@ -164,6 +164,8 @@ def test_a_fast_push_is_sub_stepped_and_a_row_keeps_its_bits_in_any_batch(tube):
     assert substeps([1.0], sw, Controller(), 1e-3, 0.0).tolist() == [1]
     assert substeps([1.0], sw, Controller(kind="velocity", speed=0.02), 1e-3, 0.25).tolist() == [1]
     assert substeps([0.05], sw, Controller(kind="admittance", force_limit=1.0), 1e-3, 0.25).tolist() == [5]
+    # a force limit set on the constant push does not drive it: its own force does
+    assert substeps([0.05], sw, Controller(force_limit=1.0), 1e-3, 0.25).tolist() == [1]
     with pytest.raises(ValueError, match="max_step_travel"):
         substeps([1.0], sw, Controller(), 1e-3, -1.0)
 

@@ -227,6 +227,17 @@ def _solve_law(C, rhs, A, c, h, ks, h2, kb, m):
     return _pgs(C, rhs, f, m, 1.0, True, A, c, h, ks, h2, kb)
 
 
+@numba.njit(cache=True, inline="always")
+def _coupling(W, n, i, pi, j, pj):
+    """n_i . W[pi:pi+3, pj:pj+3] . n_j: the normal displacement over the step of constraint i per unit
+    normal force held at constraint j (pi, pj: the first rows of their sample points in W)."""
+    s = 0.0
+    for c in range(3):
+        for d in range(3):
+            s += n[i, c] * W[pi + c, pj + d] * n[j, d]
+    return s
+
+
 @numba.njit(cache=True)
 def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m):
     """Normal forces (m,) over the m near points: the complementarity problem, solved on a working set
@@ -245,29 +256,13 @@ def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m):
             return f
         C = np.empty((ms, ms))
         for a in range(ms):
-            pk = 3 * ids[S[a]]
             for c2 in range(a, ms):
-                pl = 3 * ids[S[c2]]
-                s = 0.0
-                for ci in range(3):
-                    for d in range(3):
-                        s += n[S[a], ci] * W[pk + ci, pl + d] * n[S[c2], d]
-                C[a, c2] = s
-                C[c2, a] = s
-        rhs = np.empty(ms)
-        for a in range(ms):
-            rhs[a] = dpred[S[a]]
-        if use_law:
-            As = np.empty(ms)
-            cs = np.empty(ms)
-            hs = np.empty(ms)
-            kss = np.empty(ms)
-            h2s = np.empty(ms)
-            kbs = np.empty(ms)
-            for a in range(ms):
-                k = S[a]
-                As[a], cs[a], hs[a], kss[a], h2s[a], kbs[a] = A[k], c[k], h[k], ks[k], h2[k], kb[k]
-            fS = _solve_law(C, rhs, As, cs, hs, kss, h2s, kbs, ms)
+                cc = _coupling(W, n, S[a], 3 * ids[S[a]], S[c2], 3 * ids[S[c2]])
+                C[a, c2] = cc
+                C[c2, a] = cc
+        rhs = dpred[S]
+        if use_law:  # the working set's laws
+            fS = _solve_law(C, rhs, A[S], c[S], h[S], ks[S], h2[S], kb[S], ms)
         else:
             fS = _solve_active(C, rhs, lam, ms)
         for a in range(ms):
@@ -276,17 +271,10 @@ def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m):
         for k in range(m):
             if inS[k]:
                 continue
-            pk = 3 * ids[k]
             g = dpred[k]
             for a in range(ms):
-                if fS[a] <= 0.0:
-                    continue
-                pl = 3 * ids[S[a]]
-                s = 0.0
-                for ci in range(3):
-                    for d in range(3):
-                        s += n[k, ci] * W[pk + ci, pl + d] * n[S[a], d]
-                g -= s * fS[a]
+                if fS[a] > 0.0:
+                    g -= _coupling(W, n, k, 3 * ids[k], S[a], 3 * ids[S[a]]) * fS[a]
             pushed = _law_force(g, A[k], c[k], h[k], ks[k], h2[k], kb[k]) > 0.0 if use_law else g > 0.0
             if pushed:
                 inS[k] = True
@@ -404,14 +392,11 @@ def contact_forces(
                 inS[k] = _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
             else:
                 inS[k] = dpred[k] > 0.0
-        if use_law:
+        fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m)
+        if not use_law and _exceeds(fn, lam, stop, m):  # the paper's spring with the stop behind it
+            use_law = True
+            _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
             fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
-        else:
-            fn = _lcp_near(W, pid, n, dpred, lam, False, la, lc, lh, lk, lh2, lb, inS, m)
-            if _exceeds(fn, lam, stop, m):  # the paper's spring with the stop behind it
-                use_law = True
-                _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-                fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
         ff = np.zeros((m, 3))
         anyf = False
         for k in range(m):
@@ -463,14 +448,11 @@ def contact_forces(
                     inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
                 else:
                     inS[k] = inS[k] or dpred[k] > 0.0
-            if use_law:
+            fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m)
+            if not use_law and _exceeds(fn, lam, stop, m):
+                use_law = True
+                _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
                 fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
-            else:
-                fn = _lcp_near(W, pid, n, dpred, lam, False, la, lc, lh, lk, lh2, lb, inS, m)
-                if _exceeds(fn, lam, stop, m):
-                    use_law = True
-                    _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-                    fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]
@@ -481,17 +463,10 @@ def contact_forces(
                         ff[k, c] *= scale
         if use_law:  # predicted end-of-step depths (the layer's state update, the compression)
             for k in range(m):
-                pk = 3 * pid[k]
                 g = dpred[k]
                 for l in range(m):
-                    if fn[l] <= 0.0:
-                        continue
-                    pl = 3 * pid[l]
-                    s = 0.0
-                    for c in range(3):
-                        for d in range(3):
-                            s += n[k, c] * W[pk + c, pl + d] * n[l, d]
-                    g -= s * fn[l]
+                    if fn[l] > 0.0:
+                        g -= _coupling(W, n, k, 3 * pid[k], l, 3 * pid[l]) * fn[l]
                 gout[b, ids[k]] = g
         else:  # the paper's spring: the depth at the end of the step is f / lam
             for k in range(m):

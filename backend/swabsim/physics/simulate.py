@@ -793,7 +793,9 @@ def substeps(
         raise ValueError(f"max_step_travel: must be finite and >= 0, got {max_step_travel}")
     if max_step_travel == 0:
         return np.ones(len(f), np.int64)
-    limit = np.full(len(f), controller.force_limit) if controller.force_limit is not None else f
+    # the constant push is the row's force; the servos' force limit, where set, bounds theirs
+    servo = controller.kind != "constant-force" and controller.force_limit is not None
+    limit = np.full(len(f), controller.force_limit) if servo else f
     v = np.where(np.isfinite(limit), np.abs(limit), 0.0) / swab.base_friction
     if controller.kind == "velocity":
         v = np.minimum(v, controller.speed)

@@ -26,10 +26,12 @@ from typing import Any
 from fastapi import HTTPException, status
 
 from ..physics import SwabParams
+from ..physics.controllers import Controller
 from ..physics.simulate import MAX_STEP_TRAVEL as PRESET_TRAVEL
-from ..physics.simulate import MAX_SUBSTEPS
+from ..physics.simulate import substeps
 from ..studies import kinds
 from ..studies.params import (
+    CONTROLLER,
     DT,
     LIMITS,
     SPEED,
@@ -160,23 +162,23 @@ def _get(params: Any, name: str, default=None):
 
 
 def _substeps(params: Any, dt: float) -> int:
-    """The sub-steps of the job's fastest push (swabsim.physics.simulate.substeps: a push faster than
-    max_step_travel swab radii per step runs at dt / k): its largest force or force limit."""
+    """The sub-steps of the job's fastest push: the engine's own rule
+    (:func:`swabsim.physics.simulate.substeps`, a push faster than max_step_travel swab radii per
+    step runs at dt / k) at its largest force, with its swab and controller."""
     travel = _get(params, "max_step_travel")
     if travel is None:  # the tissue preset's
         travel = PRESET_TRAVEL.get(_get(params, "tissue") or "paper", min(PRESET_TRAVEL.values()))
-    travel = float(travel)
-    if dt <= 0 or travel <= 0:
+    if dt <= 0:
         return 1
-    forces = [_get(params, n) for n in ("force", "force_max", "force_limit")] + list(
-        _get(params, "forces") or ()
-    )
+    forces = [_get(params, n) for n in ("force", "force_max")] + list(_get(params, "forces") or ())
     fmax = max([float(f) for f in forces if f is not None] or [LIMITS.max_force_N])
-    radius = float(_get(params, "swab_radius", SWAB_RADIUS.default) or SWAB_RADIUS.default)
-    v = fmax / SwabParams().base_friction
-    if _get(params, "controller") == "velocity":
-        v = min(v, float(_get(params, "speed", SPEED.default) or SPEED.default))
-    return int(max(1, min(MAX_SUBSTEPS, math.ceil(v * dt / (travel * radius) - 1e-9))))
+    swab = SwabParams(radius=float(_get(params, "swab_radius", None) or SWAB_RADIUS.default))
+    controller = Controller(
+        kind=_get(params, "controller", None) or CONTROLLER.default,
+        speed=float(_get(params, "speed", None) or SPEED.default),
+        force_limit=_get(params, "force_limit", None),
+    )
+    return int(substeps([fmax], swab, controller, dt, float(travel))[0])
 
 
 def estimate_cost(kind: str, params: Any) -> JobCost:
