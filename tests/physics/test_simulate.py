@@ -189,3 +189,16 @@ def test_a_fast_push_is_sub_stepped_and_a_row_keeps_its_bits_in_any_batch(tube):
     assert rm.dt_s.tolist() == [1e-3, 1e-3 / 6, 1e-3, 1e-3 / 10]  # 0.1 N: 0.125 mm a step, at the limit
     r0 = simulate_batch(s, e, f, field=field, target=target, time_limit=0.5, max_step_travel=0.0)
     assert r0.dt_s.tolist() == [1e-3] * 4 and r0.objective[0] == rb.objective[0]
+
+
+def test_start_overlap_is_the_tip_spheres_reach_into_tissue():
+    """start_overlap_mm = radius - distance of the start to the wall (0 when clear), per row and in
+    the single result; a wall at x = 0.5 mm overlaps a 1 mm tip started at x = 0 by 0.5 mm."""
+    field = HalfSpaceField(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0))  # tissue below z = 0
+    starts = np.array([[0.0, 0.0, 0.0005], [0.0, 0.0, 0.003], [0.0, 0.0, 0.001]])
+    ends = starts + [0.1, 0.0, 0.0]
+    r = simulate_batch(starts, ends, np.full(3, 0.05), field=field, target=None, time_limit=0.01)
+    assert r.start_overlap_mm == pytest.approx([0.5, 0.0, 0.0], abs=1e-9)
+    one = simulate(starts[0], ends[0], 0.05, field=field, target=None, time_limit=0.01)
+    assert one.start_overlap_mm == pytest.approx(0.5, abs=1e-9)
+    assert one.to_json()["start_overlap_mm"] == pytest.approx(0.5, abs=1e-9)

@@ -100,6 +100,9 @@ def test_small_sweep_on_bent_tube(small_sweep):
     assert js["escaped"] == int(res.lines["escaped"].sum()) == sum(js["escaped_by_bin"]) == 0
     assert len(js["escaped_by_bin"]) == len(js["bins"])
     assert 0.0 < js["max_compression_mm"] == res.lines["max_compression_mm"].max() < 0.5
+    # starts on the nostril disk's rim leave the 1 mm tip partly in the wall: counted, at most r deep
+    ov = res.lines["start_overlap_mm"]
+    assert js["starts_overlapping"] == int(np.sum(ov > 0)) and np.all((ov >= 0) & (ov < 1.0))
 
 
 def test_sweep_is_independent_of_chunking(small_sweep):

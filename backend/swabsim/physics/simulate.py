@@ -222,6 +222,9 @@ class SimResult:
     abort_reason: str | None = None
     arrival_detected_s: float | None = None  #: when the detector on the grasp force fired (None: never)
     dt_s: float | None = None  #: the step it ran at, s (dt, or dt / k for a fast push: max_step_travel)
+    #: how far the tip's sphere reached into tissue where the run started, mm (swab radius minus the
+    #: start's distance to the wall, 0 when it starts clear): a start on a nostril ellipse's rim
+    start_overlap_mm: float = 0.0
     trace: Trace | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -260,6 +263,7 @@ class BatchResult:
     arrival_detected_s: np.ndarray | None = None  # nan where the detector did not fire
     traces: list[Trace] | None = None
     dt_s: np.ndarray | None = None  # the step each row ran at, s (dt / its sub-steps; module docstring)
+    start_overlap_mm: np.ndarray | None = None  # the tip sphere's overlap with tissue at the start, mm
 
     def __len__(self) -> int:
         return len(self.reached)
@@ -296,6 +300,7 @@ class BatchResult:
             "abort_reason": ABORT_REASONS.get(int(self.abort_code[b])),
             "arrival_detected_s": _opt(self.arrival_detected_s[b]),
             "dt_s": float(self.dt_s[b]),
+            "start_overlap_mm": float(self.start_overlap_mm[b]) if self.start_overlap_mm is not None else 0.0,
         }
 
 
@@ -626,7 +631,18 @@ class Engine:
             abort_code=np.where(abort_step >= 0, ABORT_FORCE, 0), abort_time_s=np.where(abort_step >= 0, abort_step * dt, np.nan),
             arrival_detected_s=np.where(detect_step >= 0, detect_step * dt, np.nan),
             wall_time_s=time.perf_counter() - t_wall, traces=traces, dt_s=np.full(B, dt),
+            start_overlap_mm=self._start_overlap(field, starts),
         )  # fmt: skip
+
+    def _start_overlap(self, field, starts) -> np.ndarray:
+        """mm by which each start's tip sphere reaches into tissue (0 where it starts clear). The tip
+        starts at the line's start; a start near a nostril ellipse's rim leaves the sphere partly in
+        the wall, and the first steps push it out (the energy of that overlap is the push's only rival
+        in an early energy balance)."""
+        if field is None or not len(starts):
+            return np.zeros(len(starts))
+        d, _ = field.query(np.ascontiguousarray(starts))
+        return np.maximum(self.swab.radius - np.asarray(d, float), 0.0) * 1e3
 
     def _traces(self, frames, B) -> list[Trace]:
         out = []
@@ -906,5 +922,6 @@ def simulate(
         abort_reason=row["abort_reason"],
         arrival_detected_s=row["arrival_detected_s"],
         dt_s=row["dt_s"],
+        start_overlap_mm=row["start_overlap_mm"],
         trace=res.traces[0] if res.traces else None,
     )

@@ -61,6 +61,7 @@ LINE_KEYS = (
     "aborted",
     "arrival_detected_s",
     "dt_s",
+    "start_overlap_mm",
 )
 
 DEFAULT_CHUNK = 128

@@ -153,6 +153,9 @@ class SweepResult:
                 for b in self.bins
             ],
             "max_compression_mm": float(np.max(self.lines["max_compression_mm"], initial=0.0)),
+            # lines whose tip sphere started partly in tissue (a start near the nostril ellipse's rim):
+            # the paper samples the whole ellipse, so they stay in the sample, counted
+            "starts_overlapping": int(np.sum(np.asarray(self.lines.get("start_overlap_mm", [])) > 0)),
             # the arrival detector on the grasp force against the geometric arrival (controllers)
             "detector": detector_stats(
                 self.lines["reached"], self.lines["time_to_reach_s"], self.lines["arrival_detected_s"]
