@@ -68,6 +68,25 @@ def _csr_dot(indptr, indices, data, x, out):
         out[r] = acc
 
 
+@numba.njit(cache=True)
+def _csr_dot3(indptr, indices, data, x1, x2, x3, o1, o2, o3):
+    """o_i = A x_i for a CSR matrix A and three vectors, in one pass over A (each sum in _csr_dot's
+    order: the same bits)."""
+    for r in range(o1.shape[0]):
+        a1 = 0.0
+        a2 = 0.0
+        a3 = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            dj = data[j]
+            ij = indices[j]
+            a1 += dj * x1[ij]
+            a2 += dj * x2[ij]
+            a3 += dj * x3[ij]
+        o1[r] = a1
+        o2[r] = a2
+        o3[r] = a3
+
+
 #: bound on a field's gradient for the query skipping: distance(now) >= distance(queried) - LIPSCHITZ
 #: |displacement since|. Exact distances have 1; the trilinear interpolant of distance samples
 #: has |df/dx_k| <= 1 per axis, so at most sqrt(3), and the clamped box extension adds at most 1;
@@ -737,9 +756,7 @@ def step_post(M, L, run, S, T, step):
             if near:
                 for j in range(nq):
                     dq[j] = Zfree[b, j] - Z[b, j]
-                _csr_dot(M.G[0], M.G[1], M.G[2], dq, dposf)
-                _csr_dot(M.G[0], M.G[1], M.G[2], Z[b, nq:], vnowf)
-                _csr_dot(M.G[0], M.G[1], M.G[2], Zfree[b, nq:], vfreef)
+                _csr_dot3(M.G[0], M.G[1], M.G[2], dq, Z[b, nq:], Zfree[b, nq:], dposf, vnowf, vfreef)
                 anyc = False
                 for sl in range(S2):
                     p = pt[sl]
@@ -840,12 +857,12 @@ def step_post(M, L, run, S, T, step):
                         S.force_local[b, p, 0] = fx
                         S.force_local[b, p, 1] = fy
                         S.force_local[b, p, 2] = fz
-                        for j in range(Zfree.shape[1]):
-                            Zfree[b, j] += (
-                                M.betaGT[3 * p, j] * fx
-                                + M.betaGT[3 * p + 1, j] * fy
-                                + M.betaGT[3 * p + 2, j] * fz
-                            )
+                        zr = Zfree[b]
+                        g0 = M.betaGT[3 * p]
+                        g1 = M.betaGT[3 * p + 1]
+                        g2 = M.betaGT[3 * p + 2]
+                        for j in range(zr.shape[0]):
+                            zr[j] += g0[j] * fx + g1[j] * fy + g2[j] * fz
         relaxed = True
         if mucosa:  # the layer's internal variables over the step (tissue.law_update)
             for sl in range(S2):
