@@ -215,3 +215,26 @@ def test_spans_from_a_sweep_folder_reuses_its_lines(capsys, tmp_path):
         capsys, "spans", "--from-sweep", str(tmp_path / "sw"), "--nodes", "21", "--no-progress"
     )
     assert rc == 2 and "nodes" in err
+
+
+def test_simulate_table_says_when_the_tip_starts_in_the_wall(capsys):
+    """A start on the nostril ellipse's rim: the table gains one line with the overlap (the JSON has
+    start_overlap_mm); a start at the centre of the phantom's nostril has none."""
+    from swabsim.anatomy import get_anatomy
+
+    a = get_anatomy("phantom")
+    n = a.nostril
+    c, ax, sa = np.asarray(n.center), np.asarray(n.axes), np.asarray(n.semi_axes)
+    rim = c + 0.97 * sa[0] * ax[0]
+    d, _ = a.field().query(rim[None])
+    expect = max(1e-3 - float(d[0]), 0.0) * 1e3
+    assert expect > 0.05  # the premise: a 1 mm tip there reaches into the wall
+    end = ",".join(f"{x:.9g}" for x in a.target_ellipse.center)
+    base = ["simulate", "--anatomy", "phantom", "--force", "0.05", "--time-limit", "0.02", f"--end={end}"]
+    rc, out, _ = _run(capsys, *base, "--start=" + ",".join(f"{x:.9g}" for x in rim))
+    assert rc == 0
+    line = [x for x in out.splitlines() if x.startswith("start: the tip's sphere starts")]
+    assert len(line) == 1 and f"{expect:.3f} mm inside tissue" in line[0]
+    assert "escaped" in out and "max_compression_mm" in out
+    rc, out, _ = _run(capsys, *base, "--start=" + ",".join(f"{x:.9g}" for x in c), "--json")
+    assert rc == 0 and json.loads(out)["start_overlap_mm"] == 0.0

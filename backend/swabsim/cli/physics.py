@@ -26,6 +26,8 @@ SIM_KEYS = (
     "mean_contact_force_N",
     "contact_count",
     "steps",
+    "max_compression_mm",
+    "escaped",
     "wall_time_s",
 )
 
@@ -76,8 +78,26 @@ def _simulate(args) -> int:
         with open(args.robot, "wb") as fh:
             fh.write(out.files["trajectory.json"])
     text = "\n".join(f"{k:24s} {summary[k]}" for k in SIM_KEYS)
+    for line in _remarks(summary):
+        text += "\n" + line
     emit(summary, args.json, text)
     return 0
+
+
+def _remarks(summary: dict) -> list[str]:
+    """One line each for what a reader of the table must not miss: an escape, a start in the wall."""
+    out = []
+    if summary.get("escaped"):
+        t = summary.get("escape_time_s")
+        when = f" at {t:.3f} s" if t is not None else ""
+        out.append(f"ESCAPED{when}: {summary.get('escape_reason')}")
+    ov = summary.get("start_overlap_mm") or 0.0
+    if ov > 0.0:
+        out.append(
+            f"start: the tip's sphere starts {ov:.3f} mm inside tissue (a start near the nostril ellipse's "
+            "rim); the first steps push it out"
+        )
+    return out
 
 
 def _bar(quiet: bool):
