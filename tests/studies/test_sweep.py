@@ -148,3 +148,23 @@ def test_sweep_job_running_as_a_dask_task(dask_client, small_sweep):
     summary = dask_client.submit(_job_on_a_worker, params, pure=False).result(timeout=300)
     assert [b["successes"] for b in summary["bins"]] == [b.successes for b in small_sweep.bins]
     assert summary["provenance"]["seed"] == 5
+
+
+def test_clear_starts_redraws_only_the_starts_in_the_wall():
+    """clear_starts: no sampled start leaves the tip inside tissue; the ends, the forces and the starts
+    that were clear are the plain sample's; the choice is recorded with the sweep's parameters."""
+    from swabsim.anatomy import get_anatomy
+    from swabsim.studies.sweep import sample_lines, sweep
+
+    a = get_anatomy("phantom")
+    plain = sweep(anatomy="phantom", samples=24, seed=3, time_limit=0.02)
+    clear = sweep(anatomy="phantom", samples=24, seed=3, time_limit=0.02, clear_starts=True)
+    assert plain.to_json()["starts_overlapping"] > 0
+    assert clear.to_json()["starts_overlapping"] == 0
+    assert np.all(clear.lines["start_overlap_mm"] == 0.0)
+    s0, e0, f0 = sample_lines(a, 24, 0.001, 0.2, 3)
+    kept = plain.lines["start_overlap_mm"] == 0.0
+    assert np.array_equal(clear.lines["starts"][kept], s0[kept])
+    assert not np.any(np.all(clear.lines["starts"][~kept] == s0[~kept], axis=1))
+    assert np.array_equal(clear.lines["ends"], e0) and np.array_equal(clear.lines["forces"], f0)
+    assert clear.params.clear_starts is True

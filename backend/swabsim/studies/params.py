@@ -499,6 +499,12 @@ class SweepParams(EngineOptions):
     force_max: float = FORCE.field(0.2, description="Highest sampled force")
     bins: int = Field(10, ge=1, le=100, description="Equal-width force bins.")
     seed: Seed = 0
+    clear_starts: bool = Field(
+        False,
+        description="Draw again (from the seed's own second stream) every sampled start whose tip sphere "
+        "would begin inside tissue (a start near the nostril ellipse's rim); off: the paper's sampling "
+        "of the whole ellipse",
+    )
 
     @model_validator(mode="after")
     def _range(self):

@@ -38,6 +38,7 @@ __all__ = [
     "SweepBin",
     "SweepResult",
     "bin_sweep",
+    "clear_starts",
     "plateau_force",
     "run_sweep",
     "sample_lines",
@@ -187,6 +188,30 @@ def sample_lines(anatomy, n: int, force_min: float, force_max: float, seed: int)
     return starts, ends, forces
 
 
+#: rounds of redrawing before clear_starts gives up on an ellipse with (almost) no clear point
+CLEAR_ROUNDS = 200
+
+
+def clear_starts(anatomy, field, radius: float, starts, seed: int) -> np.ndarray:
+    """The starts with every one whose tip sphere (radius m) would begin inside tissue drawn again on
+    the nostril ellipse, from the seed's second stream (so the ends, forces and the starts that were
+    clear keep the values of the plain sample). Raises ValueError naming ``clear_starts`` when the
+    ellipse has too few clear points."""
+    starts = np.array(starts, dtype=float)
+    rng = np.random.default_rng([seed, 2])
+    for _ in range(CLEAR_ROUNDS):
+        d, _n = field.query(starts)
+        bad = np.asarray(d) < radius
+        if not bad.any():
+            return starts
+        starts[bad] = anatomy.nostril.sample(rng, int(bad.sum()))
+    raise ValueError(
+        f"clear_starts: after {CLEAR_ROUNDS} rounds {int(bad.sum())} of {len(starts)} starts still leave a "
+        f"tip of radius {radius:g} m inside tissue: the nostril ellipse of {anatomy.name!r} has (almost) "
+        "no point where the swab fits"
+    )
+
+
 def bin_sweep(forces, reached, contact, energy, edges) -> tuple[SweepBin, ...]:
     """Bin per-insertion outcomes by force (edges (nb+1,); the last bin is closed)."""
     forces = np.asarray(forces, float)
@@ -245,6 +270,9 @@ def sweep(
     opts = engine_options(p)
     anatomy = setup(opts)[0]
     starts, ends, forces = sample_lines(anatomy, p.samples, p.force_min, p.force_max, p.seed)
+    if p.clear_starts:
+        _, field, _, swab, _ = setup(opts)
+        starts = clear_starts(anatomy, field, swab.radius, starts, p.seed)
     lines = run_lines(
         opts, starts, ends, forces, client=client, chunk=chunk, progress=progress, cancelled=cancelled
     )
