@@ -36,6 +36,8 @@ CASES = [
     ("sweep", {"samples": LIMITS.max_samples + 1}, "samples", f"le={LIMITS.max_samples}"),
     ("perturb", {"grid": LIMITS.max_grid + 1}, "grid", f"le={LIMITS.max_grid}"),
     ("sweep", {"force_min": 0.1, "force_max": 0.05}, "force_max", None),
+    # no point of the phantom's nostril ellipse leaves a 4.4 mm tip clear of tissue
+    ("sweep", {"anatomy": "phantom", "clear_starts": True, "swab_radius": 0.0044}, "clear_starts", "ge=0.02"),
 ]
 
 

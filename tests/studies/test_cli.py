@@ -238,3 +238,12 @@ def test_simulate_table_says_when_the_tip_starts_in_the_wall(capsys):
     assert "escaped" in out and "max_compression_mm" in out
     rc, out, _ = _run(capsys, *base, "--start=" + ",".join(f"{x:.9g}" for x in c), "--json")
     assert rc == 0 and json.loads(out)["start_overlap_mm"] == 0.0
+
+
+def test_simulate_remarks_name_an_escape_and_its_time():
+    """The table's remark lines: an escape with its time and reason, nothing for a clean run."""
+    from swabsim.cli.physics import _remarks
+
+    esc = {"escaped": True, "escape_time_s": 0.1234, "escape_reason": "went through", "start_overlap_mm": 0.0}
+    assert _remarks(esc) == ["ESCAPED at 0.123 s: went through"]
+    assert _remarks({"escaped": False, "start_overlap_mm": 0.0}) == []

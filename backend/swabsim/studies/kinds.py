@@ -255,6 +255,21 @@ def check_swab_fits(anatomy, radius: float) -> None:
         )
 
 
+def check_clear_starts(anatomy, params) -> None:
+    """With ``clear_starts``, enough of the nostril ellipse must leave the swab's tip clear of tissue
+    for the redraws to end (sweep.CLEAR_MIN_FRACTION)."""
+    from .sweep import CLEAR_MIN_FRACTION, clear_fraction
+
+    frac = clear_fraction(anatomy, anatomy.field(params.field), params.swab_radius)
+    if frac < CLEAR_MIN_FRACTION:
+        raise JobInputError(
+            ("clear_starts",),
+            f"clear_starts: only {100 * frac:.2g} % of the nostril ellipse of {anatomy.name!r} leaves a tip "
+            f"of swab_radius {params.swab_radius:g} m clear of tissue, at least {100 * CLEAR_MIN_FRACTION:g} "
+            f"% needed; use a thinner swab or sample without clear_starts [ge={CLEAR_MIN_FRACTION}]",
+        )
+
+
 def check_job(kind_name: str, params: BaseModel, anatomy=None) -> None:
     """The checks that need the anatomy, for the CLI and the API alike, before anything runs or is
     stored: the anatomy exists, it has the requested field, the swab fits its nostril, and every
@@ -282,6 +297,8 @@ def check_job(kind_name: str, params: BaseModel, anatomy=None) -> None:
             f"(has {', '.join(anatomy.field_kinds)})",
         )
     check_swab_fits(anatomy, params.swab_radius)
+    if getattr(params, "clear_starts", False):
+        check_clear_starts(anatomy, params)
     if not getattr(params, "check_path", True):
         return
     for loc, spec in path_specs(k, params):
