@@ -110,6 +110,9 @@ class SimulateSummary(Summary):
     abort_time_s: float | None
     abort_reason: str | None
     arrival_detected_s: float | None = Field(description="When the force detector fired (null: never).")
+    start_overlap_mm: float = Field(
+        0.0, description="How far the tip's sphere started inside tissue, mm (0: it started clear)."
+    )
 
 
 class OptimizeSummary(Summary):
@@ -138,6 +141,9 @@ class SweepSummary(Summary):
     plateau_success_rate: float
     force_at_90pct_plateau_N: float | None
     diverged: int
+    starts_overlapping: int = Field(
+        0, description="Insertions whose tip sphere started partly inside tissue (0 with clear_starts)."
+    )
     wall_time_s: float
     engine_time_s: float
 
