@@ -35,6 +35,7 @@ from pydantic import BaseModel
 
 from .params import LIMITS, PARAMETERS, EngineOptions, PathSpec, SimOptions
 from .paths import PathError, resolve_path
+from .starts import CLEAR_MIN_FRACTION, clear_fraction
 from .summaries import Summary
 
 __all__ = [
@@ -257,9 +258,7 @@ def check_swab_fits(anatomy, radius: float) -> None:
 
 def check_clear_starts(anatomy, params) -> None:
     """With ``clear_starts``, enough of the nostril ellipse must leave the swab's tip clear of tissue
-    for the redraws to end (sweep.CLEAR_MIN_FRACTION)."""
-    from .sweep import CLEAR_MIN_FRACTION, clear_fraction
-
+    for the redraws to end (starts.CLEAR_MIN_FRACTION)."""
     frac = clear_fraction(anatomy, anatomy.field(params.field), params.swab_radius)
     if frac < CLEAR_MIN_FRACTION:
         raise JobInputError(

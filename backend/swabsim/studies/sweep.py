@@ -32,6 +32,7 @@ from .output import provenance
 from .parallel import engine_options, run_lines, setup
 from .params import SweepParams
 from .runner import JobOutput, kind
+from .starts import clear_fraction, clear_starts
 from .summaries import SweepSummary
 
 __all__ = [
@@ -187,42 +188,6 @@ def sample_lines(anatomy, n: int, force_min: float, force_max: float, seed: int)
     ends = anatomy.target_ellipse.sample(rng, n)
     forces = rng.uniform(force_min, force_max, n)
     return starts, ends, forces
-
-
-#: rounds of redrawing before clear_starts gives up; with at least CLEAR_MIN_FRACTION of the ellipse
-#: clear (the pre-run check), a start is left in the wall with probability < 0.98^1000 = 2e-9
-CLEAR_ROUNDS = 1000
-CLEAR_MIN_FRACTION = 0.02
-CLEAR_PROBE = 4000  #: points of the pre-run check's seeded sample of the ellipse
-
-
-def clear_fraction(anatomy, field, radius: float) -> float:
-    """The fraction of the nostril ellipse (a fixed seeded sample of CLEAR_PROBE points) where a tip
-    sphere of ``radius`` m starts clear of tissue."""
-    pts = anatomy.nostril.sample(np.random.default_rng(0), CLEAR_PROBE)
-    d, _n = field.query(pts)
-    return float(np.mean(np.asarray(d) >= radius))
-
-
-def clear_starts(anatomy, field, radius: float, starts, seed: int) -> np.ndarray:
-    """The starts with every one whose tip sphere (radius m) would begin inside tissue drawn again on
-    the nostril ellipse, from the seed's second stream (so the ends, forces and the starts that were
-    clear keep the values of the plain sample). Raises ValueError naming ``clear_starts`` when the
-    ellipse has too few clear points (the pre-run check refuses such a job first)."""
-    starts = np.array(starts, dtype=float)
-    rng = np.random.default_rng([seed, 2])
-    bad = np.arange(len(starts))
-    for _ in range(CLEAR_ROUNDS):
-        d, _n = field.query(starts[bad])
-        bad = bad[np.asarray(d) < radius]
-        if not bad.size:
-            return starts
-        starts[bad] = anatomy.nostril.sample(rng, bad.size)
-    raise ValueError(
-        f"clear_starts: after {CLEAR_ROUNDS} rounds {bad.size} of {len(starts)} starts still leave a "
-        f"tip of radius {radius:g} m inside tissue: the nostril ellipse of {anatomy.name!r} has (almost) "
-        "no point where the swab fits"
-    )
 
 
 def bin_sweep(forces, reached, contact, energy, edges) -> tuple[SweepBin, ...]:
