@@ -1,9 +1,12 @@
 """Write constant_force_golden.npz: the default engine's arrays on a few fixed runs (10 phantom lines,
 4 on the mucosa law, a bent-tube trace), with the propagator's hash and the commit.
 
-tests/physics/test_controllers.py compares the default path with them bitwise. The file was written
-from main at 586a4d5, before the controllers landed (so the test shows they change no bit of the
-constant push). When the physics changes on purpose, write it again from the new engine:
+tests/physics/test_controllers.py compares the default path with them bitwise. The file was first
+written from main at 586a4d5, before the controllers landed (so the test showed they change no bit of
+the constant push), and again at 9b30e5e: the sub-stepping of fast pushes (2c71ae6, d226547) had
+changed, on purpose, the three phantom lines above 0.2 N and three of the four mucosa lines (the test
+is skipped where LAPACK gives other propagator bits, so it went unnoticed there). When the physics
+changes on purpose, write it again from the new engine:
 
     PYTHONPATH=backend python tests/physics/data/make_golden.py tests/physics/data/constant_force_golden.npz
 """
