@@ -31,3 +31,6 @@ ADMITTANCE = (0.5, 10.0, 20.0)  #: M kg, B N s/m, K N/m
 DETECT_RISE = 0.03  #: N
 DETECT_WINDOW = 0.04  #: s
 DWELL = 0.0  #: s
+#: s; the stall stop (simulate.STALL_*): 0, off, the default (it changes the response-force means of
+#: the rows it ends); 1 s measured to change no objective and no outcome (docs/studies.md)
+STALL_TIME = 0.0

@@ -137,3 +137,41 @@ def test_early_stop_changes_no_objective_and_saves_steps():
     )
     assert rel.max() < 1e-8
     assert np.isnan(r0.stopped_at_rest_s).all()
+
+
+def test_stall_stop_changes_no_outcome_and_ends_the_vibrating_rows():
+    """The first 128 lines of the 4000-line phantom sweep (seed 0, 0.001-0.2 N): about a quarter
+    wedge and vibrate to 7 s (never at rest). The stall stop at 1 s ends them with the same reached
+    flags, objectives and step counts as the full run; their response-force means, carried on at the
+    stall's mean, stay within 2 % in the median (measured 4e-4 over the whole sweep)."""
+    from swabsim.studies.sweep import sample_lines
+
+    a = get_anatomy("phantom")
+    s, e, f = sample_lines(a, 4000, 0.001, 0.2, 0)
+    s, e, f = s[:128], e[:128], f[:128]
+    kw = dict(field=a.field(), target=a.target(), time_limit=7.0)
+    r0 = simulate_batch(s, e, f, **kw)  # the default: the exact rest stop only
+    r1 = simulate_batch(s, e, f, stall_time=1.0, **kw)
+    stalled = np.isfinite(r1.stopped_stalled_s)
+    assert np.isnan(r0.stopped_stalled_s).all()
+    assert stalled.sum() >= 15 and not (stalled & r1.reached).any()
+    assert (r1.stopped_stalled_s[stalled] >= 1.0).all()
+    np.testing.assert_array_equal(r1.reached, r0.reached)
+    np.testing.assert_array_equal(r1.objective, r0.objective)
+    np.testing.assert_array_equal(r1.time_to_reach_s, r0.time_to_reach_s)
+    np.testing.assert_array_equal(r1.steps, r0.steps)  # the stalled rows' steps are carried on
+    # rows the stall stop did not end are bit for bit the same
+    for k in ("mean_contact_force_N", "mean_strain_energy_J", "contact_steps", "max_contact_force_N"):
+        np.testing.assert_array_equal(getattr(r1, k)[~stalled], getattr(r0, k)[~stalled])
+    x, y = r0.mean_contact_force_N[stalled], r1.mean_contact_force_N[stalled]
+    rel = np.abs(y - x) / np.maximum(x, 1e-12)
+    assert np.median(rel) < 0.02
+    # the longest stall of a reaching line is far below the stop's 1 s (0.21 s over the whole sweep)
+    assert r0.longest_stall_s[r0.reached].max() < 0.5
+
+
+def test_stall_time_is_checked():
+    a = get_anatomy("phantom")
+    with pytest.raises(ValueError, match="stall_time"):
+        simulate_batch([a.nostril.center], [a.target_ellipse.center], [0.05], field=a.field(),
+                       target=a.target(), stall_time=-1.0)  # fmt: skip

@@ -39,7 +39,7 @@ from ..studies.perturb import perturb
 from ..studies.sweep import sample_lines, sweep
 from . import row
 
-__all__ = ["contour_80x80_s", "optimize_s", "study_peak_memory_GB", "sweep_4000_s"]
+__all__ = ["contour_80x80_s", "optimize_s", "study_peak_memory_GB", "sweep_4000_s", "sweep_4000_stall_s"]
 
 
 class _State:
@@ -172,6 +172,30 @@ def sweep_4000_s(quick: bool, progress=None) -> dict:
     )
 
 
+@row("sweep_4000_stall_s", "s", goal=40.0)
+def sweep_4000_stall_s(quick: bool, progress=None) -> dict:
+    """The sweep of ``sweep_4000_s`` with the stall stop at 1 s (``--stall-time 1``), on the same
+    cluster in the same run: the same success rate (bench row ``stall_stop_identity`` checks every
+    line), its wall time beside the default's."""
+    _start()
+    client = _client()
+    n = 64 if quick else 4000
+    t0 = time.perf_counter()
+    res = sweep(anatomy=_anatomy(), samples=n, seed=0, stall_time=1.0, client=client, progress=progress)
+    wall = time.perf_counter() - t0
+    _State.ran.add("sweep")
+    js = res.to_json()
+    return _report(
+        wall,
+        n,
+        workers=len(client.scheduler_info()["workers"]),
+        success_rate=js["success_rate"],
+        force_at_90pct_plateau_N=js["force_at_90pct_plateau_N"],
+        engine_time_s=js["engine_time_s"],
+        stalled=js["stalled"],
+    )
+
+
 @row("optimize_s", "s", goal=30.0)
 def optimize_s(quick: bool, progress=None) -> dict:
     _start()
@@ -253,19 +277,32 @@ def study_peak_memory_GB(quick: bool, progress=None) -> dict:
     }
 
 
-def _identity(name: str, n: int, force_max: float, contact, progress, share: tuple[float, float]) -> dict:
-    """The sweep's lines on one anatomy run with and without the early stop at rest, in batches of 256:
-    how many objectives, arrivals and arrival times differ, and the row-steps the early stop saved."""
+def _executed_steps(r) -> int:
+    """Row-steps a batch actually ran (a stopped row's carried-on steps not counted)."""
+    t = np.where(np.isfinite(r.stopped_at_rest_s), r.stopped_at_rest_s, np.nan)
+    if r.stopped_stalled_s is not None:
+        t = np.where(np.isfinite(r.stopped_stalled_s), r.stopped_stalled_s, t)
+    return int(np.where(np.isnan(t), r.steps, np.round(t / r.dt_s)).sum())
+
+
+def _identity(
+    name: str, n: int, force_max: float, contact, progress, share: tuple[float, float], on=None, off=None,
+    swab=None,
+) -> dict:  # fmt: skip
+    """The sweep's lines on one anatomy run with and without a stop (``on`` and ``off``: the engine's
+    options; default the early stop at rest against none), in batches of 256: how many objectives,
+    arrivals and arrival times differ, and the row-steps the stop saved."""
     a = get_anatomy(name)
     field, target = a.field(), a.target()
     s, e, f = sample_lines(a, n, 0.001, force_max, 0)
+    variants = {True: on or {"early_stop": True}, False: off or {"early_stop": False}}
     out = {}
     for k, stop in enumerate((True, False)):
         res = []
         t0 = time.perf_counter()
         for i in range(0, n, 256):
             res.append(simulate_batch(s[i : i + 256], e[i : i + 256], f[i : i + 256], field=field, target=target,
-                                      contact=contact, early_stop=stop))  # fmt: skip
+                                      contact=contact, swab=swab, **variants[stop]))  # fmt: skip
             if progress is not None:
                 lo, hi = share
                 progress(lo + (hi - lo) * (k + min(i + 256, n) / n) / 2)
@@ -273,11 +310,8 @@ def _identity(name: str, n: int, force_max: float, contact, progress, share: tup
             np.concatenate([r.objective for r in res]),
             np.concatenate([r.reached for r in res]),
             np.concatenate([r.time_to_reach_s for r in res]),
-            sum(
-                int(np.where(np.isnan(r.stopped_at_rest_s), r.steps, r.stopped_at_rest_s / 1e-3).sum())
-                for r in res
-            ),
-            sum(int(r.steps.sum()) for r in res),
+            sum(_executed_steps(r) for r in res),
+            sum(_executed_steps(r) for r in res),
             time.perf_counter() - t0,
         )
     (o1, r1, t1, run1, _, w1), (o0, r0, t0_, _, full0, w0) = out[True], out[False]
@@ -292,6 +326,7 @@ def _identity(name: str, n: int, force_max: float, contact, progress, share: tup
         "row_steps_saved_fraction": 1.0 - run1 / max(full0, 1),
         "wall_s_with_early_stop": w1,
         "wall_s_without": w0,
+        "wall_ratio": w1 / max(w0, 1e-9),
     }
 
 
@@ -312,3 +347,26 @@ def early_stop_identity(quick: bool, progress=None) -> dict:
         r["objective_differs"] + r["reached_differs"] + r["time_to_reach_differs"] for r in rows.values()
     )
     return {"value": total, "cases": rows}
+
+
+@row("stall_stop_identity", "differences", goal=0.0)
+def stall_stop_identity(quick: bool, progress=None) -> dict:
+    """The stall stop (``stall_time`` 1 s) against the default (the rest stop only), side by side: the
+    sweep's 4000 phantom lines (200 with --quick) and, when `real1` is imported, 400 lines on it with
+    the mucosa preset and a 1 mm shaft (where lines reach; 40 with --quick): differing objectives,
+    arrivals and arrival times (value: their total), the row-steps each ran and the wall-time ratio."""
+    from ..physics import SwabParams
+
+    cases = [("phantom", 200 if quick else 4000, 0.2, "paper", None)]
+    if "real1" in list_anatomies():
+        cases.append(("real1", 40 if quick else 400, 1.0, "mucosa", SwabParams(radius=0.0005)))
+    rows = {}
+    for i, (name, n, fmax, law, swab) in enumerate(cases):
+        rows[f"{name}/{law}"] = _identity(
+            name, n, fmax, ContactParams.preset(law), progress, (i / len(cases), (i + 1) / len(cases)),
+            on={"stall_time": 1.0}, off={}, swab=swab,
+        )  # fmt: skip
+    total = sum(
+        r["objective_differs"] + r["reached_differs"] + r["time_to_reach_differs"] for r in rows.values()
+    )
+    return {"value": total, "stall_time_s": 1.0, "cases": rows}

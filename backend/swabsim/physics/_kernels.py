@@ -437,6 +437,7 @@ def step_pre(M, L, F, run, S, T, step):
         S.U_out[b] = u
         if dwelling:  # after the arrival: the statistics are those at arrival; no early stop
             S.rest[b] = 0
+            S.stall[b] = 0
             if not (u <= L.diverge_energy):
                 _end_dwell(run, T, b)
                 S.alive[b] = False
@@ -500,6 +501,8 @@ def _grasp_force(run, S, b, step, nq, dt):
     cs[b, S_VPRED] = S.Zfree[b, nq] + fa * run.u0[nq]
     if fa != cs[b, S_FA] or vc != cs[b, S_VCMD] or va != cs[b, S_VA]:
         S.rest[b] = 0
+        S.stall[b] = 0
+        S.xref[b] = -np.inf
     vprev = cs[b, S_VCMD] if step > 0 else 0.0
     xprev = cs[b, S_XCMD] if step > 0 else 0.0
     cs[b, S_VC_NOW] = vprev
@@ -935,6 +938,30 @@ def step_post(M, L, run, S, T, step):
                 T.steps[b] += left
                 T.stopped[b] = step + 1
                 S.alive[b] = False
+                continue
+        # stall stop: the grasp has not gone stall_advance past its furthest for stall_steps steps with
+        # the tissue relaxed (the swab may still vibrate where it is wedged; see simulate.STALL_*): it
+        # is taken not to arrive, and its statistics are carried on to the time limit at their means
+        # over the stall
+        x0 = Z[b, 0]
+        if x0 > S.xref[b] + L.stall_advance or not relaxed:
+            S.xref[b] = x0
+            S.stall[b] = 0
+            S.st_energy[b] = T.energy[b]
+            S.st_fsum[b] = T.fsum[b]
+            S.st_csteps[b] = T.csteps[b]
+        else:
+            S.stall[b] += 1
+            T.stall_max[b] = max(T.stall_max[b], S.stall[b])
+        if L.stall_steps > 0 and S.stall[b] >= L.stall_steps and step + 1 < run.max_steps:
+            left = run.max_steps - T.steps[b]
+            w = S.stall[b]
+            T.energy[b] += (T.energy[b] - S.st_energy[b]) / w * left
+            T.fsum[b] += (T.fsum[b] - S.st_fsum[b]) / w * left
+            T.csteps[b] += ((T.csteps[b] - S.st_csteps[b]) * left) // w
+            T.steps[b] += left
+            T.stalled[b] = step + 1
+            S.alive[b] = False
 
 
 @numba.njit(cache=True)

@@ -80,6 +80,8 @@ Law = namedtuple(
         "escape_depth",  # a depth beyond this (twice the swab's radius: its whole section in the wall) is an escape, m
         "rest_steps",  # early stop: consecutive steps at rest (0: off)
         "rest_move",  # early stop: largest sample-point displacement per step at rest, m
+        "stall_steps",  # stall stop: steps without the grasp advancing stall_advance (0: off)
+        "stall_advance",  # stall stop: the grasp's advance past its furthest that counts as progress, m
         "buffer",  # query buffer, m (contact.QUERY_BUFFER)
         "diverge_energy",  # J
     ],
@@ -140,6 +142,11 @@ State = namedtuple(
         "ftot",  # (B,) sum of contact force magnitudes
         "tip_in",  # (B,) the tip has been inside the field's domain
         "rest",  # (B,) consecutive steps at rest
+        "xref",  # (B,) the grasp's furthest position when it last advanced stall_advance, m
+        "stall",  # (B,) steps since then
+        "st_energy",  # (B,) the statistics at that step (the stall's window starts there)
+        "st_fsum",  # (B,)
+        "st_csteps",  # (B,)
     ],
 )
 
@@ -160,6 +167,8 @@ Stats = namedtuple(
         "max_depth",  # (B,) deepest slot into tissue, m
         "escape",  # (B,) 0: no; 1 through the support/wall; 2 across a wall's mid-plane; 3 left the domain
         "stopped",  # (B,) step at which the row was stopped at rest (-1: not)
+        "stalled",  # (B,) step at which the row was stopped stalled (-1: not)
+        "stall_max",  # (B,) the longest stall of the run (up to arrival), steps
         "escape_step",  # (B,) step of the escape (-1: none)
         "escape_at",  # (B, 3) where (the sample point, world frame)
     ],
@@ -200,6 +209,11 @@ def new_state(B: int, P: int, n: int, field_present: bool) -> State:
         ftot=np.zeros(B),
         tip_in=np.zeros(B, bool),
         rest=np.zeros(B, np.int64),
+        xref=np.full(B, -np.inf),
+        stall=np.zeros(B, np.int64),
+        st_energy=np.zeros(B),
+        st_fsum=np.zeros(B),
+        st_csteps=np.zeros(B, np.int64),
     )
 
 
@@ -219,6 +233,8 @@ def new_stats(B: int) -> Stats:
         max_depth=np.zeros(B),
         escape=np.zeros(B, np.int64),
         stopped=np.full(B, -1, np.int64),
+        stalled=np.full(B, -1, np.int64),
+        stall_max=np.zeros(B, np.int64),
         escape_step=np.full(B, -1, np.int64),
         escape_at=np.full((B, 3), np.nan),
     )

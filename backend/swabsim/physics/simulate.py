@@ -98,6 +98,14 @@ DIVERGED_ENERGY = 1e3  #: J; a swab storing more than this has blown up (it stor
 #: (rounding); one still sliding or chattering moves > 1e-6 m. Measured to change no objective (docs).
 REST_STEPS = 100
 REST_MOVE = 1e-10  #: m per step
+#: stall stop (see _kernels.step_post; ``stall_time`` of a run, s, 0: off): a row whose grasp has not
+#: advanced STALL_ADVANCE past its furthest for stall_time s under a constant push, with the tissue
+#: relaxed (mucosa), is taken not to arrive. Unlike the rest stop it ends rows that still vibrate where
+#: they are wedged (the paper law's friction at dt = 1 ms keeps many from ever resting), so it carries
+#: their statistics on at their means over the stall: outcomes and objectives unchanged where measured
+#: (docs/studies.md "The stall stop"), the response-force means of the rows it ends within a fraction.
+STALL_TIME = D.STALL_TIME
+STALL_ADVANCE = 1e-5  #: m; 1 % of the swab's radius, about 30 x the grasp's jitter in a wedged vibration
 #: the default largest travel of a swab point per step, in swab radii, per tissue preset (see the
 #: module docstring). paper: 0.25, so that with the paper's swab (r = 1 mm, alpha_x = 0.8 N s/m) its
 #: forces up to 0.2 N run at dt = 1 ms, bit for bit; mucosa (real anatomy): 0.125, where the success
@@ -214,6 +222,7 @@ class SimResult:
     escaped: bool = False  #: a point went through a wall or the tip left the anatomy
     escape_reason: str | None = None  #: one line, when escaped
     stopped_at_rest_s: float | None = None  #: when the engine ended the run early at rest (see REST_*)
+    stopped_stalled_s: float | None = None  #: when the stall stop ended it (``stall_time``; STALL_*)
     escape_time_s: float | None = None  #: when it escaped
     escape_point: list | None = None  #: where (world frame, m)
     max_grasp_force_N: float = 0.0  #: largest axial force the grasp's sensor read (compression > 0)
@@ -264,6 +273,8 @@ class BatchResult:
     traces: list[Trace] | None = None
     dt_s: np.ndarray | None = None  # the step each row ran at, s (dt / its sub-steps; module docstring)
     start_overlap_mm: np.ndarray | None = None  # the tip sphere's overlap with tissue at the start, mm
+    stopped_stalled_s: np.ndarray | None = None  # nan where the run was not stopped stalled
+    longest_stall_s: np.ndarray | None = None  # the longest time the grasp did not advance (to arrival)
 
     def __len__(self) -> int:
         return len(self.reached)
@@ -294,6 +305,7 @@ class BatchResult:
             "stopped_at_rest_s": None
             if math.isnan(self.stopped_at_rest_s[b])
             else float(self.stopped_at_rest_s[b]),
+            "stopped_stalled_s": _opt(self.stopped_stalled_s[b]),
             "max_grasp_force_N": float(self.max_grasp_force_N[b]),
             "aborted": bool(self.aborted[b]),
             "abort_time_s": _opt(self.abort_time_s[b]),
@@ -425,20 +437,24 @@ class Engine:
         penalty: float = PENALTY,
         early_stop: bool = True,
         controller: Controller | None = None,
+        stall_time: float = STALL_TIME,
     ) -> BatchResult:
         """B insertions: starts, ends (B, 3) m, forces (B,) N. ``early_stop``: end a row that has come to
         rest short of the target (it can no longer arrive; its objective is the penalty either way, and
-        its statistics are carried on at the rest state to the time limit). ``controller``: what drives
-        the grasp (default: the constant force; controllers.py)."""
+        its statistics are carried on at the rest state to the time limit); with ``stall_time`` > 0 (s)
+        also one that has stalled that long (STALL_TIME). ``controller``: what drives the grasp
+        (default: the constant force; controllers.py)."""
+        if not (math.isfinite(stall_time) and stall_time >= 0):
+            raise ValueError(f"stall_time: must be finite and >= 0, got {stall_time}")
         # the products are small: threaded BLAS only adds synchronisation, and on a busy machine its
         # spinning threads made a step 40x slower (measured 57 ms vs 1.4 ms)
         with threadpool_limits(limits=1, user_api="blas"):
             return self._run(
                 starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress,
-                should_stop, penalty, early_stop, controller or Controller(),
+                should_stop, penalty, early_stop, controller or Controller(), stall_time,
             )  # fmt: skip
 
-    def _law(self, field, early_stop: bool) -> Law:
+    def _law(self, field, early_stop: bool, stall_time: float = 0.0) -> Law:
         """The tissue law's constants for a run on ``field`` (its map's defaults, the run's overrides)."""
         c = self.contact
         eps, g, _ = sls_coefficients(self.dt, c.relaxation_time, c.relaxed_fraction)
@@ -469,13 +485,15 @@ class Engine:
             escape_depth=float(ESCAPE_DEPTH_FRACTION * self.radius),
             rest_steps=REST_STEPS if early_stop else 0,
             rest_move=REST_MOVE,
+            stall_steps=max(1, round(stall_time / self.dt)) if early_stop and stall_time > 0 else 0,
+            stall_advance=STALL_ADVANCE,
             buffer=QUERY_BUFFER,
             diverge_energy=DIVERGED_ENERGY,
         )
 
     def _run(
         self, starts, ends, forces, field, target, time_limit, record_trace, trace_every, progress, should_stop,
-        penalty, early_stop, controller,
+        penalty, early_stop, controller, stall_time=0.0,
     ) -> BatchResult:  # fmt: skip
         t_wall = time.perf_counter()
         starts = np.atleast_2d(np.asarray(starts, dtype=float))
@@ -496,7 +514,7 @@ class Engine:
         t_mode, t_par, generic_target = self._target_spec(target)
         M, L = (
             self.kmodel,
-            self._law(field, early_stop and target is not None),
+            self._law(field, early_stop and target is not None, stall_time),
         )  # (no target: nothing to miss)
         mucosa = L.code != LAW_PAPER
         faB = np.ascontiguousarray(forces[:, None] * self.beta0[None, :])
@@ -632,6 +650,7 @@ class Engine:
             arrival_detected_s=np.where(detect_step >= 0, detect_step * dt, np.nan),
             wall_time_s=time.perf_counter() - t_wall, traces=traces, dt_s=np.full(B, dt),
             start_overlap_mm=self._start_overlap(field, starts),
+            stopped_stalled_s=np.where(T.stalled >= 0, T.stalled * dt, np.nan), longest_stall_s=T.stall_max * dt,
         )  # fmt: skip
 
     def _start_overlap(self, field, starts) -> np.ndarray:
@@ -762,6 +781,7 @@ def simulate_batch(
     early_stop: bool = True,
     controller: Controller | None = None,
     max_step_travel: float | None = None,
+    stall_time: float = STALL_TIME,
 ) -> BatchResult:
     """B insertions in lockstep: starts, ends (B, 3) m; forces (B,) N; ``controller``: what drives the
     grasp (default the constant force; controllers.py). ``dt`` is the largest step: a row that can move
@@ -774,7 +794,7 @@ def simulate_batch(
     k = substeps(forces, swab, controller, dt, max_step_travel)
     run = dict(
         time_limit=time_limit, record_trace=record_trace, trace_every=trace_every, should_stop=should_stop,
-        penalty=penalty, early_stop=early_stop, controller=controller,
+        penalty=penalty, early_stop=early_stop, controller=controller, stall_time=stall_time,
     )  # fmt: skip
     levels = np.unique(k)
     if len(levels) == 1:
@@ -865,6 +885,7 @@ def simulate(
     early_stop: bool = True,
     controller: Controller | None = None,
     max_step_travel: float | None = None,
+    stall_time: float = STALL_TIME,
 ) -> SimResult:
     """One insertion (Algorithm 1): tip starts at ``start`` (m), axis towards ``end``, force f_a (N)
     (the constant push; for the velocity and admittance controllers the servo's force limit unless
@@ -889,6 +910,7 @@ def simulate(
         should_stop=should_stop,
         penalty=penalty,
         early_stop=early_stop,
+        stall_time=stall_time,
         controller=controller,
         max_step_travel=max_step_travel,
     )
@@ -914,6 +936,7 @@ def simulate(
         escaped=row["escaped"],
         escape_reason=row["escape_reason"],
         stopped_at_rest_s=row["stopped_at_rest_s"],
+        stopped_stalled_s=row["stopped_stalled_s"],
         escape_time_s=row["escape_time_s"],
         escape_point=row["escape_point"],
         max_grasp_force_N=row["max_grasp_force_N"],

@@ -124,7 +124,7 @@ def _optimum_run(opts: EngineOptions, start, end, force: float) -> dict:
     _, field, target, swab, contact = setup(opts)
     r = simulate(
         start, end, force, field=field, target=target, swab=swab, contact=contact, dt=opts.dt, max_step_travel=opts.max_step_travel,
-        time_limit=opts.time_limit, trace_every=0.005, controller=controller_params(opts),
+        time_limit=opts.time_limit, stall_time=opts.stall_time, trace_every=0.005, controller=controller_params(opts),
     )  # fmt: skip
     keys = (
         "reached", "time_to_reach_s", "mean_strain_energy_J", "max_contact_force_N", "max_grasp_force_N",

@@ -62,6 +62,7 @@ LINE_KEYS = (
     "arrival_detected_s",
     "dt_s",
     "start_overlap_mm",
+    "stopped_stalled_s",
 )
 
 DEFAULT_CHUNK = 128
@@ -124,6 +125,7 @@ def evaluate_lines(
             dt=opts.dt,
             max_step_travel=opts.max_step_travel,
             time_limit=opts.time_limit,
+            stall_time=opts.stall_time,
             progress=progress,
             should_stop=should_stop,
             controller=controller_params(opts),

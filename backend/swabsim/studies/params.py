@@ -52,6 +52,7 @@ __all__ = [
     "REFERENCE_DEPTH",
     "RELAXATION_TIME",
     "SPEED",
+    "STALL_TIME",
     "SWAB_MODULUS",
     "SWAB_RADIUS",
     "TIME_LIMIT",
@@ -162,6 +163,18 @@ TIME_LIMIT = Quantity(
     gt=0.0,
     le=LIMITS.max_time_limit_s,
     physics="simulate_batch(time_limit=)",
+)
+STALL_TIME = Quantity(
+    "stall_time",
+    "s",
+    "Stall stop: end a run whose grasp has not advanced 10 um for this long under a constant push "
+    "(tissue relaxed) as not arriving, its statistics carried on at their means over the stall; 0: "
+    "off (only the exact rest stop). 1 s changed no outcome and no objective of the 4000-line phantom "
+    "sweep and halved its time; the response-force means of the rows it ends move (median 0.04 %)",
+    D.STALL_TIME,
+    ge=0.0,
+    le=LIMITS.max_time_limit_s,
+    physics="simulate_batch(stall_time=)",
 )
 NODES = Quantity(
     "nodes", "1", "FEM nodes N", D.NODES, ge=LIMITS.min_nodes, le=LIMITS.max_nodes, physics="SwabParams.nodes"
@@ -348,6 +361,7 @@ PARAMETERS: dict[str, Quantity] = {
         DT,
         MAX_STEP_TRAVEL,
         TIME_LIMIT,
+        STALL_TIME,
         NODES,
         LENGTH,
         SWAB_RADIUS,
@@ -393,6 +407,7 @@ class SimOptions(_Model):
     dt: float = DT.field()
     max_step_travel: float | None = MAX_STEP_TRAVEL.field()
     time_limit: float = TIME_LIMIT.field()
+    stall_time: float = STALL_TIME.field()
     contact_scheme: Literal["implicit", "explicit"] = CONTACT_SCHEME.field()
     tissue: Literal["paper", "mucosa"] = TISSUE.field()
     mucosa_modulus: float | None = MUCOSA_MODULUS.field()

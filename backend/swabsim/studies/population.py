@@ -495,6 +495,7 @@ def _floor_case(opts, forces, *, should_stop=None, emit=None, progress=None) -> 
         dt=opts.dt,
         max_step_travel=opts.max_step_travel,
         time_limit=opts.time_limit,
+        stall_time=opts.stall_time,
         should_stop=should_stop,
     )
     axis = (e - s) / np.linalg.norm(e - s)

@@ -220,6 +220,7 @@ def _eval_case(opts, thetas, force, *, should_stop=None, emit=None, progress=Non
                 dt=opts.dt,
                 max_step_travel=opts.max_step_travel,
                 time_limit=opts.time_limit,
+                stall_time=opts.stall_time,
                 should_stop=should_stop,
                 controller=controller_params(opts),
             )

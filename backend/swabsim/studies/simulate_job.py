@@ -125,6 +125,7 @@ def run_simulate(p: SimulateParams, *, progress, cancelled, client=None) -> JobO
             dt=p.dt,
             max_step_travel=p.max_step_travel,
             time_limit=p.time_limit,
+            stall_time=p.stall_time,
             record_trace=True,
             trace_every=p.trace_every,
             progress=lambda f: progress(f, "simulating"),

@@ -113,6 +113,9 @@ class SimulateSummary(Summary):
     start_overlap_mm: float = Field(
         0.0, description="How far the tip's sphere started inside tissue, mm (0: it started clear)."
     )
+    stopped_stalled_s: float | None = Field(
+        None, description="When the stall stop ended the run (stall_time > 0), s (null: it did not)."
+    )
 
 
 class OptimizeSummary(Summary):
@@ -144,6 +147,7 @@ class SweepSummary(Summary):
     starts_overlapping: int = Field(
         0, description="Insertions whose tip sphere started partly inside tissue (0 with clear_starts)."
     )
+    stalled: int = Field(0, description="Insertions the stall stop ended (0 with stall_time 0, the default).")
     wall_time_s: float
     engine_time_s: float
 

@@ -159,6 +159,8 @@ class SweepResult:
             # lines whose tip sphere started partly in tissue (a start near the nostril ellipse's rim):
             # the paper samples the whole ellipse, so they stay in the sample, counted
             "starts_overlapping": int(np.sum(np.asarray(self.lines.get("start_overlap_mm", [])) > 0)),
+            # lines the stall stop ended (stall_time > 0): not arriving, statistics carried on
+            "stalled": int(np.sum(np.isfinite(np.asarray(self.lines.get("stopped_stalled_s", []), float)))),
             # the arrival detector on the grasp force against the geometric arrival (controllers)
             "detector": detector_stats(
                 self.lines["reached"], self.lines["time_to_reach_s"], self.lines["arrival_detected_s"]
