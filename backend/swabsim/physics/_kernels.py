@@ -867,6 +867,7 @@ def step_post(M, L, run, S, T, step):
                         for j in range(zr.shape[0]):
                             zr[j] += g0[j] * fx + g1[j] * fy + g2[j] * fz
         relaxed = True
+        settled = True  # every slot's creep left under its present load below the stall's advance
         if mucosa:  # the layer's internal variables over the step (tissue.law_update)
             for sl in range(S2):
                 u0, e0 = S.tu[b, sl], S.te[b, sl]
@@ -889,6 +890,8 @@ def step_post(M, L, run, S, T, step):
                 S.tu[b, sl], S.te[b, sl] = un, en
                 if abs(un - en) > 1e-3 * abs(un) + 1e-12:
                     relaxed = False
+                if abs(un - en) * L.creep_gain > L.stall_advance:
+                    settled = False
         # statistics and state update
         anyc_row = False
         changed = False
@@ -940,11 +943,14 @@ def step_post(M, L, run, S, T, step):
                 S.alive[b] = False
                 continue
         # stall stop: the grasp has not gone stall_advance past its furthest for stall_steps steps with
-        # the tissue relaxed (the swab may still vibrate where it is wedged; see simulate.STALL_*): it
+        # the tissue settled (the swab may still vibrate where it is wedged; see simulate.STALL_*): it
         # is taken not to arrive, and its statistics are carried on to the time limit at their means
-        # over the stall
+        # over the stall. Settled: under its present force each slot of the standard linear solid
+        # would creep on by (1 / phi - 1) |u - e| (its relaxed compression f / k_inf less u); that must
+        # be below stall_advance, so the tissue cannot still let the swab on by more than the stall
+        # allows. (The rest stop asks more: |u - e| within 0.1 % of u.)
         x0 = Z[b, 0]
-        if x0 > S.xref[b] + L.stall_advance or not relaxed:
+        if x0 > S.xref[b] + L.stall_advance or not settled:
             S.xref[b] = x0
             S.stall[b] = 0
             S.st_energy[b] = T.energy[b]

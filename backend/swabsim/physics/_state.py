@@ -82,6 +82,7 @@ Law = namedtuple(
         "rest_move",  # early stop: largest sample-point displacement per step at rest, m
         "stall_steps",  # stall stop: steps without the grasp advancing stall_advance (0: off)
         "stall_advance",  # stall stop: the grasp's advance past its furthest that counts as progress, m
+        "creep_gain",  # stall stop, mucosa: 1 / phi - 1, a slot's creep left per unit of |u - e| (0: paper)
         "buffer",  # query buffer, m (contact.QUERY_BUFFER)
         "diverge_energy",  # J
     ],

@@ -100,12 +100,15 @@ REST_STEPS = 100
 REST_MOVE = 1e-10  #: m per step
 #: stall stop (see _kernels.step_post; ``stall_time`` of a run, s, 0: off): a row whose grasp has not
 #: advanced STALL_ADVANCE past its furthest for stall_time s under a constant push, with the tissue
-#: relaxed (mucosa), is taken not to arrive. Unlike the rest stop it ends rows that still vibrate where
+#: settled (mucosa: no slot's creep left under its present load above STALL_ADVANCE), is taken not to
+#: arrive. Unlike the rest stop it ends rows that still vibrate where
 #: they are wedged (the paper law's friction at dt = 1 ms keeps many from ever resting), so it carries
 #: their statistics on at their means over the stall: outcomes and objectives unchanged where measured
 #: (docs/studies.md "The stall stop"), the response-force means of the rows it ends within a fraction.
 STALL_TIME = D.STALL_TIME
-STALL_ADVANCE = 1e-5  #: m; 1 % of the swab's radius, about 30 x the grasp's jitter in a wedged vibration
+STALL_ADVANCE = (
+    1e-5  #: m; 1 % of the swab's radius, 3 x a wedged vibrating line's grasp range (3 um over 4 s)
+)
 #: the default largest travel of a swab point per step, in swab radii, per tissue preset (see the
 #: module docstring). paper: 0.25, so that with the paper's swab (r = 1 mm, alpha_x = 0.8 N s/m) its
 #: forces up to 0.2 N run at dt = 1 ms, bit for bit; mucosa (real anatomy): 0.125, where the success
@@ -487,6 +490,7 @@ class Engine:
             rest_move=REST_MOVE,
             stall_steps=max(1, round(stall_time / self.dt)) if early_stop and stall_time > 0 else 0,
             stall_advance=STALL_ADVANCE,
+            creep_gain=(1.0 / c.relaxed_fraction - 1.0) if mucosa else 0.0,
             buffer=QUERY_BUFFER,
             diverge_energy=DIVERGED_ENERGY,
         )

@@ -168,7 +168,7 @@ STALL_TIME = Quantity(
     "stall_time",
     "s",
     "Stall stop: end a run whose grasp has not advanced 10 um for this long under a constant push "
-    "(tissue relaxed) as not arriving, its statistics carried on at their means over the stall; 0: "
+    "(mucosa: the tissue's creep left under its load below 10 um) as not arriving, its statistics carried on at their means over the stall; 0: "
     "off (only the exact rest stop). 1 s changed no outcome and no objective of the 4000-line phantom "
     "sweep and halved its time; the response-force means of the rows it ends move (median 0.04 %)",
     D.STALL_TIME,
