@@ -168,3 +168,20 @@ def test_clear_starts_redraws_only_the_starts_in_the_wall():
     assert not np.any(np.all(clear.lines["starts"][~kept] == s0[~kept], axis=1))
     assert np.array_equal(clear.lines["ends"], e0) and np.array_equal(clear.lines["forces"], f0)
     assert clear.params.clear_starts is True
+
+
+def test_stall_time_ends_stalled_lines_and_keeps_the_outcomes():
+    """sweep(stall_time=1): the lines it ends are counted in the summary (``stalled``) and flagged per
+    line (``stopped_stalled_s``); every line's reached flag and objective are the default sweep's, and
+    the setting is recorded with the parameters."""
+    from swabsim.studies.sweep import sweep
+
+    plain = sweep(anatomy="phantom", samples=48, seed=0, time_limit=3.0)
+    stall = sweep(anatomy="phantom", samples=48, seed=0, time_limit=3.0, stall_time=1.0)
+    assert plain.to_json()["stalled"] == 0 and np.isnan(plain.lines["stopped_stalled_s"]).all()
+    n = stall.to_json()["stalled"]
+    assert n >= 3 and n == int(np.isfinite(stall.lines["stopped_stalled_s"]).sum())
+    assert np.array_equal(stall.lines["reached"], plain.lines["reached"])
+    assert np.array_equal(stall.lines["objective"], plain.lines["objective"])
+    assert stall.to_json()["success_rate"] == plain.to_json()["success_rate"]
+    assert stall.params.stall_time == 1.0
