@@ -175,3 +175,26 @@ def test_stall_time_is_checked():
     with pytest.raises(ValueError, match="stall_time"):
         simulate_batch([a.nostril.center], [a.target_ellipse.center], [0.05], field=a.field(),
                        target=a.target(), stall_time=-1.0)  # fmt: skip
+
+
+def test_stall_stop_leaves_a_row_alone_while_it_dwells_after_arrival():
+    """A row that reached and dwells (controller dwell) stands still at the back wall: the stall stop
+    must not end it there (its statistics are those at arrival either way)."""
+    from swabsim.physics.controllers import Controller
+
+    a = get_anatomy("phantom")
+    kw = dict(field=a.field(), target=a.target(), time_limit=3.0, controller=Controller(dwell=0.5))
+    s, e = [a.nostril.center], [a.target_ellipse.center]
+    r0 = simulate_batch(s, e, [0.08], **kw)
+    r1 = simulate_batch(s, e, [0.08], stall_time=0.05, **kw)
+    assert r0.reached[0] and r0.longest_stall_s[0] < 0.05  # it never stalls before it arrives
+    assert np.isnan(r1.stopped_stalled_s).all()
+    for k in (
+        "reached",
+        "time_to_reach_s",
+        "objective",
+        "mean_contact_force_N",
+        "steps",
+        "max_grasp_force_N",
+    ):
+        np.testing.assert_array_equal(getattr(r1, k), getattr(r0, k), err_msg=k)

@@ -959,7 +959,10 @@ def step_post(M, L, run, S, T, step):
         else:
             S.stall[b] += 1
             T.stall_max[b] = max(T.stall_max[b], S.stall[b])
-        if L.stall_steps > 0 and S.stall[b] >= L.stall_steps and step + 1 < run.max_steps:
+        if (
+            L.stall_steps > 0 and S.stall[b] >= L.stall_steps and step + 1 < run.max_steps
+            and run.cs[b, S_ARRIVE] < 0.0
+        ):  # (not while it dwells after its arrival)  # fmt: skip
             left = run.max_steps - T.steps[b]
             w = S.stall[b]
             T.energy[b] += (T.energy[b] - S.st_energy[b]) / w * left
