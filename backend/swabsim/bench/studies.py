@@ -295,7 +295,10 @@ def _identity(
     a = get_anatomy(name)
     field, target = a.field(), a.target()
     s, e, f = sample_lines(a, n, 0.001, force_max, 0)
-    variants = {True: on or {"early_stop": True}, False: off or {"early_stop": False}}
+    variants = {
+        True: {"early_stop": True} if on is None else on,
+        False: {"early_stop": False} if off is None else off,
+    }
     out = {}
     for k, stop in enumerate((True, False)):
         res = []
