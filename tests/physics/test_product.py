@@ -154,3 +154,49 @@ def test_stale_engine_cache_is_dropped_when_the_product_changes(tmp_path, monkey
     (tmp_path / "_kernels.step_pre-1.py312.nbi").write_bytes(b"x")
     _product._drop_stale_engine_cache()  # unchanged: kept
     assert (tmp_path / "_kernels.step_pre-1.py312.nbi").exists()
+
+
+_MAPS_HASH = """
+import hashlib
+from swabsim.physics import ContactParams, SwabParams
+from swabsim.physics.simulate import engine
+e = engine(SwabParams(), ContactParams(), 1e-3)
+print(hashlib.sha256(e.betaGT.tobytes() + e.W.tobytes() + e.V.tobytes()).hexdigest())
+"""
+
+
+def test_engine_maps_do_not_depend_on_blas_threads():
+    """The engine's constant maps (betaGT, W, V) are summed in a fixed order, so one BLAS thread (as on
+    a Dask worker) and several (one process) give the same bits; with BLAS products a sweep on Dask
+    workers differed from the same sweep in one process (3245 of 4000 lines, 3 arrival times)."""
+    import os
+    import subprocess
+    import sys
+
+    out = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+        r = subprocess.run(
+            [sys.executable, "-c", _MAPS_HASH], env=env, capture_output=True, text=True, check=True
+        )
+        out.append(r.stdout.strip())
+    assert out[0] == out[1] and len(out[0]) == 64
+
+
+def test_matmul_sequential_is_the_product_summed_in_order():
+    from swabsim.physics._product import matmul_sequential
+
+    rng = np.random.default_rng(1)
+    A, B = rng.normal(size=(7, 5)), rng.normal(size=(5, 4))
+    C = matmul_sequential(A, B)
+    ref = np.zeros((7, 4))
+    for i in range(7):
+        for j in range(4):
+            acc = 0.0
+            for k in range(5):
+                acc = acc + A[i, k] * B[k, j]
+            ref[i, j] = acc
+    assert np.array_equal(C, ref)
+    np.testing.assert_allclose(C, A @ B, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="matmul_sequential"):
+        matmul_sequential(A, A)

@@ -45,7 +45,16 @@ import numpy as np
 
 from .beam import DOF_PER_NODE, PHI, THETA, S, V, W
 
-__all__ = ["CHUNK_ROWS", "Planes", "dense_sequential", "macs", "plane_indices", "planes", "product"]
+__all__ = [
+    "CHUNK_ROWS",
+    "Planes",
+    "dense_sequential",
+    "macs",
+    "matmul_sequential",
+    "plane_indices",
+    "planes",
+    "product",
+]
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +154,22 @@ def dense_sequential(Phi: np.ndarray, z: np.ndarray) -> np.ndarray:
     for j in range(Phi.shape[1]):
         y = y + Phi[:, j] * z[j]
     return y
+
+
+def matmul_sequential(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B summed term by term in order (c = c + a_k b_k, each step rounded; elementwise numpy, no
+    BLAS): the same bits whatever BLAS, its kernels and its thread count. For the engine's constant
+    maps (Engine: betaGT, W, V), whose bits a BLAS product made depend on OPENBLAS_NUM_THREADS: a
+    sweep on Dask workers (one BLAS thread each) differed from the same sweep in one process in the
+    last bits of 3245 of 4000 lines and in 3 arrival times (session 7)."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    if A.ndim != 2 or B.ndim != 2 or A.shape[1] != B.shape[0]:
+        raise ValueError(f"matmul_sequential: shapes {A.shape} and {B.shape} do not chain")
+    C = np.zeros((A.shape[0], B.shape[1]))
+    for k in range(A.shape[1]):
+        C += A[:, k, None] * B[k][None, :]
+    return C
 
 
 @numba.njit(cache=True)

@@ -48,7 +48,7 @@ from ._kernels import (
     step_post,
     step_pre,
 )
-from ._product import CHUNK_ROWS, planes
+from ._product import CHUNK_ROWS, matmul_sequential, planes
 from ._state import RUN_SHARED, Field, Law, Model, Run, Stats, new_state, new_stats, take_rows
 from .beam import BeamModel, SwabParams
 from .contact import (
@@ -347,9 +347,11 @@ class Engine:
         self.GfT = np.ascontiguousarray(Gf.T)
         self.P = m.G.shape[0]
         self.beta0 = prop.beta[:, 0].copy()  # state response to a unit base force
-        self.betaGT = np.ascontiguousarray((prop.beta @ Gf.T).T)  # (3P, 2nq)
-        W = Gf @ prop.beta[:nq] @ Gf.T
-        V = Gf @ prop.beta[nq:] @ Gf.T
+        # the kernels' constant maps, summed in a fixed order (not BLAS: its bits depend on its
+        # thread count, so Dask workers and one process gave other results; matmul_sequential)
+        self.betaGT = np.ascontiguousarray(matmul_sequential(prop.beta, Gf.T).T)  # (3P, 2nq)
+        W = matmul_sequential(matmul_sequential(Gf, prop.beta[:nq]), Gf.T)
+        V = matmul_sequential(matmul_sequential(Gf, prop.beta[nq:]), Gf.T)
         self.W = np.ascontiguousarray(W)
         self.V = np.ascontiguousarray(V)
         # bound of a sample point's displacement per unit of the largest |dq| (for query skipping)
