@@ -32,7 +32,7 @@ def golden():
 def test_default_path_equals_the_engine_before_the_controllers_bitwise(golden):
     """data/constant_force_golden.npz (data/make_golden.py): the engine's arrays at the commit it
     records (586a4d5, main before the controllers landed; written again at 9b30e5e after the
-    sub-stepping of fast pushes, see make_golden.py): 10 phantom lines (reached, wedged and stopped at rest),
+    sub-stepping of fast pushes, and at 2137cb8 after the maps' fixed-order sums: make_golden.py): 10 phantom lines (reached, wedged and stopped at rest),
     4 on the mucosa law, a bent tube trace. The default path (and an explicit constant-force
     controller) gives the same bits. (A deliberate change of the physics writes the file again.)"""
     a = get_anatomy("phantom")

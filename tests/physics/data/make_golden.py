@@ -5,7 +5,9 @@ tests/physics/test_controllers.py compares the default path with them bitwise. T
 written from main at 586a4d5, before the controllers landed (so the test showed they change no bit of
 the constant push), and again at 9b30e5e: the sub-stepping of fast pushes (2c71ae6, d226547) had
 changed, on purpose, the three phantom lines above 0.2 N and three of the four mucosa lines (the test
-is skipped where LAPACK gives other propagator bits, so it went unnoticed there). When the physics
+is skipped where LAPACK gives other propagator bits, so it went unnoticed there), and at 2137cb8:
+the engine's constant maps summed in a fixed order instead of by BLAS (the last bits of the
+statistics; every outcome and arrival time the same). When the physics
 changes on purpose, write it again from the new engine:
 
     PYTHONPATH=backend python tests/physics/data/make_golden.py tests/physics/data/constant_force_golden.npz
