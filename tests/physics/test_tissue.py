@@ -198,3 +198,29 @@ def test_stall_stop_leaves_a_row_alone_while_it_dwells_after_arrival():
         "max_grasp_force_N",
     ):
         np.testing.assert_array_equal(getattr(r1, k), getattr(r0, k), err_msg=k)
+
+
+def test_stall_stop_on_mucosa_waits_for_the_tissue_to_settle():
+    """With the mucosa law the stall counts only while the tissue's creep left under its load is below
+    the stall's 10 um. 24 phantom sweep lines, 3 s: with a relaxation time of 100 s the tissue never
+    settles, so no stall ever counts past a few steps and nothing is ended; with 0.01 s it settles at
+    once and the stall stop ends the wedged rows. Either way the outcomes are the full run's."""
+    import dataclasses
+
+    from swabsim.studies.sweep import sample_lines
+
+    a = get_anatomy("phantom")
+    s, e, f = sample_lines(a, 4000, 0.001, 0.2, 0)
+    s, e, f = s[:24], e[:24], f[:24]
+    kw = dict(field=a.field(), target=a.target(), time_limit=3.0)
+    ended = {}
+    for tau in (100.0, 0.01):
+        c = dataclasses.replace(ContactParams.preset("mucosa"), relaxation_time=tau)
+        r0 = simulate_batch(s, e, f, contact=c, **kw)
+        r1 = simulate_batch(s, e, f, contact=c, stall_time=0.5, **kw)
+        np.testing.assert_array_equal(r1.reached, r0.reached)
+        np.testing.assert_array_equal(r1.objective, r0.objective)
+        ended[tau] = int(np.isfinite(r1.stopped_stalled_s).sum())
+        if tau == 100.0:
+            assert r0.longest_stall_s.max() < 0.05  # measured 0.003 s
+    assert ended[100.0] == 0 and ended[0.01] >= 3  # measured 6

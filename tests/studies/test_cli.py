@@ -247,3 +247,31 @@ def test_simulate_remarks_name_an_escape_and_its_time():
     esc = {"escaped": True, "escape_time_s": 0.1234, "escape_reason": "went through", "start_overlap_mm": 0.0}
     assert _remarks(esc) == ["ESCAPED at 0.123 s: went through"]
     assert _remarks({"escaped": False, "start_overlap_mm": 0.0}) == []
+    (line,) = _remarks({"escaped": False, "stopped_stalled_s": 1.25})
+    assert line.startswith("stalled: the stall stop ended the run at 1.250 s")
+    assert _remarks({"escaped": False, "stopped_stalled_s": None}) == []
+
+
+def test_simulate_stall_time_ends_a_wedged_line_and_says_so(capsys):
+    """`swabsim simulate --stall-time 0.5` on a sweep line that wedges (line 5 of the seed-0 phantom
+    sweep, 0.150 N): the JSON says when the stall stop ended it, the table says it in one line, and the
+    objective is the penalty as without it; a negative stall time is refused naming the field."""
+    from swabsim.anatomy import get_anatomy
+    from swabsim.studies.sweep import sample_lines
+
+    s, e, f = sample_lines(get_anatomy("phantom"), 4000, 0.001, 0.2, 0)
+    base = [
+        "simulate", "--anatomy", "phantom", "--force", f"{f[5]:.17g}", "--time-limit", "3",
+        "--start=" + ",".join(f"{x:.17g}" for x in s[5]), "--end=" + ",".join(f"{x:.17g}" for x in e[5]),
+    ]  # fmt: skip
+    rc, out, _ = _run(capsys, *base, "--json")
+    plain = json.loads(out)
+    assert rc == 0 and plain["stopped_stalled_s"] is None and not plain["reached"]
+    rc, out, _ = _run(capsys, *base, "--stall-time", "0.5", "--json")
+    stalled = json.loads(out)
+    assert rc == 0 and stalled["stopped_stalled_s"] is not None and 0.5 <= stalled["stopped_stalled_s"] < 3.0
+    assert stalled["objective"] == plain["objective"] == 1000.0 and stalled["steps"] == plain["steps"]
+    rc, out, _ = _run(capsys, *base, "--stall-time", "0.5")
+    assert rc == 0 and any(x.startswith("stalled: the stall stop ended the run at") for x in out.splitlines())
+    rc, _, err = _run(capsys, *base, "--stall-time", "-1")
+    assert rc == 2 and "stall_time" in err and "ge=0" in err

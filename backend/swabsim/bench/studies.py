@@ -151,37 +151,14 @@ def _report(wall: float, n_sims: int, **extra) -> dict:
     }
 
 
-@row("sweep_4000_s", "s", goal=40.0)
-def sweep_4000_s(quick: bool, progress=None) -> dict:
+def _sweep_row(quick: bool, progress, **fields) -> dict:
+    """The 4000-line phantom sweep (64 with --quick, seed 0) on the bench's cluster; ``fields`` are
+    extra SweepParams (``sweep_4000_stall_s``: the stall stop)."""
     _start()
     client = _client()
     n = 64 if quick else 4000
     t0 = time.perf_counter()
-    res = sweep(anatomy=_anatomy(), samples=n, seed=0, client=client, progress=progress)
-    wall = time.perf_counter() - t0
-    _State.ran.add("sweep")
-    js = res.to_json()
-    return _report(
-        wall,
-        n,
-        workers=len(client.scheduler_info()["workers"]),
-        success_rate=js["success_rate"],
-        force_at_90pct_plateau_N=js["force_at_90pct_plateau_N"],
-        engine_time_s=js["engine_time_s"],
-        cluster_start_s=_State.cluster_start_s,
-    )
-
-
-@row("sweep_4000_stall_s", "s", goal=40.0)
-def sweep_4000_stall_s(quick: bool, progress=None) -> dict:
-    """The sweep of ``sweep_4000_s`` with the stall stop at 1 s (``--stall-time 1``), on the same
-    cluster in the same run: the same success rate (bench row ``stall_stop_identity`` checks every
-    line), its wall time beside the default's."""
-    _start()
-    client = _client()
-    n = 64 if quick else 4000
-    t0 = time.perf_counter()
-    res = sweep(anatomy=_anatomy(), samples=n, seed=0, stall_time=1.0, client=client, progress=progress)
+    res = sweep(anatomy=_anatomy(), samples=n, seed=0, client=client, progress=progress, **fields)
     wall = time.perf_counter() - t0
     _State.ran.add("sweep")
     js = res.to_json()
@@ -193,7 +170,21 @@ def sweep_4000_stall_s(quick: bool, progress=None) -> dict:
         force_at_90pct_plateau_N=js["force_at_90pct_plateau_N"],
         engine_time_s=js["engine_time_s"],
         stalled=js["stalled"],
+        cluster_start_s=_State.cluster_start_s,
     )
+
+
+@row("sweep_4000_s", "s", goal=40.0)
+def sweep_4000_s(quick: bool, progress=None) -> dict:
+    return _sweep_row(quick, progress)
+
+
+@row("sweep_4000_stall_s", "s", goal=40.0)
+def sweep_4000_stall_s(quick: bool, progress=None) -> dict:
+    """The sweep of ``sweep_4000_s`` with the stall stop at 1 s (``--stall-time 1``), on the same
+    cluster in the same run: the same success rate (bench row ``stall_stop_identity`` checks every
+    line), its wall time beside the default's."""
+    return _sweep_row(quick, progress, stall_time=1.0)
 
 
 @row("optimize_s", "s", goal=30.0)
@@ -314,10 +305,9 @@ def _identity(
             np.concatenate([r.reached for r in res]),
             np.concatenate([r.time_to_reach_s for r in res]),
             sum(_executed_steps(r) for r in res),
-            sum(_executed_steps(r) for r in res),
             time.perf_counter() - t0,
         )
-    (o1, r1, t1, run1, _, w1), (o0, r0, t0_, _, full0, w0) = out[True], out[False]
+    (o1, r1, t1, run1, w1), (o0, r0, t0_, full0, w0) = out[True], out[False]
     return {
         "lines": n,
         "objective_differs": int((o1 != o0).sum()),

@@ -85,12 +85,19 @@ def _simulate(args) -> int:
 
 
 def _remarks(summary: dict) -> list[str]:
-    """One line each for what a reader of the table must not miss: an escape, a start in the wall."""
+    """One line each for what a reader of the table must not miss: an escape, a run the stall stop
+    ended, a start in the wall."""
     out = []
     if summary.get("escaped"):
         t = summary.get("escape_time_s")
         when = f" at {t:.3f} s" if t is not None else ""
         out.append(f"ESCAPED{when}: {summary.get('escape_reason')}")
+    ts = summary.get("stopped_stalled_s")
+    if ts is not None:
+        out.append(
+            f"stalled: the stall stop ended the run at {ts:.3f} s (its grasp had not advanced 10 um for "
+            "stall_time); scored as not arriving, statistics carried on at their means over the stall"
+        )
     ov = summary.get("start_overlap_mm") or 0.0
     if ov > 0.0:
         out.append(

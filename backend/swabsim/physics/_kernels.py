@@ -953,9 +953,10 @@ def step_post(M, L, run, S, T, step):
         if x0 > S.xref[b] + L.stall_advance or not settled:
             S.xref[b] = x0
             S.stall[b] = 0
-            S.st_energy[b] = T.energy[b]
-            S.st_fsum[b] = T.fsum[b]
-            S.st_csteps[b] = T.csteps[b]
+            if L.stall_steps > 0:  # the window's start, for the carried-on means (only when it can stop)
+                S.st_energy[b] = T.energy[b]
+                S.st_fsum[b] = T.fsum[b]
+                S.st_csteps[b] = T.csteps[b]
         else:
             S.stall[b] += 1
             T.stall_max[b] = max(T.stall_max[b], S.stall[b])
