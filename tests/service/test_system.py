@@ -77,6 +77,22 @@ def test_openapi(api_sqlite):
     assert api_sqlite.get("/docs").status_code == 200
 
 
+def test_openapi_documents_the_servers_400_on_every_operation(api_sqlite):
+    """uvicorn answers 400 "Invalid HTTP request received." to a request it cannot parse (a request
+    line over h11's 16 kB, found by the live fuzz run with a 16 kB query string), before any route:
+    every operation documents it, so a client (and schemathesis) expects it."""
+    spec = api_sqlite.get("/openapi.json").json()
+    ops = [
+        op
+        for item in spec["paths"].values()
+        for m, op in item.items()
+        if m in ("get", "post", "put", "delete")
+    ]
+    assert len(ops) >= 20
+    assert all("400" in op["responses"] for op in ops)
+    assert "16 kB" in spec["paths"]["/api/v1/anatomies"]["post"]["responses"]["400"]["description"]
+
+
 def test_migrations_match_the_models(tmp_path, pg_url):
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext

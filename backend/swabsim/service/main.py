@@ -15,7 +15,7 @@ from .. import __version__
 from ..anatomy import clearance, get_anatomy, list_anatomies
 from . import db
 from .api.deps import ServiceState, check_token
-from .api.errors import install_error_handlers
+from .api.errors import error_responses, install_error_handlers
 from .api.routes import anatomies, jobs, kinds, paths, results, system
 from .core.config import ServiceConfig, load_config
 from .executor import Executor
@@ -83,6 +83,8 @@ def create_app(
         ),
         lifespan=lifespan,
         dependencies=[Depends(check_token)],
+        # uvicorn (h11) answers 400 to a request it cannot parse, before any route: every operation
+        responses=error_responses(400),
     )
     install_error_handlers(app)
     if config.cors_origins:

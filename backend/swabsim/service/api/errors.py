@@ -103,6 +103,10 @@ def install_error_handlers(app: FastAPI) -> None:
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries for the error codes a route can answer."""
     text = {
+        400: (
+            "The HTTP request itself is malformed, e.g. a request line or headers over the HTTP "
+            "server's 16 kB limit (answered by the server before the API: no JSON body)."
+        ),
         401: "Missing or wrong bearer token (when SWABSIM_API_TOKEN is set).",
         404: "No such job, anatomy or artifact.",
         409: "The job is not in a state that has this (e.g. no result before it succeeded).",
