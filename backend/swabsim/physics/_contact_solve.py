@@ -5,12 +5,55 @@ arrays, compiled once per machine (numba, cache=True)."""
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numba
 import numpy as np
 
 from .tissue import LAW_PAPER
 
-__all__ = ["contact_forces"]
+__all__ = ["Work", "contact_forces", "new_work"]
+
+#: the solve's scratch arrays, allocated once per step for the whole batch (new_work) and sized for the
+#: largest number of constraints a row can have: a row's solve then allocates nothing (numba's small
+#: arrays cost some 50-100 ns each, and a row's solve used to make some fifty of them: a third of its
+#: time). Every value is computed by the same operations in the same order as with fresh arrays.
+Work = namedtuple(
+    "Work",
+    [
+        "ids",  # (S,) int: the candidate slots of the row
+        "pid",  # (S,) int: their sample points
+        "n",  # (S, 3) their normals
+        "dpred",  # (S,) predicted end-of-step depths
+        "inS",  # (S,) bool: the working set
+        "law",  # (6, S) the slots' affine laws (A, c, h, ks, h2, kb)
+        "ff",  # (S, 3) friction forces
+        "f",  # (S,) normal forces over the candidates (_lcp_near's result)
+        "sidx",  # (S,) int: the working set's members
+        "cbuf",  # (S * S,) the working set's coupling matrix
+        "rhs",  # (S,) its right-hand side
+        "sub",  # (6, S) its laws
+        "fsol",  # (S,) the working set's forces (the inner solves' result)
+        "flag",  # (S,) bool: the active set (_solve_active)
+        "seg",  # (S,) int: the law segments (_solve_law)
+        "idx",  # (S,) int: the active or closed members of the inner solve
+        "mbuf",  # (S * S,) the inner solve's matrix (factorised in place)
+        "r",  # (S,) its right-hand side
+        "v3",  # (3, 3) a point's velocity, its tangential part and direction (friction)
+        "act",  # (S,) int: the candidates with a force (the sums over them skip the others)
+    ],
+)
+
+
+@numba.njit(cache=True)
+def new_work(S: int) -> Work:
+    """Scratch arrays for rows of up to S constraint slots."""
+    return Work(
+        np.empty(S, np.int64), np.empty(S, np.int64), np.empty((S, 3)), np.empty(S), np.zeros(S, np.bool_),
+        np.empty((6, S)), np.zeros((S, 3)), np.zeros(S), np.empty(S, np.int64), np.empty(S * S), np.empty(S),
+        np.empty((6, S)), np.zeros(S), np.zeros(S, np.bool_), np.zeros(S, np.int64), np.empty(S, np.int64),
+        np.empty(S * S), np.empty(S), np.empty((3, 3)), np.empty(S, np.int64),
+    )  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -40,15 +83,19 @@ def _chol_solve(A, b, n):
 
 
 @numba.njit(cache=True)
-def _solve_on(C, rhs, lam, active, f):
-    """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere."""
-    idx = np.nonzero(active)[0]
-    na = idx.size
-    f[:] = 0.0
+def _solve_on(C, rhs, lam, active, f, m, idx, mbuf, r):
+    """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere (f[:m]; idx, mbuf,
+    r: scratch)."""
+    na = 0
+    for k in range(m):
+        if active[k]:
+            idx[na] = k
+            na += 1
+    f[:m] = 0.0
     if na == 0:
         return
-    A = np.empty((na, na))
-    b = np.empty(na)
+    A = mbuf[: na * na].reshape((na, na))
+    b = r[:na]
     for a in range(na):
         b[a] = lam * rhs[idx[a]]
         for c in range(na):
@@ -64,17 +111,24 @@ def _solve_active(C, rhs, lam, m):
     """Normal forces f of the contact complementarity problem: for every point k either
     f_k = lam (rhs_k - (C f)_k) > 0 (in contact at the end of the step) or f_k = 0 and
     rhs_k - (C f)_k <= 0 (clear of tissue at the end of the step, counting the push of the other
-    contacts). (I / lam + C) is symmetric positive definite, so the solution is unique.
+    contacts). (I / lam + C) is symmetric positive definite, so the solution is unique (see
+    _solve_active_in; this form allocates its scratch)."""
+    w = new_work(m)
+    return _solve_active_in(C, rhs, lam, m, w.flag, w.fsol, w.idx, w.mbuf, w.r)[:m].copy()
+
+
+@numba.njit(cache=True)
+def _solve_active_in(C, rhs, lam, m, active, f, idx, mbuf, r):
+    """_solve_active in the scratch arrays active, f (the result, f[:m]), idx, mbuf, r.
 
     Block principal pivoting (points enter when the other contacts push them into tissue, leave when
     their force would pull); projected Gauss-Seidel finishes the rare case that cycles."""
-    active = np.zeros(m, np.bool_)
     for k in range(m):
         active[k] = rhs[k] > 0.0
-    f = np.zeros(m)
+    f[:m] = 0.0
     tol = 1e-12
     for _it in range(3 * m + 3):
-        _solve_on(C, rhs, lam, active, f)
+        _solve_on(C, rhs, lam, active, f, m, idx, mbuf, r)
         changed = False
         for k in range(m):
             if active[k]:
@@ -156,26 +210,30 @@ def _segment_affine(s, A, c, h, ks, h2, kb):
 
 
 @numba.njit(cache=True)
-def _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f):
+def _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f, m, idx, mbuf, r):
     """f on the closed points for their segments' affine laws f = a (rhs - C f) + b, i.e. the symmetric
-    positive definite (diag(1/a) + C_SS) f_S = rhs_S + b_S / a_S; 0 on the open points."""
-    idx = np.nonzero(seg)[0]
-    na = idx.size
-    f[:] = 0.0
+    positive definite (diag(1/a) + C_SS) f_S = rhs_S + b_S / a_S; 0 on the open points (f[:m]; idx,
+    mbuf, r: scratch)."""
+    na = 0
+    for k in range(m):
+        if seg[k] != 0:
+            idx[na] = k
+            na += 1
+    f[:m] = 0.0
     if na == 0:
         return
-    M = np.empty((na, na))
-    r = np.empty(na)
+    M = mbuf[: na * na].reshape((na, na))
+    rr = r[:na]
     for i in range(na):
         k = idx[i]
         a, b = _segment_affine(seg[k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
-        r[i] = rhs[k] + b / a
+        rr[i] = rhs[k] + b / a
         for j in range(na):
             M[i, j] = C[k, idx[j]]
         M[i, i] += 1.0 / a
-    _chol_solve(M, r, na)
+    _chol_solve(M, rr, na)
     for i in range(na):
-        f[idx[i]] = r[i]
+        f[idx[i]] = rr[i]
 
 
 @numba.njit(cache=True)
@@ -194,19 +252,18 @@ def _scalar_law(r, ckk, A, c, h, ks, h2, kb):
 
 
 @numba.njit(cache=True)
-def _solve_law(C, rhs, A, c, h, ks, h2, kb, m):
+def _solve_law(C, rhs, A, c, h, ks, h2, kb, m, seg, f, idx, mbuf, r):
     """Normal forces of the mucosa law's complementarity problem: for every point k,
     f_k = phi_k(rhs_k - (C f)_k) with phi_k the piecewise affine, convex, increasing law of layer,
     support and stop (tissue.py). Segment pivoting (each point's segment from its end-of-step depth, as
     block principal pivoting does for the paper's law), then projected Gauss-Seidel on the scalar laws
-    from the last iterate if it cycles."""
-    seg = np.zeros(m, np.int64)
+    from the last iterate if it cycles. seg, f (the result, f[:m]), idx, mbuf, r: scratch."""
     for k in range(m):
         seg[k] = _law_segment(rhs[k], A[k], c[k], h[k], ks[k], h2[k], kb[k])
-    f = np.zeros(m)
+    f[:m] = 0.0
     tol = 1e-12
     for _it in range(3 * m + 3):
-        _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f)
+        _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f, m, idx, mbuf, r)
         changed = False
         for k in range(m):
             if seg[k] > 0 and f[k] < 0.0:
@@ -239,32 +296,46 @@ def _coupling(W, n, i, pi, j, pj):
 
 
 @numba.njit(cache=True)
-def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m):
-    """Normal forces (m,) over the m near points: the complementarity problem, solved on a working set
-    inS (points predicted to penetrate) that grows while the solution pushes another near point into
-    tissue. The result equals the solve over all m points; building C only for the working set keeps
-    the cost at |S|^2 + m |active| instead of m^2. The paper's spring (``use_law`` False: force lam d,
-    _solve_active) or the piecewise-affine law of layer, support and stop (A, c, h, ks, h2, kb per
-    point: _solve_law, a point joins where its law's force at its depth is positive); the two share
-    this loop and C, each solve keeps its own arithmetic (the paper law's bits)."""
-    f = np.zeros(m)
+def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w):
+    """Normal forces (w.f[:m]) over the m near points: the complementarity problem, solved on a working
+    set inS (points predicted to penetrate) that grows while the solution pushes another near point
+    into tissue. The result equals the solve over all m points; building C only for the working set
+    keeps the cost at |S|^2 + m |active| instead of m^2. The paper's spring (``use_law`` False: force
+    lam d, _solve_active) or the piecewise-affine law of layer, support and stop (A, c, h, ks, h2, kb
+    per point: _solve_law, a point joins where its law's force at its depth is positive); the two share
+    this loop and C, each solve keeps its own arithmetic (the paper law's bits). w: the scratch (Work)."""
+    f = w.f
+    S = w.sidx
     for _round in range(m + 1):
-        S = np.nonzero(inS)[0]
-        ms = S.size
-        f[:] = 0.0
+        ms = 0
+        for k in range(m):
+            if inS[k]:
+                S[ms] = k
+                ms += 1
+        f[:m] = 0.0
         if ms == 0:
             return f
-        C = np.empty((ms, ms))
+        C = w.cbuf[: ms * ms].reshape((ms, ms))
         for a in range(ms):
             for c2 in range(a, ms):
                 cc = _coupling(W, n, S[a], 3 * ids[S[a]], S[c2], 3 * ids[S[c2]])
                 C[a, c2] = cc
                 C[c2, a] = cc
-        rhs = dpred[S]
+        rhs = w.rhs[:ms]
+        for a in range(ms):
+            rhs[a] = dpred[S[a]]
         if use_law:  # the working set's laws
-            fS = _solve_law(C, rhs, A[S], c[S], h[S], ks[S], h2[S], kb[S], ms)
+            sub = w.sub
+            for a in range(ms):
+                k = S[a]
+                sub[0, a], sub[1, a], sub[2, a] = A[k], c[k], h[k]
+                sub[3, a], sub[4, a], sub[5, a] = ks[k], h2[k], kb[k]
+            fS = _solve_law(
+                C, rhs, sub[0, :ms], sub[1, :ms], sub[2, :ms], sub[3, :ms], sub[4, :ms], sub[5, :ms], ms,
+                w.seg, w.fsol, w.idx, w.mbuf, w.r,
+            )  # fmt: skip
         else:
-            fS = _solve_active(C, rhs, lam, ms)
+            fS = _solve_active_in(C, rhs, lam, ms, w.flag, w.fsol, w.idx, w.mbuf, w.r)
         for a in range(ms):
             f[S[a]] = fS[a]
         added = False
@@ -305,7 +376,7 @@ def _exceeds(fn, lam, stop, m):
 @numba.njit(cache=True)
 def contact_forces(
     implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt, law, LA, LC, LH, LK, LH2, LB,
-    stop, recovery, kstop, gout, capped,
+    stop, recovery, kstop, gout, capped, w,
 ):  # fmt: skip
     """Point forces (local frame) for rows of a batch.
 
@@ -326,7 +397,7 @@ def contact_forces(
     step would kick the swab with kstop times the overshoot) but by force / kstop (kstop per slot: LB for the mucosa law, the scalar ``kstop`` for the paper's). The
     paper law is solved as the paper has it; only where that solution puts a point past the stop is
     the row solved again with the stop as a second segment (so a run that never reaches it keeps its
-    bits)."""
+    bits). w: the scratch (new_work, for at least P slots)."""
     B, P = depth.shape
     nact = np.zeros(B, np.int64)
     for b in range(B):
@@ -336,14 +407,16 @@ def contact_forces(
             out[b, p, 0] = 0.0
             out[b, p, 1] = 0.0
             out[b, p, 2] = 0.0
-        ids = np.nonzero(cand[b])[0]
-        m = ids.size
+        ids, n, pid = w.ids, w.n, w.pid
+        m = 0
+        for p in range(P):
+            if cand[b, p]:
+                ids[m] = p
+                m += 1
         if m == 0:
             continue
-        n = np.empty((m, 3))
-        pid = np.empty(m, np.int64)
         for k in range(m):
-            n[k] = nrm[b, ids[k]]
+            n[k, 0], n[k, 1], n[k, 2] = nrm[b, ids[k], 0], nrm[b, ids[k], 1], nrm[b, ids[k], 2]
             pid[k] = pt[ids[k]]
         if not implicit:
             for k in range(m):
@@ -362,19 +435,15 @@ def contact_forces(
                 nact[b] += 1
             continue
         # implicit: predicted end-of-step depth of a free step, then the complementarity problem
-        dpred = np.empty(m)
+        dpred = w.dpred
         for k in range(m):
             p = ids[k]
             dpred[k] = depth[b, p] - (
                 dpos[b, p, 0] * n[k, 0] + dpos[b, p, 1] * n[k, 1] + dpos[b, p, 2] * n[k, 2]
             )
-        inS = np.zeros(m, np.bool_)
-        la = np.empty(m)
-        lc = np.empty(m)
-        lh = np.empty(m)
-        lk = np.empty(m)
-        lh2 = np.empty(m)
-        lb = np.empty(m)
+        inS = w.inS
+        inS[:m] = False
+        la, lc, lh, lk, lh2, lb = w.law[0], w.law[1], w.law[2], w.law[3], w.law[4], w.law[5]
         use_law = law != LAW_PAPER
         if use_law:
             for k in range(m):
@@ -392,12 +461,13 @@ def contact_forces(
                 inS[k] = _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
             else:
                 inS[k] = dpred[k] > 0.0
-        fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m)
+        fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m, w)
         if not use_law and _exceeds(fn, lam, stop, m):  # the paper's spring with the stop behind it
             use_law = True
             _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-            fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
-        ff = np.zeros((m, 3))
+            fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m, w)
+        ff = w.ff
+        ff[:m] = 0.0
         anyf = False
         for k in range(m):
             if fn[k] > 0.0:
@@ -407,7 +477,9 @@ def contact_forces(
                 if fn[k] <= 0.0:
                     continue
                 pk = 3 * pid[k]
-                v = vfree[b, ids[k]].copy()
+                v, vt, t = w.v3[0], w.v3[1], w.v3[2]
+                for c in range(3):
+                    v[c] = vfree[b, ids[k], c]
                 for l in range(m):
                     if fn[l] <= 0.0:
                         continue
@@ -416,11 +488,13 @@ def contact_forces(
                         for d in range(3):
                             v[c] += V[pk + c, pl + d] * fn[l] * n[l, d]
                 vn = v[0] * n[k, 0] + v[1] * n[k, 1] + v[2] * n[k, 2]
-                vt = v - vn * n[k]
+                for c in range(3):
+                    vt[c] = v[c] - vn * n[k, c]
                 sp = np.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
                 if sp <= 1e-12:
                     continue
-                t = vt / sp
+                for c in range(3):
+                    t[c] = vt[c] / sp
                 ckk = 0.0
                 for c in range(3):
                     for d in range(3):
@@ -430,15 +504,22 @@ def contact_forces(
                     fmag = sp / ckk
                 else:
                     capped[b] += 1
-                ff[k] = -fmag * t
+                for c in range(3):
+                    ff[k, c] = -fmag * t[c]
             # re-solve the normal forces with friction's displacement in the prediction (every near
-            # point: friction can push a point into tissue too)
+            # point: friction can push a point into tissue too); the sums run over the points with a
+            # friction force, in their order (act)
+            act = w.act
+            na = 0
+            for l in range(m):
+                if not (ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0):
+                    act[na] = l
+                    na += 1
             for k in range(m):
                 pk = 3 * pid[k]
                 s = 0.0
-                for l in range(m):
-                    if ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0:
-                        continue
+                for il in range(na):
+                    l = act[il]
                     pl = 3 * pid[l]
                     for c in range(3):
                         for d in range(3):
@@ -448,11 +529,11 @@ def contact_forces(
                     inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
                 else:
                     inS[k] = inS[k] or dpred[k] > 0.0
-            fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m)
+            fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m, w)
             if not use_law and _exceeds(fn, lam, stop, m):
                 use_law = True
                 _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-                fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m)
+                fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m, w)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]
@@ -462,11 +543,17 @@ def contact_forces(
                     for c in range(3):
                         ff[k, c] *= scale
         if use_law:  # predicted end-of-step depths (the layer's state update, the compression)
+            act = w.act
+            na = 0
+            for l in range(m):
+                if fn[l] > 0.0:
+                    act[na] = l
+                    na += 1
             for k in range(m):
                 g = dpred[k]
-                for l in range(m):
-                    if fn[l] > 0.0:
-                        g -= _coupling(W, n, k, 3 * pid[k], l, 3 * pid[l]) * fn[l]
+                for il in range(na):
+                    l = act[il]
+                    g -= _coupling(W, n, k, 3 * pid[k], l, 3 * pid[l]) * fn[l]
                 gout[b, ids[k]] = g
         else:  # the paper's spring: the depth at the end of the step is f / lam
             for k in range(m):

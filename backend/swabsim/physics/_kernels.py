@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ._contact_solve import contact_forces
+from ._contact_solve import contact_forces, new_work
 from ._product import product as _planes_product
 from .controllers import (
     C_ABORT,
@@ -85,6 +85,21 @@ def _csr_dot3(indptr, indices, data, x1, x2, x3, o1, o2, o3):
         o1[r] = a1
         o2[r] = a2
         o3[r] = a3
+
+
+@numba.njit(cache=True)
+def _slopes_squared(indptr, iv, iw, data, x, out):
+    """out_r = (Sv x)_r^2 + (Sw x)_r^2 for the slope maps Sv, Sw, which share their pattern and values
+    and differ in their columns (the v and w planes): one pass, each sum in _csr_dot's order (the same
+    bits as two _csr_dot calls)."""
+    for r in range(out.shape[0]):
+        av = 0.0
+        aw = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            dj = data[j]
+            av += dj * x[iv[j]]
+            aw += dj * x[iw[j]]
+        out[r] = av * av + aw * aw
 
 
 #: bound on a field's gradient for the query skipping: distance(now) >= distance(queried) - LIPSCHITZ
@@ -356,10 +371,13 @@ def step_pre(M, L, F, run, S, T, step):
             continue
         q = Z[b, :nq]
         _csr_dot(M.G[0], M.G[1], M.G[2], q, disp)
-        _csr_dot(M.Sv[0], M.Sv[1], M.Sv[2], q, sv)
-        _csr_dot(M.Sw[0], M.Sw[1], M.Sw[2], q, sw)
-        for r in range(nQ):
-            s2[r] = sv[r] * sv[r] + sw[r] * sw[r]
+        if M.slopes_shared:
+            _slopes_squared(M.Sv[0], M.Sv[1], M.Sw[1], M.Sv[2], q, s2)
+        else:
+            _csr_dot(M.Sv[0], M.Sv[1], M.Sv[2], q, sv)
+            _csr_dot(M.Sw[0], M.Sw[1], M.Sw[2], q, sw)
+            for r in range(nQ):
+                s2[r] = sv[r] * sv[r] + sw[r] * sw[r]
         # foreshortening h(x_p) = 1/2 int_0^x_p (v'^2 + w'^2): Wq holds the increments between
         # consecutive sample points (at most 6 terms each), summed along the swab
         _csr_dot(M.Wq[0], M.Wq[1], M.Wq[2], s2, h)
@@ -651,11 +669,12 @@ def _remember(S, b, p, P, radius, margin, deep, mucosa):
 
 
 @numba.njit(cache=True)
-def step_post(M, L, run, S, T, step):
+def step_post(M, L, run, S, T, step, cw):
     """Second half of a step: contact forces from the queried points (S.dist, S.nrm valid where
     S.needp; a point not queried is provably more than the margin clear of tissue), added to Zfree;
     the tissue's internal variables, compression and escape checks; statistics; Z <- Zfree for alive
-    rows; the rest test of the early stop.
+    rows; the rest test of the early stop. cw: the contact solve's scratch (_contact_solve.new_work for
+    3 P slots), allocated by the caller once for many steps.
 
     Where S.probep, the far side of a point's sphere (world + r n) was queried too (dist2, nrm2): a
     second constraint of depth -dist2 along that probe's normal, the opposite wall of a passage
@@ -823,7 +842,7 @@ def step_post(M, L, run, S, T, step):
                 if anyc:
                     contact_forces(
                         M.implicit, L.lam, M.mu, depth, nl, dpos, vnow, vfree, M.W, M.V, cand, out, pt,
-                        L.code, LA, LC, LH, LK, LH2, LB, L.stop_depth, L.stop_recovery, kstop, gout, capped,
+                        L.code, LA, LC, LH, LK, LH2, LB, L.stop_depth, L.stop_recovery, kstop, gout, capped, cw,
                     )  # fmt: skip
                     solved = True
                     # compression the tissue holds at the end of the step (closed slots, the solved
@@ -847,12 +866,15 @@ def step_post(M, L, run, S, T, step):
                                 T.escape_at[b, c] = S.world[b, pt[sl], c]
                     for p in range(P):
                         q = 2 * P + p
+                        if not (cand[0, p] or cand[0, P + p] or cand[0, q]):
+                            continue  # no constraint: contact_forces left its slots at 0
                         fx = out[0, p, 0] + out[0, P + p, 0] + out[0, q, 0]
                         fy = out[0, p, 1] + out[0, P + p, 1] + out[0, q, 1]
                         fz = out[0, p, 2] + out[0, P + p, 2] + out[0, q, 2]
                         mag = 0.0
                         for sl in (p, P + p, q):
-                            mag += np.sqrt(out[0, sl, 0] ** 2 + out[0, sl, 1] ** 2 + out[0, sl, 2] ** 2)
+                            if cand[0, sl]:  # (a slot without a constraint adds sqrt(0) = 0)
+                                mag += np.sqrt(out[0, sl, 0] ** 2 + out[0, sl, 1] ** 2 + out[0, sl, 2] ** 2)
                         if mag == 0.0:
                             continue
                         S.in_contact[b, p] = True
@@ -1034,6 +1056,7 @@ def run_steps(M, L, F, run, S, T, step0, step1):
     Fields without a compiled query run the same three stages from Python (Engine._run)."""
     mucosa = L.code != LAW_PAPER
     P = S.world.shape[1]
+    cw = new_work(3 * P)  # the contact solve's scratch (step_post)
     for step in range(step0, step1):
         nneed = step_pre(M, L, F, run, S, T, step)
         any_alive = False
@@ -1077,5 +1100,5 @@ def run_steps(M, L, F, run, S, T, step0, step1):
                 md = np.empty(npr)
                 field_tissue(F, L, _surface(S.probe_pts[:npr], d2, n2), tk, md)
                 _scatter_tissue(S.probep, tk, md, S.thk, S.mod, P)
-        step_post(M, L, run, S, T, step)
+        step_post(M, L, run, S, T, step, cw)
     return step1, False

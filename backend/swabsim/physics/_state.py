@@ -53,6 +53,7 @@ Model = namedtuple(
         "implicit",  # bool: implicit (default) or the paper's explicit contact scheme
         "mu",  # Coulomb friction
         "product_chunk",  # rows per column product of the free step (a tuning; changes no bit)
+        "slopes_shared",  # bool: Sv and Sw have the same row pointers and values (one pass computes both)
     ],
 )
 

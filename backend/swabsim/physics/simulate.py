@@ -39,6 +39,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .. import engine_defaults as D
+from ._contact_solve import new_work
 from ._kernels import (
     ESCAPE_DOMAIN,
     ESCAPE_MIDPLANE,
@@ -390,6 +391,7 @@ class Engine:
             V=self.V, betaGT=self.betaGT, patch=self.patch, radius=float(self.radius), dt=self.dt,
             move_gain=self._move_gain, implicit=self.contact.scheme == "implicit",
             mu=float(self.contact.friction), product_chunk=self.product_chunk,
+            slopes_shared=bool(np.array_equal(k["Sv"][0], k["Sw"][0]) and np.array_equal(k["Sv"][2], k["Sw"][2])),
         )  # fmt: skip
 
     @staticmethod
@@ -589,6 +591,7 @@ class Engine:
                     S, T = take_rows(S, keep, P), take_rows(T, keep, P)
                     run = take_rows(run, keep, P, skip=RUN_SHARED)
         else:
+            cw = new_work(3 * P)  # the contact solve's scratch
             for step in range(max_steps + 1):
                 nneed = step_pre(M, L, F, run, S, T, step)
                 if generic_target and step > 0:
@@ -625,7 +628,7 @@ class Engine:
                         S.thk[:, P : 2 * P][S.probep], S.mod[:, P : 2 * P][S.probep] = _tissue_at(
                             field, L, pp
                         )
-                step_post(M, L, run, S, T, step)
+                step_post(M, L, run, S, T, step, cw)
                 if record_trace and step % stride == 0:
                     record(step)
                 if step % 250 == 0:
