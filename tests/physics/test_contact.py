@@ -34,6 +34,31 @@ def test_contact_force_balances_push_at_rest():
     assert r.final_tip[0] - (0.01 - 1e-3) == pytest.approx(0.05 / lam, rel=2e-2)
 
 
+def test_coupling_bound_bounds_every_coupling_of_unit_normals():
+    """The working-set solve skips the exact sum of couplings n_i . W_ij . n_j where a bound already
+    leaves a point open (_contact_solve.couplings_bound): the bound must hold for every pair of sample
+    points and any unit normals, and it must not be loose by orders (else it would skip nothing)."""
+    from swabsim.physics import engine
+    from swabsim.physics._contact_solve import couplings_bound
+
+    W = engine().W
+    Wb = couplings_bound(W)
+    P = W.shape[0] // 3
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(2000, 3))
+    b = rng.normal(size=(2000, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    i = rng.integers(0, P, 2000)
+    j = rng.integers(0, P, 2000)
+    blocks = W.reshape(P, 3, P, 3)[i, :, j, :]  # (2000, 3, 3)
+    c = np.abs(np.einsum("kc,kcd,kd->k", a, blocks, b))
+    assert np.all(c <= Wb[i, j])
+    # the spectral norm of each block (the largest coupling) is within sqrt(3) of the bound
+    spec = np.linalg.norm(W.reshape(P, 3, P, 3).transpose(0, 2, 1, 3), ord=2, axis=(2, 3))
+    assert np.all(Wb <= np.sqrt(3.0) * spec * (1 + 1e-6) + 1e-300)
+
+
 def test_contact_solve_is_a_full_complementarity_problem():
     """A point that is clear of tissue by itself but pushed in by another contact's force joins the
     solve: at the solution every point either carries f = lam * (end-of-step depth) > 0 or has f = 0

@@ -12,7 +12,7 @@ import numpy as np
 
 from .tissue import LAW_PAPER
 
-__all__ = ["Work", "contact_forces", "new_work"]
+__all__ = ["Work", "contact_forces", "couplings_bound", "new_work"]
 
 #: the solve's scratch arrays, allocated once per step for the whole batch (new_work) and sized for the
 #: largest number of constraints a row can have: a row's solve then allocates nothing (numba's small
@@ -54,6 +54,12 @@ def new_work(S: int) -> Work:
         np.empty((6, S)), np.zeros(S), np.zeros(S, np.bool_), np.zeros(S, np.int64), np.empty(S, np.int64),
         np.empty(S * S), np.empty(S), np.empty((3, 3)), np.empty(S, np.int64),
     )  # fmt: skip
+
+
+#: the coupling bound's widening (relative to the bound, and to the depth): covers the rounding of
+#: the exact sums it stands for, which are of 9 + ms terms
+BOUND_SLACK = 1.0 + 1e-9
+BOUND_SLACK_ABS = 1e-12
 
 
 @numba.njit(cache=True)
@@ -296,14 +302,20 @@ def _coupling(W, n, i, pi, j, pj):
 
 
 @numba.njit(cache=True)
-def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w):
+def _lcp_near(W, Wb, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w):
     """Normal forces (w.f[:m]) over the m near points: the complementarity problem, solved on a working
     set inS (points predicted to penetrate) that grows while the solution pushes another near point
     into tissue. The result equals the solve over all m points; building C only for the working set
     keeps the cost at |S|^2 + m |active| instead of m^2. The paper's spring (``use_law`` False: force
     lam d, _solve_active) or the piecewise-affine law of layer, support and stop (A, c, h, ks, h2, kb
     per point: _solve_law, a point joins where its law's force at its depth is positive); the two share
-    this loop and C, each solve keeps its own arithmetic (the paper law's bits). w: the scratch (Work)."""
+    this loop and C, each solve keeps its own arithmetic (the paper law's bits). w: the scratch (Work).
+
+    Whether the solution pushes a point outside the working set into tissue is first asked of a bound:
+    Wb[i, j] >= |n_i . W_ij . n_j| for unit normals (the Frobenius norm of the 3 x 3 block, widened),
+    so dpred_k + sum_a Wb fS_a bounds the point's end-of-step depth from above; where even that bound
+    leaves it open (its law gives no force: the laws are increasing), the exact sum is not needed. The
+    decision is the exact sum's (float operations are monotone), so no bit changes."""
     f = w.f
     S = w.sidx
     for _round in range(m + 1):
@@ -342,6 +354,13 @@ def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w):
         for k in range(m):
             if inS[k]:
                 continue
+            ub = 0.0
+            for a in range(ms):
+                if fS[a] > 0.0:
+                    ub += Wb[ids[k], ids[S[a]]] * fS[a]
+            ub = dpred[k] + BOUND_SLACK * ub + BOUND_SLACK_ABS * abs(dpred[k])
+            if not (_law_force(ub, A[k], c[k], h[k], ks[k], h2[k], kb[k]) > 0.0 if use_law else ub > 0.0):
+                continue  # open even at the bound
             g = dpred[k]
             for a in range(ms):
                 if fS[a] > 0.0:
@@ -353,6 +372,15 @@ def _lcp_near(W, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w):
         if not added:
             return f
     return f
+
+
+def couplings_bound(W: np.ndarray) -> np.ndarray:
+    """(P, P): for each pair of sample points a bound of |a . W_ij . b| over unit vectors a, b (the
+    Frobenius norm of the 3 x 3 block W[3i:3i+3, 3j:3j+3], which bounds its spectral norm), widened by
+    1e-9 against its own rounding."""
+    P = W.shape[0] // 3
+    blocks = W.reshape(P, 3, P, 3)
+    return np.sqrt((blocks**2).sum(axis=(1, 3))) * (1.0 + 1e-9)
 
 
 @numba.njit(cache=True)
@@ -375,14 +403,15 @@ def _exceeds(fn, lam, stop, m):
 
 @numba.njit(cache=True)
 def contact_forces(
-    implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, V, cand, out, pt, law, LA, LC, LH, LK, LH2, LB,
+    implicit, lam, mu, depth, nrm, dpos, vnow, vfree, W, Wb, V, cand, out, pt, law, LA, LC, LH, LK, LH2, LB,
     stop, recovery, kstop, gout, capped, w,
 ):  # fmt: skip
     """Point forces (local frame) for rows of a batch.
 
     depth (B, P) current penetration; nrm (B, P, 3) local outward normals; dpos (B, P, 3) free-step
     displacement; vnow, vfree (B, P, 3) point velocities now / after a free step; W, V (3P, 3P)
-    displacement / velocity response per unit point force held over the step; cand (B, P) bool.
+    displacement / velocity response per unit point force held over the step; Wb (P, P) a bound of
+    W's 3 x 3 blocks (couplings_bound); cand (B, P) bool.
     The P slots are contact constraints: slot s belongs to sample point pt[s] (a point may carry two,
     one per wall of a slit). Writes out (B, P, 3) per slot and returns the number of active contacts
     per row.
@@ -461,11 +490,11 @@ def contact_forces(
                 inS[k] = _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
             else:
                 inS[k] = dpred[k] > 0.0
-        fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m, w)
+        fn = _lcp_near(W, Wb, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m, w)
         if not use_law and _exceeds(fn, lam, stop, m):  # the paper's spring with the stop behind it
             use_law = True
             _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-            fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m, w)
+            fn = _lcp_near(W, Wb, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m, w)
         ff = w.ff
         ff[:m] = 0.0
         anyf = False
@@ -529,11 +558,11 @@ def contact_forces(
                     inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
                 else:
                     inS[k] = inS[k] or dpred[k] > 0.0
-            fn = _lcp_near(W, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m, w)
+            fn = _lcp_near(W, Wb, pid, n, dpred, lam, use_law, la, lc, lh, lk, lh2, lb, inS, m, w)
             if not use_law and _exceeds(fn, lam, stop, m):
                 use_law = True
                 _paper_stop(depth[b], ids, lam, stop, recovery, kstop, la, lc, lh, lk, lh2, lb, m)
-                fn = _lcp_near(W, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m, w)
+                fn = _lcp_near(W, Wb, pid, n, dpred, lam, True, la, lc, lh, lk, lh2, lb, inS, m, w)
             for k in range(m):
                 fm = np.sqrt(ff[k, 0] ** 2 + ff[k, 1] ** 2 + ff[k, 2] ** 2)
                 lim = mu * fn[k]

@@ -841,7 +841,7 @@ def step_post(M, L, run, S, T, step, cw):
                     anyc = anyc or cand[0, sl]
                 if anyc:
                     contact_forces(
-                        M.implicit, L.lam, M.mu, depth, nl, dpos, vnow, vfree, M.W, M.V, cand, out, pt,
+                        M.implicit, L.lam, M.mu, depth, nl, dpos, vnow, vfree, M.W, M.Wb, M.V, cand, out, pt,
                         L.code, LA, LC, LH, LK, LH2, LB, L.stop_depth, L.stop_recovery, kstop, gout, capped, cw,
                     )  # fmt: skip
                     solved = True

@@ -44,6 +44,7 @@ Model = namedtuple(
         "Kk",  # CSR stiffness on kappa (strain energy)
         "X0",  # (P, 3) undeformed sample points, local frame
         "W",  # (3P, 3P) displacement response per unit point force held over dt
+        "Wb",  # (P, P) bound of W's 3 x 3 blocks (_contact_solve.couplings_bound)
         "V",  # (3P, 3P) velocity response
         "betaGT",  # (3P, n) state response per unit point force
         "patch",  # (P,) projected contact area 2 r ds of each sample point, m^2 (mucosa law)

@@ -39,7 +39,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .. import engine_defaults as D
-from ._contact_solve import new_work
+from ._contact_solve import couplings_bound, new_work
 from ._kernels import (
     ESCAPE_DOMAIN,
     ESCAPE_MIDPLANE,
@@ -388,6 +388,7 @@ class Engine:
         k = self._csr
         self.kmodel = Model(
             product=self.product, G=k["G"], Sv=k["Sv"], Sw=k["Sw"], Wq=k["Wq"], Kk=k["Kk"], X0=self.X0, W=self.W,
+            Wb=couplings_bound(self.W),
             V=self.V, betaGT=self.betaGT, patch=self.patch, radius=float(self.radius), dt=self.dt,
             move_gain=self._move_gain, implicit=self.contact.scheme == "implicit",
             mu=float(self.contact.friction), product_chunk=self.product_chunk,
