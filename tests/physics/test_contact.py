@@ -3,6 +3,7 @@ scheme against the implicit one, the complementarity solve, stiff tissue, squeez
 
 import numpy as np
 import pytest
+from swabsim.anatomy import get_anatomy
 from swabsim.physics import ContactParams, SwabParams, simulate, simulate_batch
 from swabsim.physics.fields import HalfSpaceField, SlitField
 
@@ -57,6 +58,33 @@ def test_coupling_bound_bounds_every_coupling_of_unit_normals():
     # the spectral norm of each block (the largest coupling) is within sqrt(3) of the bound
     spec = np.linalg.norm(W.reshape(P, 3, P, 3).transpose(0, 2, 1, 3), ord=2, axis=(2, 3))
     assert np.all(Wb <= np.sqrt(3.0) * spec * (1 + 1e-6) + 1e-300)
+
+
+@pytest.mark.parametrize("law", ["paper", "mucosa"])
+def test_coupling_bound_skips_only_sums_that_cannot_matter(law):
+    """The bound lets the working-set solve skip exact coupling sums; with an infinite bound it never
+    skips. Both must give every result array bit for bit, on rows that press the narrow phantom's
+    walls; a bound too small (0: every point predicted clear is left out) must change results, so
+    that the comparison can fail."""
+    from swabsim.physics.simulate import Engine
+
+    a = get_anatomy("phantom_narrow")
+    field, target = a.field(), a.target()
+    s, e = lines(a, 12, seed=4)
+    f = np.linspace(0.02, 0.2, 12)
+    contact = ContactParams.preset(law)
+
+    def run(scale):
+        eng = Engine(contact=contact)
+        if scale is not None:
+            eng.kmodel = eng.kmodel._replace(Wb=np.full_like(eng.kmodel.Wb, scale))
+        return eng.run(s, e, f, field, target, time_limit=1.0, early_stop=False)
+
+    ref, never, wrong = run(None), run(np.inf), run(0.0)
+    assert ref.contact_steps.sum() > 1000  # the rows are in contact most of the time
+    for name in ("objective", "mean_contact_force_N", "max_contact_force_N", "final_tip", "steps"):
+        assert np.array_equal(getattr(ref, name), getattr(never, name)), name
+    assert not np.array_equal(ref.final_tip, wrong.final_tip)
 
 
 def test_contact_solve_is_a_full_complementarity_problem():

@@ -88,15 +88,23 @@ def _chol_solve(A, b, n):
         b[i] = s / A[i, i]
 
 
+@numba.njit(cache=True, inline="always")
+def _indices(mask, m, out) -> int:
+    """The positions k < m where mask[k] is true (non-zero), ascending, into out; returns their number
+    (np.nonzero without the allocation)."""
+    n = 0
+    for k in range(m):
+        if mask[k]:
+            out[n] = k
+            n += 1
+    return n
+
+
 @numba.njit(cache=True)
 def _solve_on(C, rhs, lam, active, f, m, idx, mbuf, r):
     """f = solution of (I + lam C_AA) f_A = lam rhs_A on the active set A, 0 elsewhere (f[:m]; idx, mbuf,
     r: scratch)."""
-    na = 0
-    for k in range(m):
-        if active[k]:
-            idx[na] = k
-            na += 1
+    na = _indices(active, m, idx)
     f[:m] = 0.0
     if na == 0:
         return
@@ -220,11 +228,7 @@ def _solve_law_on(C, rhs, seg, A, c, h, ks, h2, kb, f, m, idx, mbuf, r):
     """f on the closed points for their segments' affine laws f = a (rhs - C f) + b, i.e. the symmetric
     positive definite (diag(1/a) + C_SS) f_S = rhs_S + b_S / a_S; 0 on the open points (f[:m]; idx,
     mbuf, r: scratch)."""
-    na = 0
-    for k in range(m):
-        if seg[k] != 0:
-            idx[na] = k
-            na += 1
+    na = _indices(seg, m, idx)
     f[:m] = 0.0
     if na == 0:
         return
@@ -319,11 +323,7 @@ def _lcp_near(W, Wb, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w
     f = w.f
     S = w.sidx
     for _round in range(m + 1):
-        ms = 0
-        for k in range(m):
-            if inS[k]:
-                S[ms] = k
-                ms += 1
+        ms = _indices(inS, m, S)
         f[:m] = 0.0
         if ms == 0:
             return f
@@ -437,11 +437,7 @@ def contact_forces(
             out[b, p, 1] = 0.0
             out[b, p, 2] = 0.0
         ids, n, pid = w.ids, w.n, w.pid
-        m = 0
-        for p in range(P):
-            if cand[b, p]:
-                ids[m] = p
-                m += 1
+        m = _indices(cand[b], P, ids)
         if m == 0:
             continue
         for k in range(m):
@@ -574,7 +570,7 @@ def contact_forces(
         if use_law:  # predicted end-of-step depths (the layer's state update, the compression)
             act = w.act
             na = 0
-            for l in range(m):
+            for l in range(m):  # (a condition, not a mask: no array for it)
                 if fn[l] > 0.0:
                     act[na] = l
                     na += 1
