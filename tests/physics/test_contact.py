@@ -60,6 +60,53 @@ def test_coupling_bound_bounds_every_coupling_of_unit_normals():
     assert np.all(Wb <= np.sqrt(3.0) * spec * (1 + 1e-6) + 1e-300)
 
 
+@pytest.mark.parametrize("m", [1, 3, 4, 7, 21])
+def test_sums_four_at_a_time_keep_the_bits_of_one_at_a_time(m):
+    """The contact solve's sums over every candidate (the depths less friction's push, the end-of-step
+    depths) run four candidates side by side (_less_pushed, _end_depths): each candidate's sum must be
+    bitwise the one of the plain loop, in its order, for every count of candidates (the remainder
+    too), on the engine's W."""
+    from swabsim.physics import engine
+    from swabsim.physics._contact_solve import _end_depths, _less_pushed
+
+    W = engine().W
+    P = W.shape[0] // 3
+    rng = np.random.default_rng(m)
+    pid = rng.choice(P, size=m, replace=m > P).astype(np.int64)
+    n = rng.normal(size=(m, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ff = rng.normal(size=(m, 3)) * 1e-2
+    fn = np.abs(rng.normal(size=m)) * 1e-1
+    act = np.sort(rng.choice(m, size=max(1, m // 2), replace=False)).astype(np.int64)
+    na = len(act)
+    dpred = rng.normal(size=m) * 1e-4
+    ids = rng.permutation(m).astype(np.int64)
+
+    want_shift = dpred.copy()
+    want_depth = np.zeros(m)
+    for k in range(m):
+        s = 0.0
+        g = dpred[k]
+        for l in act:
+            for c in range(3):
+                for d in range(3):
+                    s += n[k, c] * W[3 * pid[k] + c, 3 * pid[l] + d] * ff[l, d]
+            cpl = 0.0
+            for c in range(3):
+                for d in range(3):
+                    cpl += n[k, c] * W[3 * pid[k] + c, 3 * pid[l] + d] * n[l, d]
+            g -= cpl * fn[l]
+        want_shift[k] -= s
+        want_depth[ids[k]] = g
+
+    got_shift = dpred.copy()
+    _less_pushed(W, n, pid, ff, act, na, m, got_shift)
+    got_depth = np.zeros(m)
+    _end_depths(W, n, pid, fn, act, na, m, dpred, got_depth, ids)
+    assert np.array_equal(got_shift, want_shift)
+    assert np.array_equal(got_depth, want_depth)
+
+
 @pytest.mark.parametrize("law", ["paper", "mucosa"])
 def test_coupling_bound_skips_only_sums_that_cannot_matter(law):
     """The bound lets the working-set solve skip exact coupling sums; with an infinite bound it never

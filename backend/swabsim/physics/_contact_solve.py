@@ -374,6 +374,83 @@ def _lcp_near(W, Wb, ids, n, dpred, lam, use_law, A, c, h, ks, h2, kb, inS, m, w
     return f
 
 
+@numba.njit(cache=True)
+def _less_pushed(W, n, pid, ff, act, na, m, dpred):
+    """dpred[k] -= sum over the friction forces ff[l] (l in act[:na]) of n_k . W_kl . ff_l, for every
+    k < m. Four points at a time: a point's sum is one chain of additions, each waiting on the one
+    before, so four chains side by side overlap; each keeps its own terms in its own order (no
+    reassociation without fastmath), so the bits are those of one point at a time."""
+    k = 0
+    while k + 4 <= m:
+        p0, p1, p2, p3 = 3 * pid[k], 3 * pid[k + 1], 3 * pid[k + 2], 3 * pid[k + 3]
+        s0 = s1 = s2 = s3 = 0.0
+        for il in range(na):
+            l = act[il]
+            pl = 3 * pid[l]
+            for c in range(3):
+                for d in range(3):
+                    f = ff[l, d]
+                    s0 += n[k, c] * W[p0 + c, pl + d] * f
+                    s1 += n[k + 1, c] * W[p1 + c, pl + d] * f
+                    s2 += n[k + 2, c] * W[p2 + c, pl + d] * f
+                    s3 += n[k + 3, c] * W[p3 + c, pl + d] * f
+        dpred[k] -= s0
+        dpred[k + 1] -= s1
+        dpred[k + 2] -= s2
+        dpred[k + 3] -= s3
+        k += 4
+    while k < m:
+        pk = 3 * pid[k]
+        s = 0.0
+        for il in range(na):
+            l = act[il]
+            pl = 3 * pid[l]
+            for c in range(3):
+                for d in range(3):
+                    s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
+        dpred[k] -= s
+        k += 1
+
+
+@numba.njit(cache=True)
+def _end_depths(W, n, pid, fn, act, na, m, dpred, gout, ids):
+    """gout[ids[k]] = dpred[k] - sum over the forces fn[l] (l in act[:na]) of (n_k . W_kl . n_l) fn_l
+    (_coupling's order) for every k < m: the end-of-step depths, four points at a time as
+    _less_pushed."""
+    k = 0
+    while k + 4 <= m:
+        p0, p1, p2, p3 = 3 * pid[k], 3 * pid[k + 1], 3 * pid[k + 2], 3 * pid[k + 3]
+        g0, g1, g2, g3 = dpred[k], dpred[k + 1], dpred[k + 2], dpred[k + 3]
+        for il in range(na):
+            l = act[il]
+            pl = 3 * pid[l]
+            c0 = c1 = c2 = c3 = 0.0
+            for c in range(3):
+                for d in range(3):
+                    nd = n[l, d]
+                    c0 += n[k, c] * W[p0 + c, pl + d] * nd
+                    c1 += n[k + 1, c] * W[p1 + c, pl + d] * nd
+                    c2 += n[k + 2, c] * W[p2 + c, pl + d] * nd
+                    c3 += n[k + 3, c] * W[p3 + c, pl + d] * nd
+            f = fn[l]
+            g0 -= c0 * f
+            g1 -= c1 * f
+            g2 -= c2 * f
+            g3 -= c3 * f
+        gout[ids[k]] = g0
+        gout[ids[k + 1]] = g1
+        gout[ids[k + 2]] = g2
+        gout[ids[k + 3]] = g3
+        k += 4
+    while k < m:
+        g = dpred[k]
+        for il in range(na):
+            l = act[il]
+            g -= _coupling(W, n, k, 3 * pid[k], l, 3 * pid[l]) * fn[l]
+        gout[ids[k]] = g
+        k += 1
+
+
 def couplings_bound(W: np.ndarray) -> np.ndarray:
     """(P, P): for each pair of sample points a bound of |a . W_ij . b| over unit vectors a, b (the
     Frobenius norm of the 3 x 3 block W[3i:3i+3, 3j:3j+3], which bounds its spectral norm), widened by
@@ -540,16 +617,8 @@ def contact_forces(
                 if not (ff[l, 0] == 0.0 and ff[l, 1] == 0.0 and ff[l, 2] == 0.0):
                     act[na] = l
                     na += 1
+            _less_pushed(W, n, pid, ff, act, na, m, dpred)
             for k in range(m):
-                pk = 3 * pid[k]
-                s = 0.0
-                for il in range(na):
-                    l = act[il]
-                    pl = 3 * pid[l]
-                    for c in range(3):
-                        for d in range(3):
-                            s += n[k, c] * W[pk + c, pl + d] * ff[l, d]
-                dpred[k] -= s
                 if use_law:
                     inS[k] = inS[k] or _law_force(dpred[k], la[k], lc[k], lh[k], lk[k], lh2[k], lb[k]) > 0.0
                 else:
@@ -574,12 +643,7 @@ def contact_forces(
                 if fn[l] > 0.0:
                     act[na] = l
                     na += 1
-            for k in range(m):
-                g = dpred[k]
-                for il in range(na):
-                    l = act[il]
-                    g -= _coupling(W, n, k, 3 * pid[k], l, 3 * pid[l]) * fn[l]
-                gout[b, ids[k]] = g
+            _end_depths(W, n, pid, fn, act, na, m, dpred, gout[b], ids)
         else:  # the paper's spring: the depth at the end of the step is f / lam
             for k in range(m):
                 gout[b, ids[k]] = fn[k] / lam
