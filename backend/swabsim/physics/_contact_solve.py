@@ -416,7 +416,8 @@ def _less_pushed(W, n, pid, ff, act, na, m, dpred):
 def _end_depths(W, n, pid, fn, act, na, m, dpred, gout, ids):
     """gout[ids[k]] = dpred[k] - sum over the forces fn[l] (l in act[:na]) of (n_k . W_kl . n_l) fn_l
     (_coupling's order) for every k < m: the end-of-step depths, four points at a time as
-    _less_pushed."""
+    _less_pushed. (Not one function with it: here each coupling is summed first and then times the
+    force, there every term goes into one sum; the orders, and so the bits, differ.)"""
     k = 0
     while k + 4 <= m:
         p0, p1, p2, p3 = 3 * pid[k], 3 * pid[k + 1], 3 * pid[k + 2], 3 * pid[k + 3]
